@@ -14,6 +14,7 @@ pub mod error;
 pub mod eval;
 pub mod formats;
 pub mod geometry;
+pub mod measurement;
 pub mod metrics;
 pub mod sync;
 pub mod trajectory;
