@@ -136,7 +136,9 @@ impl Pose {
         }
         let qa = self.unit_quaternion();
         let qb = other.unit_quaternion();
-        let q = qa.slerp(&qb, s);
+        // nalgebra's slerp loses the unit norm for nearly equal rotations (a stopped vehicle):
+        // renormalise so the interpolated matrix stays orthonormal to machine precision.
+        let q = UnitQuaternion::new_normalize(*qa.slerp(&qb, s).quaternion());
         Pose::new(
             *q.to_rotation_matrix().matrix(),
             self.translation + (other.translation - self.translation) * s,
@@ -382,6 +384,18 @@ mod tests {
             let d_mb = mid.relative_to(&b).angle();
             prop_assert!((d_am - d_mb).abs() < 1e-7, "{d_am} vs {d_mb}");
             prop_assert!(((mid.translation - a.translation) - (b.translation - mid.translation)).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn interpolating_nearly_equal_rotations_stays_orthonormal() {
+        let a = Pose::new(so3_exp(&Vector3::new(0.3, -0.1, 1.2)), Vector3::zeros());
+        let b = Pose::new(
+            so3_exp(&Vector3::new(0.3, -0.1, 1.2 + 1e-7)),
+            Vector3::zeros(),
+        );
+        for s in [0.1, 0.5, 0.9] {
+            assert!(a.interpolate(&b, s).orthonormality_error() < 1e-14);
         }
     }
 

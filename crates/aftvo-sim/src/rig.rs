@@ -1,0 +1,178 @@
+//! Camera rigs: extrinsics `T_body_cam` and each camera's timing, with nuScenes and KITTI presets
+//! and rigs from TOML.
+
+use aftvo_core::Pose;
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// A change of a camera's frame rate at a time from the start of the sequence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RateChange {
+    /// When, seconds from the start.
+    pub at_s: f64,
+    /// The new rate, Hz.
+    pub rate_hz: f64,
+}
+
+/// One camera of a rig.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Name, e.g. `CAM_FRONT`.
+    pub name: String,
+    /// Position of the optical centre in the body frame, m.
+    pub position_m: [f64; 3],
+    /// Direction of the optical axis: yaw from body x towards body y (left), degrees.
+    pub yaw_deg: f64,
+    /// Downward tilt of the optical axis, degrees.
+    #[serde(default)]
+    pub pitch_deg: f64,
+    /// Nominal frame rate, Hz.
+    pub rate_hz: f64,
+    /// Time of the first frame after the sequence start, ms (staggers the cameras).
+    #[serde(default)]
+    pub phase_ms: f64,
+    /// Standard deviation of each frame's time jitter, ms.
+    #[serde(default)]
+    pub jitter_ms: f64,
+    /// Probability that a frame is dropped.
+    #[serde(default)]
+    pub drop_probability: f64,
+    /// Rate changes during the sequence.
+    #[serde(default)]
+    pub rate_changes: Vec<RateChange>,
+    /// Multiplier of this camera's VO noise (views with less texture are noisier).
+    #[serde(default = "one")]
+    pub noise_factor: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl CameraConfig {
+    /// `T_body_cam` (camera x right, y down, z forward).
+    pub fn t_body_cam(&self) -> Pose {
+        let (y, p) = (self.yaw_deg.to_radians(), self.pitch_deg.to_radians());
+        let z = Vector3::new(y.cos() * p.cos(), y.sin() * p.cos(), -p.sin());
+        let x = Vector3::new(y.sin(), -y.cos(), 0.0);
+        let yv = z.cross(&x);
+        let r = Matrix3::from_columns(&[x, yv, z]);
+        Pose::from_rotation(
+            &Rotation3::from_matrix_unchecked(r),
+            Vector3::from(self.position_m),
+        )
+    }
+}
+
+/// A set of cameras rigidly mounted on the vehicle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Rig {
+    /// The cameras, in id order.
+    #[serde(rename = "camera")]
+    pub cameras: Vec<CameraConfig>,
+}
+
+fn cam(name: &str, pos: [f64; 3], yaw: f64, phase_ms: f64, noise: f64) -> CameraConfig {
+    CameraConfig {
+        name: name.into(),
+        position_m: pos,
+        yaw_deg: yaw,
+        pitch_deg: 0.0,
+        rate_hz: 12.0,
+        phase_ms,
+        jitter_ms: 1.0,
+        drop_probability: 0.01,
+        rate_changes: Vec::new(),
+        noise_factor: noise,
+    }
+}
+
+impl Rig {
+    /// nuScenes' six cameras (approximate extrinsics of its calibration, 12 Hz). They fire when
+    /// the 20 Hz lidar sweep crosses their view, so their phases are staggered inside 50 ms.
+    pub fn nuscenes() -> Rig {
+        let step = 50.0 / 6.0;
+        Rig {
+            cameras: vec![
+                cam("CAM_FRONT", [1.70, 0.00, 1.51], 0.0, 0.0, 1.0),
+                cam("CAM_FRONT_RIGHT", [1.55, -0.49, 1.50], -55.0, step, 1.2),
+                cam(
+                    "CAM_BACK_RIGHT",
+                    [1.05, -0.48, 1.56],
+                    -110.0,
+                    2.0 * step,
+                    1.3,
+                ),
+                cam("CAM_BACK", [0.05, 0.00, 1.57], 180.0, 3.0 * step, 1.1),
+                cam("CAM_BACK_LEFT", [1.05, 0.49, 1.56], 110.0, 4.0 * step, 1.3),
+                cam("CAM_FRONT_LEFT", [1.52, 0.49, 1.51], 55.0, 5.0 * step, 1.2),
+            ],
+        }
+    }
+
+    /// KITTI's stereo pair: two forward cameras 0.54 m apart, 10 Hz, synchronous.
+    pub fn kitti() -> Rig {
+        let mut left = cam("CAM_LEFT", [1.68, 0.27, 1.65], 0.0, 0.0, 1.0);
+        let mut right = cam("CAM_RIGHT", [1.68, -0.27, 1.65], 0.0, 0.0, 1.0);
+        for c in [&mut left, &mut right] {
+            c.rate_hz = 10.0;
+            c.jitter_ms = 0.0;
+            c.drop_probability = 0.0;
+        }
+        Rig {
+            cameras: vec![left, right],
+        }
+    }
+
+    /// Parses a rig from TOML (`[[camera]]` tables with the fields of [`CameraConfig`]).
+    pub fn from_toml(text: &str) -> Result<Rig, String> {
+        let rig: Rig = toml::from_str(text).map_err(|e| e.to_string())?;
+        if rig.cameras.is_empty() {
+            return Err("the rig has no [[camera]]".into());
+        }
+        for c in &rig.cameras {
+            let positive = |r: f64| r.is_finite() && r > 0.0;
+            if !positive(c.rate_hz) || c.rate_changes.iter().any(|r| !positive(r.rate_hz)) {
+                return Err(format!("camera {}: rates must be > 0 Hz", c.name));
+            }
+            if !(0.0..1.0).contains(&c.drop_probability) {
+                return Err(format!(
+                    "camera {}: drop_probability must be in [0, 1)",
+                    c.name
+                ));
+            }
+        }
+        Ok(rig)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn extrinsics_point_the_optical_axis_along_yaw() {
+        let rig = Rig::nuscenes();
+        let back = rig.cameras[3].t_body_cam();
+        let axis = back.rotation * Vector3::new(0.0, 0.0, 1.0);
+        assert!((axis - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-12);
+        let down = back.rotation * Vector3::new(0.0, 1.0, 0.0);
+        assert!((down - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
+        assert!((back.rotation.determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn toml_round_trip_and_errors() {
+        let rig = Rig::nuscenes();
+        let text = toml::to_string(&rig).unwrap();
+        assert_eq!(Rig::from_toml(&text).unwrap(), rig);
+        assert!(
+            Rig::from_toml("[[camera]]\nname='a'\nposition_m=[0,0,0]\nyaw_deg=0\nrate_hz=0\n")
+                .is_err()
+        );
+        assert!(Rig::from_toml("[[camera]]\nname='a'\nbogus=1\n").is_err());
+    }
+}
