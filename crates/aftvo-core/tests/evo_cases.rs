@@ -93,15 +93,7 @@ fn agrees_with_evo_on_generated_cases() {
             .unwrap()
             .abs()
             .max(evo["rmse"].as_f64().unwrap().abs());
-        for (k, ours) in [
-            ("rmse", stats.rmse),
-            ("mean", stats.mean),
-            ("median", stats.median),
-            ("std", stats.std),
-            ("min", stats.min),
-            ("max", stats.max),
-            ("sse", stats.sse),
-        ] {
+        for (k, ours) in stats.named() {
             let theirs = evo[k].as_f64().unwrap();
             // Values that are rounding noise next to the largest error (e.g. the zero error of an
             // origin-aligned first pose) are compared to 1e-7 of it.

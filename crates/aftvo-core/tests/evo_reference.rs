@@ -90,15 +90,7 @@ fn reproduces_every_evo_reference_case() {
         };
         let expected = &case["stats"];
         assert_eq!(stats.n as u64, case["n"].as_u64().unwrap(), "{name}: n");
-        for (key, ours) in [
-            ("rmse", stats.rmse),
-            ("mean", stats.mean),
-            ("median", stats.median),
-            ("std", stats.std),
-            ("min", stats.min),
-            ("max", stats.max),
-            ("sse", stats.sse),
-        ] {
+        for (key, ours) in stats.named() {
             let theirs = expected[key].as_f64().unwrap();
             let e = rel_err(ours, theirs);
             assert!(

@@ -45,71 +45,49 @@ fn main() {
     let aftvo = env!("CARGO_BIN_EXE_aftvo").to_string();
     let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/trajectories");
     let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("../aftvo-core/tests/data/evo_cases");
-    let p = |d: &Path, f: &str| -> String { PathBuf::from(d).join(f).display().to_string() };
-    let mut workloads: Vec<(&str, Vec<String>, Vec<String>)> = Vec::new();
-    if shared.is_dir() {
-        workloads.push((
-            "KITTI 00 (4541 poses), RPE trans delta 1",
-            vec![
-                aftvo.clone(),
-                "eval".into(),
-                "rpe".into(),
-                "--gt".into(),
-                p(&shared, "KITTI_00_gt.txt"),
-                "--est".into(),
-                p(&shared, "KITTI_00_ORB.txt"),
-            ],
-            vec![
-                "kitti".into(),
-                p(&shared, "KITTI_00_gt.txt"),
-                p(&shared, "KITTI_00_ORB.txt"),
-                "-r".into(),
-                "trans_part".into(),
-            ],
-        ));
-        workloads.push((
-            "TUM fr2/desk (20957 + 2893 poses, associated), RPE rot-deg",
-            vec![
-                aftvo.clone(),
-                "eval".into(),
-                "rpe".into(),
-                "--gt".into(),
-                p(&shared, "fr2_desk_groundtruth.txt"),
-                "--est".into(),
-                p(&shared, "fr2_desk_ORB.txt"),
-                "--relation".into(),
-                "rot-deg".into(),
-            ],
-            vec![
-                "tum".into(),
-                p(&shared, "fr2_desk_groundtruth.txt"),
-                p(&shared, "fr2_desk_ORB.txt"),
-                "-r".into(),
-                "angle_deg".into(),
-            ],
-        ));
+    // One workload: the same pair evaluated by both tools (gt, est, aftvo extras, evo mode + extras).
+    struct Workload {
+        name: &'static str,
+        dir: PathBuf,
+        gt: &'static str,
+        est: &'static str,
+        aftvo_extra: &'static [&'static str],
+        evo_mode: &'static str,
+        evo_extra: &'static [&'static str],
+    }
+    let workloads = if shared.is_dir() {
+        vec![
+            Workload {
+                name: "KITTI 00 (4541 poses), RPE trans delta 1",
+                dir: shared.clone(),
+                gt: "KITTI_00_gt.txt",
+                est: "KITTI_00_ORB.txt",
+                aftvo_extra: &[],
+                evo_mode: "kitti",
+                evo_extra: &["-r", "trans_part"],
+            },
+            Workload {
+                name: "TUM fr2/desk (20957 + 2893 poses, associated), RPE rot-deg",
+                dir: shared.clone(),
+                gt: "fr2_desk_groundtruth.txt",
+                est: "fr2_desk_ORB.txt",
+                aftvo_extra: &["--relation", "rot-deg"],
+                evo_mode: "tum",
+                evo_extra: &["-r", "angle_deg"],
+            },
+        ]
     } else {
         eprintln!("../shared not found: timing the generated fixtures instead");
-        workloads.push((
-            "synthetic KITTI (420 poses), RPE trans delta 1",
-            vec![
-                aftvo.clone(),
-                "eval".into(),
-                "rpe".into(),
-                "--gt".into(),
-                p(&fixtures, "synth_kitti_gt.txt"),
-                "--est".into(),
-                p(&fixtures, "synth_kitti_est.txt"),
-            ],
-            vec![
-                "kitti".into(),
-                p(&fixtures, "synth_kitti_gt.txt"),
-                p(&fixtures, "synth_kitti_est.txt"),
-                "-r".into(),
-                "trans_part".into(),
-            ],
-        ));
-    }
+        vec![Workload {
+            name: "synthetic KITTI (420 poses), RPE trans delta 1",
+            dir: fixtures,
+            gt: "synth_kitti_gt.txt",
+            est: "synth_kitti_est.txt",
+            aftvo_extra: &[],
+            evo_mode: "kitti",
+            evo_extra: &["-r", "trans_part"],
+        }]
+    };
     let evo = evo_rpe();
     if evo.is_none() {
         eprintln!("evo_rpe not found (pip install evo, or set EVO_RPE): timing aftvo only");
@@ -118,7 +96,17 @@ fn main() {
         "{:<58} {:>12} {:>12} {:>8}",
         "workload (whole process, median of 10)", "aftvo ms", "evo_rpe ms", "speedup"
     );
-    for (name, ours, theirs) in workloads {
+    for w in workloads {
+        let gt = w.dir.join(w.gt).display().to_string();
+        let est = w.dir.join(w.est).display().to_string();
+        let mut ours: Vec<String> = [aftvo.as_str(), "eval", "rpe", "--gt", &gt, "--est", &est]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        ours.extend(w.aftvo_extra.iter().map(|s| s.to_string()));
+        let mut theirs: Vec<String> = vec![w.evo_mode.into(), gt.clone(), est.clone()];
+        theirs.extend(w.evo_extra.iter().map(|s| s.to_string()));
+        let name = w.name;
         let mut t_ours = Vec::new();
         let mut t_evo = Vec::new();
         for _ in 0..RUNS {

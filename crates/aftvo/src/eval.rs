@@ -1,6 +1,9 @@
 //! `aftvo eval`: loading the pair, running the metric, printing a table or one JSON object.
 
-use crate::{AlignArg, AssocArgs, DeltaUnitArg, FormatArg, PairArgs, ReadArgs, RelationArg};
+use crate::{
+    AlignArg, ApeArgs, AssocArgs, DeltaUnitArg, FormatArg, KittiArgs, ReadArgs, RelationArg,
+    RpeArgs,
+};
 use aftvo_core::Trajectory;
 use aftvo_core::align::Alignment;
 use aftvo_core::eval::{EvalOptions, PreparedPair, evaluate_ape, evaluate_rpe, prepare};
@@ -92,16 +95,6 @@ pub fn eval_options(a: &AssocArgs) -> Result<EvalOptions> {
     })
 }
 
-/// RPE options of the CLI.
-pub struct RpeCli {
-    pub relation: RelationArg,
-    pub delta: f64,
-    pub delta_unit: DeltaUnitArg,
-    pub delta_tol: f64,
-    pub all_pairs: bool,
-    pub pairs_from_reference: bool,
-}
-
 fn alignment_note(a: Alignment) -> &'static str {
     match a {
         Alignment::None => "(not aligned)",
@@ -158,22 +151,17 @@ fn print_table(title: &str, pair: &PreparedPair, r: &MetricResult) {
             "values (matched by index)"
         }
     );
-    let s = &r.stats;
-    for (k, v) in [
-        ("max", s.max),
-        ("mean", s.mean),
-        ("median", s.median),
-        ("min", s.min),
-        ("rmse", s.rmse),
-        ("sse", s.sse),
-        ("std", s.std),
-    ] {
+    // evo prints the statistics in alphabetical order.
+    let mut named = r.stats.named();
+    named.sort_by_key(|(k, _)| *k);
+    for (k, v) in named {
         println!("{k:>10}\t{v:.6}");
     }
 }
 
 /// `aftvo eval rpe`.
-pub fn rpe(pair: &PairArgs, o: RpeCli, json: bool) -> Result<()> {
+pub fn rpe(o: &RpeArgs) -> Result<()> {
+    let pair = &o.pair;
     let gt = load_gt(&pair.gt, &pair.read)?;
     let est = load_est(&pair.est, &pair.read)?;
     let opts = eval_options(&pair.assoc)?;
@@ -186,7 +174,7 @@ pub fn rpe(pair: &PairArgs, o: RpeCli, json: bool) -> Result<()> {
         pairs_from_reference: o.pairs_from_reference,
     };
     let (prepared, result) = evaluate_rpe(&gt, &est, &opts, &rpe_opts)?;
-    if json {
+    if o.json {
         return print_json("rpe", rpe_opts.relation, &result);
     }
     let title = format!(
@@ -207,13 +195,14 @@ pub fn rpe(pair: &PairArgs, o: RpeCli, json: bool) -> Result<()> {
 }
 
 /// `aftvo eval ape`.
-pub fn ape(pair: &PairArgs, relation: RelationArg, json: bool) -> Result<()> {
+pub fn ape(a: &ApeArgs) -> Result<()> {
+    let pair = &a.pair;
     let gt = load_gt(&pair.gt, &pair.read)?;
     let est = load_est(&pair.est, &pair.read)?;
     let opts = eval_options(&pair.assoc)?;
-    let relation: PoseRelation = relation.into();
+    let relation: PoseRelation = a.relation.into();
     let (prepared, result) = evaluate_ape(&gt, &est, &opts, relation)?;
-    if json {
+    if a.json {
         return print_json("ape", relation, &result);
     }
     let title = format!(
@@ -227,12 +216,13 @@ pub fn ape(pair: &PairArgs, relation: RelationArg, json: bool) -> Result<()> {
 }
 
 /// `aftvo eval kitti`.
-pub fn kitti(pair: &PairArgs, json: bool) -> Result<()> {
+pub fn kitti(a: &KittiArgs) -> Result<()> {
+    let pair = &a.pair;
     let gt = load_gt(&pair.gt, &pair.read)?;
     let est = load_est(&pair.est, &pair.read)?;
     let prepared = prepare(&gt, &est, &eval_options(&pair.assoc)?)?;
     let m: KittiMetric = kitti_metric(&prepared.reference, &prepared.estimate)?;
-    if json {
+    if a.json {
         println!("{}", serde_json::to_string(&m)?);
         return Ok(());
     }

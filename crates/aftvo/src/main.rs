@@ -171,51 +171,51 @@ pub struct AssocArgs {
 }
 
 #[derive(Args, Debug)]
-struct RpeArgs {
+pub struct RpeArgs {
     #[command(flatten)]
-    pair: PairArgs,
+    pub pair: PairArgs,
     /// What to measure of the relative error pose.
     #[arg(long, value_enum, default_value = "trans")]
-    relation: RelationArg,
+    pub relation: RelationArg,
     /// Distance between the two poses of a pair (see --delta-unit).
     #[arg(long, default_value_t = 1.0)]
-    delta: f64,
+    pub delta: f64,
     /// Unit of --delta.
     #[arg(long, value_enum, default_value = "frames")]
-    delta_unit: DeltaUnitArg,
+    pub delta_unit: DeltaUnitArg,
     /// Relative tolerance of delta in --all-pairs mode with m/deg/rad units.
     #[arg(long, default_value_t = 0.1)]
-    delta_tol: f64,
+    pub delta_tol: f64,
     /// Let every pose start a pair (instead of consecutive, non-overlapping pairs).
     #[arg(long)]
-    all_pairs: bool,
+    pub all_pairs: bool,
     /// Choose the pose pairs on the ground truth instead of the estimate.
     #[arg(long)]
-    pairs_from_reference: bool,
+    pub pairs_from_reference: bool,
     /// Print one JSON object instead of a table.
     #[arg(long)]
-    json: bool,
+    pub json: bool,
 }
 
 #[derive(Args, Debug)]
-struct ApeArgs {
+pub struct ApeArgs {
     #[command(flatten)]
-    pair: PairArgs,
+    pub pair: PairArgs,
     /// What to measure of the absolute error pose.
     #[arg(long, value_enum, default_value = "trans")]
-    relation: RelationArg,
+    pub relation: RelationArg,
     /// Print one JSON object instead of a table.
     #[arg(long)]
-    json: bool,
+    pub json: bool,
 }
 
 #[derive(Args, Debug)]
-struct KittiArgs {
+pub struct KittiArgs {
     #[command(flatten)]
-    pair: PairArgs,
+    pub pair: PairArgs,
     /// Print one JSON object instead of a table.
     #[arg(long)]
-    json: bool,
+    pub json: bool,
 }
 
 /// Plane of a top-view plot.
@@ -232,29 +232,29 @@ pub enum PlaneArg {
 }
 
 #[derive(Args, Debug)]
-struct PlotTrajArgs {
+pub struct PlotTrajArgs {
     /// Ground-truth trajectory file.
     #[arg(long, value_name = "FILE")]
-    gt: PathBuf,
+    pub gt: PathBuf,
     /// Estimated trajectory file (repeat for several).
     #[arg(long, value_name = "FILE", required = true)]
-    est: Vec<PathBuf>,
+    pub est: Vec<PathBuf>,
     /// Legend label of each estimate (default: file names), in the order of --est.
     #[arg(long, value_name = "NAME")]
-    label: Vec<String>,
+    pub label: Vec<String>,
     #[command(flatten)]
-    read: ReadArgs,
+    pub read: ReadArgs,
     #[command(flatten)]
-    assoc: AssocArgs,
+    pub assoc: AssocArgs,
     /// Ground plane to draw.
     #[arg(long, value_enum, default_value = "auto")]
-    plane: PlaneArg,
+    pub plane: PlaneArg,
     /// Title of the figure.
     #[arg(long)]
-    title: Option<String>,
+    pub title: Option<String>,
     /// Output file: .png or .svg.
     #[arg(long, value_name = "FILE")]
-    out: PathBuf,
+    pub out: PathBuf,
 }
 
 /// Metric of an error plot.
@@ -276,75 +276,44 @@ pub enum XAxisArg {
 }
 
 #[derive(Args, Debug)]
-struct PlotErrorArgs {
+pub struct PlotErrorArgs {
     /// Ground-truth trajectory file.
     #[arg(long, value_name = "FILE")]
-    gt: PathBuf,
+    pub gt: PathBuf,
     /// Estimated trajectory file (repeat for several).
     #[arg(long, value_name = "FILE", required = true)]
-    est: Vec<PathBuf>,
+    pub est: Vec<PathBuf>,
     /// Legend label of each estimate (default: file names), in the order of --est.
     #[arg(long, value_name = "NAME")]
-    label: Vec<String>,
+    pub label: Vec<String>,
     #[command(flatten)]
-    read: ReadArgs,
+    pub read: ReadArgs,
     #[command(flatten)]
-    assoc: AssocArgs,
+    pub assoc: AssocArgs,
     /// Which error to plot.
     #[arg(long, value_enum, default_value = "ape")]
-    metric: MetricArg,
+    pub metric: MetricArg,
     /// What to measure of the error pose.
     #[arg(long, value_enum, default_value = "trans")]
-    relation: RelationArg,
+    pub relation: RelationArg,
     /// X axis.
     #[arg(long, value_enum, default_value = "time")]
-    x: XAxisArg,
+    pub x: XAxisArg,
     /// Title of the figure.
     #[arg(long)]
-    title: Option<String>,
+    pub title: Option<String>,
     /// Output file: .png or .svg.
     #[arg(long, value_name = "FILE")]
-    out: PathBuf,
+    pub out: PathBuf,
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Eval(EvalCommand::Rpe(a)) => eval::rpe(
-            &a.pair,
-            eval::RpeCli {
-                relation: a.relation,
-                delta: a.delta,
-                delta_unit: a.delta_unit,
-                delta_tol: a.delta_tol,
-                all_pairs: a.all_pairs,
-                pairs_from_reference: a.pairs_from_reference,
-            },
-            a.json,
-        ),
-        Command::Eval(EvalCommand::Ape(a)) => eval::ape(&a.pair, a.relation, a.json),
-        Command::Eval(EvalCommand::Kitti(a)) => eval::kitti(&a.pair, a.json),
-        Command::Plot(PlotCommand::Traj(a)) => plot::traj(&plot::TrajPlot {
-            gt: a.gt,
-            est: a.est,
-            labels: a.label,
-            read: a.read,
-            assoc: a.assoc,
-            plane: a.plane,
-            title: a.title,
-            out: a.out,
-        }),
-        Command::Plot(PlotCommand::Error(a)) => plot::error(&plot::ErrorPlot {
-            gt: a.gt,
-            est: a.est,
-            labels: a.label,
-            read: a.read,
-            assoc: a.assoc,
-            metric: a.metric,
-            relation: a.relation,
-            x: a.x,
-            title: a.title,
-            out: a.out,
-        }),
+        Command::Eval(EvalCommand::Rpe(a)) => eval::rpe(&a),
+        Command::Eval(EvalCommand::Ape(a)) => eval::ape(&a),
+        Command::Eval(EvalCommand::Kitti(a)) => eval::kitti(&a),
+        Command::Plot(PlotCommand::Traj(a)) => plot::traj(&a),
+        Command::Plot(PlotCommand::Error(a)) => plot::error(&a),
     }
 }
 

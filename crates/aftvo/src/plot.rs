@@ -4,14 +4,14 @@
 //! machine and need no system fonts.
 
 use crate::eval::{eval_options, load_est, load_gt};
-use crate::{AssocArgs, MetricArg, PlaneArg, ReadArgs, RelationArg, XAxisArg};
+use crate::{MetricArg, PlaneArg, PlotErrorArgs, PlotTrajArgs, XAxisArg};
 use aftvo_core::Trajectory;
 use aftvo_core::eval::{evaluate_ape, evaluate_rpe, prepare};
 use aftvo_core::metrics::{PoseRelation, RpeOptions};
 use anyhow::{Context, Result, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Once;
 
 const WIDTH: u32 = 1000;
@@ -70,25 +70,63 @@ fn kind_of(out: &Path) -> Result<Kind> {
     }
 }
 
-/// Draws with `draw` to a PNG or SVG file chosen by the extension of `out`.
-pub fn render(
-    out: &Path,
-    draw: impl Fn(DrawingArea<BitMapBackend<'_>, Shift>) -> Result<()> + Copy,
-    draw_svg: impl Fn(DrawingArea<SVGBackend<'_>, Shift>) -> Result<()>,
-) -> Result<()> {
+/// What a plot shows; drawn on any plotters backend.
+pub enum Figure<'a> {
+    /// A top view with equal axes.
+    TopView {
+        /// Title.
+        title: &'a str,
+        /// Axis names.
+        axes: (&'a str, &'a str),
+        /// The ground truth.
+        reference: &'a Series,
+        /// The estimates.
+        estimates: &'a [Series],
+    },
+    /// Error curves.
+    Curves {
+        /// Title.
+        title: &'a str,
+        /// X axis label.
+        x_desc: &'a str,
+        /// Y axis label.
+        y_desc: &'a str,
+        /// One curve per estimate.
+        curves: &'a [Series],
+    },
+}
+
+impl Figure<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        match *self {
+            Figure::TopView {
+                title,
+                axes,
+                reference,
+                estimates,
+            } => draw_top_view(root, title, axes, reference, estimates),
+            Figure::Curves {
+                title,
+                x_desc,
+                y_desc,
+                curves,
+            } => draw_curves(root, title, x_desc, y_desc, curves),
+        }
+    }
+}
+
+/// Draws `figure` to a PNG or SVG file chosen by the extension of `out`.
+pub fn render(out: &Path, figure: &Figure<'_>) -> Result<()> {
     register_fonts();
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     match kind_of(out)? {
-        Kind::Png => {
-            let root = BitMapBackend::new(out, (WIDTH, HEIGHT)).into_drawing_area();
-            draw(root)
-        }
-        Kind::Svg => {
-            let root = SVGBackend::new(out, (WIDTH, HEIGHT)).into_drawing_area();
-            draw_svg(root)
-        }
+        Kind::Png => figure.draw(BitMapBackend::new(out, (WIDTH, HEIGHT)).into_drawing_area()),
+        Kind::Svg => figure.draw(SVGBackend::new(out, (WIDTH, HEIGHT)).into_drawing_area()),
     }
     .with_context(|| format!("writing {}", out.display()))
 }
@@ -303,20 +341,8 @@ fn label_for(labels: &[String], k: usize, path: &Path) -> String {
     })
 }
 
-/// Options of `aftvo plot traj`.
-pub struct TrajPlot {
-    pub gt: PathBuf,
-    pub est: Vec<PathBuf>,
-    pub labels: Vec<String>,
-    pub read: ReadArgs,
-    pub assoc: AssocArgs,
-    pub plane: PlaneArg,
-    pub title: Option<String>,
-    pub out: PathBuf,
-}
-
 /// `aftvo plot traj`.
-pub fn traj(o: &TrajPlot) -> Result<()> {
+pub fn traj(o: &PlotTrajArgs) -> Result<()> {
     let gt = load_gt(&o.gt, &o.read)?;
     let opts = eval_options(&o.assoc)?;
     let axes = plane_axes(o.plane, &gt);
@@ -330,7 +356,7 @@ pub fn traj(o: &TrajPlot) -> Result<()> {
         } else {
             prepare(&gt, &est, &opts)?.estimate
         };
-        estimates.push(series_of(&label_for(&o.labels, k, path), &aligned, axes));
+        estimates.push(series_of(&label_for(&o.label, k, path), &aligned, axes));
     }
     let reference = series_of("ground truth", &gt, axes);
     let title = o
@@ -340,29 +366,19 @@ pub fn traj(o: &TrajPlot) -> Result<()> {
     let ax = (names[axes.0], names[axes.1]);
     render(
         &o.out,
-        |root| draw_top_view(root, &title, ax, &reference, &estimates),
-        |root| draw_top_view(root, &title, ax, &reference, &estimates),
+        &Figure::TopView {
+            title: &title,
+            axes: ax,
+            reference: &reference,
+            estimates: &estimates,
+        },
     )?;
     eprintln!("wrote {}", o.out.display());
     Ok(())
 }
 
-/// Options of `aftvo plot error`.
-pub struct ErrorPlot {
-    pub gt: PathBuf,
-    pub est: Vec<PathBuf>,
-    pub labels: Vec<String>,
-    pub read: ReadArgs,
-    pub assoc: AssocArgs,
-    pub metric: MetricArg,
-    pub relation: RelationArg,
-    pub x: XAxisArg,
-    pub title: Option<String>,
-    pub out: PathBuf,
-}
-
 /// `aftvo plot error`.
-pub fn error(o: &ErrorPlot) -> Result<()> {
+pub fn error(o: &PlotErrorArgs) -> Result<()> {
     let gt = load_gt(&o.gt, &o.read)?;
     let opts = eval_options(&o.assoc)?;
     let relation: PoseRelation = o.relation.into();
@@ -408,7 +424,7 @@ pub fn error(o: &ErrorPlot) -> Result<()> {
             Series {
                 label: format!(
                     "{} (rmse {:.4} {})",
-                    label_for(&o.labels, k, &o.est[k]),
+                    label_for(&o.label, k, &o.est[k]),
                     result.stats.rmse,
                     relation.unit()
                 ),
@@ -428,8 +444,12 @@ pub fn error(o: &ErrorPlot) -> Result<()> {
     let y_desc = format!("{metric} ({})", relation.unit());
     render(
         &o.out,
-        |root| draw_curves(root, &title, x_desc, &y_desc, &curves),
-        |root| draw_curves(root, &title, x_desc, &y_desc, &curves),
+        &Figure::Curves {
+            title: &title,
+            x_desc,
+            y_desc: &y_desc,
+            curves: &curves,
+        },
     )?;
     eprintln!("wrote {}", o.out.display());
     Ok(())

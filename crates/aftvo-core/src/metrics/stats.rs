@@ -24,6 +24,19 @@ pub struct Statistics {
 }
 
 impl Statistics {
+    /// The statistics with evo's names, in evo's order (rmse, mean, median, std, min, max, sse).
+    pub fn named(&self) -> [(&'static str, f64); 7] {
+        [
+            ("rmse", self.rmse),
+            ("mean", self.mean),
+            ("median", self.median),
+            ("std", self.std),
+            ("min", self.min),
+            ("max", self.max),
+            ("sse", self.sse),
+        ]
+    }
+
     /// Statistics of `values` (all NaN for an empty slice).
     pub fn of(values: &[f64]) -> Self {
         let n = values.len();
