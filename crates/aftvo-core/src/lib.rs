@@ -10,6 +10,7 @@
 #![warn(missing_docs)]
 
 pub mod align;
+pub mod dataset;
 pub mod error;
 pub mod eval;
 pub mod formats;

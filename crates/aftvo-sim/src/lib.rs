@@ -13,6 +13,7 @@ pub mod model;
 pub mod rig;
 pub mod rng;
 pub mod sequence;
+pub mod synth;
 pub mod timing;
 pub mod world;
 

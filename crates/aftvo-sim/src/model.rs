@@ -4,34 +4,9 @@
 //! mixture of X components whose mean is the reported estimate.
 
 use crate::rng::Rng;
+pub use aftvo_core::dataset::Condition;
 use aftvo_core::measurement::{Component, Measurement};
 use serde::{Deserialize, Serialize};
-
-/// Lighting/weather condition of a sequence.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
-#[serde(rename_all = "lowercase")]
-pub enum Condition {
-    /// Good light.
-    Daylight,
-    /// Rain: blur, reflections.
-    Rain,
-    /// Night: low light, glare.
-    Night,
-}
-
-impl Condition {
-    /// All conditions, in order of difficulty.
-    pub const ALL: [Condition; 3] = [Condition::Daylight, Condition::Rain, Condition::Night];
-
-    /// The lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Condition::Daylight => "daylight",
-            Condition::Rain => "rain",
-            Condition::Night => "night",
-        }
-    }
-}
 
 /// Every constant of the measurement model (TOML-able; defaults are the `nuscenes` preset).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

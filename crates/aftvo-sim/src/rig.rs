@@ -130,6 +130,13 @@ impl Rig {
     /// Parses a rig from TOML (`[[camera]]` tables with the fields of [`CameraConfig`]).
     pub fn from_toml(text: &str) -> Result<Rig, String> {
         let rig: Rig = toml::from_str(text).map_err(|e| e.to_string())?;
+        rig.validate()?;
+        Ok(rig)
+    }
+
+    /// Checks that the rig can be simulated (cameras, positive rates, drop probabilities < 1).
+    pub fn validate(&self) -> Result<(), String> {
+        let rig = self;
         if rig.cameras.is_empty() {
             return Err("the rig has no [[camera]]".into());
         }
@@ -145,7 +152,7 @@ impl Rig {
                 ));
             }
         }
-        Ok(rig)
+        Ok(())
     }
 }
 

@@ -1,0 +1,466 @@
+//! Writing a whole synthetic dataset: presets, the TOML configuration, condition and split
+//! assignment, parallel and byte-reproducible generation of every sequence.
+
+use crate::model::{Condition, MeasurementConfig};
+use crate::rig::{CameraConfig, Rig};
+use crate::rng::Rng;
+use crate::sequence::simulate;
+use crate::world::{DrivingConfig, procedural};
+use aftvo_core::Trajectory;
+use aftvo_core::dataset::{
+    CameraMeta, Dataset, DatasetIndex, SequenceEntry, SequenceMeta, Split, write_json,
+};
+use aftvo_core::formats::{write_atomic, write_tum};
+use aftvo_core::measurement::format_measurements;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Errors of dataset generation.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    /// A configuration value is invalid.
+    #[error("{0}")]
+    Config(String),
+    /// Writing failed.
+    #[error(transparent)]
+    Core(#[from] aftvo_core::Error),
+}
+
+/// The built-in presets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// nuScenes' six asynchronous cameras with the realistic (biased, correlated, failing,
+    /// over-confident) measurement model.
+    Nuscenes,
+    /// KITTI's synchronous stereo pair with the realistic model.
+    Kitti,
+    /// nuScenes' rig with unbiased, white, calibrated, single-component measurements.
+    Ideal,
+}
+
+impl Preset {
+    /// The lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Nuscenes => "nuscenes",
+            Preset::Kitti => "kitti",
+            Preset::Ideal => "ideal",
+        }
+    }
+
+    /// The preset's rig.
+    pub fn rig(self) -> Rig {
+        match self {
+            Preset::Kitti => Rig::kitti(),
+            _ => Rig::nuscenes(),
+        }
+    }
+
+    /// The preset's measurement model.
+    pub fn model(self) -> MeasurementConfig {
+        match self {
+            Preset::Ideal => MeasurementConfig::ideal(),
+            _ => MeasurementConfig::default(),
+        }
+    }
+}
+
+/// Everything that defines the simulated world, as resolved from a preset and a TOML file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimConfig {
+    /// Ground-truth driving generator.
+    pub driving: DrivingConfig,
+    /// Measurement model.
+    pub model: MeasurementConfig,
+    /// Camera rig.
+    #[serde(rename = "camera")]
+    pub cameras: Vec<CameraConfig>,
+}
+
+impl SimConfig {
+    /// The preset's configuration.
+    pub fn preset(preset: Preset) -> Self {
+        SimConfig {
+            driving: DrivingConfig::default(),
+            model: preset.model(),
+            cameras: preset.rig().cameras,
+        }
+    }
+
+    /// The preset overridden by a TOML file: `[driving]` and `[model]` keys replace the preset's
+    /// values one by one; `[[camera]]` tables, if any, replace the whole rig.
+    pub fn from_toml(preset: Preset, text: &str) -> Result<Self, SynthError> {
+        let over: toml::Table =
+            toml::from_str(text).map_err(|e| SynthError::Config(e.to_string()))?;
+        let base = SimConfig::preset(preset);
+        let mut merged =
+            toml::Table::try_from(&base).map_err(|e| SynthError::Config(e.to_string()))?;
+        for (key, value) in over {
+            match (key.as_str(), value) {
+                ("driving" | "model", toml::Value::Table(t)) => {
+                    let slot = merged
+                        .entry(key.clone())
+                        .or_insert(toml::Value::Table(toml::Table::new()));
+                    if let toml::Value::Table(dst) = slot {
+                        for (k, v) in t {
+                            dst.insert(k, v);
+                        }
+                    }
+                }
+                ("camera", v @ toml::Value::Array(_)) => {
+                    merged.insert(key, v);
+                }
+                (k, _) => {
+                    return Err(SynthError::Config(format!(
+                        "unknown section {k:?} in the simulation config; expected [driving], [model] or [[camera]]"
+                    )));
+                }
+            }
+        }
+        let cfg: SimConfig = toml::Value::Table(merged)
+            .try_into()
+            .map_err(|e: toml::de::Error| SynthError::Config(e.to_string()))?;
+        Rig {
+            cameras: cfg.cameras.clone(),
+        }
+        .validate()
+        .map_err(SynthError::Config)?;
+        Ok(cfg)
+    }
+}
+
+/// Options of `aftvo synth`.
+#[derive(Debug, Clone)]
+pub struct SynthOptions {
+    /// Name recorded as the preset.
+    pub preset: Preset,
+    /// The world.
+    pub config: SimConfig,
+    /// Number of sequences.
+    pub sequences: usize,
+    /// Length of each sequence, s.
+    pub seconds: f64,
+    /// Seed of everything.
+    pub seed: u64,
+    /// Relative frequency of each condition.
+    pub conditions: Vec<(Condition, f64)>,
+    /// Fractions of train, val, test (per condition, so every split sees every condition).
+    pub split: [f64; 3],
+    /// Rate of `gt.tum`, Hz.
+    pub gt_rate_hz: f64,
+    /// A real body trajectory to replay instead of the procedural generator.
+    pub replay: Option<Trajectory>,
+}
+
+/// What was generated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SynthSummary {
+    /// Sequences written.
+    pub sequences: usize,
+    /// Measurements written.
+    pub measurements: usize,
+}
+
+/// Start time of sequence `i`, µs (nuScenes-like epoch, sequences one hour apart).
+fn t0_us(i: usize) -> i64 {
+    1_532_402_927_000_000 + i as i64 * 3_600_000_000
+}
+
+/// Draws conditions and assigns splits (stratified by condition, in index order).
+pub fn assign(opts: &SynthOptions) -> Result<Vec<SequenceEntry>, SynthError> {
+    let total: f64 = opts.conditions.iter().map(|c| c.1).sum();
+    if opts.conditions.is_empty() || !(total > 0.0) || opts.conditions.iter().any(|c| c.1 < 0.0) {
+        return Err(SynthError::Config(
+            "condition weights must be ≥ 0 and not all 0".into(),
+        ));
+    }
+    let ssum: f64 = opts.split.iter().sum();
+    if opts.split.iter().any(|f| *f < 0.0) || (ssum - 1.0).abs() > 1e-6 {
+        return Err(SynthError::Config(format!(
+            "split fractions must be ≥ 0 and sum to 1 (got {ssum})"
+        )));
+    }
+    let conditions: Vec<Condition> = (0..opts.sequences)
+        .map(|i| {
+            let u = Rng::derive(opts.seed, i as u64).uniform() * total;
+            let mut acc = 0.0;
+            for &(c, w) in &opts.conditions {
+                acc += w;
+                if u < acc {
+                    return c;
+                }
+            }
+            opts.conditions[opts.conditions.len() - 1].0
+        })
+        .collect();
+    let mut splits = vec![Split::Train; opts.sequences];
+    for c in Condition::ALL {
+        let ids: Vec<usize> = (0..opts.sequences)
+            .filter(|&i| conditions[i] == c)
+            .collect();
+        let n = ids.len() as f64;
+        let n_train = (opts.split[0] * n).round() as usize;
+        let n_val = (opts.split[1] * n).round() as usize;
+        for (k, &i) in ids.iter().enumerate() {
+            splits[i] = if k < n_train {
+                Split::Train
+            } else if k < n_train + n_val {
+                Split::Val
+            } else {
+                Split::Test
+            };
+        }
+    }
+    Ok((0..opts.sequences)
+        .map(|i| SequenceEntry {
+            name: format!("seq_{i:04}"),
+            split: splits[i],
+            condition: conditions[i],
+        })
+        .collect())
+}
+
+/// The dense ground truth of sequence `i`.
+fn ground_truth(opts: &SynthOptions, i: usize, rng: &mut Rng) -> Result<Trajectory, SynthError> {
+    let Some(replay) = &opts.replay else {
+        return Ok(procedural(
+            &opts.config.driving,
+            opts.seconds,
+            t0_us(i),
+            rng,
+        ));
+    };
+    let stamps = replay.stamps_s.as_deref().unwrap_or_default();
+    let (first, last) = (stamps[0], stamps[stamps.len() - 1]);
+    let span = last - first - opts.seconds;
+    if span < 0.0 {
+        return Err(SynthError::Config(format!(
+            "the replayed trajectory lasts {:.1} s, shorter than --seconds {}",
+            last - first,
+            opts.seconds
+        )));
+    }
+    // Sequence i replays the window starting i·seconds in, wrapping around.
+    let start = first
+        + if span > 0.0 {
+            (i as f64 * opts.seconds) % span
+        } else {
+            0.0
+        };
+    let rate = opts.config.driving.sample_rate_hz;
+    let n = (opts.seconds * rate).floor() as usize + 1;
+    let mut times = Vec::with_capacity(n);
+    let mut poses = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = start + k as f64 / rate;
+        if let Some(p) = replay.pose_at(t) {
+            times.push(t);
+            poses.push(p);
+        }
+    }
+    Ok(Trajectory::from_stamped("replay", times, poses))
+}
+
+/// Generates sequence `i` and writes its folder; returns its number of measurements.
+fn write_sequence(
+    opts: &SynthOptions,
+    entry: &SequenceEntry,
+    i: usize,
+    out: &Path,
+) -> Result<usize, SynthError> {
+    let seed = Rng::derive(opts.seed, 1_000_000 + i as u64).next_u64();
+    let mut rng = Rng::new(seed);
+    let truth = ground_truth(opts, i, &mut rng)?;
+    let rig = Rig {
+        cameras: opts.config.cameras.clone(),
+    };
+    let seq = simulate(truth, &rig, &opts.config.model, entry.condition, &mut rng);
+    let dir = out.join(&entry.name);
+    std::fs::create_dir_all(&dir).map_err(|e| aftvo_core::Error::io(&dir, e))?;
+    // Ground truth at the query rate.
+    let stamps = seq.truth.stamps_s.as_deref().unwrap_or_default();
+    let (t_first, t_last) = (stamps[0], stamps[stamps.len() - 1]);
+    let t0 = (t_first * 1e6).round() as i64;
+    let step_us = (1e6 / opts.gt_rate_hz).round() as i64;
+    let mut gt_t = Vec::new();
+    let mut gt_p = Vec::new();
+    let mut t = t0;
+    while (t as f64) / 1e6 <= t_last {
+        if let Some(p) = seq.truth.pose_at(t as f64 / 1e6) {
+            gt_t.push(t as f64 / 1e6);
+            gt_p.push(p);
+        }
+        t += step_us;
+    }
+    let gt = Trajectory::from_stamped("gt", gt_t, gt_p);
+    write_atomic(&dir.join("gt.tum"), write_tum(&gt)?.as_bytes())?;
+    write_atomic(
+        &dir.join("measurements.jsonl"),
+        format_measurements(&seq.measurements).as_bytes(),
+    )?;
+    let meta = SequenceMeta {
+        name: entry.name.clone(),
+        cameras: rig
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(id, c)| CameraMeta::new(&c.name, id as u16, &c.t_body_cam(), c.rate_hz))
+            .collect(),
+        condition: entry.condition,
+        seed,
+        preset: opts.preset.name().into(),
+        gt_rate_hz: opts.gt_rate_hz,
+        extra: serde_json::to_value(&opts.config).unwrap_or_default(),
+    };
+    write_json(&dir.join("meta.json"), &meta)?;
+    Ok(seq.measurements.len())
+}
+
+/// Generates the dataset into `out` (in parallel; the bytes depend only on the options).
+/// `progress` is called once per finished sequence. `dataset.json` is written last, so an
+/// interrupted run never leaves an index that names missing sequences.
+pub fn generate(
+    opts: &SynthOptions,
+    out: &Path,
+    progress: &(dyn Fn() + Sync),
+) -> Result<SynthSummary, SynthError> {
+    if !(opts.seconds > 1.0 && opts.seconds.is_finite()) {
+        return Err(SynthError::Config(format!(
+            "--seconds must be > 1, got {}",
+            opts.seconds
+        )));
+    }
+    if !(opts.gt_rate_hz > 0.0 && opts.gt_rate_hz.is_finite()) {
+        return Err(SynthError::Config("--gt-rate must be > 0 Hz".into()));
+    }
+    if opts.sequences == 0 {
+        return Err(SynthError::Config("--sequences must be ≥ 1".into()));
+    }
+    let entries = assign(opts)?;
+    std::fs::create_dir_all(out).map_err(|e| aftvo_core::Error::io(out, e))?;
+    let counts: Vec<usize> = entries
+        .par_iter()
+        .enumerate()
+        .map(|(i, e)| {
+            let n = write_sequence(opts, e, i, out)?;
+            progress();
+            Ok(n)
+        })
+        .collect::<Result<_, SynthError>>()?;
+    Dataset::write_index(
+        out,
+        &DatasetIndex {
+            preset: opts.preset.name().into(),
+            seed: opts.seed,
+            sequences: entries,
+        },
+    )?;
+    Ok(SynthSummary {
+        sequences: counts.len(),
+        measurements: counts.iter().sum(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn opts(n: usize) -> SynthOptions {
+        SynthOptions {
+            preset: Preset::Nuscenes,
+            config: SimConfig::preset(Preset::Nuscenes),
+            sequences: n,
+            seconds: 8.0,
+            seed: 42,
+            conditions: vec![
+                (Condition::Daylight, 0.64),
+                (Condition::Rain, 0.12),
+                (Condition::Night, 0.24),
+            ],
+            split: [0.7, 0.1, 0.2],
+            gt_rate_hz: 10.0,
+            replay: None,
+        }
+    }
+
+    fn read_all(dir: &Path) -> Vec<(String, Vec<u8>)> {
+        let mut out = Vec::new();
+        for e in walk(dir) {
+            out.push((
+                e.strip_prefix(dir).unwrap().display().to_string(),
+                std::fs::read(&e).unwrap(),
+            ));
+        }
+        out.sort();
+        out
+    }
+
+    fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
+        let mut v = Vec::new();
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                v.extend(walk(&p));
+            } else {
+                v.push(p);
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn same_seed_same_bytes_in_parallel_and_sequentially() {
+        let a = tempfile::tempdir().unwrap();
+        let b = tempfile::tempdir().unwrap();
+        generate(&opts(6), a.path(), &|| {}).unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        pool.install(|| generate(&opts(6), b.path(), &|| {}))
+            .unwrap();
+        let (fa, fb) = (read_all(a.path()), read_all(b.path()));
+        assert_eq!(fa.len(), 6 * 3 + 1);
+        assert!(fa == fb, "outputs differ");
+        let ds = Dataset::open(a.path()).unwrap();
+        let seq = ds.load(&ds.index.sequences[0]).unwrap();
+        assert_eq!(seq.meta.cameras.len(), 6);
+        assert_eq!(seq.gt.len(), 81);
+        assert!(seq.measurements.len() > 500);
+    }
+
+    #[test]
+    fn conditions_follow_weights_and_every_split_sees_every_condition() {
+        let e = assign(&opts(400)).unwrap();
+        let frac = |c| e.iter().filter(|s| s.condition == c).count() as f64 / 400.0;
+        assert!((frac(Condition::Daylight) - 0.64).abs() < 0.06);
+        assert!((frac(Condition::Night) - 0.24).abs() < 0.05);
+        for split in [Split::Train, Split::Val, Split::Test] {
+            for c in Condition::ALL {
+                assert!(
+                    e.iter().any(|s| s.split == split && s.condition == c),
+                    "{split:?} {c:?}"
+                );
+            }
+        }
+        let test = e.iter().filter(|s| s.split == Split::Test).count() as f64;
+        assert!((test / 400.0 - 0.2).abs() < 0.02);
+    }
+
+    #[test]
+    fn toml_overrides_single_values() {
+        let cfg = SimConfig::from_toml(
+            Preset::Ideal,
+            "[model]\ncorrelation = 0.3\n[driving]\nturn_radius_m = 12.0\n",
+        )
+        .unwrap();
+        assert_eq!(cfg.model.correlation, 0.3);
+        assert_eq!(cfg.model.components, 1, "other ideal values stay");
+        assert_eq!(cfg.driving.turn_radius_m, 12.0);
+        assert_eq!(cfg.cameras.len(), 6);
+        assert!(SimConfig::from_toml(Preset::Ideal, "[modle]\nx=1\n").is_err());
+        assert!(SimConfig::from_toml(Preset::Ideal, "[model]\nnot_a_field = 1\n").is_err());
+    }
+}
