@@ -127,6 +127,43 @@ mod tests {
         );
     }
 
+    /// Lag-1 autocorrelation and reported-sigma-normalised std of CAM_FRONT's x-translation error.
+    fn error_process(model: &MeasurementConfig) -> (f64, f64) {
+        let seq = sequence(model, Condition::Daylight, 21, 120.0);
+        let (e, z): (Vec<f64>, Vec<f64>) = seq
+            .measurements
+            .iter()
+            .filter(|m| m.camera == "CAM_FRONT")
+            .map(|m| {
+                let err = m.mean()[0] - m.truth.unwrap()[0];
+                (err, err / m.mixture[0].sigma[0])
+            })
+            .unzip();
+        let mean = e.iter().sum::<f64>() / e.len() as f64;
+        let var: f64 = e.iter().map(|x| (x - mean).powi(2)).sum();
+        let cov: f64 = e.windows(2).map(|w| (w[0] - mean) * (w[1] - mean)).sum();
+        let z_std = (z.iter().map(|v| v * v).sum::<f64>() / z.len() as f64).sqrt();
+        (cov / var, z_std)
+    }
+
+    #[test]
+    fn noise_is_correlated_as_configured_and_white_and_calibrated_in_the_ideal_preset() {
+        let realistic = MeasurementConfig {
+            failures_per_minute: [0.0; 3],
+            scale_bias_std: 0.0,
+            rot_bias_std_rad: 0.0,
+            ..Default::default()
+        };
+        let (rho, _) = error_process(&realistic);
+        assert!(
+            (rho - realistic.correlation).abs() < 0.12,
+            "lag-1 correlation {rho}"
+        );
+        let (rho, z) = error_process(&MeasurementConfig::ideal());
+        assert!(rho.abs() < 0.12, "ideal noise is white: {rho}");
+        assert!((z - 1.0).abs() < 0.1, "ideal sigmas are calibrated: {z}");
+    }
+
     #[test]
     fn same_seed_same_bytes() {
         let model = MeasurementConfig::default();

@@ -89,6 +89,11 @@ impl SimConfig {
         }
     }
 
+    /// The configuration as TOML (every constant; a valid `--config` file).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
     /// The preset overridden by a TOML file: `[driving]` and `[model]` keys replace the preset's
     /// values one by one; `[[camera]]` tables, if any, replace the whole rig.
     pub fn from_toml(preset: Preset, text: &str) -> Result<Self, SynthError> {
@@ -171,7 +176,8 @@ fn t0_us(i: usize) -> i64 {
 /// Draws conditions and assigns splits (stratified by condition, in index order).
 pub fn assign(opts: &SynthOptions) -> Result<Vec<SequenceEntry>, SynthError> {
     let total: f64 = opts.conditions.iter().map(|c| c.1).sum();
-    if opts.conditions.is_empty() || !(total > 0.0) || opts.conditions.iter().any(|c| c.1 < 0.0) {
+    let valid = |w: f64| w.is_finite() && w >= 0.0;
+    if opts.conditions.is_empty() || total <= 0.0 || !opts.conditions.iter().all(|c| valid(c.1)) {
         return Err(SynthError::Config(
             "condition weights must be ≥ 0 and not all 0".into(),
         ));
@@ -326,13 +332,13 @@ pub fn generate(
     out: &Path,
     progress: &(dyn Fn() + Sync),
 ) -> Result<SynthSummary, SynthError> {
-    if !(opts.seconds > 1.0 && opts.seconds.is_finite()) {
+    if opts.seconds.is_nan() || opts.seconds <= 1.0 || opts.seconds.is_infinite() {
         return Err(SynthError::Config(format!(
             "--seconds must be > 1, got {}",
             opts.seconds
         )));
     }
-    if !(opts.gt_rate_hz > 0.0 && opts.gt_rate_hz.is_finite()) {
+    if opts.gt_rate_hz.is_nan() || opts.gt_rate_hz <= 0.0 || opts.gt_rate_hz.is_infinite() {
         return Err(SynthError::Config("--gt-rate must be > 0 Hz".into()));
     }
     if opts.sequences == 0 {

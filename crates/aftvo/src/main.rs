@@ -2,6 +2,7 @@
 //!
 //! The binary is thin glue: argument parsing and printing here, the work in the library crates.
 
+mod data;
 mod eval;
 mod plot;
 
@@ -30,6 +31,16 @@ enum Command {
     /// Plot trajectories (top view) or their errors over time, as PNG or SVG.
     #[command(subcommand)]
     Plot(PlotCommand),
+    /// Generate a synthetic asynchronous multi-camera dataset (the built-in benchmark).
+    ///
+    /// Example: aftvo synth --preset nuscenes --sequences 100 --seconds 20 --seed 1 --out data/nusc
+    Synth(data::SynthArgs),
+    /// Inspect or assemble dataset directories.
+    #[command(subcommand)]
+    Dataset(data::DatasetCommand),
+    /// Make and combine Measurement files (JSON Lines), e.g. from any VO system's trajectory.
+    #[command(subcommand)]
+    Measurements(data::MeasurementsCommand),
 }
 
 #[derive(Subcommand, Debug)]
@@ -314,6 +325,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(EvalCommand::Kitti(a)) => eval::kitti(&a),
         Command::Plot(PlotCommand::Traj(a)) => plot::traj(&a),
         Command::Plot(PlotCommand::Error(a)) => plot::error(&a),
+        Command::Synth(a) => data::synth(&a),
+        Command::Dataset(c) => data::dataset(&c),
+        Command::Measurements(c) => data::measurements(&c),
     }
 }
 

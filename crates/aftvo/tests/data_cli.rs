@@ -1,0 +1,267 @@
+//! End-to-end tests of `aftvo synth`, `aftvo dataset` and `aftvo measurements`.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn aftvo(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aftvo"))
+        .args(args)
+        .output()
+        .expect("run aftvo")
+}
+
+fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout.clone()).unwrap()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn synth_then_info_shows_six_cameras_at_twelve_hertz_with_distinct_offsets() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("nusc");
+    ok(&aftvo(&[
+        "synth",
+        "--preset",
+        "nuscenes",
+        "--sequences",
+        "3",
+        "--seconds",
+        "20",
+        "--seed",
+        "7",
+        "--out",
+        s(&out),
+    ]));
+    let text = ok(&aftvo(&["dataset", "info", s(&out), "--json"]));
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let seqs = v.as_array().unwrap();
+    assert_eq!(seqs.len(), 3);
+    for seq in seqs {
+        let cams = seq["cameras"].as_array().unwrap();
+        assert_eq!(cams.len(), 6);
+        let raw: Vec<f64> = cams
+            .iter()
+            .map(|c| {
+                let rate = c["mean_rate_hz"].as_f64().unwrap();
+                assert!((rate - 12.0).abs() < 0.4, "{c}");
+                c["offset_ms"].as_f64().unwrap()
+            })
+            .collect();
+        // Phases relative to the front camera, modulo the 83.3 ms period (the earliest frame of a
+        // sequence may belong to any camera when the front camera's first frame is dropped).
+        let period = 1000.0 / 12.0;
+        let mut offsets: Vec<f64> = raw
+            .iter()
+            .map(|o| (o - raw[0]).rem_euclid(period))
+            .collect();
+        offsets.iter_mut().for_each(|o| {
+            if *o > period - 2.0 {
+                *o -= period
+            }
+        });
+        offsets.sort_by(f64::total_cmp);
+        // Staggered inside 50 ms, about 8.3 ms apart.
+        for w in offsets.windows(2) {
+            assert!(w[1] - w[0] > 5.0, "offsets {offsets:?}");
+        }
+        assert!(offsets[5] < 50.0, "offsets {offsets:?} (raw {raw:?})");
+    }
+    // The same seed gives the same bytes; a table is printed without --json.
+    let again = dir.path().join("again");
+    ok(&aftvo(&[
+        "synth",
+        "--preset",
+        "nuscenes",
+        "--sequences",
+        "3",
+        "--seconds",
+        "20",
+        "--seed",
+        "7",
+        "--out",
+        s(&again),
+    ]));
+    for f in [
+        "dataset.json",
+        "seq_0002/measurements.jsonl",
+        "seq_0002/gt.tum",
+        "seq_0002/meta.json",
+    ] {
+        assert_eq!(
+            std::fs::read(out.join(f)).unwrap(),
+            std::fs::read(again.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    assert!(ok(&aftvo(&["dataset", "info", s(&out)])).contains("CAM_BACK_LEFT"));
+}
+
+#[test]
+fn synth_rejects_bad_options_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = aftvo(&["synth", "--conditions", "sunny=1", "--out", s(dir.path())]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown condition"));
+    let cfg = dir.path().join("sim.toml");
+    std::fs::write(&cfg, "[model]\nsigma_trans = 1\n").unwrap();
+    let out = aftvo(&["synth", "--config", s(&cfg), "--out", s(dir.path())]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("sim.toml") && err.contains("sigma_trans"),
+        "{err}"
+    );
+}
+
+#[test]
+fn print_config_is_a_valid_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = ok(&aftvo(&["synth", "--preset", "ideal", "--print-config"]));
+    assert!(text.contains("sigma_report_factor = 1.0"));
+    let cfg = dir.path().join("c.toml");
+    std::fs::write(&cfg, text).unwrap();
+    ok(&aftvo(&[
+        "synth",
+        "--config",
+        s(&cfg),
+        "--sequences",
+        "1",
+        "--seconds",
+        "5",
+        "--out",
+        s(&dir.path().join("d")),
+    ]));
+}
+
+#[test]
+fn external_vo_outputs_become_a_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("../aftvo-core/tests/data/evo_cases");
+    let gt = fixtures.join("synth_tum_gt.txt");
+    let est = fixtures.join("synth_tum_est.txt");
+    let a = dir.path().join("a.jsonl");
+    let b = dir.path().join("b.jsonl");
+    let ab = dir.path().join("ab.jsonl");
+    ok(&aftvo(&[
+        "measurements",
+        "from-trajectory",
+        "--traj",
+        s(&est),
+        "--camera",
+        "CAM_A",
+        "--every",
+        "2",
+        "--out",
+        s(&a),
+    ]));
+    ok(&aftvo(&[
+        "measurements",
+        "from-trajectory",
+        "--traj",
+        s(&est),
+        "--camera",
+        "CAM_B",
+        "--every",
+        "2",
+        "--phase",
+        "1",
+        "--out",
+        s(&b),
+    ]));
+    ok(&aftvo(&[
+        "measurements",
+        "merge",
+        s(&a),
+        s(&b),
+        "--out",
+        s(&ab),
+    ]));
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&ab)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 199 + 199);
+    assert!(
+        lines
+            .windows(2)
+            .all(|w| w[0]["t"].as_i64() <= w[1]["t"].as_i64())
+    );
+    let data = dir.path().join("real");
+    ok(&aftvo(&[
+        "dataset",
+        "assemble",
+        "--gt",
+        s(&gt),
+        "--measurements",
+        s(&ab),
+        "--name",
+        "run1",
+        "--split",
+        "test",
+        "--condition",
+        "rain",
+        "--out",
+        s(&data),
+    ]));
+    let info: serde_json::Value =
+        serde_json::from_str(&ok(&aftvo(&["dataset", "info", s(&data), "--json"]))).unwrap();
+    assert_eq!(info[0]["name"], "run1");
+    assert_eq!(info[0]["condition"], "rain");
+    assert_eq!(info[0]["cameras"].as_array().unwrap().len(), 2);
+    // A measurement file with a broken line is reported with its line.
+    std::fs::write(&a, "{\"camera\":\"X\",\"t_prev\":0}\n").unwrap();
+    let out = aftvo(&["measurements", "merge", s(&a), "--out", s(&ab)]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("a.jsonl:1:"));
+}
+
+#[test]
+fn replays_a_real_trajectory_with_the_kitti_preset() {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/trajectories");
+    if !d.is_dir() {
+        assert!(
+            std::env::var("CI").map_or(true, |v| v != "true"),
+            "../shared missing but CI=true"
+        );
+        eprintln!("skipping: ../shared not found");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("kitti");
+    ok(&aftvo(&[
+        "synth",
+        "--preset",
+        "kitti",
+        "--sequences",
+        "2",
+        "--seconds",
+        "30",
+        "--trajectory",
+        s(&d.join("KITTI_00_gt.txt")),
+        "--times",
+        s(&d.join("KITTI_00_gt_times.txt")),
+        "--out",
+        s(&out),
+    ]));
+    let info: serde_json::Value =
+        serde_json::from_str(&ok(&aftvo(&["dataset", "info", s(&out), "--json"]))).unwrap();
+    for cam in info[0]["cameras"].as_array().unwrap() {
+        assert!((cam["mean_rate_hz"].as_f64().unwrap() - 10.0).abs() < 1e-6);
+        assert!(
+            cam["offset_ms"].as_f64().unwrap().abs() < 1e-6,
+            "synchronous stereo"
+        );
+    }
+    // The replayed ground truth moves like KITTI 00 (about 300 m in 30 s around its start).
+    let gt = std::fs::read_to_string(out.join("seq_0000/gt.tum")).unwrap();
+    assert_eq!(gt.lines().filter(|l| !l.starts_with('#')).count(), 301);
+}
