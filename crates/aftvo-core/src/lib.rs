@@ -17,6 +17,7 @@ pub mod formats;
 pub mod geometry;
 pub mod measurement;
 pub mod metrics;
+pub mod rng;
 pub mod sync;
 pub mod trajectory;
 

@@ -11,7 +11,7 @@
 
 pub mod model;
 pub mod rig;
-pub mod rng;
+pub use aftvo_core::rng;
 pub mod sequence;
 pub mod synth;
 pub mod timing;

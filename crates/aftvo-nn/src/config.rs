@@ -1,0 +1,172 @@
+//! The AFT configuration: every hyper-parameter of the paper as a default, TOML on disk.
+
+use serde::{Deserialize, Serialize};
+
+/// How timestamps are encoded (the paper's Table II ablations).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TimeEncoding {
+    /// Sinusoidal table indexed by the bin `floor((t − t_min) / Z)` (the paper's Discretiser).
+    Discretiser,
+    /// Sinusoidal table indexed by token order within each camera (−D-Equi).
+    Equidistant,
+    /// No time encoding (−D-None).
+    None,
+}
+
+/// In which frame measurements enter the model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InputFrame {
+    /// Each camera's relative motion is moved into the body frame with its known extrinsics
+    /// (`T_bc · M · T_bc⁻¹`) before the Linear; the network still sees which camera it came from.
+    Body,
+    /// Raw per-camera motion, as the MDN reports it; the network must learn the extrinsics.
+    Camera,
+}
+
+/// The model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Width of every token (the paper's "512 hidden units").
+    pub d_model: usize,
+    /// Attention heads.
+    pub n_heads: usize,
+    /// Width of the feed-forward layers (the transformer convention 4 × d_model).
+    pub d_ff: usize,
+    /// Encoder layers.
+    pub encoder_layers: usize,
+    /// Decoder layers.
+    pub decoder_layers: usize,
+    /// Dropout (attention, residuals, feed-forward).
+    pub dropout: f64,
+    /// Mixture components X per input measurement (fewer are padded with weight 0).
+    pub components: usize,
+    /// Time encoding.
+    pub time_encoding: TimeEncoding,
+    /// Learned source (camera) encoding.
+    pub source_encoding: bool,
+    /// Discretiser bin width Z, ms.
+    pub bin_ms: f64,
+    /// Rows of the sinusoidal table (bins beyond it are clamped to the last row).
+    pub max_positions: usize,
+    /// Frame of the inputs.
+    pub input_frame: InputFrame,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            d_model: 512,
+            n_heads: 4,
+            d_ff: 2048,
+            encoder_layers: 4,
+            decoder_layers: 4,
+            dropout: 0.1,
+            components: 3,
+            time_encoding: TimeEncoding::Discretiser,
+            source_encoding: true,
+            bin_ms: 20.0,
+            max_positions: 1024,
+            input_frame: InputFrame::Body,
+        }
+    }
+}
+
+/// Training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Length of a training window, s.
+    pub window_s: f64,
+    /// Windows per batch.
+    pub batch_size: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Adam β1.
+    pub beta1: f32,
+    /// Adam β2.
+    pub beta2: f32,
+    /// Adam ε (PyTorch's default).
+    pub epsilon: f32,
+    /// Weight Ω of the rotation term of the loss.
+    pub omega: f64,
+    /// Epochs.
+    pub epochs: usize,
+    /// Random training windows per epoch.
+    pub windows_per_epoch: usize,
+    /// Seed of initialisation, window sampling and dropout.
+    pub seed: u64,
+    /// Camera subset to train and fuse with (empty: all cameras of the dataset).
+    pub cameras: Vec<String>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            window_s: 2.0,
+            batch_size: 32,
+            lr: 5e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            epsilon: 1e-8,
+            omega: 100.0,
+            epochs: 20,
+            windows_per_epoch: 3200,
+            seed: 0,
+            cameras: Vec::new(),
+        }
+    }
+}
+
+/// Everything of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct AftConfig {
+    /// The model.
+    pub model: ModelConfig,
+    /// The training.
+    pub train: TrainConfig,
+}
+
+impl AftConfig {
+    /// The paper's configuration (4 + 4 layers, d_model 512, 4 heads).
+    pub fn paper() -> Self {
+        AftConfig::default()
+    }
+
+    /// A configuration that trains in minutes on 2 CPU cores (d_model 128, 2 + 2 layers).
+    pub fn small() -> Self {
+        AftConfig {
+            model: ModelConfig {
+                d_model: 128,
+                d_ff: 512,
+                encoder_layers: 2,
+                decoder_layers: 2,
+                ..ModelConfig::default()
+            },
+            train: TrainConfig {
+                batch_size: 16,
+                epochs: 8,
+                windows_per_epoch: 640,
+                ..TrainConfig::default()
+            },
+        }
+    }
+
+    /// Parses TOML; missing keys take the defaults of `base`.
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        toml::from_str(text).map_err(|e| e.to_string())
+    }
+
+    /// As TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Features of one input token.
+    pub fn feature_dim(&self) -> usize {
+        13 * self.model.components
+    }
+}

@@ -1,0 +1,153 @@
+//! Training and validation data of a dataset directory: per-sequence features, window sampling.
+
+use crate::config::AftConfig;
+use crate::features::{
+    CameraSet, FeatureNorm, SequenceFeatures, Window, gt_queries, relative_targets,
+};
+use aftvo_core::Trajectory;
+use aftvo_core::dataset::{Dataset, Split};
+use aftvo_core::rng::Rng;
+
+/// One sequence ready for windowing.
+pub struct SequenceInput {
+    /// Sequence name.
+    pub name: String,
+    /// Its measurements' features.
+    pub features: SequenceFeatures,
+    /// Its ground truth.
+    pub gt: Trajectory,
+}
+
+impl SequenceInput {
+    /// Time span covered by both ground truth and measurements, µs.
+    pub fn span_us(&self) -> Option<(i64, i64)> {
+        let stamps = self.gt.stamps_us()?;
+        let lo = stamps.first()?.max(self.features.t_prev_us.first()?);
+        let hi = stamps.last()?.min(self.features.t_us.last()?);
+        (hi > lo).then_some((*lo, *hi))
+    }
+
+    /// The window `[start, start + window]` with ground-truth queries and targets.
+    pub fn gt_window(&self, start_us: i64, window_us: i64, norm: &FeatureNorm) -> Option<Window> {
+        let end = start_us + window_us;
+        let (q, poses) = gt_queries(&self.gt, start_us, end);
+        if q.len() < 2 {
+            return None;
+        }
+        let w = self
+            .features
+            .window(start_us, end, q, Some(relative_targets(&poses)), norm);
+        (!w.features.is_empty()).then_some(w)
+    }
+}
+
+/// Camera set of a dataset (from its first sequence), restricted to `subset` if not empty.
+pub fn dataset_cameras(ds: &Dataset, subset: &[String]) -> aftvo_core::Result<CameraSet> {
+    let first = ds.index.sequences.first().ok_or_else(|| {
+        aftvo_core::Error::Trajectory(format!("{}: the dataset has no sequence", ds.dir.display()))
+    })?;
+    let meta = ds.meta(&first.name)?;
+    let mut cameras: Vec<_> = meta.cameras;
+    if !subset.is_empty() {
+        for name in subset {
+            if !cameras.iter().any(|c| &c.name == name) {
+                return Err(aftvo_core::Error::Trajectory(format!(
+                    "camera {name:?} is not in the dataset (it has {})",
+                    cameras
+                        .iter()
+                        .map(|c| c.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )));
+            }
+        }
+        cameras.retain(|c| subset.contains(&c.name));
+    }
+    Ok(CameraSet { cameras })
+}
+
+/// Loads every sequence of a split.
+pub fn load_split(
+    ds: &Dataset,
+    split: Split,
+    cameras: &CameraSet,
+    cfg: &AftConfig,
+) -> aftvo_core::Result<Vec<SequenceInput>> {
+    ds.entries(Some(split))
+        .map(|e| {
+            let s = ds.load(e)?;
+            Ok(SequenceInput {
+                name: e.name.clone(),
+                features: SequenceFeatures::new(&s.measurements, cameras, cfg),
+                gt: s.gt,
+            })
+        })
+        .collect()
+}
+
+/// Random training windows: a sequence chosen by its length, a start uniform in its span.
+pub fn random_windows(
+    seqs: &[SequenceInput],
+    n: usize,
+    window_s: f64,
+    norm: &FeatureNorm,
+    rng: &mut Rng,
+) -> Vec<Window> {
+    let window_us = (window_s * 1e6) as i64;
+    let spans: Vec<(usize, i64, i64)> = seqs
+        .iter()
+        .enumerate()
+        .filter_map(|(i, s)| {
+            s.span_us()
+                .filter(|(a, b)| b - a > window_us)
+                .map(|(a, b)| (i, a, b - window_us))
+        })
+        .collect();
+    let total: f64 = spans.iter().map(|(_, a, b)| (b - a) as f64).sum();
+    let mut out = Vec::with_capacity(n);
+    let mut attempts = 0;
+    while out.len() < n && attempts < 20 * n && total > 0.0 {
+        attempts += 1;
+        let mut u = rng.uniform() * total;
+        let mut pick = spans[spans.len() - 1];
+        for s in &spans {
+            let len = (s.2 - s.1) as f64;
+            if u < len {
+                pick = *s;
+                break;
+            }
+            u -= len;
+        }
+        let start = pick.1 + (rng.uniform() * (pick.2 - pick.1) as f64) as i64;
+        if let Some(w) = seqs[pick.0].gt_window(start, window_us, norm) {
+            out.push(w);
+        }
+    }
+    out
+}
+
+/// Deterministic, non-overlapping windows covering each sequence (validation).
+pub fn tiling_windows(seqs: &[SequenceInput], window_s: f64, norm: &FeatureNorm) -> Vec<Window> {
+    let window_us = (window_s * 1e6) as i64;
+    let mut out = Vec::new();
+    for s in seqs {
+        let Some((a, b)) = s.span_us() else { continue };
+        let mut start = a;
+        while start + window_us <= b {
+            if let Some(w) = s.gt_window(start, window_us, norm) {
+                out.push(w);
+            }
+            start += window_us;
+        }
+    }
+    out
+}
+
+/// Fits the feature normalisation on the training sequences.
+pub fn fit_norm(seqs: &[SequenceInput], dim: usize) -> FeatureNorm {
+    let rows: Vec<Vec<f32>> = seqs
+        .iter()
+        .flat_map(|s| s.features.features.iter().cloned())
+        .collect();
+    FeatureNorm::fit(&rows, dim)
+}

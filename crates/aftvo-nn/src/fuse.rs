@@ -1,0 +1,241 @@
+//! Inference: causal sliding windows over a measurement stream, autoregressive decoding at the
+//! query timestamps, composition into the body trajectory. The same [`StreamFuser`] serves a
+//! whole recorded sequence and a live stream: a query's pose is decided from a window that ends at
+//! or after it, as soon as a measurement later than that window's end has arrived.
+
+use crate::batch::batch;
+use crate::config::AftConfig;
+use crate::features::{CameraSet, FeatureNorm, SequenceFeatures};
+use crate::model::Aft;
+use aftvo_core::Trajectory;
+use aftvo_core::geometry::Pose;
+use aftvo_core::measurement::Measurement;
+use burn::tensor::Device;
+use nalgebra::Vector6;
+
+/// A decided query: its time and the body pose composed from the start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FusedPose {
+    /// Query time, µs.
+    pub t_us: i64,
+    /// `T_world_body` with the first query at the identity.
+    pub pose: Pose,
+}
+
+/// Where query timestamps come from.
+#[derive(Debug, Clone)]
+pub enum Queries {
+    /// These timestamps (µs, increasing).
+    Times(Vec<i64>),
+    /// A fixed rate from the first measurement on.
+    Rate(f64),
+}
+
+/// A trained model with what it needs to read measurements.
+pub struct Fusion {
+    /// The model (inference mode).
+    pub model: Aft,
+    /// Its configuration.
+    pub cfg: AftConfig,
+    /// Its cameras.
+    pub cameras: CameraSet,
+    /// Its feature normalisation.
+    pub norm: FeatureNorm,
+    /// Where it runs.
+    pub device: Device,
+}
+
+impl Fusion {
+    /// Loads the best checkpoint of a run.
+    pub fn load(run: &crate::run::RunDir, device: &Device) -> crate::run::Result<Fusion> {
+        let (model, cfg, state) = run.load_best(device)?;
+        Ok(Fusion {
+            model,
+            cfg,
+            cameras: state.cameras,
+            norm: state.norm,
+            device: device.clone(),
+        })
+    }
+}
+
+/// Streaming fusion with a trained model.
+pub struct StreamFuser<'a> {
+    fusion: &'a Fusion,
+    window_us: i64,
+    stride_us: i64,
+    queries: Queries,
+    measurements: Vec<Measurement>,
+    /// End of the next window to run.
+    next_end_us: Option<i64>,
+    /// Queries already decided (index into the query list) and the running pose.
+    decided: usize,
+    current: Pose,
+    query_list: Vec<i64>,
+    started: bool,
+}
+
+impl<'a> StreamFuser<'a> {
+    /// A fuser with windows of `window_s` seconds advancing by half a window.
+    pub fn new(fusion: &'a Fusion, window_s: f64, queries: Queries) -> Self {
+        let window_us = (window_s * 1e6) as i64;
+        let query_list = match &queries {
+            Queries::Times(t) => t.clone(),
+            Queries::Rate(_) => Vec::new(),
+        };
+        StreamFuser {
+            fusion,
+            window_us,
+            stride_us: (window_us / 2).max(1),
+            queries,
+            measurements: Vec::new(),
+            next_end_us: None,
+            decided: 0,
+            current: Pose::identity(),
+            query_list,
+            started: false,
+        }
+    }
+
+    fn extend_rate_queries(&mut self, up_to_us: i64) {
+        if let Queries::Rate(hz) = self.queries {
+            let step = (1e6 / hz).round() as i64;
+            let first = self.measurements.first().map(|m| m.t_prev).unwrap_or(0);
+            if self.query_list.is_empty() {
+                self.query_list.push(first);
+            }
+            while let Some(&last) = self.query_list.last() {
+                if last + step > up_to_us {
+                    break;
+                }
+                self.query_list.push(last + step);
+            }
+        }
+    }
+
+    /// Adds a measurement (in time order) and returns the poses that became decided.
+    pub fn push(&mut self, m: Measurement) -> Vec<FusedPose> {
+        let t = m.t;
+        if self.next_end_us.is_none() {
+            self.next_end_us = Some(m.t_prev + self.window_us);
+        }
+        self.measurements.push(m);
+        let mut out = Vec::new();
+        while let Some(end) = self.next_end_us {
+            if t <= end {
+                break;
+            }
+            out.extend(self.run_window(end));
+            self.next_end_us = Some(end + self.stride_us);
+        }
+        out
+    }
+
+    /// Ends the stream: decides every remaining query.
+    pub fn finish(&mut self) -> Vec<FusedPose> {
+        let Some(last_t) = self.measurements.last().map(|m| m.t) else {
+            return Vec::new();
+        };
+        let mut out = Vec::new();
+        let mut end = self.next_end_us.unwrap_or(last_t);
+        loop {
+            out.extend(self.run_window(end));
+            if end >= last_t {
+                break;
+            }
+            end += self.stride_us;
+        }
+        out
+    }
+
+    /// Runs the window ending at `end` and decides the undecided queries up to `end`.
+    fn run_window(&mut self, end: i64) -> Vec<FusedPose> {
+        self.extend_rate_queries(end);
+        let start = end - self.window_us;
+        let mut out = Vec::new();
+        if !self.started
+            && let Some(&q0) = self.query_list.first()
+            && q0 <= end
+        {
+            out.push(FusedPose {
+                t_us: q0,
+                pose: self.current,
+            });
+            self.started = true;
+            self.decided = 1;
+        }
+        if !self.started {
+            return out;
+        }
+        // Queries of this window: from the last decided one (its pose is the start of the next
+        // relative pose) to the last query ≤ end.
+        let lo = self.decided - 1;
+        let hi = self.query_list.partition_point(|&q| q <= end);
+        if hi <= self.decided {
+            return out;
+        }
+        let first_in_window = self.query_list[lo..hi]
+            .iter()
+            .position(|&q| q >= start)
+            .map(|p| p + lo)
+            .unwrap_or(lo);
+        let base = first_in_window.min(lo);
+        let queries: Vec<i64> = self.query_list[base..hi].to_vec();
+        // Drop measurements that can no longer be part of any future window.
+        let keep_from = start - self.window_us;
+        self.measurements.retain(|m| m.t >= keep_from);
+        let f = self.fusion;
+        let feats = SequenceFeatures::new(&self.measurements, &f.cameras, &f.cfg);
+        let w = feats.window(start.min(queries[0]), end, queries.clone(), None, &f.norm);
+        let rel: Vec<[f32; 6]> = if w.features.is_empty() {
+            vec![[0.0; 6]; queries.len() - 1]
+        } else {
+            let b = batch(
+                std::slice::from_ref(&w),
+                &f.cfg,
+                f.cameras.cameras.len(),
+                &f.device,
+            );
+            let pred = f.model.decode(&b, true);
+            let data: Vec<f32> = pred.into_data().try_to_vec::<f32>().unwrap_or_default();
+            data.chunks(6)
+                .map(|c| std::array::from_fn(|k| c[k]))
+                .collect()
+        };
+        // Step s of the window goes from queries[s] to queries[s + 1].
+        for (s, r) in rel.iter().enumerate() {
+            let idx = base + s + 1;
+            if idx < self.decided {
+                continue;
+            }
+            let v = Vector6::from_iterator(r.iter().map(|x| *x as f64));
+            self.current = self.current.compose(&Pose::from_vec6(&v));
+            out.push(FusedPose {
+                t_us: self.query_list[idx],
+                pose: self.current,
+            });
+            self.decided = idx + 1;
+        }
+        out
+    }
+}
+
+/// Fuses a whole recorded sequence at the given query times.
+pub fn fuse_sequence(
+    fusion: &Fusion,
+    measurements: &[Measurement],
+    queries: Queries,
+    window_s: f64,
+) -> Trajectory {
+    let mut f = StreamFuser::new(fusion, window_s, queries);
+    let mut poses = Vec::new();
+    for m in measurements {
+        poses.extend(f.push(m.clone()));
+    }
+    poses.extend(f.finish());
+    Trajectory::from_stamped(
+        "aft",
+        poses.iter().map(|p| p.t_us as f64 / 1e6).collect(),
+        poses.iter().map(|p| p.pose).collect(),
+    )
+}

@@ -1,0 +1,21 @@
+//! # aftvo-nn
+//!
+//! The Asynchronous Fusion Transformer (AFT-VO, Kaygusuz et al.) in burn 0.22: token features and
+//! the Discretiser ([`features`]), the batcher that pads and masks ([`batch`]), the model
+//! ([`model`]), training with resumable checkpoints ([`train`], [`run`]) and causal sliding-window
+//! inference with streaming ([`fuse`]). The CPU backend is burn's pure-Rust `flex`; CUDA is the
+//! `cuda` feature.
+
+#![warn(missing_docs)]
+
+pub mod batch;
+pub mod config;
+pub mod data;
+pub mod features;
+pub mod fuse;
+pub mod model;
+pub mod run;
+pub mod train;
+
+pub use config::AftConfig;
+pub use model::Aft;

@@ -1,0 +1,197 @@
+//! The Asynchronous Fusion Transformer (the paper's Section III-B).
+//!
+//! tokens `P` → Linear → + PositionalEncoding(Discretiser(t)) → + SourceEncoding(one-hot camera)
+//! → transformer encoder; decoder inputs (zero start token, then previous relative poses) →
+//! Linear → + PositionalEncoding(Discretiser(query t)) → causal transformer decoder with
+//! cross-attention to the encoder output → Linear → 6-DoF relative pose.
+
+use crate::batch::Batch;
+use crate::config::{AftConfig, TimeEncoding};
+use burn::module::Module;
+use burn::nn::activation::ActivationConfig;
+use burn::nn::attention::generate_autoregressive_mask;
+use burn::nn::transformer::{
+    TransformerDecoder, TransformerDecoderConfig, TransformerDecoderInput, TransformerEncoder,
+    TransformerEncoderConfig, TransformerEncoderInput,
+};
+use burn::nn::{Dropout, DropoutConfig, Initializer, Linear, LinearConfig};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+/// Xavier (Glorot) uniform initialisation, as the paper.
+pub fn xavier() -> Initializer {
+    Initializer::XavierUniform { gain: 1.0 }
+}
+
+/// The sinusoidal table of Vaswani et al.: `PE[p, 2i] = sin(p / 10000^(2i/d))`,
+/// `PE[p, 2i+1] = cos(…)`, as a flat row-major vector of `positions × d`.
+pub fn sinusoid_table(positions: usize, d: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; positions * d];
+    for p in 0..positions {
+        for i in 0..d / 2 {
+            let angle = p as f64 / 10000f64.powf(2.0 * i as f64 / d as f64);
+            out[p * d + 2 * i] = angle.sin() as f32;
+            out[p * d + 2 * i + 1] = angle.cos() as f32;
+        }
+    }
+    out
+}
+
+/// The AFT model.
+#[derive(Module, Debug)]
+pub struct Aft {
+    /// `f = Linear(P)`.
+    pub input: Linear,
+    /// Source Encoding: one-hot camera → Linear (no bias).
+    pub source: Linear,
+    /// Decoder input embedding of the previous relative pose.
+    pub target_embed: Linear,
+    /// Fusion encoder.
+    pub encoder: TransformerEncoder,
+    /// Fusion decoder.
+    pub decoder: TransformerDecoder,
+    /// Output: d_model → 6.
+    pub output: Linear,
+    /// Dropout after the embeddings.
+    pub dropout: Dropout,
+    /// Positional-encoding table `[positions, d_model]` (a constant, not trained).
+    pub pe: Tensor<2>,
+    #[module(skip)]
+    time_encoding: TimeEncoding,
+    #[module(skip)]
+    source_encoding: bool,
+}
+
+impl AftConfig {
+    /// Builds the model for `n_cameras` cameras (Xavier init, ReLU, post-norm as the paper).
+    pub fn init(&self, n_cameras: usize, device: &Device) -> Aft {
+        let m = &self.model;
+        let enc = TransformerEncoderConfig::new(m.d_model, m.d_ff, m.n_heads, m.encoder_layers)
+            .with_dropout(m.dropout)
+            .with_initializer(xavier())
+            .with_activation(ActivationConfig::Relu)
+            .init(device);
+        let dec = TransformerDecoderConfig::new(m.d_model, m.d_ff, m.n_heads, m.decoder_layers)
+            .with_dropout(m.dropout)
+            .with_initializer(xavier())
+            .with_activation(ActivationConfig::Relu)
+            .init(device);
+        let table = sinusoid_table(m.max_positions, m.d_model);
+        Aft {
+            input: LinearConfig::new(self.feature_dim(), m.d_model)
+                .with_initializer(xavier())
+                .init(device),
+            source: LinearConfig::new(n_cameras.max(1), m.d_model)
+                .with_bias(false)
+                .with_initializer(xavier())
+                .init(device),
+            target_embed: LinearConfig::new(6, m.d_model)
+                .with_initializer(xavier())
+                .init(device),
+            encoder: enc,
+            decoder: dec,
+            output: LinearConfig::new(m.d_model, 6)
+                .with_initializer(xavier())
+                .init(device),
+            dropout: DropoutConfig::new(m.dropout).init(),
+            pe: Tensor::from_data(TensorData::new(table, [m.max_positions, m.d_model]), device),
+            time_encoding: m.time_encoding,
+            source_encoding: m.source_encoding,
+        }
+    }
+}
+
+impl Aft {
+    /// Gathers PE rows for positions `[B, L]` → `[B, L, d]` (zeros without time encoding).
+    fn positional(&self, pos: Tensor<2, Int>) -> Option<Tensor<3>> {
+        if self.time_encoding == TimeEncoding::None {
+            return None;
+        }
+        let [b, l] = pos.dims();
+        let d = self.pe.dims()[1];
+        let rows = self.pe.clone().select(0, pos.reshape([b * l]));
+        Some(rows.reshape([b, l, d]))
+    }
+
+    /// The encoder's memory `[B, N, d]` for a batch.
+    pub fn encode(&self, batch: &Batch) -> Tensor<3> {
+        let mut x = self.input.forward(batch.features.clone());
+        if let Some(pe) = self.positional(batch.token_pos.clone()) {
+            x = x + pe;
+        }
+        if self.source_encoding {
+            x = x + self.source.forward(batch.token_camera.clone());
+        }
+        let x = self.dropout.forward(x);
+        self.encoder
+            .forward(TransformerEncoderInput::new(x).mask_pad(batch.token_pad.clone()))
+    }
+
+    /// Embeds decoder inputs `[B, U, 6]` at query positions `[B, U]`.
+    fn embed_targets(&self, decoder_in: Tensor<3>, query_pos: Tensor<2, Int>) -> Tensor<3> {
+        let mut y = self.target_embed.forward(decoder_in);
+        if let Some(pe) = self.positional(query_pos) {
+            y = y + pe;
+        }
+        self.dropout.forward(y)
+    }
+
+    /// Teacher-forced forward pass: the relative poses `[B, U, 6]` of every query step.
+    pub fn forward(&self, batch: &Batch) -> Tensor<3> {
+        let memory = self.encode(batch);
+        let y = self.embed_targets(batch.decoder_in.clone(), batch.query_pos.clone());
+        let [b, u, _] = y.dims();
+        let causal = generate_autoregressive_mask(b, u, &y.device());
+        let input = TransformerDecoderInput::new(y, memory)
+            .memory_mask_pad(batch.token_pad.clone())
+            .target_mask_pad(batch.query_pad.clone())
+            .target_mask_attn(causal);
+        self.output.forward(self.decoder.forward(input))
+    }
+
+    /// The paper's loss: mean over valid steps of `‖t − t̂‖² + Ω ‖r − r̂‖²`.
+    pub fn loss(&self, pred: Tensor<3>, batch: &Batch, omega: f64) -> Tensor<1> {
+        let err = (pred - batch.targets.clone()).powf_scalar(2.0);
+        let [b, u, _] = err.dims();
+        let trans = err
+            .clone()
+            .slice([0..b, 0..u, 0..3])
+            .sum_dim(2)
+            .reshape([b, u]);
+        let rot = err.slice([0..b, 0..u, 3..6]).sum_dim(2).reshape([b, u]);
+        let per_step = (trans + rot.mul_scalar(omega)) * batch.target_mask.clone();
+        let valid = batch.target_mask.clone().sum();
+        per_step.sum() / valid
+    }
+
+    /// Autoregressive decoding of every window of the batch from its own predictions (no
+    /// targets needed), with burn's key/value cache when `cached`; returns `[B, U, 6]`.
+    pub fn decode(&self, batch: &Batch, cached: bool) -> Tensor<3> {
+        let memory = self.encode(batch);
+        let [b, u] = batch.query_pos.dims();
+        let device = memory.device();
+        let mut inputs: Tensor<3> = Tensor::zeros([b, 1, 6], &device);
+        let mut cache = self.decoder.new_autoregressive_cache();
+        let mut outputs: Vec<Tensor<3>> = Vec::with_capacity(u);
+        for step in 0..u {
+            let len = step + 1;
+            let pos = batch.query_pos.clone().slice([0..b, 0..len]);
+            let y = self.embed_targets(inputs.clone(), pos);
+            let causal = generate_autoregressive_mask(b, len, &device);
+            let input = TransformerDecoderInput::new(y, memory.clone())
+                .memory_mask_pad(batch.token_pad.clone())
+                .target_mask_attn(causal);
+            let h = if cached {
+                self.decoder
+                    .forward_autoregressive_inference(input, &mut cache)
+            } else {
+                self.decoder.forward(input)
+            };
+            let [_, l, d] = h.dims();
+            let last = h.slice([0..b, (l - 1)..l, 0..d]);
+            let out = self.output.forward(last);
+            outputs.push(out.clone());
+            inputs = Tensor::cat(vec![inputs, out], 1);
+        }
+        Tensor::cat(outputs, 1)
+    }
+}

@@ -1,0 +1,216 @@
+//! A run directory: configuration, camera set, feature normalisation, checkpoints, metrics.
+//!
+//! ```text
+//! RUN/config.toml        the AftConfig (every hyper-parameter)
+//! RUN/run.json           cameras (names, T_body_cam), feature normalisation, dataset, epochs done
+//! RUN/best.safetensors   the weights with the lowest validation loss
+//! RUN/last.bpk           the weights after the last finished epoch (burnpack: keeps parameter ids)
+//! RUN/optimizer.bpk      Adam's state after the last finished epoch
+//! RUN/metrics.csv        epoch, train_loss, val_loss, seconds, windows_per_s
+//! ```
+
+use crate::config::AftConfig;
+use crate::features::{CameraSet, FeatureNorm};
+use crate::model::Aft;
+use aftvo_core::formats::write_atomic;
+use burn::module::Module;
+use burn::tensor::Device;
+use burn_store::{BurnpackStore, ModuleSnapshot, SafetensorsStore};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Errors of runs, training and fusion.
+#[derive(Debug, thiserror::Error)]
+pub enum NnError {
+    /// Data or files of the project.
+    #[error(transparent)]
+    Core(#[from] aftvo_core::Error),
+    /// A model file could not be written or read.
+    #[error("{path}: {message}")]
+    Store {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// Bad configuration or input.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Result alias.
+pub type Result<T> = std::result::Result<T, NnError>;
+
+/// One row of `metrics.csv`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochRow {
+    /// 1-based epoch.
+    pub epoch: usize,
+    /// Mean training loss.
+    pub train_loss: f64,
+    /// Validation loss (teacher forced, no dropout).
+    pub val_loss: f64,
+    /// Wall time of the epoch, s.
+    pub seconds: f64,
+    /// Training windows per second.
+    pub windows_per_s: f64,
+}
+
+/// `run.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunState {
+    /// Cameras in Source-Encoding order.
+    pub cameras: CameraSet,
+    /// Feature normalisation fitted on the training split.
+    pub norm: FeatureNorm,
+    /// Dataset the run was trained on.
+    pub data: String,
+    /// Finished epochs, with their metrics.
+    pub history: Vec<EpochRow>,
+    /// Best validation loss so far.
+    pub best_val: f64,
+}
+
+/// Paths of a run directory.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    /// The folder.
+    pub dir: PathBuf,
+}
+
+fn store_err(path: &Path, e: impl std::fmt::Debug) -> NnError {
+    NnError::Store {
+        path: path.to_path_buf(),
+        message: format!("{e:?}"),
+    }
+}
+
+impl RunDir {
+    /// A run directory (not created).
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        RunDir { dir: dir.into() }
+    }
+
+    /// `config.toml`.
+    pub fn config_path(&self) -> PathBuf {
+        self.dir.join("config.toml")
+    }
+
+    /// `best.safetensors`.
+    pub fn best_path(&self) -> PathBuf {
+        self.dir.join("best.safetensors")
+    }
+
+    /// `metrics.csv`.
+    pub fn metrics_path(&self) -> PathBuf {
+        self.dir.join("metrics.csv")
+    }
+
+    /// Reads `config.toml`.
+    pub fn config(&self) -> Result<AftConfig> {
+        let p = self.config_path();
+        let text = std::fs::read_to_string(&p).map_err(|e| aftvo_core::Error::io(&p, e))?;
+        AftConfig::from_toml(&text).map_err(|e| NnError::Invalid(format!("{}: {e}", p.display())))
+    }
+
+    /// Writes `config.toml`.
+    pub fn write_config(&self, cfg: &AftConfig) -> Result<()> {
+        std::fs::create_dir_all(&self.dir).map_err(|e| aftvo_core::Error::io(&self.dir, e))?;
+        Ok(write_atomic(&self.config_path(), cfg.to_toml().as_bytes())?)
+    }
+
+    /// Reads `run.json` (None if the run has not finished an epoch or been set up).
+    pub fn state(&self) -> Result<Option<RunState>> {
+        let p = self.dir.join("run.json");
+        if !p.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&p).map_err(|e| aftvo_core::Error::io(&p, e))?;
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| NnError::Invalid(format!("{}: {e}", p.display())))
+    }
+
+    /// Writes `run.json` and `metrics.csv` (atomically, after the checkpoints).
+    pub fn write_state(&self, state: &RunState) -> Result<()> {
+        let json =
+            serde_json::to_string_pretty(state).map_err(|e| NnError::Invalid(e.to_string()))?;
+        write_atomic(&self.dir.join("run.json"), json.as_bytes())?;
+        let mut csv = String::from("epoch,train_loss,val_loss,seconds,windows_per_s\n");
+        for r in &state.history {
+            csv.push_str(&format!(
+                "{},{},{},{:.3},{:.2}\n",
+                r.epoch, r.train_loss, r.val_loss, r.seconds, r.windows_per_s
+            ));
+        }
+        Ok(write_atomic(&self.metrics_path(), csv.as_bytes())?)
+    }
+
+    /// Saves weights as safetensors (via a temporary file, then rename).
+    pub fn save_safetensors(model: &Aft, path: &Path) -> Result<()> {
+        let tmp = path.with_extension("safetensors.tmp");
+        let mut store = SafetensorsStore::from_file(&tmp).overwrite(true);
+        model
+            .save_into(&mut store)
+            .map_err(|e| store_err(path, e))?;
+        std::fs::rename(&tmp, path).map_err(|e| aftvo_core::Error::io(path, e))?;
+        Ok(())
+    }
+
+    /// Loads safetensors weights into a model of the right shape.
+    pub fn load_safetensors(mut model: Aft, path: &Path) -> Result<Aft> {
+        let mut store = SafetensorsStore::from_file(path);
+        model
+            .load_from(&mut store)
+            .map_err(|e| store_err(path, e))?;
+        Ok(model)
+    }
+
+    /// Saves the resumable checkpoint (weights with parameter ids, optimizer state).
+    pub fn save_last(&self, model: &Aft, optim: &burn::optim::ModuleOptimizer) -> Result<()> {
+        let last = self.dir.join("last.bpk");
+        let tmp = self.dir.join("last.tmp.bpk");
+        let mut store = BurnpackStore::from_file(&tmp)
+            .overwrite(true)
+            .auto_extension(false);
+        model
+            .save_into(&mut store)
+            .map_err(|e| store_err(&last, e))?;
+        std::fs::rename(&tmp, &last).map_err(|e| aftvo_core::Error::io(&last, e))?;
+        let opt = self.dir.join("optimizer.bpk");
+        let tmp = self.dir.join("optimizer.tmp.bpk");
+        optim.save(&tmp).map_err(|e| store_err(&opt, e))?;
+        std::fs::rename(&tmp, &opt).map_err(|e| aftvo_core::Error::io(&opt, e))?;
+        Ok(())
+    }
+
+    /// Loads the resumable checkpoint into `model` and `optim`.
+    pub fn load_last(
+        &self,
+        mut model: Aft,
+        optim: burn::optim::ModuleOptimizer,
+    ) -> Result<(Aft, burn::optim::ModuleOptimizer)> {
+        let last = self.dir.join("last.bpk");
+        let mut store = BurnpackStore::from_file(&last).auto_extension(false);
+        model
+            .load_from(&mut store)
+            .map_err(|e| store_err(&last, e))?;
+        let opt = self.dir.join("optimizer.bpk");
+        let optim = optim.load(&opt).map_err(|e| store_err(&opt, e))?;
+        Ok((model, optim))
+    }
+
+    /// The best model of a finished run, ready for inference.
+    pub fn load_best(&self, device: &Device) -> Result<(Aft, AftConfig, RunState)> {
+        let cfg = self.config()?;
+        let state = self.state()?.ok_or_else(|| {
+            NnError::Invalid(format!(
+                "{}: no run.json — has this run finished an epoch?",
+                self.dir.display()
+            ))
+        })?;
+        let model = cfg.init(state.cameras.cameras.len(), device);
+        let model = Self::load_safetensors(model, &self.best_path())?;
+        Ok((model.no_grad(), cfg, state))
+    }
+}

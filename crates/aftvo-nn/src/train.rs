@@ -1,0 +1,214 @@
+//! Training: random windows of the train split, Adam, validation each epoch, checkpoints that
+//! make `--resume` lose at most one epoch and reproduce the uninterrupted run.
+
+use crate::batch::batch;
+use crate::config::AftConfig;
+use crate::data::{dataset_cameras, fit_norm, load_split, random_windows, tiling_windows};
+use crate::features::{FeatureNorm, Window};
+use crate::model::Aft;
+use crate::run::{EpochRow, NnError, Result, RunDir, RunState};
+use aftvo_core::dataset::{Dataset, Split};
+use aftvo_core::rng::Rng;
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::Device;
+use std::path::Path;
+use std::time::Instant;
+
+/// What training reports while it runs.
+pub enum Progress<'a> {
+    /// An epoch starts with this many batches.
+    EpochStart {
+        /// 1-based epoch.
+        epoch: usize,
+        /// Batches in it.
+        batches: usize,
+    },
+    /// A batch finished.
+    Batch {
+        /// Its loss.
+        loss: f64,
+        /// Windows per second so far in this epoch.
+        windows_per_s: f64,
+    },
+    /// An epoch finished (checkpoints written).
+    EpochEnd(&'a EpochRow),
+}
+
+fn adam(cfg: &AftConfig) -> ModuleOptimizer {
+    AdamConfig::new()
+        .with_beta_1(cfg.train.beta1)
+        .with_beta_2(cfg.train.beta2)
+        .with_epsilon(cfg.train.epsilon)
+        .init()
+}
+
+/// Mean loss over `windows` without dropout or gradients.
+pub fn evaluate(
+    model: &Aft,
+    windows: &[Window],
+    cfg: &AftConfig,
+    n_cameras: usize,
+    device: &Device,
+) -> f64 {
+    let mut sum = 0.0;
+    let mut steps = 0.0;
+    for chunk in windows.chunks(cfg.train.batch_size.max(1)) {
+        let b = batch(chunk, cfg, n_cameras, device);
+        let n: usize = b.steps.iter().sum();
+        let loss = model
+            .loss(model.forward(&b), &b, cfg.train.omega)
+            .into_scalar::<f32>() as f64;
+        sum += loss * n as f64;
+        steps += n as f64;
+    }
+    if steps > 0.0 { sum / steps } else { f64::NAN }
+}
+
+/// Trains (or resumes) a run on the dataset at `data`.
+pub fn train(
+    data: &Path,
+    cfg: &AftConfig,
+    run: &RunDir,
+    resume: bool,
+    device: &Device,
+    progress: &mut dyn FnMut(Progress<'_>),
+) -> Result<RunState> {
+    let ds = Dataset::open(data)?;
+    let train_device = device.clone().autodiff();
+    let (cfg, mut state) = match (resume, run.state()?) {
+        (true, Some(state)) => (run.config()?.with_epochs(cfg.train.epochs), state),
+        (true, None) => {
+            return Err(NnError::Invalid(format!(
+                "{}: nothing to resume (no finished epoch); start without --resume",
+                run.dir.display()
+            )));
+        }
+        (false, Some(_)) => {
+            return Err(NnError::Invalid(format!(
+                "{} already holds a run; use --resume to continue it or choose another --out",
+                run.dir.display()
+            )));
+        }
+        (false, None) => {
+            let cameras = dataset_cameras(&ds, &cfg.train.cameras)?;
+            let seqs = load_split(&ds, Split::Train, &cameras, cfg)?;
+            let norm = fit_norm(&seqs, cfg.feature_dim());
+            (
+                cfg.clone(),
+                RunState {
+                    cameras,
+                    norm,
+                    data: data.display().to_string(),
+                    history: Vec::new(),
+                    best_val: f64::INFINITY,
+                },
+            )
+        }
+    };
+    run.write_config(&cfg)?;
+    let n_cameras = state.cameras.cameras.len();
+    let train_seqs = load_split(&ds, Split::Train, &state.cameras, &cfg)?;
+    let val_seqs = load_split(&ds, Split::Val, &state.cameras, &cfg)?;
+    if train_seqs.is_empty() {
+        return Err(NnError::Invalid(format!(
+            "{}: the dataset has no train sequence",
+            data.display()
+        )));
+    }
+    let norm: FeatureNorm = state.norm.clone();
+    let val_windows = tiling_windows(
+        if val_seqs.is_empty() {
+            &train_seqs
+        } else {
+            &val_seqs
+        },
+        cfg.train.window_s,
+        &norm,
+    );
+
+    train_device.seed(cfg.train.seed);
+    let mut model = cfg.init(n_cameras, &train_device);
+    let mut optim = adam(&cfg);
+    if !state.history.is_empty() {
+        (model, optim) = run.load_last(model, optim)?;
+    }
+    let start_epoch = state.history.len() + 1;
+    for epoch in start_epoch..=cfg.train.epochs {
+        // Everything random in an epoch derives from (seed, epoch): a resumed run repeats it.
+        train_device.seed(
+            cfg.train
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(epoch as u64),
+        );
+        let mut rng = Rng::derive(cfg.train.seed, epoch as u64);
+        let windows = random_windows(
+            &train_seqs,
+            cfg.train.windows_per_epoch,
+            cfg.train.window_s,
+            &norm,
+            &mut rng,
+        );
+        let batches: Vec<&[Window]> = windows.chunks(cfg.train.batch_size.max(1)).collect();
+        progress(Progress::EpochStart {
+            epoch,
+            batches: batches.len(),
+        });
+        let t0 = Instant::now();
+        let mut loss_sum = 0.0;
+        let mut done = 0usize;
+        for chunk in &batches {
+            let b = batch(chunk, &cfg, n_cameras, &train_device);
+            let loss = model.loss(model.forward(&b), &b, cfg.train.omega);
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            if !value.is_finite() {
+                return Err(NnError::Invalid(format!(
+                    "epoch {epoch}: the loss became {value}; lower the learning rate"
+                )));
+            }
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(cfg.train.lr, model, grads);
+            loss_sum += value * chunk.len() as f64;
+            done += chunk.len();
+            progress(Progress::Batch {
+                loss: value,
+                windows_per_s: done as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+            });
+        }
+        let seconds = t0.elapsed().as_secs_f64();
+        let valid_model = model.valid();
+        let val_loss = evaluate(&valid_model, &val_windows, &cfg, n_cameras, device);
+        let row = EpochRow {
+            epoch,
+            train_loss: loss_sum / done.max(1) as f64,
+            val_loss,
+            seconds,
+            windows_per_s: done as f64 / seconds.max(1e-9),
+        };
+        if val_loss < state.best_val || state.history.is_empty() {
+            state.best_val = val_loss;
+            RunDir::save_safetensors(&valid_model, &run.best_path())?;
+        }
+        run.save_last(&model, &optim)?;
+        state.history.push(row);
+        run.write_state(&state)?;
+        progress(Progress::EpochEnd(
+            state.history.last().expect("just pushed"),
+        ));
+    }
+    Ok(state)
+}
+
+impl AftConfig {
+    /// The same configuration with another number of epochs.
+    pub fn with_epochs(mut self, epochs: usize) -> Self {
+        self.train.epochs = epochs;
+        self
+    }
+}
+
+/// Re-exported for callers that train by hand.
+pub fn model_params(model: &Aft) -> usize {
+    model.num_params()
+}

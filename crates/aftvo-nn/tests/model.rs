@@ -1,0 +1,365 @@
+//! Properties of the AFT that must hold whatever the weights: padding invariance, causality,
+//! cached = uncached decoding, checkpoint round trips; and of training: resume reproduces the
+//! uninterrupted run, a tiny model overfits a tiny dataset.
+
+use aftvo_core::dataset::Condition;
+use aftvo_nn::batch::{Batch, batch};
+use aftvo_nn::config::AftConfig;
+use aftvo_nn::features::Window;
+use aftvo_nn::run::RunDir;
+use aftvo_nn::train::{Progress, train};
+use aftvo_sim::synth::{Preset, SimConfig, SynthOptions, generate};
+use burn::tensor::{Device, Tensor, TensorData};
+use std::path::Path;
+
+/// burn's backend RNG is global to the process: tests that seed it must not interleave.
+static RNG_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn lock() -> std::sync::MutexGuard<'static, ()> {
+    RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn tiny() -> AftConfig {
+    let mut c = AftConfig::small();
+    c.model.d_model = 16;
+    c.model.d_ff = 32;
+    c.model.n_heads = 2;
+    c.model.encoder_layers = 2;
+    c.model.decoder_layers = 2;
+    c.model.dropout = 0.0;
+    c.model.max_positions = 256;
+    c
+}
+
+fn window(n_tokens: usize, n_queries: usize, seed: u64) -> Window {
+    let mut rng = aftvo_core::rng::Rng::new(seed);
+    let dim = tiny().feature_dim();
+    Window {
+        features: (0..n_tokens)
+            .map(|_| (0..dim).map(|_| rng.normal() as f32).collect())
+            .collect(),
+        token_t_us: (0..n_tokens)
+            .map(|i| 1_000_000 + i as i64 * 30_000)
+            .collect(),
+        token_camera: (0..n_tokens).map(|i| i % 3).collect(),
+        query_t_us: (0..n_queries)
+            .map(|i| 1_000_000 + i as i64 * 100_000)
+            .collect(),
+        targets: Some(
+            (1..n_queries)
+                .map(|_| std::array::from_fn(|_| rng.normal() as f32 * 0.1))
+                .collect(),
+        ),
+    }
+}
+
+fn values(t: Tensor<3>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap()
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+/// Outputs of window 0 (its valid steps) of a batch.
+fn first_window(out: Tensor<3>, steps: usize) -> Vec<f32> {
+    let [_, _, d] = out.dims();
+    values(out.slice([0..1, 0..steps, 0..d]))
+}
+
+#[test]
+fn padded_tokens_and_steps_do_not_change_any_output() {
+    let _guard = lock();
+    let device = Device::flex();
+    device.seed(1);
+    let cfg = tiny();
+    let model = cfg.init(3, &device);
+    let short = window(6, 5, 1);
+    let long = window(15, 12, 2);
+    let alone = batch(std::slice::from_ref(&short), &cfg, 3, &device);
+    let padded = batch(&[short.clone(), long], &cfg, 3, &device);
+    let a = first_window(model.forward(&alone), 4);
+    let b = first_window(model.forward(&padded), 4);
+    assert!(
+        max_diff(&a, &b) < 1e-5,
+        "batching with a longer window changed outputs by {}",
+        max_diff(&a, &b)
+    );
+    // Perturb the padded token features of window 0 wildly: nothing may change.
+    let [bn, n, f] = padded.features.dims();
+    let mut feats: Vec<f32> = padded
+        .features
+        .clone()
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    for j in 6..n {
+        for k in 0..f {
+            feats[j * f + k] += 1000.0 * ((j * 31 + k) as f32).sin();
+        }
+    }
+    let perturbed = Batch {
+        features: Tensor::from_data(TensorData::new(feats, [bn, n, f]), &device),
+        ..padded.clone()
+    };
+    let c = first_window(model.forward(&perturbed), 4);
+    assert!(
+        max_diff(&b, &c) < 1e-6,
+        "padded tokens leaked: {}",
+        max_diff(&b, &c)
+    );
+}
+
+#[test]
+fn a_future_decoder_input_does_not_change_earlier_outputs() {
+    let _guard = lock();
+    let device = Device::flex();
+    device.seed(2);
+    let cfg = tiny();
+    let model = cfg.init(3, &device);
+    let b = batch(&[window(10, 9, 3)], &cfg, 3, &device);
+    let out = values(model.forward(&b));
+    let mut din: Vec<f32> = b
+        .decoder_in
+        .clone()
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    // Change the input of step 5 (= the target of step 4).
+    for k in 0..6 {
+        din[5 * 6 + k] += 3.0;
+    }
+    let changed = Batch {
+        decoder_in: Tensor::from_data(TensorData::new(din, [1, 8, 6]), &device),
+        ..b
+    };
+    let out2 = values(model.forward(&changed));
+    assert!(
+        max_diff(&out[..5 * 6], &out2[..5 * 6]) < 1e-6,
+        "causality violated"
+    );
+    assert!(
+        max_diff(&out[5 * 6..], &out2[5 * 6..]) > 1e-4,
+        "the changed input had no effect at all"
+    );
+}
+
+#[test]
+fn cached_autoregressive_decoding_equals_uncached() {
+    let _guard = lock();
+    let device = Device::flex();
+    device.seed(3);
+    let cfg = tiny();
+    let model = cfg.init(3, &device);
+    let b = batch(&[window(12, 11, 4), window(8, 7, 5)], &cfg, 3, &device);
+    let cached = values(model.decode(&b, true));
+    let uncached = values(model.decode(&b, false));
+    assert!(
+        max_diff(&cached, &uncached) < 1e-5,
+        "{}",
+        max_diff(&cached, &uncached)
+    );
+    // Decoding from its own outputs equals teacher forcing with those outputs as inputs.
+    let mut din = vec![0.0f32; 2 * 10 * 6];
+    for w in 0..2 {
+        for s in 1..10 {
+            for k in 0..6 {
+                din[(w * 10 + s) * 6 + k] = uncached[(w * 10 + s - 1) * 6 + k];
+            }
+        }
+    }
+    let forced = Batch {
+        decoder_in: Tensor::from_data(TensorData::new(din, [2, 10, 6]), &device),
+        ..b
+    };
+    let tf = values(model.forward(&forced));
+    assert!(max_diff(&tf[..6 * 6], &uncached[..6 * 6]) < 1e-5);
+}
+
+#[test]
+fn checkpoint_round_trip_gives_identical_outputs() {
+    let _guard = lock();
+    let device = Device::flex();
+    device.seed(4);
+    let cfg = tiny();
+    let model = cfg.init(3, &device);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.safetensors");
+    RunDir::save_safetensors(&model, &path).unwrap();
+    device.seed(99);
+    let fresh = cfg.init(3, &device);
+    let b = batch(&[window(9, 6, 6)], &cfg, 3, &device);
+    let before = values(fresh.forward(&b));
+    let loaded = RunDir::load_safetensors(fresh, &path).unwrap();
+    let a = values(model.forward(&b));
+    let c = values(loaded.forward(&b));
+    assert_eq!(a, c);
+    assert!(
+        max_diff(&a, &before) > 1e-4,
+        "the fresh model was already identical"
+    );
+}
+
+fn dataset(dir: &Path, sequences: usize, seconds: f64) {
+    let opts = SynthOptions {
+        preset: Preset::Nuscenes,
+        config: SimConfig::preset(Preset::Nuscenes),
+        sequences,
+        seconds,
+        seed: 5,
+        conditions: vec![(Condition::Daylight, 1.0)],
+        split: [0.6, 0.4, 0.0],
+        gt_rate_hz: 10.0,
+        replay: None,
+    };
+    generate(&opts, dir, &|| {}).unwrap();
+}
+
+#[test]
+fn resume_after_an_interruption_reproduces_the_uninterrupted_run() {
+    let _guard = lock();
+    let data = tempfile::tempdir().unwrap();
+    dataset(data.path(), 3, 12.0);
+    let mut cfg = tiny();
+    cfg.model.dropout = 0.1;
+    cfg.train.windows_per_epoch = 24;
+    cfg.train.batch_size = 8;
+    cfg.train.epochs = 3;
+    let device = Device::flex();
+    let full = tempfile::tempdir().unwrap();
+    let whole = train(
+        data.path(),
+        &cfg,
+        &RunDir::new(full.path()),
+        false,
+        &device,
+        &mut |_| {},
+    )
+    .unwrap();
+    let part = tempfile::tempdir().unwrap();
+    let run = RunDir::new(part.path());
+    train(
+        data.path(),
+        &cfg.clone().with_epochs(2),
+        &run,
+        false,
+        &device,
+        &mut |_| {},
+    )
+    .unwrap();
+    // Starting again without --resume is refused; with it, training continues at epoch 3.
+    assert!(train(data.path(), &cfg, &run, false, &device, &mut |_| {}).is_err());
+    let resumed = train(data.path(), &cfg, &run, true, &device, &mut |_| {}).unwrap();
+    assert_eq!(resumed.history.len(), 3);
+    for (a, b) in whole.history.iter().zip(&resumed.history) {
+        // Tolerance: 1e-5 relative (same thread count, same operations; float reductions only).
+        for (x, y) in [(a.train_loss, b.train_loss), (a.val_loss, b.val_loss)] {
+            assert!(
+                (x - y).abs() <= 1e-5 * x.abs().max(1e-9),
+                "epoch {}: {x} vs {y}",
+                a.epoch
+            );
+        }
+    }
+    assert!(
+        std::fs::read_to_string(run.metrics_path())
+            .unwrap()
+            .lines()
+            .count()
+            == 4
+    );
+}
+
+#[test]
+fn a_tiny_model_overfits_a_tiny_dataset() {
+    let _guard = lock();
+    let data = tempfile::tempdir().unwrap();
+    dataset(data.path(), 1, 6.0);
+    let mut cfg = tiny();
+    cfg.model.d_model = 32;
+    cfg.model.d_ff = 64;
+    cfg.train.windows_per_epoch = 16;
+    cfg.train.batch_size = 8;
+    cfg.train.epochs = 60;
+    cfg.train.lr = 2e-3;
+    let run_dir = tempfile::tempdir().unwrap();
+    let mut first = None;
+    let state = train(
+        data.path(),
+        &cfg,
+        &RunDir::new(run_dir.path()),
+        false,
+        &Device::flex(),
+        &mut |p| {
+            if let Progress::EpochEnd(r) = p {
+                first.get_or_insert(r.train_loss);
+            }
+        },
+    )
+    .unwrap();
+    let first = first.unwrap();
+    let last = state.history.last().unwrap().train_loss;
+    assert!(
+        last < first / 10.0,
+        "training loss went from {first} to {last}"
+    );
+}
+
+#[test]
+fn streaming_decides_each_query_from_data_up_to_it_and_covers_every_query() {
+    let _guard = lock();
+    let data = tempfile::tempdir().unwrap();
+    dataset(data.path(), 1, 8.0);
+    let ds = aftvo_core::dataset::Dataset::open(data.path()).unwrap();
+    let seq = ds.load(&ds.index.sequences[0]).unwrap();
+    let cfg = tiny();
+    let device = Device::flex();
+    device.seed(7);
+    let cameras = aftvo_nn::data::dataset_cameras(&ds, &[]).unwrap();
+    let fusion = aftvo_nn::fuse::Fusion {
+        model: cfg.init(cameras.cameras.len(), &device),
+        cfg: cfg.clone(),
+        norm: aftvo_nn::features::FeatureNorm::identity(cfg.feature_dim()),
+        cameras,
+        device: device.clone(),
+    };
+    let queries: Vec<i64> = seq.gt.stamps_us().unwrap();
+    let mut stream = aftvo_nn::fuse::StreamFuser::new(
+        &fusion,
+        2.0,
+        aftvo_nn::fuse::Queries::Times(queries.clone()),
+    );
+    let mut emitted = Vec::new();
+    let mut before_end = 0;
+    for m in &seq.measurements {
+        let t = m.t;
+        for p in stream.push(m.clone()) {
+            // Causal: a pose is only emitted once data after its query time has arrived.
+            assert!(
+                p.t_us <= t,
+                "pose at {} emitted on a measurement at {t}",
+                p.t_us
+            );
+            before_end += 1;
+            emitted.push(p);
+        }
+    }
+    emitted.extend(stream.finish());
+    assert_eq!(emitted.iter().map(|p| p.t_us).collect::<Vec<_>>(), queries);
+    assert!(
+        before_end > queries.len() / 2,
+        "streaming should decide most queries before the end ({before_end})"
+    );
+    let whole = aftvo_nn::fuse::fuse_sequence(
+        &fusion,
+        &seq.measurements,
+        aftvo_nn::fuse::Queries::Times(queries.clone()),
+        2.0,
+    );
+    for (a, b) in whole.poses.iter().zip(&emitted) {
+        assert!((a.matrix() - b.pose.matrix()).abs().max() < 1e-9);
+    }
+}
