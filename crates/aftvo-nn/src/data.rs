@@ -151,3 +151,17 @@ pub fn fit_norm(seqs: &[SequenceInput], dim: usize) -> FeatureNorm {
         .collect();
     FeatureNorm::fit(&rows, dim)
 }
+
+/// Fits the target standardisation on the ground-truth relative poses of the training
+/// sequences at their own stamps.
+pub fn fit_target_norm(seqs: &[SequenceInput]) -> FeatureNorm {
+    let rows: Vec<Vec<f32>> = seqs
+        .iter()
+        .flat_map(|s| {
+            relative_targets(&s.gt.poses)
+                .into_iter()
+                .map(|t| t.to_vec())
+        })
+        .collect();
+    FeatureNorm::fit(&rows, 6)
+}

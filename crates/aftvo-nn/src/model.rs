@@ -55,6 +55,11 @@ pub struct Aft {
     pub dropout: Dropout,
     /// Positional-encoding table `[positions, d_model]` (a constant, not trained).
     pub pe: Tensor<2>,
+    /// Per-dimension mean of the training targets (a constant): poses are modelled standardised,
+    /// `ŷ = mean + std ⊙ Linear(h)`, and fed back standardised. Identity until set.
+    pub target_mean: Tensor<1>,
+    /// Per-dimension std of the training targets (a constant).
+    pub target_std: Tensor<1>,
     #[module(skip)]
     time_encoding: TimeEncoding,
     #[module(skip)]
@@ -94,6 +99,8 @@ impl AftConfig {
                 .init(device),
             dropout: DropoutConfig::new(m.dropout).init(),
             pe: Tensor::from_data(TensorData::new(table, [m.max_positions, m.d_model]), device),
+            target_mean: Tensor::zeros([6], device),
+            target_std: Tensor::ones([6], device),
             time_encoding: m.time_encoding,
             source_encoding: m.source_encoding,
         }
@@ -101,6 +108,26 @@ impl AftConfig {
 }
 
 impl Aft {
+    /// Sets the target standardisation (from the training split).
+    pub fn with_target_norm(mut self, mean: &[f32], std: &[f32]) -> Self {
+        let device = self.pe.device();
+        self.target_mean = Tensor::from_data(TensorData::new(mean.to_vec(), [6]), &device);
+        self.target_std = Tensor::from_data(TensorData::new(std.to_vec(), [6]), &device);
+        self
+    }
+
+    fn standardise(&self, poses: Tensor<3>) -> Tensor<3> {
+        let mean = self.target_mean.clone().reshape([1, 1, 6]);
+        let std = self.target_std.clone().reshape([1, 1, 6]);
+        (poses - mean) / std
+    }
+
+    fn head(&self, h: Tensor<3>) -> Tensor<3> {
+        let mean = self.target_mean.clone().reshape([1, 1, 6]);
+        let std = self.target_std.clone().reshape([1, 1, 6]);
+        self.output.forward(h) * std + mean
+    }
+
     /// Gathers PE rows for positions `[B, L]` → `[B, L, d]` (zeros without time encoding).
     fn positional(&self, pos: Tensor<2, Int>) -> Option<Tensor<3>> {
         if self.time_encoding == TimeEncoding::None {
@@ -128,7 +155,7 @@ impl Aft {
 
     /// Embeds decoder inputs `[B, U, 6]` at query positions `[B, U]`.
     fn embed_targets(&self, decoder_in: Tensor<3>, query_pos: Tensor<2, Int>) -> Tensor<3> {
-        let mut y = self.target_embed.forward(decoder_in);
+        let mut y = self.target_embed.forward(self.standardise(decoder_in));
         if let Some(pe) = self.positional(query_pos) {
             y = y + pe;
         }
@@ -145,7 +172,7 @@ impl Aft {
             .memory_mask_pad(batch.token_pad.clone())
             .target_mask_pad(batch.query_pad.clone())
             .target_mask_attn(causal);
-        self.output.forward(self.decoder.forward(input))
+        self.head(self.decoder.forward(input))
     }
 
     /// The paper's loss: mean over valid steps of `‖t − t̂‖² + Ω ‖r − r̂‖²`.
@@ -188,7 +215,7 @@ impl Aft {
             };
             let [_, l, d] = h.dims();
             let last = h.slice([0..b, (l - 1)..l, 0..d]);
-            let out = self.output.forward(last);
+            let out = self.head(last);
             outputs.push(out.clone());
             inputs = Tensor::cat(vec![inputs, out], 1);
         }

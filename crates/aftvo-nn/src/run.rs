@@ -63,6 +63,8 @@ pub struct RunState {
     pub cameras: CameraSet,
     /// Feature normalisation fitted on the training split.
     pub norm: FeatureNorm,
+    /// Target (relative pose) standardisation fitted on the training split.
+    pub target_norm: FeatureNorm,
     /// Dataset the run was trained on.
     pub data: String,
     /// Finished epochs, with their metrics.
@@ -209,7 +211,9 @@ impl RunDir {
                 self.dir.display()
             ))
         })?;
-        let model = cfg.init(state.cameras.cameras.len(), device);
+        let model = cfg
+            .init(state.cameras.cameras.len(), device)
+            .with_target_norm(&state.target_norm.mean, &state.target_norm.std);
         let model = Self::load_safetensors(model, &self.best_path())?;
         Ok((model.no_grad(), cfg, state))
     }

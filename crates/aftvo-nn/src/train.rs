@@ -3,7 +3,9 @@
 
 use crate::batch::batch;
 use crate::config::AftConfig;
-use crate::data::{dataset_cameras, fit_norm, load_split, random_windows, tiling_windows};
+use crate::data::{
+    dataset_cameras, fit_norm, fit_target_norm, load_split, random_windows, tiling_windows,
+};
 use crate::features::{FeatureNorm, Window};
 use crate::model::Aft;
 use crate::run::{EpochRow, NnError, Result, RunDir, RunState};
@@ -94,11 +96,13 @@ pub fn train(
             let cameras = dataset_cameras(&ds, &cfg.train.cameras)?;
             let seqs = load_split(&ds, Split::Train, &cameras, cfg)?;
             let norm = fit_norm(&seqs, cfg.feature_dim());
+            let target_norm = fit_target_norm(&seqs);
             (
                 cfg.clone(),
                 RunState {
                     cameras,
                     norm,
+                    target_norm,
                     data: data.display().to_string(),
                     history: Vec::new(),
                     best_val: f64::INFINITY,
@@ -128,7 +132,9 @@ pub fn train(
     );
 
     train_device.seed(cfg.train.seed);
-    let mut model = cfg.init(n_cameras, &train_device);
+    let mut model = cfg
+        .init(n_cameras, &train_device)
+        .with_target_norm(&state.target_norm.mean, &state.target_norm.std);
     let mut optim = adam(&cfg);
     if !state.history.is_empty() {
         (model, optim) = run.load_last(model, optim)?;

@@ -4,6 +4,7 @@
 
 mod data;
 mod eval;
+mod nn_cli;
 mod plot;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
@@ -41,6 +42,33 @@ enum Command {
     /// Make and combine Measurement files (JSON Lines), e.g. from any VO system's trajectory.
     #[command(subcommand)]
     Measurements(data::MeasurementsCommand),
+    /// Train a fusion model.
+    #[command(subcommand)]
+    Train(TrainCommand),
+    /// Fuse measurements with a trained AFT into body trajectories (TUM), offline or streaming.
+    ///
+    /// Example: aftvo fuse --run runs/small --data data/nusc --split test --out fused/
+    Fuse(nn_cli::FuseArgs),
+    /// Baselines that fuse (or do not fuse) the same measurements.
+    #[command(subcommand)]
+    Baseline(BaselineCommand),
+    /// Write a model's weights, fixed inputs and outputs for scripts/torch_crosscheck.py.
+    #[command(hide = true)]
+    ExportReference(nn_cli::ExportArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum TrainCommand {
+    /// The Asynchronous Fusion Transformer.
+    ///
+    /// Example: aftvo train aft --data data/nusc --config small --out runs/small
+    Aft(nn_cli::TrainArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum BaselineCommand {
+    /// One camera's measurements, dead-reckoned in the body frame, read at the ground-truth stamps.
+    Single(nn_cli::SingleArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -328,6 +356,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Synth(a) => data::synth(&a),
         Command::Dataset(c) => data::dataset(&c),
         Command::Measurements(c) => data::measurements(&c),
+        Command::Train(TrainCommand::Aft(a)) => nn_cli::train_aft(&a),
+        Command::Fuse(a) => nn_cli::fuse(&a),
+        Command::Baseline(BaselineCommand::Single(a)) => nn_cli::single(&a),
+        Command::ExportReference(a) => nn_cli::export_reference(&a),
     }
 }
 

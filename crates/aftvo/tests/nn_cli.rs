@@ -1,0 +1,234 @@
+//! End-to-end: `aftvo train aft`, `aftvo fuse` (dataset, file, stream) and `aftvo baseline single`.
+
+use std::io::Write;
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+
+fn aftvo(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aftvo"))
+        .args(args)
+        .output()
+        .expect("run aftvo")
+}
+
+fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout.clone()).unwrap()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+const TINY: &str = "[model]\nd_model = 16\nd_ff = 32\nn_heads = 2\nencoder_layers = 1\ndecoder_layers = 1\n[train]\nepochs = 2\nwindows_per_epoch = 16\nbatch_size = 8\n";
+
+#[test]
+fn train_fuse_stream_and_single_camera_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    ok(&aftvo(&[
+        "synth",
+        "--sequences",
+        "4",
+        "--seconds",
+        "8",
+        "--seed",
+        "2",
+        "--split",
+        "train=0.5,val=0.25,test=0.25",
+        "--conditions",
+        "daylight=1",
+        "--out",
+        s(&data),
+    ]));
+    let cfg = dir.path().join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let run = dir.path().join("run");
+    let out = aftvo(&[
+        "train",
+        "aft",
+        "--data",
+        s(&data),
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&run),
+    ]);
+    ok(&out);
+    for f in [
+        "config.toml",
+        "run.json",
+        "best.safetensors",
+        "last.bpk",
+        "optimizer.bpk",
+        "metrics.csv",
+        "loss.png",
+    ] {
+        assert!(run.join(f).exists(), "missing {f}");
+    }
+    let csv = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    // An existing run is not overwritten; --resume with more epochs continues it.
+    assert!(
+        !aftvo(&[
+            "train",
+            "aft",
+            "--data",
+            s(&data),
+            "--config",
+            s(&cfg),
+            "--out",
+            s(&run)
+        ])
+        .status
+        .success()
+    );
+    ok(&aftvo(&[
+        "train",
+        "aft",
+        "--data",
+        s(&data),
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&run),
+        "--resume",
+        "--epochs",
+        "3",
+    ]));
+    assert_eq!(
+        std::fs::read_to_string(run.join("metrics.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        4
+    );
+
+    // Fuse the test split at the ground-truth stamps: one TUM file per sequence, one pose per stamp.
+    let fused = dir.path().join("fused");
+    ok(&aftvo(&[
+        "fuse",
+        "--run",
+        s(&run),
+        "--data",
+        s(&data),
+        "--split",
+        "test",
+        "--out",
+        s(&fused),
+    ]));
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("dataset.json")).unwrap()).unwrap();
+    let test = index["sequences"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["split"] == "test")
+        .unwrap();
+    let name = test["name"].as_str().unwrap();
+    let gt = data.join(name).join("gt.tum");
+    let est = fused.join(format!("{name}.tum"));
+    let count = |p: &Path| {
+        std::fs::read_to_string(p)
+            .unwrap()
+            .lines()
+            .filter(|l| !l.starts_with('#'))
+            .count()
+    };
+    assert_eq!(count(&est), count(&gt));
+    let rpe: serde_json::Value = serde_json::from_str(&ok(&aftvo(&[
+        "eval",
+        "rpe",
+        "--gt",
+        s(&gt),
+        "--est",
+        s(&est),
+        "--json",
+    ])))
+    .unwrap();
+    assert_eq!(rpe["n"].as_u64().unwrap() as usize, count(&gt) - 1);
+
+    // The same measurements as a file and as a stream at 5 Hz.
+    let ms = data.join(name).join("measurements.jsonl");
+    let file_out = dir.path().join("f.tum");
+    ok(&aftvo(&[
+        "fuse",
+        "--run",
+        s(&run),
+        "--measurements",
+        s(&ms),
+        "--queries",
+        "5hz",
+        "--out",
+        s(&file_out),
+    ]));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_aftvo"))
+        .args([
+            "fuse",
+            "--run",
+            s(&run),
+            "--stream",
+            "--queries",
+            "5hz",
+            "--out",
+            "-",
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(&std::fs::read(&ms).unwrap())
+        .unwrap();
+    let streamed = child.wait_with_output().unwrap();
+    assert!(streamed.status.success());
+    let streamed = String::from_utf8(streamed.stdout).unwrap();
+    let from_file: Vec<String> = std::fs::read_to_string(&file_out)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(String::from)
+        .collect();
+    assert_eq!(
+        streamed.lines().collect::<Vec<_>>(),
+        from_file,
+        "streaming and offline fusion differ"
+    );
+    assert!(
+        from_file.len() >= 35,
+        "about 5 Hz over 8 s: {}",
+        from_file.len()
+    );
+
+    // Single-camera baseline at the ground-truth stamps.
+    let single = dir.path().join("single");
+    ok(&aftvo(&[
+        "baseline",
+        "single",
+        "--data",
+        s(&data),
+        "--camera",
+        "CAM_BACK",
+        "--out",
+        s(&single),
+    ]));
+    assert!(single.join(format!("{name}.tum")).exists());
+    let bad = aftvo(&[
+        "baseline",
+        "single",
+        "--data",
+        s(&data),
+        "--camera",
+        "CAM_NOPE",
+        "--out",
+        s(&single),
+    ]);
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("no camera"));
+}
