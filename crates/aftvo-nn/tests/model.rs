@@ -8,7 +8,7 @@ use aftvo_nn::config::AftConfig;
 use aftvo_nn::features::Window;
 use aftvo_nn::run::RunDir;
 use aftvo_nn::train::{Progress, train};
-use aftvo_sim::synth::{Preset, SimConfig, SynthOptions, generate};
+use aftvo_sim::synth::{Preset, SynthOptions, generate};
 use burn::tensor::{Device, Tensor, TensorData};
 use std::path::Path;
 
@@ -205,15 +205,9 @@ fn checkpoint_round_trip_gives_identical_outputs() {
 
 fn dataset(dir: &Path, sequences: usize, seconds: f64) {
     let opts = SynthOptions {
-        preset: Preset::Nuscenes,
-        config: SimConfig::preset(Preset::Nuscenes),
-        sequences,
-        seconds,
-        seed: 5,
         conditions: vec![(Condition::Daylight, 1.0)],
         split: [0.6, 0.4, 0.0],
-        gt_rate_hz: 10.0,
-        replay: None,
+        ..SynthOptions::new(Preset::Nuscenes, sequences, seconds, 5)
     };
     generate(&opts, dir, &|| {}).unwrap();
 }

@@ -3,26 +3,11 @@
 //!
 //!     cargo bench -p aftvo-sim --bench synth
 
-use aftvo_core::dataset::Condition;
-use aftvo_sim::synth::{Preset, SimConfig, SynthOptions, generate};
+use aftvo_sim::synth::{Preset, SynthOptions, generate};
 use std::time::Instant;
 
 fn main() {
-    let opts = SynthOptions {
-        preset: Preset::Nuscenes,
-        config: SimConfig::preset(Preset::Nuscenes),
-        sequences: 100,
-        seconds: 20.0,
-        seed: 1,
-        conditions: vec![
-            (Condition::Daylight, 0.64),
-            (Condition::Rain, 0.12),
-            (Condition::Night, 0.24),
-        ],
-        split: [0.7, 0.1, 0.2],
-        gt_rate_hz: 10.0,
-        replay: None,
-    };
+    let opts = SynthOptions::new(Preset::Nuscenes, 100, 20.0, 1);
     let threads = rayon::current_num_threads();
     println!(
         "{:<46} {:>9} {:>13} {:>16}",

@@ -159,6 +159,28 @@ pub struct SynthOptions {
     pub replay: Option<Trajectory>,
 }
 
+impl SynthOptions {
+    /// The preset's world with the CLI's defaults: nuScenes' condition mix (daylight 0.64, rain
+    /// 0.12, night 0.24), splits 0.7 / 0.1 / 0.2, ground truth at 10 Hz, procedural driving.
+    pub fn new(preset: Preset, sequences: usize, seconds: f64, seed: u64) -> Self {
+        SynthOptions {
+            preset,
+            config: SimConfig::preset(preset),
+            sequences,
+            seconds,
+            seed,
+            conditions: vec![
+                (Condition::Daylight, 0.64),
+                (Condition::Rain, 0.12),
+                (Condition::Night, 0.24),
+            ],
+            split: [0.7, 0.1, 0.2],
+            gt_rate_hz: 10.0,
+            replay: None,
+        }
+    }
+}
+
 /// What was generated.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SynthSummary {
@@ -374,21 +396,7 @@ mod tests {
     use super::*;
 
     fn opts(n: usize) -> SynthOptions {
-        SynthOptions {
-            preset: Preset::Nuscenes,
-            config: SimConfig::preset(Preset::Nuscenes),
-            sequences: n,
-            seconds: 8.0,
-            seed: 42,
-            conditions: vec![
-                (Condition::Daylight, 0.64),
-                (Condition::Rain, 0.12),
-                (Condition::Night, 0.24),
-            ],
-            split: [0.7, 0.1, 0.2],
-            gt_rate_hz: 10.0,
-            replay: None,
-        }
+        SynthOptions::new(Preset::Nuscenes, n, 8.0, 42)
     }
 
     fn read_all(dir: &Path) -> Vec<(String, Vec<u8>)> {

@@ -137,8 +137,6 @@ pub fn train_aft(a: &TrainArgs) -> Result<()> {
     .unwrap_or_else(|_| ProgressStyle::default_bar())
     .progress_chars("=> ");
     let mut bar: Option<ProgressBar> = None;
-    let mut last_loss = f64::NAN;
-    let mut rows = Vec::new();
     let state = train(data, &cfg, &run, a.resume, &dev, &mut |p| match p {
         Progress::EpochStart { epoch, batches } => {
             let b = ProgressBar::new(batches as u64).with_style(style.clone());
@@ -149,7 +147,6 @@ pub fn train_aft(a: &TrainArgs) -> Result<()> {
             loss,
             windows_per_s,
         } => {
-            last_loss = loss;
             if let Some(b) = &bar {
                 b.set_message(format!("loss {loss:.4} · {windows_per_s:.1} windows/s"));
                 b.inc(1);
@@ -163,10 +160,8 @@ pub fn train_aft(a: &TrainArgs) -> Result<()> {
                 "epoch {:>3}: train {:.5}  val {:.5}  {:.1} s  {:.1} windows/s",
                 row.epoch, row.train_loss, row.val_loss, row.seconds, row.windows_per_s
             );
-            rows.push(row.clone());
         }
     })?;
-    let _ = last_loss;
     plot_losses(&run, &state.history)?;
     eprintln!(
         "best validation loss {:.5}; run in {} (best.safetensors, metrics.csv, loss.png)",
@@ -191,8 +186,8 @@ pub struct FuseArgs {
     /// A measurement file to fuse (its cameras must be the run's).
     #[arg(long, value_name = "FILE")]
     pub measurements: Option<PathBuf>,
-    /// Query timestamps: `gt` (the dataset's ground-truth stamps), a rate such as `10hz`, or a
-    /// TUM file whose stamps are used.
+    /// Query timestamps: `gt` (the dataset's ground-truth stamps; 10 Hz when there is none), a
+    /// rate such as `10hz`, or a TUM file whose stamps are used.
     #[arg(long, default_value = "gt")]
     pub queries: String,
     /// Length of the sliding windows, s.
@@ -211,8 +206,11 @@ pub struct FuseArgs {
 
 fn parse_queries(spec: &str, gt: Option<&Trajectory>) -> Result<Queries> {
     if spec == "gt" {
-        let gt = gt.context("--queries gt needs a ground truth (use --data, or give a rate like 10hz or a TUM file)")?;
-        return Ok(Queries::Times(gt.stamps_us().unwrap_or_default()));
+        // Without a ground truth (a measurement file, a stream) the default means 10 Hz.
+        return Ok(match gt {
+            Some(gt) => Queries::Times(gt.stamps_us().unwrap_or_default()),
+            None => Queries::Rate(10.0),
+        });
     }
     if let Some(r) = spec.strip_suffix("hz").or_else(|| spec.strip_suffix("Hz")) {
         let hz: f64 = r
@@ -248,14 +246,7 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
     let dev = device(a.device)?;
     let fusion = Fusion::load(&RunDir::new(&a.run), &dev)?;
     if a.stream {
-        let queries = parse_queries(
-            if a.queries == "gt" {
-                "10hz"
-            } else {
-                &a.queries
-            },
-            None,
-        )?;
+        let queries = parse_queries(&a.queries, None)?;
         let mut f = StreamFuser::new(&fusion, a.window_seconds, queries);
         let stdout = std::io::stdout();
         let mut out = stdout.lock();
@@ -320,14 +311,7 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
     };
     let ms = read_measurements(path)?;
     check_cameras(&ms, &fusion, &path.display().to_string())?;
-    let queries = parse_queries(
-        if a.queries == "gt" {
-            "10hz"
-        } else {
-            &a.queries
-        },
-        None,
-    )?;
+    let queries = parse_queries(&a.queries, None)?;
     let t = fuse_sequence(&fusion, &ms, queries, a.window_seconds);
     write_trajectory(&a.out, &t, Format::Tum)?;
     eprintln!("wrote {} fused poses to {}", t.len(), a.out.display());

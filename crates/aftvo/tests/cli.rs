@@ -1,34 +1,8 @@
 //! End-to-end tests of the `aftvo` binary: evaluation output, errors on bad input, plots.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn aftvo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aftvo"))
-        .args(args)
-        .output()
-        .expect("run aftvo")
-}
-
-fn shared_trajectories() -> Option<PathBuf> {
-    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/trajectories");
-    if d.is_dir() {
-        return Some(d);
-    }
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("../shared is missing but CI=true");
-    }
-    eprintln!("skipping: ../shared not found");
-    None
-}
-
-fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../aftvo-core/tests/data/evo_cases")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+use common::*;
 
 #[test]
 fn rpe_json_is_one_object_with_the_documented_keys() {

@@ -1,27 +1,9 @@
 //! End-to-end tests of `aftvo synth`, `aftvo dataset` and `aftvo measurements`.
 
+mod common;
+
+use common::*;
 use std::path::Path;
-use std::process::{Command, Output};
-
-fn aftvo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aftvo"))
-        .args(args)
-        .output()
-        .expect("run aftvo")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout.clone()).unwrap()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 #[test]
 fn synth_then_info_shows_six_cameras_at_twelve_hertz_with_distinct_offsets() {
@@ -226,15 +208,9 @@ fn external_vo_outputs_become_a_dataset() {
 
 #[test]
 fn replays_a_real_trajectory_with_the_kitti_preset() {
-    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/trajectories");
-    if !d.is_dir() {
-        assert!(
-            std::env::var("CI").map_or(true, |v| v != "true"),
-            "../shared missing but CI=true"
-        );
-        eprintln!("skipping: ../shared not found");
+    let Some(d) = shared_trajectories() else {
         return;
-    }
+    };
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("kitti");
     ok(&aftvo(&[

@@ -1,28 +1,11 @@
 //! End-to-end: `aftvo train aft`, `aftvo fuse` (dataset, file, stream) and `aftvo baseline single`.
 
+mod common;
+
+use common::*;
 use std::io::Write;
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
-
-fn aftvo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aftvo"))
-        .args(args)
-        .output()
-        .expect("run aftvo")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout.clone()).unwrap()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+use std::process::{Command, Stdio};
 
 const TINY: &str = "[model]\nd_model = 16\nd_ff = 32\nn_heads = 2\nencoder_layers = 1\ndecoder_layers = 1\n[train]\nepochs = 2\nwindows_per_epoch = 16\nbatch_size = 8\n";
 

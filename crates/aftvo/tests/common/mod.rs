@@ -1,0 +1,47 @@
+//! Helpers shared by the end-to-end tests of the `aftvo` binary.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// Runs the binary.
+pub fn aftvo(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aftvo"))
+        .args(args)
+        .output()
+        .expect("run aftvo")
+}
+
+/// Asserts success and returns stdout.
+pub fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout.clone()).expect("UTF-8 output")
+}
+
+/// A path as a command-line argument.
+pub fn s(p: &Path) -> &str {
+    p.to_str().expect("UTF-8 path")
+}
+
+/// `../shared/data/trajectories`, or `None` (with a message) in a user's clone; panics with
+/// `CI=true`, where it must exist.
+pub fn shared_trajectories() -> Option<PathBuf> {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/trajectories");
+    if d.is_dir() {
+        return Some(d);
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("../shared is missing but CI=true");
+    }
+    eprintln!("skipping: ../shared not found");
+    None
+}
+
+/// The evo fixtures committed with aftvo-core.
+pub fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../aftvo-core/tests/data/evo_cases")
+}
