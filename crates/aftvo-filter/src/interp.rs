@@ -37,12 +37,15 @@ impl CameraTrack {
 }
 
 /// Fuses a recorded sequence at the query times (µs, increasing). The result starts at the
-/// identity at the first query; an interval no camera covers continues the previous motion.
+/// identity at the first query; an interval no camera covers continues the nearest covered one.
 pub fn interpolation_fusion(
     measurements: &[Measurement],
     extrinsics: &HashMap<String, Pose>,
     queries_us: &[i64],
 ) -> Result<Trajectory> {
+    if queries_us.is_empty() {
+        return Ok(Trajectory::from_stamped("interp", Vec::new(), Vec::new()));
+    }
     let mut by_camera: BTreeMap<&str, Vec<&Measurement>> = BTreeMap::new();
     for m in measurements {
         if !extrinsics.contains_key(&m.camera) {
@@ -69,32 +72,51 @@ pub fn interpolation_fusion(
             Some(CameraTrack { dr, segments })
         })
         .collect();
-    let mut poses = Vec::with_capacity(queries_us.len());
-    let mut stamps = Vec::with_capacity(queries_us.len());
-    let mut current = Pose::identity();
-    let mut last_rate: Option<Vector6<f64>> = None;
-    for (k, &q) in queries_us.iter().enumerate() {
-        if k > 0 {
-            let a = queries_us[k - 1];
-            let dt = (q - a) as f64 / 1e6;
+    // Each interval's fused motion rate, or None where no camera covers it.
+    let rates: Vec<Option<Vector6<f64>>> = queries_us
+        .windows(2)
+        .map(|w| {
+            let (a, b) = (w[0], w[1]);
             let mut num = Vector6::zeros();
             let mut den = Vector6::zeros();
-            for (mu, var) in tracks.iter().filter_map(|t| t.motion(a, q)) {
-                let w = var.map(|v| 1.0 / v);
-                num += w.component_mul(&mu);
-                den += w;
+            for (mu, var) in tracks.iter().filter_map(|t| t.motion(a, b)) {
+                let wgt = var.map(|v| 1.0 / v);
+                num += wgt.component_mul(&mu);
+                den += wgt;
             }
-            let rel = if den.iter().all(|&d| d > 0.0) {
-                let rel = num.component_div(&den);
-                last_rate = Some(rel / dt);
-                rel
-            } else {
-                last_rate.map(|r| r * dt).unwrap_or_else(Vector6::zeros)
-            };
-            current = current.compose(&Pose::from_vec6(&rel));
+            let dt = (b - a) as f64 / 1e6;
+            den.iter()
+                .all(|&d| d > 0.0)
+                .then(|| num.component_div(&den) / dt)
+        })
+        .collect();
+    // Offline, an uncovered interval (before the cameras' first frames, after their last, in a
+    // gap of every camera) continues the nearest covered one: the previous, else the next.
+    let mut filled = rates.clone();
+    let mut last = None;
+    for r in filled.iter_mut() {
+        match r {
+            Some(v) => last = Some(*v),
+            None => *r = last,
         }
-        stamps.push(q as f64 / 1e6);
+    }
+    let mut next = None;
+    for (r, orig) in filled.iter_mut().zip(&rates).rev() {
+        if orig.is_some() {
+            next = *orig;
+        } else if r.is_none() {
+            *r = next;
+        }
+    }
+    let mut poses = Vec::with_capacity(queries_us.len());
+    let mut current = Pose::identity();
+    poses.push(current);
+    for (w, rate) in queries_us.windows(2).zip(&filled) {
+        let dt = (w[1] - w[0]) as f64 / 1e6;
+        let rel = rate.map(|r| r * dt).unwrap_or_else(Vector6::zeros);
+        current = current.compose(&Pose::from_vec6(&rel));
         poses.push(current);
     }
+    let stamps = queries_us.iter().map(|&q| q as f64 / 1e6).collect();
     Ok(Trajectory::from_stamped("interp", stamps, poses))
 }

@@ -2,8 +2,10 @@
 //!
 //! The binary is thin glue: argument parsing and printing here, the work in the library crates.
 
+mod baseline;
 mod data;
 mod eval;
+mod experiment;
 mod nn_cli;
 mod plot;
 
@@ -49,6 +51,15 @@ enum Command {
     ///
     /// Example: aftvo fuse --run runs/small --data data/nusc --split test --out fused/
     Fuse(nn_cli::FuseArgs),
+    /// Generate a small benchmark, train the AFT, run the baselines, write a report (≈ 5 min on 2 cores).
+    ///
+    /// Writes demo-out/REPORT.md (the paper's Table III analogue: single camera, EKF,
+    /// interpolation and AFT-VO per condition), trajectory plots per condition, results.csv/json,
+    /// every trajectory, the trained run and the EKF's tuning. Rerunning reuses what is done.
+    Demo(experiment::DemoArgs),
+    /// Reproduce the paper's experiments on a dataset.
+    #[command(subcommand)]
+    Experiment(ExperimentCommand),
     /// Baselines that fuse (or do not fuse) the same measurements.
     #[command(subcommand)]
     Baseline(BaselineCommand),
@@ -66,9 +77,34 @@ enum TrainCommand {
 }
 
 #[derive(Subcommand, Debug)]
+enum ExperimentCommand {
+    /// Tables I–III of the paper (camera sets, module ablations, conditions vs baselines), plus
+    /// test-time camera loss and the `ideal` preset, as REPORT/REPORT.md with CSV, JSON and plots.
+    ///
+    /// Trains about ten AFT variants (reused or resumed when the report folder already holds
+    /// them), tunes the EKF on the train split, and evaluates every method on the test split with
+    /// evo's RPE (translation, delta 1 query).
+    Paper(experiment::PaperArgs),
+}
+
+#[derive(Subcommand, Debug)]
 enum BaselineCommand {
     /// One camera's measurements, dead-reckoned in the body frame, read at the ground-truth stamps.
-    Single(nn_cli::SingleArgs),
+    ///
+    /// The paper's MDN-VO row when the measurements come from MDN-VO.
+    Single(baseline::SingleArgs),
+    /// Extended Kalman filter (pose + body twist, constant velocity) fusing every camera asynchronously.
+    ///
+    /// Each measurement becomes a body-frame twist over [t_prev, t] (through the camera's
+    /// extrinsics, covariance from the mixture's moments) and is applied in time order whatever
+    /// camera it comes from; late arrivals rewind and replay. Without --config the process noise
+    /// is grid-searched on the train split (98 filters, by RPE) and the choice written to
+    /// OUT/ekf.toml with every point in OUT/tuning.csv.
+    Ekf(baseline::EkfArgs),
+    /// Interpolation fusion: every camera interpolated to the query times, inverse-variance averaged.
+    ///
+    /// The synchronising approach the paper contrasts with; it uses frames after each query.
+    Interp(baseline::InterpArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -358,7 +394,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Measurements(c) => data::measurements(&c),
         Command::Train(TrainCommand::Aft(a)) => nn_cli::train_aft(&a),
         Command::Fuse(a) => nn_cli::fuse(&a),
-        Command::Baseline(BaselineCommand::Single(a)) => nn_cli::single(&a),
+        Command::Baseline(BaselineCommand::Single(a)) => baseline::single(&a),
+        Command::Baseline(BaselineCommand::Ekf(a)) => baseline::ekf(&a),
+        Command::Baseline(BaselineCommand::Interp(a)) => baseline::interp(&a),
+        Command::Demo(a) => experiment::demo(&a),
+        Command::Experiment(ExperimentCommand::Paper(a)) => experiment::paper(&a),
         Command::ExportReference(a) => nn_cli::export_reference(&a),
     }
 }

@@ -1,10 +1,10 @@
-//! `aftvo train aft`, `aftvo fuse` and `aftvo baseline single`.
+//! `aftvo train aft` and `aftvo fuse`.
 
 use crate::plot::{Figure, Series, render};
 use aftvo_core::Trajectory;
 use aftvo_core::dataset::{Dataset, Split};
 use aftvo_core::formats::{Format, read_trajectory, write_trajectory};
-use aftvo_core::measurement::{Measurement, dead_reckon, read_measurements};
+use aftvo_core::measurement::{Measurement, read_measurements};
 use aftvo_nn::config::AftConfig;
 use aftvo_nn::fuse::{Fusion, Queries, StreamFuser, fuse_sequence};
 use aftvo_nn::run::RunDir;
@@ -71,15 +71,21 @@ pub struct TrainArgs {
     pub device: DeviceArg,
 }
 
-fn resolve_config(a: &TrainArgs) -> Result<AftConfig> {
-    let mut cfg = match a.config.as_str() {
+/// `small`, `paper`, or the AFT configuration in a TOML file.
+pub fn named_config(name: &str) -> Result<AftConfig> {
+    Ok(match name {
         "small" => AftConfig::small(),
         "paper" => AftConfig::paper(),
         path => {
             let text = std::fs::read_to_string(path).with_context(|| format!("reading {path}"))?;
             AftConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{path}: {e}"))?
         }
-    };
+    })
+}
+
+/// The configuration named by `--config` with the overrides of the other flags.
+pub fn resolve_config(a: &TrainArgs) -> Result<AftConfig> {
+    let mut cfg = named_config(&a.config)?;
     if let Some(e) = a.epochs {
         cfg.train.epochs = e;
     }
@@ -119,25 +125,22 @@ fn plot_losses(run: &RunDir, rows: &[aftvo_nn::run::EpochRow]) -> Result<()> {
     )
 }
 
-/// `aftvo train aft`.
-pub fn train_aft(a: &TrainArgs) -> Result<()> {
-    let cfg = resolve_config(a)?;
-    if a.print_config {
-        print!("{}", cfg.to_toml());
-        return Ok(());
-    }
-    let (Some(out), Some(data)) = (&a.out, &a.data) else {
-        bail!("--data and --out are required")
-    };
-    let dev = device(a.device)?;
-    let run = RunDir::new(out);
+/// Trains (or resumes) a run with a progress bar per epoch and a line per finished epoch; writes
+/// loss.png at the end.
+pub fn train_with_progress(
+    data: &Path,
+    cfg: &AftConfig,
+    run: &RunDir,
+    resume: bool,
+    dev: &Device,
+) -> Result<aftvo_nn::run::RunState> {
     let style = ProgressStyle::with_template(
         "epoch {prefix} [{bar:30}] {pos}/{len} batches · {msg} · {elapsed} (eta {eta})",
     )
     .unwrap_or_else(|_| ProgressStyle::default_bar())
     .progress_chars("=> ");
     let mut bar: Option<ProgressBar> = None;
-    let state = train(data, &cfg, &run, a.resume, &dev, &mut |p| match p {
+    let state = train(data, cfg, run, resume, dev, &mut |p| match p {
         Progress::EpochStart { epoch, batches } => {
             let b = ProgressBar::new(batches as u64).with_style(style.clone());
             b.set_prefix(format!("{epoch}/{}", cfg.train.epochs));
@@ -162,7 +165,23 @@ pub fn train_aft(a: &TrainArgs) -> Result<()> {
             );
         }
     })?;
-    plot_losses(&run, &state.history)?;
+    plot_losses(run, &state.history)?;
+    Ok(state)
+}
+
+/// `aftvo train aft`.
+pub fn train_aft(a: &TrainArgs) -> Result<()> {
+    let cfg = resolve_config(a)?;
+    if a.print_config {
+        print!("{}", cfg.to_toml());
+        return Ok(());
+    }
+    let (Some(out), Some(data)) = (&a.out, &a.data) else {
+        bail!("--data and --out are required")
+    };
+    let dev = device(a.device)?;
+    let run = RunDir::new(out);
+    let state = train_with_progress(data, &cfg, &run, a.resume, &dev)?;
     eprintln!(
         "best validation loss {:.5}; run in {} (best.safetensors, metrics.csv, loss.png)",
         state.best_val,
@@ -315,66 +334,6 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
     let t = fuse_sequence(&fusion, &ms, queries, a.window_seconds);
     write_trajectory(&a.out, &t, Format::Tum)?;
     eprintln!("wrote {} fused poses to {}", t.len(), a.out.display());
-    Ok(())
-}
-
-/// `aftvo baseline single`.
-#[derive(Args, Debug)]
-pub struct SingleArgs {
-    /// Dataset directory.
-    #[arg(long, value_name = "DIR")]
-    pub data: PathBuf,
-    /// Camera whose measurements are dead-reckoned.
-    #[arg(long)]
-    pub camera: String,
-    /// Split.
-    #[arg(long, default_value = "test")]
-    pub split: String,
-    /// Output folder: DIR/<sequence>.tum, read at the ground-truth stamps.
-    #[arg(long, value_name = "DIR")]
-    pub out: PathBuf,
-}
-
-/// `aftvo baseline single`: one camera's measurements in the body frame, dead-reckoned and read
-/// at the ground-truth timestamps (SE(3) interpolation; stamps outside its frames are left out).
-pub fn single(a: &SingleArgs) -> Result<()> {
-    let ds = Dataset::open(&a.data)?;
-    let split: Split = a.split.parse().map_err(anyhow::Error::msg)?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let mut n = 0;
-    for e in ds.entries(Some(split)) {
-        let s = ds.load(e)?;
-        let Some(cam) = s.meta.cameras.iter().find(|c| c.name == a.camera) else {
-            bail!(
-                "{}: no camera {:?} (it has {})",
-                e.name,
-                a.camera,
-                s.meta
-                    .cameras
-                    .iter()
-                    .map(|c| c.name.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
-        };
-        let Some(dr) = dead_reckon(&s.measurements, &a.camera, &cam.pose()) else {
-            continue;
-        };
-        let stamps = s.gt.stamps_s.clone().unwrap_or_default();
-        let (t, p): (Vec<f64>, Vec<_>) = stamps
-            .iter()
-            .filter_map(|&t| dr.pose_at(t).map(|p| (t, p)))
-            .unzip();
-        let traj = Trajectory::from_stamped(&a.camera, t, p);
-        write_trajectory(&a.out.join(format!("{}.tum", e.name)), &traj, Format::Tum)?;
-        n += 1;
-    }
-    eprintln!(
-        "wrote {n} {} trajectories of {} to {}",
-        split.name(),
-        a.camera,
-        a.out.display()
-    );
     Ok(())
 }
 

@@ -322,7 +322,8 @@ pub fn plane_axes(plane: PlaneArg, t: &Trajectory) -> (usize, usize) {
     }
 }
 
-fn series_of(label: &str, t: &Trajectory, axes: (usize, usize)) -> Series {
+/// A trajectory's points on two axes as a plot series.
+pub fn series_of(label: &str, t: &Trajectory, axes: (usize, usize)) -> Series {
     Series {
         label: label.to_string(),
         points: t
