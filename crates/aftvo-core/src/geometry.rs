@@ -173,6 +173,39 @@ pub fn so3_log(r: &Matrix3<f64>) -> Vector3<f64> {
     quaternion_to_rotvec([w, x, y, z])
 }
 
+/// The left Jacobian `V(ω)` of SO(3): `Exp_SE3([v, ω])` has translation `V(ω)·v`.
+fn so3_left_jacobian(w: &Vector3<f64>) -> Matrix3<f64> {
+    let th = w.norm();
+    let k = hat(w);
+    let (a, b) = if th < 1e-4 {
+        (0.5 - th * th / 24.0, 1.0 / 6.0 - th * th / 120.0)
+    } else {
+        (
+            (1.0 - th.cos()) / (th * th),
+            (th - th.sin()) / (th * th * th),
+        )
+    };
+    Matrix3::identity() + k * a + k * k * b
+}
+
+/// SE(3) exponential of a twist `[v, ω]` (a constant-twist motion for unit time): rotation
+/// `Exp(ω)`, translation `V(ω)·v`.
+pub fn se3_exp(xi: &Vector6<f64>) -> Pose {
+    let v = Vector3::new(xi[0], xi[1], xi[2]);
+    let w = Vector3::new(xi[3], xi[4], xi[5]);
+    Pose::new(so3_exp(&w), so3_left_jacobian(&w) * v)
+}
+
+/// SE(3) logarithm: the twist `[v, ω]` whose exponential is `p` (`ω = Log(R)`, `v = V(ω)⁻¹·t`).
+pub fn se3_log(p: &Pose) -> Vector6<f64> {
+    let w = so3_log(&p.rotation);
+    let v = so3_left_jacobian(&w)
+        .try_inverse()
+        .unwrap_or_else(Matrix3::identity)
+        * p.translation;
+    Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z)
+}
+
 /// The closest rotation matrix (polar factor `U·Vᵀ` of the SVD).
 pub fn orthonormalize(r: &Matrix3<f64>) -> Matrix3<f64> {
     let svd = r.svd(true, true);
@@ -287,6 +320,34 @@ pub fn quaternion_to_rotvec(q_wxyz: [f64; 4]) -> Vector3<f64> {
 /// `so3_log_angle`.
 pub fn rotation_angle(r: &Matrix3<f64>) -> f64 {
     quaternion_to_rotvec(matrix_to_quaternion_wxyz(r)).norm()
+}
+
+#[cfg(test)]
+mod se3_tests {
+    use super::*;
+
+    #[test]
+    fn se3_exp_and_log_are_inverse_and_integrate_a_constant_twist() {
+        for xi in [
+            Vector6::new(10.0, 0.2, -0.1, 0.01, -0.02, 0.3),
+            Vector6::new(1.0, 0.0, 0.0, 0.0, 0.0, 1e-7),
+            Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            Vector6::new(-2.0, 1.0, 0.5, 1.0, -0.5, 2.0),
+        ] {
+            let p = se3_exp(&xi);
+            assert!((se3_log(&p) - xi).norm() < 1e-9, "{xi:?}");
+            // n small steps of the same twist compose to the whole motion.
+            let n = 50;
+            let step = se3_exp(&(xi / n as f64));
+            let mut q = Pose::identity();
+            for _ in 0..n {
+                q = q.compose(&step);
+            }
+            assert!((q.matrix() - p.matrix()).abs().max() < 1e-9, "{xi:?}");
+            let back = p.compose(&se3_exp(&(-xi)));
+            assert!((back.matrix() - Matrix4::identity()).abs().max() < 1e-12);
+        }
+    }
 }
 
 #[cfg(test)]

@@ -3,12 +3,13 @@
 //!
 //! - **State**: the body pose `T_world_body` (on SE(3), with a 6-dof right-perturbation error
 //!   `[δt, δr]`) and the body twist `ξ = [v, ω]` (m/s, rad/s, body frame): 12 error dimensions.
-//! - **Process**: constant velocity, `T ← T · M(ξ Δt)` with `M([t, r]) = (Exp(r), t)` (the
-//!   Measurement's parameterisation), the twist a random walk driven by white noise of spectral
-//!   densities `q_linear` (m²/s³) and `q_angular` (rad²/s³).
+//! - **Process**: constant velocity, `T ← T · Exp(ξ Δt)` (the SE(3) exponential: a constant
+//!   twist drives along an arc, and predicting back by `−Δt` undoes it exactly), the twist a
+//!   random walk driven by white noise of spectral densities `q_linear` (m²/s³) and `q_angular`
+//!   (rad²/s³).
 //! - **Measurement**: a camera's relative motion over `[t_prev, t]`, moved into the body frame
-//!   through the camera's extrinsics (`T_bc · M · T_bc⁻¹`), divided by `t − t_prev` — an average
-//!   body twist, with the covariance of the mixture's moments carried through the adjoint of
+//!   through the camera's extrinsics (`T_bc · M · T_bc⁻¹`), its SE(3) logarithm divided by
+//!   `t − t_prev` — the constant body twist that explains it — with the covariance of the mixture's moments carried through the adjoint of
 //!   `T_bc`. It is stamped at the middle of its interval (where an average twist equals the
 //!   instantaneous one to second order) or, as `robot_localization` does with a twist message, at
 //!   its end ([`Stamp`]).
@@ -20,7 +21,7 @@
 //!   before it.
 
 use crate::{FilterError, Result};
-use aftvo_core::geometry::{Pose, hat};
+use aftvo_core::geometry::{Pose, hat, se3_exp, se3_log};
 use aftvo_core::measurement::Measurement;
 use nalgebra::{Matrix6, SMatrix, Vector6};
 use serde::{Deserialize, Serialize};
@@ -107,7 +108,8 @@ impl EkfConfig {
     }
 }
 
-/// The SE(3) adjoint for the `[t, r]` ordering: `vec(T · M · T⁻¹) ≈ Ad(T) · vec(M)` for small `M`.
+/// The SE(3) adjoint for the `[t, r]` (`[v, ω]`) ordering: `vec(T · M · T⁻¹) ≈ Ad(T) · vec(M)`
+/// for small `M` (exactly, for twists: `Log(T · Exp(ξ) · T⁻¹) = Ad(T) · ξ`).
 pub fn adjoint(t: &Pose) -> Matrix6<f64> {
     let r = t.rotation;
     let mut a = Matrix6::zeros();
@@ -136,7 +138,7 @@ pub fn twist_observation(m: &Measurement, t_body_cam: &Pose, stamp: Stamp) -> Tw
     let dt = (m.t - m.t_prev) as f64 / 1e6;
     let rel = Pose::from_vec6(&Vector6::from(m.mean()));
     let body = t_body_cam.compose(&rel).compose(&t_body_cam.inverse());
-    let z = body.to_vec6() / dt;
+    let z = se3_log(&body) / dt;
     let j = adjoint(t_body_cam);
     let var = Matrix6::from_diagonal(&Vector6::from(m.variance()));
     let r = j * var * j.transpose() / (dt * dt);
@@ -172,7 +174,7 @@ impl State {
         if dt == 0.0 {
             return self.clone();
         }
-        let m = Pose::from_vec6(&(self.twist * dt));
+        let m = se3_exp(&(self.twist * dt));
         let mut f = Cov12::identity();
         f.fixed_view_mut::<6, 6>(0, 0)
             .copy_from(&adjoint(&m.inverse()));
@@ -257,7 +259,7 @@ pub fn update(state: &State, obs: &TwistObservation, cfg: &EkfConfig) -> (State,
     let k = p_xt * inv;
     let dx = k * y;
     let d_pose = Vector6::from(dx.fixed_rows::<6>(0));
-    s.pose = s.pose.compose(&Pose::from_vec6(&d_pose));
+    s.pose = s.pose.compose(&se3_exp(&d_pose));
     s.twist += dx.fixed_rows::<6>(6);
     let mut kh = Cov12::zeros();
     kh.fixed_view_mut::<12, 6>(0, 6).copy_from(&k);
@@ -442,4 +444,64 @@ pub fn run_ekf(
         f.push(m)?;
     }
     Ok((f.trajectory(queries_us), f.stats()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aftvo_core::geometry::so3_exp;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn adjoint_is_the_first_order_conjugation() {
+        let t = Pose::new(
+            so3_exp(&Vector3::new(0.3, -0.2, 1.4)),
+            Vector3::new(1.5, -0.4, 1.8),
+        );
+        let v = Vector6::new(0.3, -0.1, 0.2, 0.02, -0.01, 0.03);
+        for eps in [1e-3, 1e-4] {
+            let m = Pose::from_vec6(&(v * eps));
+            let exact = t.compose(&m).compose(&t.inverse()).to_vec6();
+            let lin = adjoint(&t) * v * eps;
+            // The error is second order in eps.
+            assert!((exact - lin).norm() < 10.0 * eps * eps, "{eps}");
+        }
+    }
+
+    #[test]
+    fn prediction_moves_with_the_twist_and_grows_the_covariance() {
+        let cfg = EkfConfig::default();
+        let obs = TwistObservation {
+            t_us: 1_000_000,
+            z: Vector6::new(10.0, 0.0, 0.0, 0.0, 0.0, 0.1),
+            r: Matrix6::identity() * 1e-4,
+            camera: "C".into(),
+        };
+        let s = State::start(&obs, &cfg);
+        let f = s.predict(1_500_000, &cfg);
+        // Half a second of 10 m/s while turning at 0.1 rad/s: an arc of 5 m, 0.05 rad.
+        let arc = f.pose.translation;
+        assert!((f.pose.angle() - 0.05).abs() < 1e-12);
+        assert!((arc.x - 100.0 * 0.05f64.sin()).abs() < 1e-9, "{arc}");
+        assert!(
+            (arc.y - 100.0 * (1.0 - 0.05f64.cos())).abs() < 1e-9,
+            "{arc}"
+        );
+        assert!(f.cov[(0, 0)] > 0.0 && f.cov[(6, 6)] > s.cov[(6, 6)]);
+        let back = f.predict(1_000_000, &cfg);
+        assert!((back.pose.matrix() - s.pose.matrix()).abs().max() < 1e-12);
+        // An update with the same twist leaves it and shrinks its variance.
+        let (u, info) = update(&s, &obs, &cfg);
+        assert!(info.accepted && info.nis < 1e-20);
+        assert!(u.cov[(6, 6)] < s.cov[(6, 6)]);
+        // A gate rejects an impossible twist.
+        let gated = EkfConfig { gate: 16.8, ..cfg };
+        let wild = TwistObservation {
+            z: Vector6::new(-10.0, 0.0, 0.0, 0.0, 0.0, 0.1),
+            ..obs.clone()
+        };
+        let (g, info) = update(&s, &wild, &gated);
+        assert!(!info.accepted && info.nis > 16.8);
+        assert_eq!(g.twist, s.twist);
+    }
 }

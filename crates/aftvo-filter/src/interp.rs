@@ -120,3 +120,51 @@ pub fn interpolation_fusion(
     let stamps = queries_us.iter().map(|&q| q as f64 / 1e6).collect();
     Ok(Trajectory::from_stamped("interp", stamps, poses))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aftvo_core::measurement::Component;
+
+    /// A camera at the body origin moving 1 m per 0.1 s along x, frames from `from_us` on.
+    fn camera(name: &str, from_us: i64, frames: i64, sigma: f64) -> Vec<Measurement> {
+        (0..frames)
+            .map(|k| Measurement {
+                camera: name.into(),
+                t_prev: from_us + k * 100_000,
+                t: from_us + (k + 1) * 100_000,
+                mixture: vec![Component {
+                    w: 1.0,
+                    mu: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                    sigma: [sigma; 6],
+                }],
+                truth: None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn weights_by_inverse_variance_and_fills_uncovered_intervals() {
+        let ex: HashMap<String, Pose> = [("A", Pose::identity()), ("B", Pose::identity())]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+        // B reports 2 m per frame with 3× A's sigma: the fused step is (1/1 + 2/9) / (1 + 1/9).
+        let mut ms = camera("A", 50_000, 10, 0.01);
+        ms.extend(camera("B", 50_000, 10, 0.03).into_iter().map(|mut m| {
+            m.mixture[0].mu[0] = 2.0;
+            m
+        }));
+        let queries: Vec<i64> = (0..12).map(|k| k * 100_000).collect();
+        let t = interpolation_fusion(&ms, &ex, &queries).unwrap();
+        assert_eq!(t.len(), 12);
+        let step = (1.0 + 2.0 / 9.0) / (1.0 + 1.0 / 9.0);
+        let x: Vec<f64> = t.poses.iter().map(|p| p.translation.x).collect();
+        // [0, 0.1 s] precedes every frame: it continues the next covered interval's motion.
+        for k in 1..12 {
+            assert!((x[k] - x[k - 1] - step).abs() < 1e-9, "{k}: {x:?}");
+        }
+        assert!(interpolation_fusion(&ms, &HashMap::new(), &queries).is_err());
+        assert!(interpolation_fusion(&ms, &ex, &[]).unwrap().is_empty());
+    }
+}

@@ -256,10 +256,9 @@ fn fusion_beats_one_camera_on_the_ideal_preset() {
         .unwrap()
     });
     eprintln!("ideal preset RPE: EKF {ekf:.4}, interpolation {interp:.4}, CAM_FRONT {single:.4}");
-    // Six cameras with independent errors: the EKF should cut the error by well over √2; the
-    // interpolation fusion mixes partial frame intervals and gains less, but still gains.
+    // Six cameras with independent errors: fusing them should cut the error by well over √2.
     assert!(ekf < single / 1.5, "EKF {ekf} vs single {single}");
-    assert!(interp < single / 1.2, "interp {interp} vs single {single}");
+    assert!(interp < single / 1.5, "interp {interp} vs single {single}");
 }
 
 #[test]

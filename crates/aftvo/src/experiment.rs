@@ -331,9 +331,7 @@ fn single_all(seqs: &[SequenceData], camera: &str) -> Result<Vec<Trajectory>> {
 }
 
 struct Outcome {
-    /// Markdown of the report.
-    markdown: String,
-    /// Rows.
+    /// Every result row.
     rows: Vec<Row>,
 }
 
@@ -997,10 +995,7 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
         serde_json::to_string_pretty(&json)?.as_bytes(),
     )?;
     aftvo_core::formats::write_atomic(&p.out.join("REPORT.md"), md.as_bytes())?;
-    Ok(Outcome {
-        markdown: md,
-        rows: ctx.rows,
-    })
+    Ok(Outcome { rows: ctx.rows })
 }
 
 fn command_line() -> String {
@@ -1090,7 +1085,6 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
             .map(|r| r.rmse)
             .unwrap_or(f64::NAN)
     };
-    let _ = o.markdown;
     eprintln!(
         "\ndone in {:.0} s. Test split, RPE translation RMSE per 0.1 s: AFT-VO {:.4} m, EKF {:.4} m, \
          interpolation {:.4} m, single camera (CAM_FRONT) {:.4} m.",
