@@ -1094,6 +1094,15 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
         get("Interpolation"),
         get("Single camera")
     );
+    let (aft, ekf, single) = (get("AFT-VO"), get("EKF"), get("Single camera"));
+    eprintln!(
+        "what it shows: against CAM_FRONT alone, the AFT's error is {:.2}× and the EKF's {:.2}×; \
+         the AFT's is {:.2}× the tuned EKF's (below 1× is better; REPORT.md has it per condition, \
+         and the AFT here had a short CPU training).",
+        aft / single,
+        ekf / single,
+        aft / ekf
+    );
     eprintln!(
         "report: {}  ·  plots: {}/traj_<condition>.png  ·  numbers: results.csv, results.json  ·  trajectories: {}/traj/",
         a.out.join("REPORT.md").display(),
