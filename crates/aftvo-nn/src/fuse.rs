@@ -174,11 +174,9 @@ impl<'a> StreamFuser<'a> {
         if hi <= self.decided {
             return out;
         }
-        let first_in_window = self.query_list[lo..hi]
-            .iter()
-            .position(|&q| q >= start)
-            .map(|p| p + lo)
-            .unwrap_or(lo);
+        // Decoding starts at the window's first query, as in training (a zero start token in the
+        // middle of a window is a state the model never saw), and keeps the undecided steps.
+        let first_in_window = self.query_list[..hi].partition_point(|&q| q < start);
         let base = first_in_window.min(lo);
         let queries: Vec<i64> = self.query_list[base..hi].to_vec();
         // Drop measurements that can no longer be part of any future window.

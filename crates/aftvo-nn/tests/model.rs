@@ -357,3 +357,61 @@ fn streaming_decides_each_query_from_data_up_to_it_and_covers_every_query() {
         assert!((a.matrix() - b.pose.matrix()).abs().max() < 1e-9);
     }
 }
+
+#[test]
+fn each_window_is_decoded_from_its_first_query_as_in_training() {
+    // Regression: fusion used to start decoding a window at the last decided query (mid-window,
+    // with a zero start token there), a state training never shows; fused RPE was 0.072 m where
+    // whole windows gave 0.041 m.
+    let _guard = lock();
+    let data = tempfile::tempdir().unwrap();
+    dataset(data.path(), 1, 8.0);
+    let ds = aftvo_core::dataset::Dataset::open(data.path()).unwrap();
+    let seq = ds.load(&ds.index.sequences[0]).unwrap();
+    let cfg = tiny();
+    let device = Device::flex();
+    device.seed(11);
+    let cameras = aftvo_nn::data::dataset_cameras(&ds, &[]).unwrap();
+    let n_cameras = cameras.cameras.len();
+    let fusion = aftvo_nn::fuse::Fusion {
+        model: cfg.init(n_cameras, &device),
+        cfg: cfg.clone(),
+        norm: aftvo_nn::features::FeatureNorm::identity(cfg.feature_dim()),
+        cameras: cameras.clone(),
+        device: device.clone(),
+    };
+    let queries: Vec<i64> = seq.gt.stamps_us().unwrap();
+    let fused = aftvo_nn::fuse::fuse_sequence(
+        &fusion,
+        &seq.measurements,
+        aftvo_nn::fuse::Queries::Times(queries.clone()),
+        2.0,
+    );
+    assert_eq!(fused.len(), queries.len());
+    // The second window: it ends 1 s after the first and decides the queries in between.
+    let e1 = seq.measurements[0].t_prev + 2_000_000;
+    let e2 = e1 + 1_000_000;
+    let start = e2 - 2_000_000;
+    let first = queries.partition_point(|&q| q < start);
+    let last = queries.partition_point(|&q| q <= e2);
+    let feats = aftvo_nn::features::SequenceFeatures::new(&seq.measurements, &cameras, &cfg);
+    let w = feats.window(start, e2, queries[first..last].to_vec(), None, &fusion.norm);
+    let b = batch(std::slice::from_ref(&w), &cfg, n_cameras, &device);
+    let steps = values(fusion.model.decode(&b, true));
+    let mut checked = 0;
+    for k in (first + 1)..last {
+        if queries[k] <= e1 {
+            continue; // decided by the first window
+        }
+        let s = k - first - 1;
+        let v = nalgebra::Vector6::from_iterator(steps[s * 6..s * 6 + 6].iter().map(|x| *x as f64));
+        let expected = aftvo_core::Pose::from_vec6(&v);
+        let got = fused.poses[k - 1].inverse().compose(&fused.poses[k]);
+        assert!(
+            (got.matrix() - expected.matrix()).abs().max() < 1e-5,
+            "query {k}: fused step differs from the whole-window decoding"
+        );
+        checked += 1;
+    }
+    assert!(checked >= 8, "{checked}");
+}
