@@ -64,6 +64,10 @@ pub struct EkfConfig {
     /// Mahalanobis gate on the innovation (χ² with 6 dof; 16.8 rejects 1 % of consistent
     /// measurements); 0 turns it off.
     pub gate: f64,
+    /// After this many consecutive rejections the next measurement is applied whatever its
+    /// innovation: a gate that keeps rejecting is locked out by a real change of motion, not
+    /// by outliers (with one camera, a failure burst would otherwise end the filter). 0: never.
+    pub gate_patience: usize,
     /// Multiplier of every measurement covariance (1 trusts the reported sigmas).
     pub r_scale: f64,
 }
@@ -75,6 +79,7 @@ impl Default for EkfConfig {
             q_angular: 0.01,
             stamp: Stamp::Mid,
             gate: 0.0,
+            gate_patience: 3,
             r_scale: 1.0,
         }
     }
@@ -229,8 +234,18 @@ pub struct UpdateInfo {
     pub accepted: bool,
 }
 
-/// Predicts `state` to the observation's time and applies it (Joseph-form update).
+/// Predicts `state` to the observation's time and applies it (Joseph-form update), gated.
 pub fn update(state: &State, obs: &TwistObservation, cfg: &EkfConfig) -> (State, UpdateInfo) {
+    update_gated(state, obs, cfg, true)
+}
+
+/// [`update`], with the gate on or off.
+pub fn update_gated(
+    state: &State,
+    obs: &TwistObservation,
+    cfg: &EkfConfig,
+    gate: bool,
+) -> (State, UpdateInfo) {
     let mut s = state.predict(obs.t_us, cfg);
     let r = obs.r * cfg.r_scale;
     let y = obs.z - s.twist;
@@ -246,7 +261,7 @@ pub fn update(state: &State, obs: &TwistObservation, cfg: &EkfConfig) -> (State,
         );
     };
     let nis = (y.transpose() * inv * y)[(0, 0)];
-    if cfg.gate > 0.0 && nis > cfg.gate {
+    if gate && cfg.gate > 0.0 && nis > cfg.gate {
         return (
             s,
             UpdateInfo {
@@ -355,7 +370,19 @@ impl AsyncEkf {
                     },
                 )
             } else {
-                update(&self.entries[i - 1].after, &self.entries[i].obs, &self.cfg)
+                let rejected_before = self.entries[..i]
+                    .iter()
+                    .rev()
+                    .take(self.cfg.gate_patience)
+                    .take_while(|e| !e.info.accepted)
+                    .count();
+                let gate = self.cfg.gate_patience == 0 || rejected_before < self.cfg.gate_patience;
+                update_gated(
+                    &self.entries[i - 1].after,
+                    &self.entries[i].obs,
+                    &self.cfg,
+                    gate,
+                )
             };
             self.entries[i].after = after;
             self.entries[i].info = info;

@@ -284,3 +284,52 @@ fn unknown_cameras_and_bad_configs_are_reported() {
     assert!(EkfConfig::from_toml("q_lin = 1").is_err());
     let _ = Pose::identity();
 }
+
+#[test]
+fn a_gate_that_keeps_rejecting_does_not_lock_the_filter_out() {
+    // One camera at night: failure bursts with small reported sigmas. A gate without patience
+    // rejects everything once the motion has changed during a burst, and the filter coasts.
+    let model = MeasurementConfig {
+        failures_per_minute: [6.0; 3],
+        ..MeasurementConfig::default()
+    };
+    let (mut locked, mut guarded, mut single) = ((0.0, 0), (0.0, 0), (0.0, 0));
+    for seed in 0..4 {
+        let mut s = sim(500 + seed, 30.0, &model);
+        s.seq.measurements.retain(|m| m.camera == "CAM_FRONT");
+        let q = s.seq.gt.stamps_us().unwrap();
+        let add = |acc: &mut (f64, usize), t: &Trajectory| {
+            let (e, n) = rpe_sse(&s.seq.gt, t).unwrap();
+            acc.0 += e;
+            acc.1 += n;
+        };
+        for (patience, acc) in [(0, &mut locked), (3, &mut guarded)] {
+            let cfg = EkfConfig {
+                q_linear: 0.1,
+                q_angular: 1.0,
+                gate: 22.5,
+                gate_patience: patience,
+                ..EkfConfig::default()
+            };
+            let (t, _) = run_ekf(&s.seq.measurements, &s.seq.extrinsics, &q, &cfg).unwrap();
+            add(acc, &t);
+        }
+        let front = single_camera(
+            &s.seq.measurements,
+            "CAM_FRONT",
+            &s.seq.extrinsics["CAM_FRONT"],
+            &q,
+        )
+        .unwrap();
+        add(&mut single, &front);
+    }
+    let rmse = |a: (f64, usize)| (a.0 / a.1 as f64).sqrt();
+    let (locked, guarded, single) = (rmse(locked), rmse(guarded), rmse(single));
+    eprintln!(
+        "one camera: gate without patience {locked:.4}, with patience 3 {guarded:.4}, dead reckoning {single:.4}"
+    );
+    // The gate still costs a lone camera something against plain dead reckoning (the grid search
+    // turns it off there), but it no longer ends the filter.
+    assert!(guarded < locked / 2.0, "{guarded} vs {locked}");
+    assert!(guarded < 1.5 * single, "{guarded} vs {single}");
+}

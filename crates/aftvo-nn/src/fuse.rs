@@ -131,6 +131,12 @@ impl<'a> StreamFuser<'a> {
         out
     }
 
+    /// Windows end every `stride_s` (default half a window; at most the window).
+    pub fn with_stride(mut self, stride_s: f64) -> Self {
+        self.stride_us = ((stride_s * 1e6).round() as i64).clamp(1, self.window_us.max(1));
+        self
+    }
+
     /// Ends the stream: decides every remaining query.
     pub fn finish(&mut self) -> Vec<FusedPose> {
         let Some(last_t) = self.measurements.last().map(|m| m.t) else {
@@ -218,14 +224,27 @@ impl<'a> StreamFuser<'a> {
     }
 }
 
-/// Fuses a whole recorded sequence at the given query times.
+/// Fuses a whole recorded sequence at the given query times (windows every half window).
 pub fn fuse_sequence(
     fusion: &Fusion,
     measurements: &[Measurement],
     queries: Queries,
     window_s: f64,
 ) -> Trajectory {
-    let mut f = StreamFuser::new(fusion, window_s, queries);
+    fuse_sequence_strided(fusion, measurements, queries, window_s, window_s / 2.0)
+}
+
+/// [`fuse_sequence`] with windows ending every `stride_s`: a query is decided by the first window
+/// ending at or after it, so it has seen at most `stride_s` of measurements after its time
+/// (0.1 s: a real-time output 0.1 s late, at ten times the inference cost of the default).
+pub fn fuse_sequence_strided(
+    fusion: &Fusion,
+    measurements: &[Measurement],
+    queries: Queries,
+    window_s: f64,
+    stride_s: f64,
+) -> Trajectory {
+    let mut f = StreamFuser::new(fusion, window_s, queries).with_stride(stride_s);
     let mut poses = Vec::new();
     for m in measurements {
         poses.extend(f.push(m.clone()));

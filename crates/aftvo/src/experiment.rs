@@ -19,7 +19,7 @@ use aftvo_core::metrics::{PoseRelation, RpeOptions, Statistics};
 use aftvo_filter::ekf::EkfConfig;
 use aftvo_filter::tune::Grid;
 use aftvo_nn::config::{AftConfig, TimeEncoding};
-use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence};
+use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence, fuse_sequence_strided};
 use aftvo_nn::run::{RunDir, RunState};
 use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
@@ -450,7 +450,7 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
             let _ = writeln!(
                 md,
                 "## Table I — camera sets\n\nEach AFT row is a model trained and tested with those cameras; \
-                 the EKF column fuses the same cameras.\n"
+                 the EKF column fuses the same cameras, its process noise grid-searched for them (`ekf-<set>/`).\n"
             );
             let _ = writeln!(md, "| Cameras | AFT {TABLE_HEAD} | EKF RMSE (m) |");
             let _ = writeln!(md, "|---|---|---|---|---|---|");
@@ -473,7 +473,11 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
                 let ek = if set == "All" {
                     e_ekf.row("I", set, "EKF", set, "all")
                 } else {
-                    Errors::of(&seqs, &ekf_all(&seqs, &ekf_cfg)?)?.row("I", set, "EKF", set, "all")
+                    // The EKF tuned for these cameras, like the AFT trained for them.
+                    let sub_train = restrict(&train, &cams);
+                    let dir = p.out.join(format!("ekf-{}", set.replace('+', "-")));
+                    let (cfg_sub, _) = tune_ekf(&sub_train, &Grid::default(), &dir)?;
+                    Errors::of(&seqs, &ekf_all(&seqs, &cfg_sub)?)?.row("I", set, "EKF", set, "all")
                 };
                 let _ = writeln!(md, "| {set} | {} | {:.4} |", fmt_row(&r), ek.rmse);
                 ctx.rows.push(r);
@@ -577,6 +581,28 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
         .collect::<Result<Vec<_>>>()?;
     ctx.save(&test, "interp", &interp)?;
     let e_interp = Errors::of(&test, &interp)?;
+    // The same model deciding every query at most 0.1 s after its time (windows every 0.1 s):
+    // the default fusion decides a query up to one stride (half a window) after it, so it has
+    // seen measurements from after the query, which the EKF never has.
+    let aft_rt = {
+        let fusion = Fusion::load(&full_run, &ctx.dev)?;
+        let b = bar(test.len(), "fusing (AFT, 0.1 s latency)");
+        let mut v = Vec::new();
+        for s in &test {
+            v.push(fuse_sequence_strided(
+                &fusion,
+                &s.measurements,
+                Queries::Times(queries(s)),
+                p.window_s,
+                0.1,
+            ));
+            b.inc(1);
+        }
+        b.finish_and_clear();
+        ctx.save(&test, "aft-realtime", &v)?;
+        v
+    };
+    let e_aft_rt = Errors::of(&test, &aft_rt)?;
     let conditions: Vec<Condition> = Condition::ALL
         .into_iter()
         .filter(|c| test.iter().any(|s| s.entry.condition == *c))
@@ -585,7 +611,10 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
         let _ = writeln!(
             md,
             "## Table III — conditions\n\nSingle camera: {single_cam}'s measurements dead-reckoned (the MDN-VO row); \
-             EKF and interpolation fuse every camera; AFT is the full model.\n"
+             EKF and interpolation fuse every camera; AFT is the full model. What each has seen when it outputs a pose: \
+             the EKF only measurements up to the query (a causal filter); interpolation the camera frames on both sides \
+             of it; AFT-VO, as `aftvo fuse` runs it (2 s windows every 1 s), up to 1 s after it (0.5 s on average); \
+             the last row is the same model with windows every 0.1 s, so at most 0.1 s after it.\n"
         );
         let mut head = String::from("| Method |");
         let mut rule = String::from("|---|");
@@ -595,11 +624,12 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
             rule += "---|---|---|";
         }
         let _ = writeln!(md, "{head}\n{rule}");
-        let methods: [(&str, &Errors); 4] = [
+        let methods: [(&str, &Errors); 5] = [
             ("Single camera", &e_single),
             ("EKF", &e_ekf),
             ("Interpolation", &e_interp),
             ("AFT-VO", &e_aft),
+            ("AFT-VO, ≤ 0.1 s latency", &e_aft_rt),
         ];
         for (label, e) in methods {
             let mut line = format!("| {label} |");
