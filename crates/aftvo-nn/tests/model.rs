@@ -399,8 +399,8 @@ fn each_window_is_decoded_from_its_first_query_as_in_training() {
     let b = batch(std::slice::from_ref(&w), &cfg, n_cameras, &device);
     let steps = values(fusion.model.decode(&b, true));
     let mut checked = 0;
-    for k in (first + 1)..last {
-        if queries[k] <= e1 {
+    for (k, &q) in queries.iter().enumerate().take(last).skip(first + 1) {
+        if q <= e1 {
             continue; // decided by the first window
         }
         let s = k - first - 1;
