@@ -107,10 +107,10 @@ pub struct DemoArgs {
     #[arg(long, default_value = "demo-out")]
     pub out: PathBuf,
     /// Sequences to generate (nuScenes preset).
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, default_value_t = 100)]
     pub sequences: usize,
     /// Length of each sequence, s.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 30.0)]
     pub seconds: f64,
     /// AFT configuration: `small`, `paper` or a TOML file.
     #[arg(long, default_value = "small")]
@@ -118,6 +118,10 @@ pub struct DemoArgs {
     /// Training epochs.
     #[arg(long, default_value_t = 8)]
     pub epochs: usize,
+    /// Training windows per epoch (8 × 1280 ≈ 2.7 min on 2 cores; the example report's
+    /// 20 × 1280 halves the AFT's error).
+    #[arg(long, default_value_t = 1280)]
+    pub windows_per_epoch: usize,
     /// Seed of the data and the training.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -1094,6 +1098,7 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
     }
     let mut base = named_config(&a.config)?;
     base.train.epochs = a.epochs;
+    base.train.windows_per_epoch = a.windows_per_epoch;
     base.train.seed = a.seed;
     let plan = Plan {
         data: data.clone(),

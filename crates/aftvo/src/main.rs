@@ -51,7 +51,7 @@ enum Command {
     ///
     /// Example: aftvo fuse --run runs/small --data data/nusc --split test --out fused/
     Fuse(nn_cli::FuseArgs),
-    /// Generate a small benchmark, train the AFT, run the baselines, write a report (≈ 5 min on 2 cores).
+    /// Generate a benchmark, train the AFT, run the baselines, write a report (≈ 5 min on 2 cores).
     ///
     /// Writes demo-out/REPORT.md (the paper's Table III analogue: single camera, EKF,
     /// interpolation and AFT-VO per condition), trajectory plots per condition, results.csv/json,

@@ -251,6 +251,8 @@ fn demo_runs_end_to_end() {
         "5",
         "--epochs",
         "1",
+        "--windows-per-epoch",
+        "16",
         "--config",
         s(&cfg),
     ]);
