@@ -58,8 +58,7 @@ pub fn interpolation_fusion(
         .filter_map(|(camera, ms)| {
             let t_bc = extrinsics[*camera];
             let j = crate::ekf::adjoint(&t_bc);
-            let owned: Vec<Measurement> = ms.iter().map(|m| (*m).clone()).collect();
-            let dr = dead_reckon(&owned, camera, &t_bc)?;
+            let dr = dead_reckon(measurements, camera, &t_bc)?;
             let mut segments: Vec<(i64, i64, Vector6<f64>)> = ms
                 .iter()
                 .map(|m| {

@@ -302,24 +302,30 @@ fn a_tiny_model_overfits_a_tiny_dataset() {
     );
 }
 
-#[test]
-fn streaming_decides_each_query_from_data_up_to_it_and_covers_every_query() {
-    let _guard = lock();
+/// One simulated 8 s sequence and a tiny model with random weights (seeded) to fuse it.
+fn random_fusion(seed: u64) -> (aftvo_core::dataset::SequenceData, aftvo_nn::fuse::Fusion) {
     let data = tempfile::tempdir().unwrap();
     dataset(data.path(), 1, 8.0);
     let ds = aftvo_core::dataset::Dataset::open(data.path()).unwrap();
     let seq = ds.load(&ds.index.sequences[0]).unwrap();
     let cfg = tiny();
     let device = Device::flex();
-    device.seed(7);
+    device.seed(seed);
     let cameras = aftvo_nn::data::dataset_cameras(&ds, &[]).unwrap();
     let fusion = aftvo_nn::fuse::Fusion {
         model: cfg.init(cameras.cameras.len(), &device),
-        cfg: cfg.clone(),
         norm: aftvo_nn::features::FeatureNorm::identity(cfg.feature_dim()),
+        cfg,
         cameras,
-        device: device.clone(),
+        device,
     };
+    (seq, fusion)
+}
+
+#[test]
+fn streaming_decides_each_query_from_data_up_to_it_and_covers_every_query() {
+    let _guard = lock();
+    let (seq, fusion) = random_fusion(7);
     let queries: Vec<i64> = seq.gt.stamps_us().unwrap();
     let mut stream = aftvo_nn::fuse::StreamFuser::new(
         &fusion,
@@ -364,22 +370,9 @@ fn each_window_is_decoded_from_its_first_query_as_in_training() {
     // with a zero start token there), a state training never shows; fused RPE was 0.072 m where
     // whole windows gave 0.041 m.
     let _guard = lock();
-    let data = tempfile::tempdir().unwrap();
-    dataset(data.path(), 1, 8.0);
-    let ds = aftvo_core::dataset::Dataset::open(data.path()).unwrap();
-    let seq = ds.load(&ds.index.sequences[0]).unwrap();
-    let cfg = tiny();
-    let device = Device::flex();
-    device.seed(11);
-    let cameras = aftvo_nn::data::dataset_cameras(&ds, &[]).unwrap();
+    let (seq, fusion) = random_fusion(11);
+    let (cfg, cameras, device) = (&fusion.cfg, &fusion.cameras, &fusion.device);
     let n_cameras = cameras.cameras.len();
-    let fusion = aftvo_nn::fuse::Fusion {
-        model: cfg.init(n_cameras, &device),
-        cfg: cfg.clone(),
-        norm: aftvo_nn::features::FeatureNorm::identity(cfg.feature_dim()),
-        cameras: cameras.clone(),
-        device: device.clone(),
-    };
     let queries: Vec<i64> = seq.gt.stamps_us().unwrap();
     let fused = aftvo_nn::fuse::fuse_sequence(
         &fusion,
@@ -394,9 +387,9 @@ fn each_window_is_decoded_from_its_first_query_as_in_training() {
     let start = e2 - 2_000_000;
     let first = queries.partition_point(|&q| q < start);
     let last = queries.partition_point(|&q| q <= e2);
-    let feats = aftvo_nn::features::SequenceFeatures::new(&seq.measurements, &cameras, &cfg);
+    let feats = aftvo_nn::features::SequenceFeatures::new(&seq.measurements, cameras, cfg);
     let w = feats.window(start, e2, queries[first..last].to_vec(), None, &fusion.norm);
-    let b = batch(std::slice::from_ref(&w), &cfg, n_cameras, &device);
+    let b = batch(std::slice::from_ref(&w), cfg, n_cameras, device);
     let steps = values(fusion.model.decode(&b, true));
     let mut checked = 0;
     for (k, &q) in queries.iter().enumerate().take(last).skip(first + 1) {

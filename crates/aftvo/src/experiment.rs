@@ -183,6 +183,11 @@ impl Errors {
         Ok(e)
     }
 
+    /// RPE translation RMSE of a condition (or `all`).
+    fn rmse(&self, condition: &str) -> f64 {
+        Statistics::of(self.trans.get(condition).map_or(&[][..], |v| &v[..])).rmse
+    }
+
     fn row(&self, table: &str, row: &str, method: &str, cameras: &str, condition: &str) -> Row {
         let empty = Vec::new();
         let t = Statistics::of(self.trans.get(condition).unwrap_or(&empty));
@@ -276,19 +281,32 @@ impl Ctx {
         Ok(run)
     }
 
-    /// Fuses every test sequence (measurements already restricted) with a run; writes the trajectories.
+    /// Fuses every test sequence (measurements already restricted) with a run, windows every
+    /// half window; writes the trajectories.
     fn fuse(&self, run: &RunDir, seqs: &[SequenceData], method: &str) -> Result<Vec<Trajectory>> {
+        self.fuse_strided(run, seqs, method, self.window_s / 2.0)
+    }
+
+    /// [`Ctx::fuse`] with windows ending every `stride_s`.
+    fn fuse_strided(
+        &self,
+        run: &RunDir,
+        seqs: &[SequenceData],
+        method: &str,
+        stride_s: f64,
+    ) -> Result<Vec<Trajectory>> {
         let fusion = Fusion::load(run, &self.dev)?;
         let dir = self.traj_dir(method);
         std::fs::create_dir_all(&dir)?;
         let b = bar(seqs.len(), &format!("fusing ({method})"));
         let mut out = Vec::new();
         for s in seqs {
-            let t = fuse_sequence(
+            let t = fuse_sequence_strided(
                 &fusion,
                 &s.measurements,
                 Queries::Times(queries(s)),
                 self.window_s,
+                stride_s,
             );
             write_sequence_trajectory(&dir, s, &t)?;
             out.push(t);
@@ -588,24 +606,7 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
     // The same model deciding every query at most 0.1 s after its time (windows every 0.1 s):
     // the default fusion decides a query up to one stride (half a window) after it, so it has
     // seen measurements from after the query, which the EKF never has.
-    let aft_rt = {
-        let fusion = Fusion::load(&full_run, &ctx.dev)?;
-        let b = bar(test.len(), "fusing (AFT, 0.1 s latency)");
-        let mut v = Vec::new();
-        for s in &test {
-            v.push(fuse_sequence_strided(
-                &fusion,
-                &s.measurements,
-                Queries::Times(queries(s)),
-                p.window_s,
-                0.1,
-            ));
-            b.inc(1);
-        }
-        b.finish_and_clear();
-        ctx.save(&test, "aft-realtime", &v)?;
-        v
-    };
+    let aft_rt = ctx.fuse_strided(&full_run, &test, "aft-realtime", 0.1)?;
     let e_aft_rt = Errors::of(&test, &aft_rt)?;
     let conditions: Vec<Condition> = Condition::ALL
         .into_iter()
@@ -650,7 +651,7 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
             ctx.rows.push(all);
             let _ = writeln!(md, "{line}");
         }
-        let rm = |e: &Errors, c: Condition| e.row("", "", "", "", c.name()).rmse;
+        let rm = |e: &Errors, c: Condition| e.rmse(c.name());
         let aft_best = conditions.iter().all(|&c| {
             rm(&e_aft, c) < rm(&e_ekf, c)
                 && rm(&e_aft, c) < rm(&e_single, c)
@@ -685,7 +686,7 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
             let _ = writeln!(
                 md,
                 "| {label} | {} |",
-                fmt_row(&e.row("", "", "", "", "all"))
+                fmt_row(&e.row("III", label, label, "", "all"))
             );
         }
         let _ = writeln!(md);
@@ -901,13 +902,13 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
                 ds.index.seed,
                 ideal_dir.display()
             );
-            let opts = aftvo_sim::synth::SynthOptions::new(
+            synthesise(
                 aftvo_sim::synth::Preset::Ideal,
                 ds.index.sequences.len(),
                 seconds,
                 ds.index.seed,
-            );
-            aftvo_sim::synth::generate(&opts, &ideal_dir, &|| {})?;
+                &ideal_dir,
+            )?;
         }
         let ids = Dataset::open(&ideal_dir)?;
         let itest = load_split(&ids, Split::Test, &[])?;
@@ -952,7 +953,7 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
             "\nExpected: the EKF is close to optimal here, so the AFT should not beat it by much — AFT/EKF RMSE ratio {:.2} \
              (nuScenes preset: {:.2}).\n",
             ideal_rows[3] / ideal_rows[1],
-            e_aft.row("", "", "", "", "all").rmse / e_ekf.row("", "", "", "", "all").rmse
+            e_aft.rmse("all") / e_ekf.rmse("all")
         );
     }
 
@@ -1032,6 +1033,21 @@ fn run_plan(p: &Plan) -> Result<Outcome> {
     Ok(Outcome { rows: ctx.rows })
 }
 
+/// Generates a dataset with the CLI's defaults (as `aftvo synth`), with a progress bar.
+fn synthesise(
+    preset: aftvo_sim::synth::Preset,
+    sequences: usize,
+    seconds: f64,
+    seed: u64,
+    out: &Path,
+) -> Result<()> {
+    let opts = aftvo_sim::synth::SynthOptions::new(preset, sequences, seconds, seed);
+    let b = bar(sequences, "generating");
+    aftvo_sim::synth::generate(&opts, out, &|| b.inc(1))?;
+    b.finish_and_clear();
+    Ok(())
+}
+
 fn command_line() -> String {
     let args: Vec<String> = std::env::args().collect();
     let mut a = args;
@@ -1086,15 +1102,13 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
             a.seed,
             data.display()
         );
-        let opts = aftvo_sim::synth::SynthOptions::new(
+        synthesise(
             aftvo_sim::synth::Preset::Nuscenes,
             a.sequences,
             a.seconds,
             a.seed,
-        );
-        let b = bar(a.sequences, "generating");
-        aftvo_sim::synth::generate(&opts, &data, &|| b.inc(1))?;
-        b.finish_and_clear();
+            &data,
+        )?;
     }
     let mut base = named_config(&a.config)?;
     base.train.epochs = a.epochs;
