@@ -95,7 +95,8 @@ impl fmt::Display for ParseError {
 
 impl std::error::Error for ParseError {}
 
-/// Errors of this crate.
+/// Errors of this crate. Variants carry the fields a caller needs to say what to change: the
+/// CLI maps `name`s to its flags, a library caller can match on them.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// A file could not be read or written.
@@ -110,9 +111,72 @@ pub enum Error {
     /// A file has invalid content.
     #[error(transparent)]
     Parse(#[from] ParseError),
-    /// Trajectories cannot be associated or compared.
-    #[error("{0}")]
-    Trajectory(String),
+    /// An operation needs timestamps that a trajectory does not have.
+    #[error("trajectory {trajectory:?} has no timestamps; {needed_for}")]
+    NoTimestamps {
+        /// The trajectory's name.
+        trajectory: String,
+        /// What needs them and how to give them.
+        needed_for: String,
+    },
+    /// Two trajectories have no pose in common in time.
+    #[error(
+        "found no matching timestamps between {first} and {second} with max. time diff {max_diff_s} s and time offset {offset_s} s; check that both use the same clock (seconds), or raise --max-diff / set --offset"
+    )]
+    NoMatchingStamps {
+        /// The first trajectory's name.
+        first: String,
+        /// The second trajectory's name.
+        second: String,
+        /// The largest accepted time difference, s.
+        max_diff_s: f64,
+        /// The offset added to the second's stamps, s.
+        offset_s: f64,
+    },
+    /// A measurement or option names a camera that the rig or dataset does not have.
+    #[error("{context}: no camera {camera:?} (it has {})", known.join(", "))]
+    UnknownCamera {
+        /// The camera asked for.
+        camera: String,
+        /// The cameras there are.
+        known: Vec<String>,
+        /// Where (a sequence, a file, a rig).
+        context: String,
+    },
+    /// A dataset has no sequence in a split that is needed.
+    #[error("{}: no {} sequence", dir.display(), split.name())]
+    EmptySplit {
+        /// The dataset directory.
+        dir: PathBuf,
+        /// The split.
+        split: crate::dataset::Split,
+    },
+    /// An option has a value that cannot be used.
+    #[error("{name}: {reason}")]
+    InvalidOption {
+        /// The option (its library name; the CLI shows it as a flag).
+        name: String,
+        /// What is wrong and what is expected.
+        reason: String,
+    },
+    /// A name (split, condition, format, …) that is not one of the known ones.
+    #[error("unknown {what} {found:?}; expected {expected}")]
+    UnknownName {
+        /// What kind of name.
+        what: &'static str,
+        /// The text given.
+        found: String,
+        /// The accepted names.
+        expected: &'static str,
+    },
+    /// A value could not be serialised (a bug, or a non-finite number in a JSON file).
+    #[error("{}: could not serialise: {reason}", path.display())]
+    Serialise {
+        /// The file being written.
+        path: PathBuf,
+        /// serde's message.
+        reason: String,
+    },
     /// A metric cannot be computed with the given options.
     #[error("{0}")]
     Metric(String),
@@ -122,6 +186,14 @@ pub enum Error {
 }
 
 impl Error {
+    /// An [`Error::InvalidOption`].
+    pub fn invalid(name: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::InvalidOption {
+            name: name.into(),
+            reason: reason.into(),
+        }
+    }
+
     /// Wraps an I/O error with the path it concerns.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {

@@ -75,3 +75,68 @@ pub fn evaluate_ape(
     let result = ape(&pair.reference, &pair.estimate, relation)?;
     Ok((pair, result))
 }
+
+/// How evo words an alignment in its result titles.
+pub fn alignment_note(a: Alignment) -> &'static str {
+    match a {
+        Alignment::None => "(not aligned)",
+        Alignment::Se3 => "(with SE(3) Umeyama alignment)",
+        Alignment::Sim3 => "(with Sim(3) Umeyama alignment)",
+        Alignment::Scale => "(scale corrected)",
+        Alignment::Origin => "(with origin alignment)",
+    }
+}
+
+/// The one JSON object of `aftvo eval rpe|ape --json`, fields in their documented order.
+#[derive(serde::Serialize)]
+struct StatsJson<'a> {
+    metric: &'a str,
+    relation: &'a str,
+    n: usize,
+    rmse: f64,
+    mean: f64,
+    median: f64,
+    std: f64,
+    min: f64,
+    max: f64,
+    sse: f64,
+}
+
+/// A result as one JSON object: `{"metric", "relation", "n", "rmse", "mean", "median", "std",
+/// "min", "max", "sse"}`.
+pub fn result_json(metric: &str, relation: PoseRelation, r: &MetricResult) -> String {
+    let s = &r.stats;
+    let v = StatsJson {
+        metric,
+        relation: relation.cli_name(),
+        n: s.n,
+        rmse: s.rmse,
+        mean: s.mean,
+        median: s.median,
+        std: s.std,
+        min: s.min,
+        max: s.max,
+        sse: s.sse,
+    };
+    // Plain numbers and strings: serialising cannot fail.
+    serde_json::to_string(&v).unwrap_or_default()
+}
+
+/// A result as evo prints it: the title, what was compared, the statistics in alphabetical order.
+pub fn result_table(title: &str, pair: &PreparedPair, r: &MetricResult) -> String {
+    let how = if pair.associated {
+        "values (associated by timestamp)"
+    } else {
+        "values (matched by index)"
+    };
+    let mut out = format!(
+        "{title}\nreference: {} · estimate: {} · {} {how}\n\n",
+        pair.reference.name, pair.estimate.name, r.stats.n
+    );
+    let mut named = r.stats.named();
+    named.sort_by_key(|(k, _)| *k);
+    for (k, v) in named {
+        out += &format!("{k:>10}\t{v:.6}\n");
+    }
+    out
+}

@@ -103,14 +103,11 @@ impl Pose {
         self.inverse().compose(other)
     }
 
-    /// Applies the transform to a point.
-    pub fn transform_point(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        self.rotation * p + self.translation
-    }
-
-    /// The rotation projected onto SO(3) (polar decomposition), as a nalgebra rotation.
-    pub fn rotation3(&self) -> Rotation3<f64> {
-        Rotation3::from_matrix_unchecked(orthonormalize(&self.rotation))
+    /// The conjugation `self · m · self⁻¹`: a motion `m` expressed in the frame whose pose is
+    /// `self`, re-expressed in the parent frame. With `self = T_body_cam` it moves a camera's
+    /// relative motion between two frames into the body frame; [`adjoint`] is its Jacobian.
+    pub fn conjugate(&self, m: &Pose) -> Pose {
+        self.compose(m).compose(&self.inverse())
     }
 
     /// The rotation as a unit quaternion (projected onto SO(3) first).
@@ -204,6 +201,20 @@ pub fn se3_log(p: &Pose) -> Vector6<f64> {
         .unwrap_or_else(Matrix3::identity)
         * p.translation;
     Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z)
+}
+
+/// The SE(3) adjoint for the `[t, r]` (`[v, ω]`) ordering, `Ad(T) = [R, [t]×R; 0, R]`:
+/// `vec(T · M · T⁻¹) ≈ Ad(T) · vec(M)` for small `M` (exactly, for twists:
+/// `Log(T · Exp(ξ) · T⁻¹) = Ad(T) · ξ`). It carries a covariance through [`Pose::conjugate`]
+/// to first order: `Σ_parent = Ad · Σ · Adᵀ`.
+pub fn adjoint(t: &Pose) -> nalgebra::Matrix6<f64> {
+    let r = t.rotation;
+    let mut a = nalgebra::Matrix6::zeros();
+    a.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    a.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&(hat(&t.translation) * r));
+    a.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
+    a
 }
 
 /// The closest rotation matrix (polar factor `U·Vᵀ` of the SVD).
@@ -353,6 +364,22 @@ mod se3_tests {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn adjoint_is_the_first_order_conjugation() {
+        let t = Pose::new(
+            so3_exp(&nalgebra::Vector3::new(0.3, -0.2, 1.4)),
+            nalgebra::Vector3::new(1.5, -0.4, 1.8),
+        );
+        let v = nalgebra::Vector6::new(0.3, -0.1, 0.2, 0.02, -0.01, 0.03);
+        for eps in [1e-3, 1e-4] {
+            let m = Pose::from_vec6(&(v * eps));
+            let exact = t.conjugate(&m).to_vec6();
+            let lin = adjoint(&t) * v * eps;
+            // The error is second order in eps.
+            assert!((exact - lin).norm() < 10.0 * eps * eps, "{eps}");
+        }
+    }
     use proptest::prelude::*;
 
     fn vec3() -> impl Strategy<Value = Vector3<f64>> {

@@ -74,9 +74,15 @@ pub fn associate(
     opts: SyncOptions,
 ) -> Result<(Trajectory, Trajectory)> {
     let (Some(s1), Some(s2)) = (&traj_1.stamps_s, &traj_2.stamps_s) else {
-        return Err(Error::Trajectory(
-            "association needs timestamps on both trajectories".into(),
-        ));
+        let trajectory = if traj_1.stamps_s.is_none() {
+            &traj_1.name
+        } else {
+            &traj_2.name
+        };
+        return Err(Error::NoTimestamps {
+            trajectory: trajectory.clone(),
+            needed_for: "association by time needs them on both trajectories".into(),
+        });
     };
     let second_longer = traj_2.len() > traj_1.len();
     let (short, long, s_short, s_long) = if second_longer {
@@ -91,10 +97,12 @@ pub fn associate(
     };
     let (ids_short, ids_long) = matching_time_indices(s_short, s_long, opts.max_diff_s, offset);
     if ids_short.is_empty() {
-        return Err(Error::Trajectory(format!(
-            "found no matching timestamps between {} and {} with max. time diff {} s and time offset {} s; check that both use the same clock (seconds), or raise --max-diff / set --offset",
-            traj_1.name, traj_2.name, opts.max_diff_s, opts.offset_s
-        )));
+        return Err(Error::NoMatchingStamps {
+            first: traj_1.name.clone(),
+            second: traj_2.name.clone(),
+            max_diff_s: opts.max_diff_s,
+            offset_s: opts.offset_s,
+        });
     }
     let mut short = short.clone();
     let mut long = long.clone();

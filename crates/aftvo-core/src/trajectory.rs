@@ -1,7 +1,6 @@
 //! The trajectory type: a sequence of poses `T_world_body`, optionally stamped with times.
 
 use crate::geometry::Pose;
-use nalgebra::Vector3;
 
 /// A sequence of absolute poses, with timestamps in seconds when the source had them.
 ///
@@ -49,9 +48,12 @@ impl Trajectory {
         self.poses.is_empty()
     }
 
-    /// Positions (translations) of all poses.
-    pub fn positions(&self) -> Vec<Vector3<f64>> {
-        self.poses.iter().map(|p| p.translation).collect()
+    /// Moves the world frame onto the first pose, which becomes the identity (`T₀⁻¹ · T_i`):
+    /// how every estimator of the project starts its output.
+    pub fn rebase_to_first(&mut self) {
+        if let Some(anchor) = self.poses.first().map(Pose::inverse) {
+            self.transform(&anchor);
+        }
     }
 
     /// Timestamps in integer microseconds (rounded), if the trajectory has them.
@@ -143,6 +145,7 @@ impl Trajectory {
 mod tests {
     use super::*;
     use crate::geometry::so3_exp;
+    use nalgebra::Vector3;
 
     fn sample() -> Trajectory {
         let poses = (0..5)

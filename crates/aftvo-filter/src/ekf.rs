@@ -21,7 +21,7 @@
 //!   before it.
 
 use crate::{FilterError, Result};
-use aftvo_core::geometry::{Pose, hat, se3_exp, se3_log};
+use aftvo_core::geometry::{Pose, adjoint, se3_exp, se3_log};
 use aftvo_core::measurement::Measurement;
 use nalgebra::{Matrix6, SMatrix, Vector6};
 use serde::{Deserialize, Serialize};
@@ -93,7 +93,7 @@ impl EkfConfig {
 
     /// Reads a configuration (missing keys take the defaults).
     pub fn from_toml(text: &str) -> Result<Self> {
-        let c: EkfConfig = toml::from_str(text).map_err(|e| FilterError::Config(e.to_string()))?;
+        let c: EkfConfig = toml::from_str(text)?;
         c.validate()?;
         Ok(c)
     }
@@ -101,28 +101,26 @@ impl EkfConfig {
     /// Checks the values.
     pub fn validate(&self) -> Result<()> {
         let ok = |v: f64| v.is_finite() && v >= 0.0;
-        if !(ok(self.q_linear) && ok(self.q_angular) && ok(self.gate)) {
-            return Err(FilterError::Config(
-                "q_linear, q_angular and gate must be finite numbers ≥ 0".into(),
-            ));
+        for (name, v) in [
+            ("q_linear", self.q_linear),
+            ("q_angular", self.q_angular),
+            ("gate", self.gate),
+        ] {
+            if !ok(v) {
+                return Err(FilterError::InvalidConfig {
+                    name,
+                    reason: format!("{v} must be a finite number ≥ 0"),
+                });
+            }
         }
         if !(self.r_scale.is_finite() && self.r_scale > 0.0) {
-            return Err(FilterError::Config("r_scale must be > 0".into()));
+            return Err(FilterError::InvalidConfig {
+                name: "r_scale",
+                reason: format!("{} must be > 0", self.r_scale),
+            });
         }
         Ok(())
     }
-}
-
-/// The SE(3) adjoint for the `[t, r]` (`[v, ω]`) ordering: `vec(T · M · T⁻¹) ≈ Ad(T) · vec(M)`
-/// for small `M` (exactly, for twists: `Log(T · Exp(ξ) · T⁻¹) = Ad(T) · ξ`).
-pub fn adjoint(t: &Pose) -> Matrix6<f64> {
-    let r = t.rotation;
-    let mut a = Matrix6::zeros();
-    a.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-    a.fixed_view_mut::<3, 3>(0, 3)
-        .copy_from(&(hat(&t.translation) * r));
-    a.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
-    a
 }
 
 /// A measurement as the filter sees it: an average body twist, its covariance and its stamp.
@@ -142,7 +140,7 @@ pub struct TwistObservation {
 pub fn twist_observation(m: &Measurement, t_body_cam: &Pose, stamp: Stamp) -> TwistObservation {
     let dt = (m.t - m.t_prev) as f64 / 1e6;
     let rel = Pose::from_vec6(&Vector6::from(m.mean()));
-    let body = t_body_cam.compose(&rel).compose(&t_body_cam.inverse());
+    let body = t_body_cam.conjugate(&rel);
     let z = se3_log(&body) / dt;
     let j = adjoint(t_body_cam);
     let var = Matrix6::from_diagonal(&Vector6::from(m.variance()));
@@ -344,7 +342,7 @@ impl AsyncEkf {
         let t_bc = self
             .extrinsics
             .get(&m.camera)
-            .ok_or_else(|| FilterError::UnknownCamera(m.camera.clone()))?;
+            .ok_or_else(|| FilterError::unknown_camera(&m.camera, &self.extrinsics))?;
         let obs = twist_observation(m, t_bc, self.cfg.stamp);
         let pos = self.entries.partition_point(|e| e.obs.t_us <= obs.t_us);
         if pos < self.entries.len() {
@@ -390,16 +388,6 @@ impl AsyncEkf {
         Ok(())
     }
 
-    /// Drops the history before `t_us` (a stream that will send nothing older than that); late
-    /// measurements before the oldest kept state are then applied at that state's time.
-    pub fn prune_before(&mut self, t_us: i64) {
-        let keep_from = self
-            .entries
-            .partition_point(|e| e.obs.t_us < t_us)
-            .saturating_sub(1);
-        self.entries.drain(..keep_from);
-    }
-
     /// The state (predicted) at `t_us`, from the last update at or before it (or backwards from
     /// the first); `None` before any measurement.
     pub fn state_at(&self, t_us: i64) -> Option<State> {
@@ -443,19 +431,14 @@ impl AsyncEkf {
             .iter()
             .filter_map(|&q| self.state_at(q).map(|s| s.pose))
             .collect();
-        let anchor = poses
-            .first()
-            .map(Pose::inverse)
-            .unwrap_or_else(Pose::identity);
-        aftvo_core::Trajectory::from_stamped(
-            "ekf",
-            queries_us
-                .iter()
-                .take(poses.len())
-                .map(|&q| q as f64 / 1e6)
-                .collect(),
-            poses.iter().map(|p| anchor.compose(p)).collect(),
-        )
+        let stamps = queries_us
+            .iter()
+            .take(poses.len())
+            .map(|&q| q as f64 / 1e6)
+            .collect();
+        let mut t = aftvo_core::Trajectory::from_stamped("ekf", stamps, poses);
+        t.rebase_to_first();
+        t
     }
 }
 
@@ -476,24 +459,6 @@ pub fn run_ekf(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use aftvo_core::geometry::so3_exp;
-    use nalgebra::Vector3;
-
-    #[test]
-    fn adjoint_is_the_first_order_conjugation() {
-        let t = Pose::new(
-            so3_exp(&Vector3::new(0.3, -0.2, 1.4)),
-            Vector3::new(1.5, -0.4, 1.8),
-        );
-        let v = Vector6::new(0.3, -0.1, 0.2, 0.02, -0.01, 0.03);
-        for eps in [1e-3, 1e-4] {
-            let m = Pose::from_vec6(&(v * eps));
-            let exact = t.compose(&m).compose(&t.inverse()).to_vec6();
-            let lin = adjoint(&t) * v * eps;
-            // The error is second order in eps.
-            assert!((exact - lin).norm() < 10.0 * eps * eps, "{eps}");
-        }
-    }
 
     #[test]
     fn prediction_moves_with_the_twist_and_grows_the_covariance() {

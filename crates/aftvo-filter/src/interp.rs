@@ -49,7 +49,7 @@ pub fn interpolation_fusion(
     let mut by_camera: BTreeMap<&str, Vec<&Measurement>> = BTreeMap::new();
     for m in measurements {
         if !extrinsics.contains_key(&m.camera) {
-            return Err(FilterError::UnknownCamera(m.camera.clone()));
+            return Err(FilterError::unknown_camera(&m.camera, extrinsics));
         }
         by_camera.entry(m.camera.as_str()).or_default().push(m);
     }
@@ -57,7 +57,7 @@ pub fn interpolation_fusion(
         .iter()
         .filter_map(|(camera, ms)| {
             let t_bc = extrinsics[*camera];
-            let j = crate::ekf::adjoint(&t_bc);
+            let j = aftvo_core::geometry::adjoint(&t_bc);
             let dr = dead_reckon(measurements, camera, &t_bc)?;
             let mut segments: Vec<(i64, i64, Vector6<f64>)> = ms
                 .iter()

@@ -20,10 +20,7 @@ pub fn single_camera(
         .map(|&q| q as f64 / 1e6)
         .filter_map(|t| dr.pose_at(t).map(|p| (t, p)))
         .unzip();
-    let anchor = p.first().map(Pose::inverse).unwrap_or_else(Pose::identity);
-    Some(Trajectory::from_stamped(
-        camera,
-        t,
-        p.iter().map(|x| anchor.compose(x)).collect(),
-    ))
+    let mut out = Trajectory::from_stamped(camera, t, p);
+    out.rebase_to_first();
+    Some(out)
 }

@@ -24,6 +24,16 @@ pub struct TuneSequence {
     pub gt: Trajectory,
 }
 
+impl From<&aftvo_core::dataset::SequenceData> for TuneSequence {
+    fn from(s: &aftvo_core::dataset::SequenceData) -> Self {
+        TuneSequence {
+            measurements: s.measurements.clone(),
+            extrinsics: s.meta.extrinsics(),
+            gt: s.gt.clone(),
+        }
+    }
+}
+
 /// The values tried (every combination).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Grid {

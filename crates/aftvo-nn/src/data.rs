@@ -41,31 +41,6 @@ impl SequenceInput {
     }
 }
 
-/// Camera set of a dataset (from its first sequence), restricted to `subset` if not empty.
-pub fn dataset_cameras(ds: &Dataset, subset: &[String]) -> aftvo_core::Result<CameraSet> {
-    let first = ds.index.sequences.first().ok_or_else(|| {
-        aftvo_core::Error::Trajectory(format!("{}: the dataset has no sequence", ds.dir.display()))
-    })?;
-    let meta = ds.meta(&first.name)?;
-    let mut cameras: Vec<_> = meta.cameras;
-    if !subset.is_empty() {
-        for name in subset {
-            if !cameras.iter().any(|c| &c.name == name) {
-                return Err(aftvo_core::Error::Trajectory(format!(
-                    "camera {name:?} is not in the dataset (it has {})",
-                    cameras
-                        .iter()
-                        .map(|c| c.name.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )));
-            }
-        }
-        cameras.retain(|c| subset.contains(&c.name));
-    }
-    Ok(CameraSet { cameras })
-}
-
 /// Loads every sequence of a split.
 pub fn load_split(
     ds: &Dataset,

@@ -17,6 +17,13 @@ pub struct CameraSet {
 }
 
 impl CameraSet {
+    /// The cameras of a dataset, restricted to `subset` when it is not empty.
+    pub fn of(ds: &aftvo_core::dataset::Dataset, subset: &[String]) -> aftvo_core::Result<Self> {
+        Ok(CameraSet {
+            cameras: ds.cameras(subset)?,
+        })
+    }
+
     /// Index of a camera by name.
     pub fn index(&self, name: &str) -> Option<usize> {
         self.cameras.iter().position(|c| c.name == name)
@@ -77,7 +84,7 @@ impl FeatureNorm {
 /// diagonal covariance is rotated and its diagonal kept.
 fn to_body(mu: [f64; 6], sigma: [f64; 6], t_bc: &Pose) -> ([f64; 6], [f64; 6]) {
     let m = Pose::from_vec6(&Vector6::from(mu));
-    let b = t_bc.compose(&m).compose(&t_bc.inverse()).to_vec6();
+    let b = t_bc.conjugate(&m).to_vec6();
     let r = t_bc.rotation;
     let rot_diag = |s: [f64; 3]| -> [f64; 3] {
         let cov =

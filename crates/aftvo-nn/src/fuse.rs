@@ -31,6 +31,38 @@ pub enum Queries {
     Rate(f64),
 }
 
+impl Queries {
+    /// Query times from a spec: `gt` (the ground truth's stamps; 10 Hz without one), a rate such
+    /// as `10hz`, or a TUM file whose stamps are used.
+    pub fn parse(spec: &str, gt: Option<&Trajectory>) -> crate::Result<Queries> {
+        if spec == "gt" {
+            return Ok(match gt {
+                Some(gt) => Queries::Times(gt.stamps_us().unwrap_or_default()),
+                None => Queries::Rate(10.0),
+            });
+        }
+        if let Some(r) = spec.strip_suffix("hz").or_else(|| spec.strip_suffix("Hz")) {
+            let hz: f64 = r.parse().map_err(|_| {
+                aftvo_core::Error::invalid("queries", format!("{spec}: not a rate like 10hz"))
+            })?;
+            if !(hz.is_finite() && hz > 0.0) {
+                return Err(aftvo_core::Error::invalid(
+                    "queries",
+                    format!("{spec}: the rate must be > 0"),
+                )
+                .into());
+            }
+            return Ok(Queries::Rate(hz));
+        }
+        let t = aftvo_core::formats::read_trajectory(
+            std::path::Path::new(spec),
+            Some(aftvo_core::formats::Format::Tum),
+            None,
+        )?;
+        Ok(Queries::Times(t.stamps_us().unwrap_or_default()))
+    }
+}
+
 /// A trained model with what it needs to read measurements.
 pub struct Fusion {
     /// The model (inference mode).
@@ -255,4 +287,59 @@ pub fn fuse_sequence_strided(
         poses.iter().map(|p| p.t_us as f64 / 1e6).collect(),
         poses.iter().map(|p| p.pose).collect(),
     )
+}
+
+/// Live fusion of a JSON Lines stream: reads measurements (in time order) from `input` and
+/// writes each fused pose as a TUM line to `out` as soon as it is decided, flushing after every
+/// measurement. `label` names the input in errors (`<stdin>:LINE: …`). Returns the poses written.
+pub fn stream_jsonl(
+    fusion: &Fusion,
+    window_s: f64,
+    queries: Queries,
+    input: impl std::io::BufRead,
+    out: &mut dyn std::io::Write,
+    label: &std::path::Path,
+) -> crate::Result<usize> {
+    use aftvo_core::error::{LineProblem, ParseError};
+    let io = |e: std::io::Error| aftvo_core::Error::io(label, e);
+    let mut f = StreamFuser::new(fusion, window_s, queries);
+    let mut written = 0;
+    let mut write = |out: &mut dyn std::io::Write, poses: Vec<FusedPose>| -> crate::Result<()> {
+        for p in poses {
+            let t = Trajectory::from_stamped("", vec![p.t_us as f64 / 1e6], vec![p.pose]);
+            let text = aftvo_core::formats::write_tum(&t)?;
+            for line in text.lines().filter(|l| !l.starts_with('#')) {
+                writeln!(out, "{line}").map_err(io)?;
+                written += 1;
+            }
+        }
+        out.flush().map_err(io)?;
+        Ok(())
+    };
+    let mut previous: Option<i64> = None;
+    for (i, line) in input.lines().enumerate() {
+        let line = line.map_err(io)?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let at = |problem| ParseError {
+            path: label.to_path_buf(),
+            line: i + 1,
+            problem,
+        };
+        let mut ms = aftvo_core::measurement::parse_measurements(&line, label)
+            .map_err(|e| aftvo_core::Error::from(at(e.problem)))?;
+        let Some(m) = ms.pop() else { continue };
+        if let Some(p) = previous.filter(|&p| m.t < p) {
+            return Err(aftvo_core::Error::from(at(LineProblem::NonIncreasingTime {
+                previous: p as f64,
+                this: m.t as f64,
+            }))
+            .into());
+        }
+        previous = Some(m.t);
+        write(out, f.push(m))?;
+    }
+    write(out, f.finish())?;
+    Ok(written)
 }

@@ -19,27 +19,7 @@ use burn_store::{BurnpackStore, ModuleSnapshot, SafetensorsStore};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Errors of runs, training and fusion.
-#[derive(Debug, thiserror::Error)]
-pub enum NnError {
-    /// Data or files of the project.
-    #[error(transparent)]
-    Core(#[from] aftvo_core::Error),
-    /// A model file could not be written or read.
-    #[error("{path}: {message}")]
-    Store {
-        /// The file.
-        path: PathBuf,
-        /// What went wrong.
-        message: String,
-    },
-    /// Bad configuration or input.
-    #[error("{0}")]
-    Invalid(String),
-}
-
-/// Result alias.
-pub type Result<T> = std::result::Result<T, NnError>;
+pub use crate::error::{NnError, Result};
 
 /// One row of `metrics.csv`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -112,7 +92,10 @@ impl RunDir {
     pub fn config(&self) -> Result<AftConfig> {
         let p = self.config_path();
         let text = std::fs::read_to_string(&p).map_err(|e| aftvo_core::Error::io(&p, e))?;
-        AftConfig::from_toml(&text).map_err(|e| NnError::Invalid(format!("{}: {e}", p.display())))
+        AftConfig::from_toml(&text).map_err(|reason| NnError::Config {
+            path: Some(p.clone()),
+            reason,
+        })
     }
 
     /// Writes `config.toml`.
@@ -130,13 +113,18 @@ impl RunDir {
         let text = std::fs::read_to_string(&p).map_err(|e| aftvo_core::Error::io(&p, e))?;
         serde_json::from_str(&text)
             .map(Some)
-            .map_err(|e| NnError::Invalid(format!("{}: {e}", p.display())))
+            .map_err(|e| NnError::RunState {
+                path: p.clone(),
+                reason: e.to_string(),
+            })
     }
 
     /// Writes `run.json` and `metrics.csv` (atomically, after the checkpoints).
     pub fn write_state(&self, state: &RunState) -> Result<()> {
-        let json =
-            serde_json::to_string_pretty(state).map_err(|e| NnError::Invalid(e.to_string()))?;
+        let json = serde_json::to_string_pretty(state).map_err(|e| NnError::RunState {
+            path: self.dir.join("run.json"),
+            reason: e.to_string(),
+        })?;
         write_atomic(&self.dir.join("run.json"), json.as_bytes())?;
         let mut csv = String::from("epoch,train_loss,val_loss,seconds,windows_per_s\n");
         for r in &state.history {
@@ -205,11 +193,8 @@ impl RunDir {
     /// The best model of a finished run, ready for inference.
     pub fn load_best(&self, device: &Device) -> Result<(Aft, AftConfig, RunState)> {
         let cfg = self.config()?;
-        let state = self.state()?.ok_or_else(|| {
-            NnError::Invalid(format!(
-                "{}: no run.json — has this run finished an epoch?",
-                self.dir.display()
-            ))
+        let state = self.state()?.ok_or_else(|| NnError::Unfinished {
+            dir: self.dir.clone(),
         })?;
         let model = cfg
             .init(state.cameras.cameras.len(), device)

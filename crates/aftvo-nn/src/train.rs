@@ -3,12 +3,11 @@
 
 use crate::batch::batch;
 use crate::config::AftConfig;
-use crate::data::{
-    dataset_cameras, fit_norm, fit_target_norm, load_split, random_windows, tiling_windows,
-};
-use crate::features::{FeatureNorm, Window};
+use crate::data::{fit_norm, fit_target_norm, load_split, random_windows, tiling_windows};
+use crate::error::{NnError, Result};
+use crate::features::{CameraSet, FeatureNorm, Window};
 use crate::model::Aft;
-use crate::run::{EpochRow, NnError, Result, RunDir, RunState};
+use crate::run::{EpochRow, RunDir, RunState};
 use aftvo_core::dataset::{Dataset, Split};
 use aftvo_core::rng::Rng;
 use burn::module::Module;
@@ -81,19 +80,17 @@ pub fn train(
     let (cfg, mut state) = match (resume, run.state()?) {
         (true, Some(state)) => (run.config()?.with_epochs(cfg.train.epochs), state),
         (true, None) => {
-            return Err(NnError::Invalid(format!(
-                "{}: nothing to resume (no finished epoch); start without --resume",
-                run.dir.display()
-            )));
+            return Err(NnError::NothingToResume {
+                dir: run.dir.clone(),
+            });
         }
         (false, Some(_)) => {
-            return Err(NnError::Invalid(format!(
-                "{} already holds a run; use --resume to continue it or choose another --out",
-                run.dir.display()
-            )));
+            return Err(NnError::RunExists {
+                dir: run.dir.clone(),
+            });
         }
         (false, None) => {
-            let cameras = dataset_cameras(&ds, &cfg.train.cameras)?;
+            let cameras = CameraSet::of(&ds, &cfg.train.cameras)?;
             let seqs = load_split(&ds, Split::Train, &cameras, cfg)?;
             let norm = fit_norm(&seqs, cfg.feature_dim());
             let target_norm = fit_target_norm(&seqs);
@@ -115,10 +112,11 @@ pub fn train(
     let train_seqs = load_split(&ds, Split::Train, &state.cameras, &cfg)?;
     let val_seqs = load_split(&ds, Split::Val, &state.cameras, &cfg)?;
     if train_seqs.is_empty() {
-        return Err(NnError::Invalid(format!(
-            "{}: the dataset has no train sequence",
-            data.display()
-        )));
+        return Err(aftvo_core::Error::EmptySplit {
+            dir: data.to_path_buf(),
+            split: Split::Train,
+        }
+        .into());
     }
     let norm: FeatureNorm = state.norm.clone();
     let val_windows = tiling_windows(
@@ -169,9 +167,7 @@ pub fn train(
             let loss = model.loss(model.forward(&b), &b, cfg.train.omega);
             let value = loss.clone().into_scalar::<f32>() as f64;
             if !value.is_finite() {
-                return Err(NnError::Invalid(format!(
-                    "epoch {epoch}: the loss became {value}; lower the learning rate"
-                )));
+                return Err(NnError::Diverged { epoch, loss: value });
             }
             let grads = GradientsParams::from_grads(loss.backward(), &model);
             model = optim.step(cfg.train.lr, model, grads);

@@ -311,7 +311,7 @@ fn random_fusion(seed: u64) -> (aftvo_core::dataset::SequenceData, aftvo_nn::fus
     let cfg = tiny();
     let device = Device::flex();
     device.seed(seed);
-    let cameras = aftvo_nn::data::dataset_cameras(&ds, &[]).unwrap();
+    let cameras = aftvo_nn::features::CameraSet::of(&ds, &[]).unwrap();
     let fusion = aftvo_nn::fuse::Fusion {
         model: cfg.init(cameras.cameras.len(), &device),
         norm: aftvo_nn::features::FeatureNorm::identity(cfg.feature_dim()),

@@ -9,6 +9,7 @@
 
 #![warn(missing_docs)]
 
+pub mod error;
 pub mod model;
 pub mod rig;
 pub use aftvo_core::rng;
@@ -16,6 +17,8 @@ pub mod sequence;
 pub mod synth;
 pub mod timing;
 pub mod world;
+
+pub use error::SynthError;
 
 #[cfg(test)]
 mod tests {

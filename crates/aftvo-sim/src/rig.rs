@@ -1,6 +1,7 @@
 //! Camera rigs: extrinsics `T_body_cam` and each camera's timing, with nuScenes and KITTI presets
 //! and rigs from TOML.
 
+use crate::error::SynthError;
 use aftvo_core::Pose;
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -127,29 +128,41 @@ impl Rig {
         }
     }
 
+    /// The cameras as a dataset's `meta.json` lists them (ids in rig order).
+    pub fn camera_metas(&self) -> Vec<aftvo_core::dataset::CameraMeta> {
+        self.cameras
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                aftvo_core::dataset::CameraMeta::new(&c.name, i as u16, &c.t_body_cam(), c.rate_hz)
+            })
+            .collect()
+    }
+
     /// Parses a rig from TOML (`[[camera]]` tables with the fields of [`CameraConfig`]).
-    pub fn from_toml(text: &str) -> Result<Rig, String> {
-        let rig: Rig = toml::from_str(text).map_err(|e| e.to_string())?;
+    pub fn from_toml(text: &str) -> Result<Rig, SynthError> {
+        let rig: Rig = toml::from_str(text).map_err(|e| SynthError::Toml(e.to_string()))?;
         rig.validate()?;
         Ok(rig)
     }
 
     /// Checks that the rig can be simulated (cameras, positive rates, drop probabilities < 1).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), SynthError> {
         let rig = self;
+        let invalid = |camera: Option<&str>, reason: &str| SynthError::InvalidRig {
+            camera: camera.map(str::to_string),
+            reason: reason.to_string(),
+        };
         if rig.cameras.is_empty() {
-            return Err("the rig has no [[camera]]".into());
+            return Err(invalid(None, "the rig has no [[camera]]"));
         }
         for c in &rig.cameras {
             let positive = |r: f64| r.is_finite() && r > 0.0;
             if !positive(c.rate_hz) || c.rate_changes.iter().any(|r| !positive(r.rate_hz)) {
-                return Err(format!("camera {}: rates must be > 0 Hz", c.name));
+                return Err(invalid(Some(&c.name), "rates must be > 0 Hz"));
             }
             if !(0.0..1.0).contains(&c.drop_probability) {
-                return Err(format!(
-                    "camera {}: drop_probability must be in [0, 1)",
-                    c.name
-                ));
+                return Err(invalid(Some(&c.name), "drop_probability must be in [0, 1)"));
             }
         }
         Ok(())

@@ -1,6 +1,7 @@
 //! Writing a whole synthetic dataset: presets, the TOML configuration, condition and split
 //! assignment, parallel and byte-reproducible generation of every sequence.
 
+pub use crate::error::SynthError;
 use crate::model::{Condition, MeasurementConfig};
 use crate::rig::{CameraConfig, Rig};
 use crate::rng::Rng;
@@ -15,17 +16,6 @@ use aftvo_core::measurement::format_measurements;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
-
-/// Errors of dataset generation.
-#[derive(Debug, thiserror::Error)]
-pub enum SynthError {
-    /// A configuration value is invalid.
-    #[error("{0}")]
-    Config(String),
-    /// Writing failed.
-    #[error(transparent)]
-    Core(#[from] aftvo_core::Error),
-}
 
 /// The built-in presets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -98,10 +88,10 @@ impl SimConfig {
     /// values one by one; `[[camera]]` tables, if any, replace the whole rig.
     pub fn from_toml(preset: Preset, text: &str) -> Result<Self, SynthError> {
         let over: toml::Table =
-            toml::from_str(text).map_err(|e| SynthError::Config(e.to_string()))?;
+            toml::from_str(text).map_err(|e| SynthError::Toml(e.to_string()))?;
         let base = SimConfig::preset(preset);
         let mut merged =
-            toml::Table::try_from(&base).map_err(|e| SynthError::Config(e.to_string()))?;
+            toml::Table::try_from(&base).map_err(|e| SynthError::Toml(e.to_string()))?;
         for (key, value) in over {
             match (key.as_str(), value) {
                 ("driving" | "model", toml::Value::Table(t)) => {
@@ -118,20 +108,19 @@ impl SimConfig {
                     merged.insert(key, v);
                 }
                 (k, _) => {
-                    return Err(SynthError::Config(format!(
-                        "unknown section {k:?} in the simulation config; expected [driving], [model] or [[camera]]"
-                    )));
+                    return Err(SynthError::UnknownSection {
+                        section: k.to_string(),
+                    });
                 }
             }
         }
         let cfg: SimConfig = toml::Value::Table(merged)
             .try_into()
-            .map_err(|e: toml::de::Error| SynthError::Config(e.to_string()))?;
+            .map_err(|e: toml::de::Error| SynthError::Toml(e.to_string()))?;
         Rig {
             cameras: cfg.cameras.clone(),
         }
-        .validate()
-        .map_err(SynthError::Config)?;
+        .validate()?;
         Ok(cfg)
     }
 }
@@ -181,6 +170,75 @@ impl SynthOptions {
     }
 }
 
+/// Parses `name=weight,…` pairs (`daylight=0.64,rain=0.12,night=0.24`) for the option `name`.
+fn parse_weights(text: &str, name: &'static str) -> Result<Vec<(String, f64)>, SynthError> {
+    text.split(',')
+        .filter(|p| !p.trim().is_empty())
+        .map(|p| {
+            let (k, v) = p
+                .split_once('=')
+                .ok_or_else(|| SynthError::invalid(name, format!("{p:?} is not NAME=NUMBER")))?;
+            let v: f64 = v
+                .trim()
+                .parse()
+                .map_err(|_| SynthError::invalid(name, format!("{v:?} is not a number")))?;
+            Ok((k.trim().to_string(), v))
+        })
+        .collect()
+}
+
+impl SynthOptions {
+    /// Sets the condition mix from `daylight=0.64,rain=0.12,night=0.24`.
+    pub fn with_conditions(mut self, text: &str) -> Result<Self, SynthError> {
+        self.conditions = parse_weights(text, "conditions")?
+            .into_iter()
+            .map(|(k, v)| Ok((k.parse::<Condition>()?, v)))
+            .collect::<Result<_, SynthError>>()?;
+        Ok(self)
+    }
+
+    /// Sets the split fractions from `train=0.7,val=0.1,test=0.2` (missing splits get 0).
+    pub fn with_split(mut self, text: &str) -> Result<Self, SynthError> {
+        self.split = [0.0; 3];
+        for (k, v) in parse_weights(text, "split")? {
+            let s: aftvo_core::dataset::Split = k.parse()?;
+            self.split[s as usize] = v;
+        }
+        Ok(self)
+    }
+}
+
+/// Reads a real trajectory to replay as ground truth: KITTI poses are camera poses (x right,
+/// y down, z forward) and are turned into body poses; TUM and EuRoC are taken as body poses.
+/// It must have timestamps (a times file for KITTI).
+pub fn read_replay(
+    path: &Path,
+    format: Option<aftvo_core::formats::Format>,
+    times: Option<&Path>,
+) -> Result<Trajectory, SynthError> {
+    use aftvo_core::formats::{Format, read_trajectory};
+    let t = read_trajectory(path, format, times)?;
+    if t.stamps_s.is_none() {
+        return Err(aftvo_core::Error::NoTimestamps {
+            trajectory: path.display().to_string(),
+            needed_for: "a replayed trajectory needs them (give --times for KITTI poses)".into(),
+        }
+        .into());
+    }
+    let kitti = match format {
+        Some(f) => f == Format::Kitti,
+        None => {
+            let text = std::fs::read_to_string(path).map_err(|e| aftvo_core::Error::io(path, e))?;
+            Format::detect(&text, path).map_err(aftvo_core::Error::from)? == Format::Kitti
+        }
+    };
+    Ok(if kitti {
+        crate::world::camera_to_body(&t)
+    } else {
+        t
+    })
+}
+
 /// What was generated.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SynthSummary {
@@ -200,15 +258,17 @@ pub fn assign(opts: &SynthOptions) -> Result<Vec<SequenceEntry>, SynthError> {
     let total: f64 = opts.conditions.iter().map(|c| c.1).sum();
     let valid = |w: f64| w.is_finite() && w >= 0.0;
     if opts.conditions.is_empty() || total <= 0.0 || !opts.conditions.iter().all(|c| valid(c.1)) {
-        return Err(SynthError::Config(
-            "condition weights must be ≥ 0 and not all 0".into(),
+        return Err(SynthError::invalid(
+            "conditions",
+            "condition weights must be ≥ 0 and not all 0",
         ));
     }
     let ssum: f64 = opts.split.iter().sum();
     if opts.split.iter().any(|f| *f < 0.0) || (ssum - 1.0).abs() > 1e-6 {
-        return Err(SynthError::Config(format!(
-            "split fractions must be ≥ 0 and sum to 1 (got {ssum})"
-        )));
+        return Err(SynthError::invalid(
+            "split",
+            format!("split fractions must be ≥ 0 and sum to 1 (got {ssum})"),
+        ));
     }
     let conditions: Vec<Condition> = (0..opts.sequences)
         .map(|i| {
@@ -264,11 +324,10 @@ fn ground_truth(opts: &SynthOptions, i: usize, rng: &mut Rng) -> Result<Trajecto
     let (first, last) = (stamps[0], stamps[stamps.len() - 1]);
     let span = last - first - opts.seconds;
     if span < 0.0 {
-        return Err(SynthError::Config(format!(
-            "the replayed trajectory lasts {:.1} s, shorter than --seconds {}",
-            last - first,
-            opts.seconds
-        )));
+        return Err(SynthError::ReplayTooShort {
+            lasts_s: last - first,
+            seconds: opts.seconds,
+        });
     }
     // Sequence i replays the window starting i·seconds in, wrapping around.
     let start = first
@@ -355,16 +414,19 @@ pub fn generate(
     progress: &(dyn Fn() + Sync),
 ) -> Result<SynthSummary, SynthError> {
     if opts.seconds.is_nan() || opts.seconds <= 1.0 || opts.seconds.is_infinite() {
-        return Err(SynthError::Config(format!(
-            "--seconds must be > 1, got {}",
-            opts.seconds
-        )));
+        return Err(SynthError::invalid(
+            "seconds",
+            format!("must be > 1, got {}", opts.seconds),
+        ));
     }
     if opts.gt_rate_hz.is_nan() || opts.gt_rate_hz <= 0.0 || opts.gt_rate_hz.is_infinite() {
-        return Err(SynthError::Config("--gt-rate must be > 0 Hz".into()));
+        return Err(SynthError::invalid(
+            "gt_rate_hz",
+            format!("must be > 0 Hz, got {}", opts.gt_rate_hz),
+        ));
     }
     if opts.sequences == 0 {
-        return Err(SynthError::Config("--sequences must be ≥ 1".into()));
+        return Err(SynthError::invalid("sequences", "must be ≥ 1"));
     }
     let entries = assign(opts)?;
     std::fs::create_dir_all(out).map_err(|e| aftvo_core::Error::io(out, e))?;

@@ -1,66 +1,15 @@
 //! `aftvo eval`: loading the pair, running the metric, printing a table or one JSON object.
 
-use crate::{
-    AlignArg, ApeArgs, AssocArgs, DeltaUnitArg, FormatArg, KittiArgs, ReadArgs, RelationArg,
-    RpeArgs,
-};
+use crate::args::{ApeArgs, AssocArgs, KittiArgs, ReadArgs, RpeArgs};
 use aftvo_core::Trajectory;
-use aftvo_core::align::Alignment;
-use aftvo_core::eval::{EvalOptions, PreparedPair, evaluate_ape, evaluate_rpe, prepare};
-use aftvo_core::formats::{Format, read_trajectory};
-use aftvo_core::metrics::{
-    DeltaUnit, KittiMetric, MetricResult, PoseRelation, RpeOptions, kitti_metric,
+use aftvo_core::eval::{
+    EvalOptions, alignment_note, evaluate_ape, evaluate_rpe, prepare, result_json, result_table,
 };
+use aftvo_core::formats::{Format, read_trajectory};
+use aftvo_core::metrics::{KittiMetric, PoseRelation, RpeOptions, kitti_metric};
 use aftvo_core::sync::SyncOptions;
 use anyhow::Result;
 use std::path::Path;
-
-impl From<FormatArg> for Format {
-    fn from(f: FormatArg) -> Self {
-        match f {
-            FormatArg::Tum => Format::Tum,
-            FormatArg::Kitti => Format::Kitti,
-            FormatArg::Euroc => Format::Euroc,
-        }
-    }
-}
-
-impl From<AlignArg> for Alignment {
-    fn from(a: AlignArg) -> Self {
-        match a {
-            AlignArg::None => Alignment::None,
-            AlignArg::Se3 => Alignment::Se3,
-            AlignArg::Sim3 => Alignment::Sim3,
-            AlignArg::Scale => Alignment::Scale,
-            AlignArg::Origin => Alignment::Origin,
-        }
-    }
-}
-
-impl From<RelationArg> for PoseRelation {
-    fn from(r: RelationArg) -> Self {
-        match r {
-            RelationArg::Trans => PoseRelation::Translation,
-            RelationArg::RotDeg => PoseRelation::RotationAngleDeg,
-            RelationArg::RotRad => PoseRelation::RotationAngleRad,
-            RelationArg::RotPart => PoseRelation::RotationPart,
-            RelationArg::Full => PoseRelation::Full,
-            RelationArg::PointDistance => PoseRelation::PointDistance,
-            RelationArg::PointDistanceErrorRatio => PoseRelation::PointDistanceErrorRatio,
-        }
-    }
-}
-
-impl From<DeltaUnitArg> for DeltaUnit {
-    fn from(u: DeltaUnitArg) -> Self {
-        match u {
-            DeltaUnitArg::Frames => DeltaUnit::Frames,
-            DeltaUnitArg::M => DeltaUnit::Meters,
-            DeltaUnitArg::Deg => DeltaUnit::Degrees,
-            DeltaUnitArg::Rad => DeltaUnit::Radians,
-        }
-    }
-}
 
 /// Reads the ground truth with the ground-truth format and times options.
 pub fn load_gt(path: &Path, read: &ReadArgs) -> Result<Trajectory> {
@@ -95,70 +44,6 @@ pub fn eval_options(a: &AssocArgs) -> Result<EvalOptions> {
     })
 }
 
-fn alignment_note(a: Alignment) -> &'static str {
-    match a {
-        Alignment::None => "(not aligned)",
-        Alignment::Se3 => "(with SE(3) Umeyama alignment)",
-        Alignment::Sim3 => "(with Sim(3) Umeyama alignment)",
-        Alignment::Scale => "(scale corrected)",
-        Alignment::Origin => "(with origin alignment)",
-    }
-}
-
-/// The one JSON object of `eval rpe|ape --json`, fields in their documented order.
-#[derive(serde::Serialize)]
-struct StatsJson<'a> {
-    metric: &'a str,
-    relation: &'a str,
-    n: usize,
-    rmse: f64,
-    mean: f64,
-    median: f64,
-    std: f64,
-    min: f64,
-    max: f64,
-    sse: f64,
-}
-
-fn print_json(metric: &str, relation: PoseRelation, r: &MetricResult) -> Result<()> {
-    let s = &r.stats;
-    let v = StatsJson {
-        metric,
-        relation: relation.cli_name(),
-        n: s.n,
-        rmse: s.rmse,
-        mean: s.mean,
-        median: s.median,
-        std: s.std,
-        min: s.min,
-        max: s.max,
-        sse: s.sse,
-    };
-    println!("{}", serde_json::to_string(&v)?);
-    Ok(())
-}
-
-fn print_table(title: &str, pair: &PreparedPair, r: &MetricResult) {
-    println!("{title}");
-    println!(
-        "reference: {} · estimate: {} · {} {}\n",
-        pair.reference.name,
-        pair.estimate.name,
-        r.stats.n,
-        if pair.associated {
-            "values (associated by timestamp)"
-        } else {
-            "values (matched by index)"
-        }
-    );
-    // evo prints the statistics in alphabetical order.
-    let mut named = r.stats.named();
-    named.sort_by_key(|(k, _)| *k);
-    for (k, v) in named {
-        println!("{k:>10}\t{v:.6}");
-    }
-}
-
 /// `aftvo eval rpe`.
 pub fn rpe(o: &RpeArgs) -> Result<()> {
     let pair = &o.pair;
@@ -175,7 +60,8 @@ pub fn rpe(o: &RpeArgs) -> Result<()> {
     };
     let (prepared, result) = evaluate_rpe(&gt, &est, &opts, &rpe_opts)?;
     if o.json {
-        return print_json("rpe", rpe_opts.relation, &result);
+        println!("{}", result_json("rpe", rpe_opts.relation, &result));
+        return Ok(());
     }
     let title = format!(
         "RPE w.r.t. {} ({})\nfor delta = {} ({}) using {}\n{}",
@@ -190,7 +76,7 @@ pub fn rpe(o: &RpeArgs) -> Result<()> {
         },
         alignment_note(opts.alignment)
     );
-    print_table(&title, &prepared, &result);
+    print!("{}", result_table(&title, &prepared, &result));
     Ok(())
 }
 
@@ -203,7 +89,8 @@ pub fn ape(a: &ApeArgs) -> Result<()> {
     let relation: PoseRelation = a.relation.into();
     let (prepared, result) = evaluate_ape(&gt, &est, &opts, relation)?;
     if a.json {
-        return print_json("ape", relation, &result);
+        println!("{}", result_json("ape", relation, &result));
+        return Ok(());
     }
     let title = format!(
         "APE w.r.t. {} ({})\n{}",
@@ -211,7 +98,7 @@ pub fn ape(a: &ApeArgs) -> Result<()> {
         relation.unit(),
         alignment_note(opts.alignment)
     );
-    print_table(&title, &prepared, &result);
+    print!("{}", result_table(&title, &prepared, &result));
     Ok(())
 }
 
@@ -226,24 +113,9 @@ pub fn kitti(a: &KittiArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&m)?);
         return Ok(());
     }
-    println!("KITTI odometry metric ({} segments)", m.n);
-    println!(
-        "reference: {} · estimate: {}\n",
-        prepared.reference.name, prepared.estimate.name
-    );
-    println!(
-        "{:>10}  {:>6}  {:>10}  {:>14}",
-        "length m", "n", "t_err %", "r_err deg/100m"
-    );
-    for s in &m.segments {
-        println!(
-            "{:>10.0}  {:>6}  {:>10.4}  {:>14.4}",
-            s.length_m, s.n, s.t_err_pct, s.r_err_deg_per_100m
-        );
-    }
-    println!(
-        "{:>10}  {:>6}  {:>10.4}  {:>14.4}",
-        "all", m.n, m.t_err_pct, m.r_err_deg_per_100m
+    print!(
+        "{}",
+        m.table(&prepared.reference.name, &prepared.estimate.name)
     );
     Ok(())
 }

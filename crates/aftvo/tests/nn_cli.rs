@@ -135,15 +135,24 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
     .unwrap();
     assert_eq!(rpe["n"].as_u64().unwrap() as usize, count(&gt) - 1);
 
+    stream_matches_file(
+        dir.path(),
+        &run,
+        &data.join(name).join("measurements.jsonl"),
+    );
+    single_camera_baseline(dir.path(), &data, name);
+}
+
+/// The same measurements fused from a file and as a stream at 5 Hz give the same poses.
+fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
     // The same measurements as a file and as a stream at 5 Hz.
-    let ms = data.join(name).join("measurements.jsonl");
-    let file_out = dir.path().join("f.tum");
+    let file_out = dir.join("f.tum");
     ok(&aftvo(&[
         "fuse",
         "--run",
-        s(&run),
+        s(run),
         "--measurements",
-        s(&ms),
+        s(ms),
         "--queries",
         "5hz",
         "--out",
@@ -153,7 +162,7 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
         .args([
             "fuse",
             "--run",
-            s(&run),
+            s(run),
             "--stream",
             "--queries",
             "5hz",
@@ -168,7 +177,7 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
         .stdin
         .take()
         .unwrap()
-        .write_all(&std::fs::read(&ms).unwrap())
+        .write_all(&std::fs::read(ms).unwrap())
         .unwrap();
     let streamed = child.wait_with_output().unwrap();
     assert!(streamed.status.success());
@@ -189,14 +198,17 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
         "about 5 Hz over 8 s: {}",
         from_file.len()
     );
+}
 
+/// The single-camera baseline writes one trajectory per test sequence; an unknown camera is named.
+fn single_camera_baseline(dir: &Path, data: &Path, name: &str) {
     // Single-camera baseline at the ground-truth stamps.
-    let single = dir.path().join("single");
+    let single = dir.join("single");
     ok(&aftvo(&[
         "baseline",
         "single",
         "--data",
-        s(&data),
+        s(data),
         "--camera",
         "CAM_BACK",
         "--out",
@@ -207,7 +219,7 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
         "baseline",
         "single",
         "--data",
-        s(&data),
+        s(data),
         "--camera",
         "CAM_NOPE",
         "--out",

@@ -34,11 +34,9 @@ pub fn parse_euroc(text: &str, path: &Path) -> std::result::Result<Trajectory, P
 
 /// Formats a stamped trajectory as EuRoC CSV (nanosecond integer stamps).
 pub fn write_euroc(traj: &Trajectory) -> Result<String> {
-    let stamps = traj.stamps_s.as_ref().ok_or_else(|| {
-        Error::Trajectory(format!(
-            "trajectory {:?} has no timestamps; EuRoC needs them",
-            traj.name
-        ))
+    let stamps = traj.stamps_s.as_ref().ok_or_else(|| Error::NoTimestamps {
+        trajectory: traj.name.clone(),
+        needed_for: "EuRoC needs them".into(),
     })?;
     let mut out = String::from(
         "#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],q_RS_y [],q_RS_z []\n",

@@ -15,7 +15,7 @@ use crate::error::{Error, LineProblem, ParseError, Result};
 use crate::geometry::{ORTHONORMAL_TOLERANCE, Pose, QUATERNION_NORM_TOLERANCE};
 use crate::trajectory::Trajectory;
 use nalgebra::{Matrix3, Vector3};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::str::FromStr;
 
 /// A trajectory file format.
@@ -31,15 +31,17 @@ pub enum Format {
 }
 
 impl FromStr for Format {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
         match s.to_ascii_lowercase().as_str() {
             "tum" => Ok(Format::Tum),
             "kitti" => Ok(Format::Kitti),
             "euroc" => Ok(Format::Euroc),
-            other => Err(format!(
-                "unknown format {other:?}; expected tum, kitti or euroc"
-            )),
+            other => Err(Error::UnknownName {
+                what: "format",
+                found: other.to_string(),
+                expected: "tum, kitti or euroc",
+            }),
         }
     }
 }
@@ -331,11 +333,6 @@ pub(crate) fn label(path: &Path) -> String {
     path.file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| path.display().to_string())
-}
-
-/// A path buffer for in-memory sources in tests and stdin.
-pub fn stdin_label() -> PathBuf {
-    PathBuf::from("<stdin>")
 }
 
 #[cfg(test)]

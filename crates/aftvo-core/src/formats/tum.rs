@@ -34,11 +34,9 @@ pub fn parse_tum(text: &str, path: &Path) -> std::result::Result<Trajectory, Par
 
 /// Formats a stamped trajectory as TUM text (shortest round-trip decimals).
 pub fn write_tum(traj: &Trajectory) -> Result<String> {
-    let stamps = traj.stamps_s.as_ref().ok_or_else(|| {
-        Error::Trajectory(format!(
-            "trajectory {:?} has no timestamps; TUM needs them (give a times file)",
-            traj.name
-        ))
+    let stamps = traj.stamps_s.as_ref().ok_or_else(|| Error::NoTimestamps {
+        trajectory: traj.name.clone(),
+        needed_for: "TUM needs them (give a times file)".into(),
     })?;
     let mut out = String::from("# timestamp tx ty tz qx qy qz qw\n");
     for (t, p) in stamps.iter().zip(&traj.poses) {

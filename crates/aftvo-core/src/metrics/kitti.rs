@@ -47,6 +47,27 @@ pub struct KittiMetric {
     pub segments: Vec<KittiSegment>,
 }
 
+impl KittiMetric {
+    /// The metric as a table: one line per segment length and one for all.
+    pub fn table(&self, reference: &str, estimate: &str) -> String {
+        let mut out = format!(
+            "KITTI odometry metric ({} segments)\nreference: {reference} · estimate: {estimate}\n\n{:>10}  {:>6}  {:>10}  {:>14}\n",
+            self.n, "length m", "n", "t_err %", "r_err deg/100m"
+        );
+        for s in &self.segments {
+            out += &format!(
+                "{:>10.0}  {:>6}  {:>10.4}  {:>14.4}\n",
+                s.length_m, s.n, s.t_err_pct, s.r_err_deg_per_100m
+            );
+        }
+        out += &format!(
+            "{:>10}  {:>6}  {:>10.4}  {:>14.4}\n",
+            "all", self.n, self.t_err_pct, self.r_err_deg_per_100m
+        );
+        out
+    }
+}
+
 /// Computes the KITTI metric of `est` against `gt` (same number of poses, frame-aligned).
 pub fn kitti_metric(gt: &Trajectory, est: &Trajectory) -> Result<KittiMetric> {
     if gt.len() != est.len() {

@@ -1,0 +1,77 @@
+//! Adding a sequence made of real VO outputs to a dataset directory.
+
+use super::{CameraMeta, Dataset, DatasetIndex, SequenceEntry, SequenceMeta, write_json};
+use crate::error::{Error, Result};
+use crate::formats::write_atomic;
+use crate::measurement::Measurement;
+use crate::trajectory::Trajectory;
+use std::path::Path;
+
+/// A camera entry with identity extrinsics for every camera of `measurements` (in order of
+/// first appearance, at its measured mean rate): for VO outputs already in the body frame.
+pub fn identity_cameras(measurements: &[Measurement]) -> Vec<CameraMeta> {
+    super::camera_stats(measurements)
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            CameraMeta::new(
+                &s.camera,
+                i as u16,
+                &crate::Pose::identity(),
+                s.mean_rate_hz,
+            )
+        })
+        .collect()
+}
+
+/// Adds (or replaces) one sequence in the dataset at `dir`, creating it if needed: writes the
+/// ground truth, the merged measurements and `meta.json`, then the updated `dataset.json`.
+pub fn assemble_sequence(
+    dir: &Path,
+    entry: SequenceEntry,
+    cameras: Vec<CameraMeta>,
+    gt: &Trajectory,
+    mut measurements: Vec<Measurement>,
+) -> Result<()> {
+    for m in &measurements {
+        if !cameras.iter().any(|c| c.name == m.camera) {
+            return Err(Error::UnknownCamera {
+                camera: m.camera.clone(),
+                known: cameras.iter().map(|c| c.name.clone()).collect(),
+                context: format!("the rig of sequence {}", entry.name),
+            });
+        }
+    }
+    crate::measurement::sort_measurements(&mut measurements);
+    let seq_dir = dir.join(&entry.name);
+    std::fs::create_dir_all(&seq_dir).map_err(|e| Error::io(&seq_dir, e))?;
+    write_atomic(
+        &seq_dir.join("gt.tum"),
+        crate::formats::write_tum(gt)?.as_bytes(),
+    )?;
+    crate::measurement::write_measurements(&seq_dir.join("measurements.jsonl"), &measurements)?;
+    write_json(
+        &seq_dir.join("meta.json"),
+        &SequenceMeta {
+            name: entry.name.clone(),
+            cameras,
+            condition: entry.condition,
+            seed: 0,
+            preset: "assembled".into(),
+            gt_rate_hz: 0.0,
+            extra: serde_json::Value::Null,
+        },
+    )?;
+    let mut index = if dir.join("dataset.json").exists() {
+        Dataset::open(dir)?.index
+    } else {
+        DatasetIndex {
+            preset: "assembled".into(),
+            seed: 0,
+            sequences: Vec::new(),
+        }
+    };
+    index.sequences.retain(|e| e.name != entry.name);
+    index.sequences.push(entry);
+    Dataset::write_index(dir, &index)
+}

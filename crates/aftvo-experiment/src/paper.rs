@@ -1,0 +1,264 @@
+//! `aftvo experiment paper` (the paper's Tables I–III on a dataset, plus camera loss and the
+//! `ideal` preset) and `aftvo demo` (the same pipeline, small, on a generated set).
+//!
+//! Every step leaves its results on disk under the report folder — trained runs in `runs/`, the
+//! EKF's grid search in `ekf/`, every estimated trajectory in `traj/<method>/<sequence>.tum` —
+//! and a rerun reuses finished training runs and resumes unfinished ones, so a crash loses at
+//! most one epoch.
+
+use crate::error::{ExperimentError, Result};
+use crate::methods::Method;
+use crate::progress::bar;
+use crate::results::{Row, Table, find, to_csv};
+use crate::tables::{self, Experiment};
+use crate::{report, runs::named_config};
+use aftvo_core::dataset::Dataset;
+use aftvo_core::formats::write_atomic;
+use aftvo_nn::DeviceKind;
+use aftvo_nn::config::AftConfig;
+use aftvo_sim::synth::{Preset, SynthOptions, generate};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Which parts of the report to make.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Parts {
+    /// Table I (camera sets; needs the nuScenes rig).
+    pub table1: bool,
+    /// Table II (module ablations).
+    pub table2: bool,
+    /// Table III (conditions against the baselines, with trajectory plots).
+    pub table3: bool,
+    /// Cameras lost at test time.
+    pub degradation: bool,
+    /// The `ideal` preset (generates a dataset like the given one and trains once more).
+    pub ideal: bool,
+}
+
+impl Parts {
+    /// Every part.
+    pub const ALL: Parts = Parts {
+        table1: true,
+        table2: true,
+        table3: true,
+        degradation: true,
+        ideal: true,
+    };
+
+    /// Tables from their numbers (1, 2, 3), with or without the two studies.
+    pub fn tables(tables: &[u8], degradation: bool, ideal: bool) -> Result<Parts> {
+        if let Some(t) = tables.iter().find(|t| !(1..=3).contains(*t)) {
+            return Err(ExperimentError::InvalidOption {
+                name: "tables",
+                reason: format!("{t} is not a table; expected 1, 2 and/or 3"),
+            });
+        }
+        Ok(Parts {
+            table1: tables.contains(&1),
+            table2: tables.contains(&2),
+            table3: tables.contains(&3),
+            degradation,
+            ideal,
+        })
+    }
+}
+
+/// Everything a report needs.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The dataset directory.
+    pub data: PathBuf,
+    /// The report folder.
+    pub out: PathBuf,
+    /// The AFT configuration every variant starts from.
+    pub base: AftConfig,
+    /// Its name (`small`, `paper` or a file), for the report.
+    pub config_name: String,
+    /// What to make.
+    pub parts: Parts,
+    /// Length of the AFT's sliding windows at test time, s.
+    pub window_s: f64,
+    /// Where models run.
+    pub device: DeviceKind,
+    /// The command line that made it, for the report.
+    pub command: String,
+}
+
+impl Plan {
+    /// A plan with a named configuration (`small`, `paper` or a TOML file), every part, 2 s
+    /// windows on the CPU.
+    pub fn new(data: &Path, out: &Path, config: &str) -> Result<Plan> {
+        Ok(Plan {
+            data: data.to_path_buf(),
+            out: out.to_path_buf(),
+            base: named_config(config)?,
+            config_name: config.to_string(),
+            parts: Parts::ALL,
+            window_s: 2.0,
+            device: DeviceKind::Cpu,
+            command: String::new(),
+        })
+    }
+}
+
+/// What a report produced.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    /// Every result row, in `results.csv`'s order.
+    pub rows: Vec<Row>,
+    /// `REPORT.md`.
+    pub report: PathBuf,
+    /// Wall time, s.
+    pub seconds: f64,
+}
+
+impl Outcome {
+    /// The RPE RMSE over all conditions of a method in a table (its first such row), NaN if none.
+    pub fn rmse(&self, table: Table, method: Method) -> f64 {
+        find(&self.rows, table, method, None).map_or(f64::NAN, |r| r.rmse)
+    }
+}
+
+/// Runs a plan: trains, fuses, scores, plots, and writes REPORT.md, results.csv and results.json.
+pub fn run(p: &Plan) -> Result<Outcome> {
+    let started = Instant::now();
+    std::fs::create_dir_all(&p.out).map_err(|e| aftvo_core::Error::io(&p.out, e))?;
+    let ds = Dataset::open(&p.data)?;
+    let mut x = Experiment {
+        out: p.out.clone(),
+        data: p.data.clone(),
+        base: p.base.clone(),
+        dev: p.device.device()?,
+        window_s: p.window_s,
+        runs: Vec::new(),
+    };
+    let sh = tables::prepare(&mut x, &ds)?;
+    let mut md = report::header(
+        &ds,
+        &p.data,
+        &sh.cameras,
+        &p.config_name,
+        &p.base,
+        &p.command,
+    );
+    md += &report::ekf(&sh.ekf, &sh.ekf_points);
+    let (mut rows, mut notes) = (Vec::new(), Vec::new());
+    if p.parts.table1 {
+        if sh.nuscenes_rig {
+            let t1 = tables::table1(&mut x, &sh)?;
+            md += &report::table1(&t1);
+            rows.extend(t1);
+        } else {
+            notes.push(format!(
+                "Table I needs the nuScenes rig's six cameras; this dataset has {}.",
+                sh.cameras.join(", ")
+            ));
+        }
+    }
+    if p.parts.table2 {
+        let t2 = tables::table2(&mut x, &sh)?;
+        md += &report::table2(&t2);
+        rows.extend(t2);
+    }
+    if p.parts.table3 {
+        let t3 = tables::table3(&mut x, &sh)?;
+        md += &report::table3(&t3);
+        rows.extend(t3.rows);
+    }
+    if p.parts.degradation {
+        let d = tables::degradation(&x, &sh)?;
+        md += &report::degradation(&d);
+        rows.extend(d.rows);
+    }
+    if p.parts.ideal {
+        let i = tables::ideal(&mut x, &sh, &ds)?;
+        md += &report::ideal(&i, sh.e_aft.rmse(None) / sh.e_ekf.rmse(None));
+        rows.extend(i.rows);
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    md += &report::runs(&x.runs, &notes, &p.data, seconds);
+    write_atomic(&p.out.join("results.csv"), to_csv(&rows).as_bytes())?;
+    let json = serde_json::json!({
+        "data": p.data.display().to_string(),
+        "preset": ds.index.preset,
+        "data_seed": ds.index.seed,
+        "config": p.config_name,
+        "aft": p.base,
+        "ekf": sh.ekf,
+        "runs": x.runs,
+        "rows": rows,
+        "command": p.command,
+        "seconds": seconds,
+    });
+    let json_path = p.out.join("results.json");
+    let text = serde_json::to_string_pretty(&json).map_err(|e| aftvo_core::Error::Serialise {
+        path: json_path.clone(),
+        reason: e.to_string(),
+    })?;
+    write_atomic(&json_path, text.as_bytes())?;
+    let report = p.out.join("REPORT.md");
+    write_atomic(&report, md.as_bytes())?;
+    Ok(Outcome {
+        rows,
+        report,
+        seconds,
+    })
+}
+
+/// Generates a dataset with the CLI's defaults (as `aftvo synth`), with a progress bar.
+pub fn synthesise(
+    preset: Preset,
+    sequences: usize,
+    seconds: f64,
+    seed: u64,
+    out: &Path,
+) -> Result<()> {
+    let opts = SynthOptions::new(preset, sequences, seconds, seed);
+    let b = bar(sequences, "generating");
+    generate(&opts, out, &|| b.inc(1))?;
+    b.finish_and_clear();
+    Ok(())
+}
+
+/// `aftvo demo`'s settings.
+#[derive(Debug, Clone)]
+pub struct Demo {
+    /// Output folder (data/, runs/, REPORT.md, plots).
+    pub out: PathBuf,
+    /// Sequences to generate (nuScenes preset).
+    pub sequences: usize,
+    /// Length of each sequence, s.
+    pub seconds: f64,
+    /// AFT configuration: `small`, `paper` or a TOML file.
+    pub config: String,
+    /// Training epochs.
+    pub epochs: usize,
+    /// Training windows per epoch.
+    pub windows_per_epoch: usize,
+    /// Seed of the data and the training.
+    pub seed: u64,
+    /// The command line, for the report.
+    pub command: String,
+}
+
+/// The demo: generates the benchmark (unless it is there), then runs Table III on it.
+pub fn demo(d: &Demo) -> Result<Outcome> {
+    let data = d.out.join("data");
+    if !data.join("dataset.json").exists() {
+        eprintln!(
+            "· generating {} nuScenes-preset sequences × {} s (seed {}) in {}",
+            d.sequences,
+            d.seconds,
+            d.seed,
+            data.display()
+        );
+        synthesise(Preset::Nuscenes, d.sequences, d.seconds, d.seed, &data)?;
+    }
+    let mut plan = Plan::new(&data, &d.out, &d.config)?;
+    plan.base.train.epochs = d.epochs;
+    plan.base.train.windows_per_epoch = d.windows_per_epoch;
+    plan.base.train.seed = d.seed;
+    plan.parts = Parts::tables(&[3], false, false)?;
+    plan.command = d.command.clone();
+    run(&plan)
+}

@@ -1,0 +1,198 @@
+//! Result rows: what every table reports, typed, and their CSV and JSON forms.
+
+use crate::error::{Context, Result};
+use crate::methods::Method;
+use aftvo_core::Trajectory;
+use aftvo_core::dataset::{Condition, SequenceData};
+use aftvo_core::eval::{EvalOptions, evaluate_rpe};
+use aftvo_core::metrics::{PoseRelation, RpeOptions, Statistics};
+use serde::{Serialize, Serializer};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+/// The tables of a report.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Table {
+    /// Table I: camera sets.
+    I,
+    /// Table II: module ablations.
+    II,
+    /// Table III: conditions against the baselines.
+    III,
+    /// Cameras lost at test time.
+    Degradation,
+    /// The `ideal` preset.
+    Ideal,
+}
+
+impl Table {
+    /// The name in `results.csv`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Table::I => "I",
+            Table::II => "II",
+            Table::III => "III",
+            Table::Degradation => "degradation",
+            Table::Ideal => "ideal",
+        }
+    }
+}
+
+impl Serialize for Table {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+fn condition_name(c: &Option<Condition>) -> &'static str {
+    c.map_or("all", Condition::name)
+}
+
+fn serialize_condition<S: Serializer>(
+    c: &Option<Condition>,
+    s: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    s.serialize_str(condition_name(c))
+}
+
+/// One line of the results (also a row of results.csv): RPE of evo (translation, delta 1
+/// query, no alignment) pooled over every pair of the sequences it covers.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    /// The table.
+    pub table: Table,
+    /// Row label (a camera set, an ablation, a method, a number of cameras).
+    pub row: String,
+    /// The method.
+    pub method: Method,
+    /// Cameras used at test time.
+    pub cameras: String,
+    /// The condition, or every condition (`all`).
+    #[serde(serialize_with = "serialize_condition")]
+    pub condition: Option<Condition>,
+    /// Test sequences.
+    pub sequences: usize,
+    /// RPE pairs.
+    pub n: usize,
+    /// RPE translation RMSE, m.
+    pub rmse: f64,
+    /// Max, m.
+    pub max: f64,
+    /// Mean, m.
+    pub mean: f64,
+    /// Std, m.
+    pub std: f64,
+    /// RPE rotation-angle RMSE, degrees.
+    pub rot_rmse_deg: f64,
+}
+
+/// The header of `results.csv`.
+pub const CSV_HEADER: &str =
+    "table,row,method,cameras,condition,sequences,n,rmse_m,max_m,mean_m,std_m,rot_rmse_deg\n";
+
+/// The rows as `results.csv`.
+pub fn to_csv(rows: &[Row]) -> String {
+    let mut csv = String::from(CSV_HEADER);
+    for r in rows {
+        let _ = writeln!(
+            csv,
+            "{},\"{}\",{},\"{}\",{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6}",
+            r.table.name(),
+            r.row,
+            r.method.name(),
+            r.cameras,
+            condition_name(&r.condition),
+            r.sequences,
+            r.n,
+            r.rmse,
+            r.max,
+            r.mean,
+            r.std,
+            r.rot_rmse_deg
+        );
+    }
+    csv
+}
+
+/// The first row of `table` for `method` over every condition whose label is `row` (any label
+/// when `None`).
+pub fn find<'a>(
+    rows: &'a [Row],
+    table: Table,
+    method: Method,
+    row: Option<&str>,
+) -> Option<&'a Row> {
+    rows.iter().find(|r| {
+        r.table == table
+            && r.method == method
+            && r.condition.is_none()
+            && row.is_none_or(|l| r.row == l)
+    })
+}
+
+/// Every RPE pair's error of one method over a set of sequences, per condition.
+#[derive(Default, Debug, Clone)]
+pub struct RpeErrors {
+    trans: BTreeMap<Option<Condition>, Vec<f64>>,
+    rot: BTreeMap<Option<Condition>, Vec<f64>>,
+    seqs: BTreeMap<Option<Condition>, usize>,
+}
+
+impl RpeErrors {
+    /// The errors of `trajs` (one per sequence, in order) against the sequences' ground truth.
+    pub fn of(seqs: &[SequenceData], trajs: &[Trajectory]) -> Result<RpeErrors> {
+        let mut e = RpeErrors::default();
+        let rot = RpeOptions {
+            relation: PoseRelation::RotationAngleDeg,
+            ..RpeOptions::default()
+        };
+        for (s, t) in seqs.iter().zip(trajs) {
+            let what = || format!("RPE of {}", s.entry.name);
+            let (_, tr) = evaluate_rpe(&s.gt, t, &EvalOptions::default(), &RpeOptions::default())
+                .within(what)?;
+            let (_, rr) = evaluate_rpe(&s.gt, t, &EvalOptions::default(), &rot).within(what)?;
+            for key in [None, Some(s.entry.condition)] {
+                e.trans.entry(key).or_default().extend(&tr.errors);
+                e.rot.entry(key).or_default().extend(&rr.errors);
+                *e.seqs.entry(key).or_default() += 1;
+            }
+        }
+        Ok(e)
+    }
+
+    fn errors(map: &BTreeMap<Option<Condition>, Vec<f64>>, c: Option<Condition>) -> &[f64] {
+        map.get(&c).map_or(&[][..], |v| &v[..])
+    }
+
+    /// RPE translation RMSE of a condition (or all, `None`).
+    pub fn rmse(&self, condition: Option<Condition>) -> f64 {
+        Statistics::of(Self::errors(&self.trans, condition)).rmse
+    }
+
+    /// The result row of these errors.
+    pub fn row(
+        &self,
+        table: Table,
+        row: &str,
+        method: Method,
+        cameras: &str,
+        condition: Option<Condition>,
+    ) -> Row {
+        let t = Statistics::of(Self::errors(&self.trans, condition));
+        let r = Statistics::of(Self::errors(&self.rot, condition));
+        Row {
+            table,
+            row: row.into(),
+            method,
+            cameras: cameras.into(),
+            condition,
+            sequences: self.seqs.get(&condition).copied().unwrap_or(0),
+            n: t.n,
+            rmse: t.rmse,
+            max: t.max,
+            mean: t.mean,
+            std: t.std,
+            rot_rmse_deg: r.rmse,
+        }
+    }
+}

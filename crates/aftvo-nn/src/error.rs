@@ -1,0 +1,67 @@
+//! Errors of runs, training and fusion.
+
+use std::path::PathBuf;
+
+/// Errors of runs, training and fusion.
+#[derive(Debug, thiserror::Error)]
+pub enum NnError {
+    /// Data or files of the project.
+    #[error(transparent)]
+    Core(#[from] aftvo_core::Error),
+    /// A model file could not be written or read.
+    #[error("{}: {message}", path.display())]
+    Store {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// A configuration that cannot be read or used.
+    #[error("{}{reason}", path.as_ref().map(|p| format!("{}: ", p.display())).unwrap_or_default())]
+    Config {
+        /// The file it came from, if any.
+        path: Option<PathBuf>,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A run's `run.json` that cannot be read or written.
+    #[error("{}: {reason}", path.display())]
+    RunState {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Resuming a run that has not finished an epoch.
+    #[error("{}: nothing to resume (no finished epoch); start without --resume", dir.display())]
+    NothingToResume {
+        /// The run directory.
+        dir: PathBuf,
+    },
+    /// Starting a run in a directory that already holds one.
+    #[error("{} already holds a run; use --resume to continue it or choose another --out", dir.display())]
+    RunExists {
+        /// The run directory.
+        dir: PathBuf,
+    },
+    /// Loading a run that has no finished epoch.
+    #[error("{}: no run.json — has this run finished an epoch?", dir.display())]
+    Unfinished {
+        /// The run directory.
+        dir: PathBuf,
+    },
+    /// Training diverged.
+    #[error("epoch {epoch}: the loss became {loss}; lower the learning rate")]
+    Diverged {
+        /// The epoch.
+        epoch: usize,
+        /// The loss.
+        loss: f64,
+    },
+    /// A device that this build cannot use.
+    #[error("{0}")]
+    Device(String),
+}
+
+/// Result alias.
+pub type Result<T> = std::result::Result<T, NnError>;

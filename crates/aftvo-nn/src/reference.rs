@@ -1,0 +1,100 @@
+//! A model with fixed weights, fixed inputs and burn's outputs, for
+//! `scripts/torch_crosscheck.py` (`aftvo export-reference`): the independent check of the
+//! model's numerics against PyTorch.
+
+use crate::RunDir;
+use crate::batch::batch;
+use crate::config::AftConfig;
+use crate::error::{NnError, Result};
+use crate::features::Window;
+use burn::tensor::{Bool, Device, Int, Tensor};
+use std::path::Path;
+
+fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
+    t.into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))
+}
+
+fn ints(t: Tensor<2, Int>) -> Result<Vec<i64>> {
+    t.into_data()
+        .convert::<i64>()
+        .try_to_vec::<i64>()
+        .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))
+}
+
+fn bools(t: Tensor<2, Bool>) -> Result<Vec<bool>> {
+    t.into_data()
+        .try_to_vec::<bool>()
+        .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))
+}
+
+/// Two windows of random tokens and queries (40 × 18 and 25 × 12) for `n_cameras` cameras.
+fn random_windows(cfg: &AftConfig, n_cameras: usize, seed: u64) -> Vec<Window> {
+    let mut rng = aftvo_core::rng::Rng::new(seed);
+    let dim = cfg.feature_dim();
+    [(40usize, 18usize), (25, 12)]
+        .iter()
+        .map(|&(n, q)| Window {
+            features: (0..n)
+                .map(|_| (0..dim).map(|_| rng.normal() as f32).collect())
+                .collect(),
+            token_t_us: (0..n)
+                .map(|i| 1_000_000 + i as i64 * 45_000 + (rng.uniform() * 20_000.0) as i64)
+                .collect(),
+            token_camera: (0..n).map(|i| i % n_cameras).collect(),
+            query_t_us: (0..q).map(|i| 1_000_000 + i as i64 * 100_000).collect(),
+            targets: Some(
+                (1..q)
+                    .map(|_| std::array::from_fn(|_| 0.2 * rng.normal() as f32))
+                    .collect(),
+            ),
+        })
+        .collect()
+}
+
+/// Writes `out/weights.safetensors` and `out/reference.json`: the model's weights (seeded), the
+/// batch's tensors and burn's teacher-forced and autoregressive outputs.
+pub fn export_reference(cfg: &AftConfig, seed: u64, out: &Path) -> Result<()> {
+    let dev = Device::flex();
+    dev.seed(seed);
+    let n_cameras = 6;
+    // A realistic, non-trivial target standardisation (metres and radians per 0.1 s).
+    let (t_mean, t_std) = (
+        [1.0f32, 0.0, 0.0, 0.0, 0.0, 0.005],
+        [0.5f32, 0.05, 0.02, 0.002, 0.003, 0.02],
+    );
+    let model = cfg.init(n_cameras, &dev).with_target_norm(&t_mean, &t_std);
+    let windows = random_windows(cfg, n_cameras, seed);
+    let b = batch(&windows, cfg, n_cameras, &dev);
+    let forward = floats(model.forward(&b))?;
+    let decode = floats(model.decode(&b, true))?;
+    std::fs::create_dir_all(out).map_err(|e| aftvo_core::Error::io(out, e))?;
+    RunDir::save_safetensors(&model, &out.join("weights.safetensors"))?;
+    let [bn, n, f] = b.features.dims();
+    let [_, u, _] = b.decoder_in.dims();
+    let doc = serde_json::json!({
+        "model": cfg.model,
+        "n_cameras": n_cameras,
+        "target_mean": t_mean,
+        "target_std": t_std,
+        "shape": {"batch": bn, "tokens": n, "features": f, "steps": u},
+        "steps": b.steps,
+        "features": floats(b.features.clone())?,
+        "token_pos": ints(b.token_pos.clone())?,
+        "token_camera": floats(b.token_camera.clone())?,
+        "token_pad": bools(b.token_pad.clone())?,
+        "decoder_in": floats(b.decoder_in.clone())?,
+        "query_pos": ints(b.query_pos.clone())?,
+        "query_pad": bools(b.query_pad.clone())?,
+        "forward": forward,
+        "decode": decode,
+    });
+    let path = out.join("reference.json");
+    let text = serde_json::to_string(&doc).map_err(|e| aftvo_core::Error::Serialise {
+        path: path.clone(),
+        reason: e.to_string(),
+    })?;
+    std::fs::write(&path, text).map_err(|e| aftvo_core::Error::io(&path, e))?;
+    Ok(())
+}

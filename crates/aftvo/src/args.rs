@@ -1,0 +1,765 @@
+//! Every command-line argument of `aftvo` (clap derive), and their conversions into the
+//! libraries' types. The handlers in the other modules take these structs.
+
+use aftvo_core::align::Alignment;
+use aftvo_core::dataset::{Condition, Split};
+use aftvo_core::formats::Format;
+use aftvo_core::metrics::{DeltaUnit, PoseRelation};
+use aftvo_experiment::plot::Plane;
+use aftvo_nn::DeviceKind;
+use aftvo_sim::synth::Preset;
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+
+/// A CLI value enum and its conversion into the library's enum, from one list of
+/// `CliVariant => LibraryVariant` (each variant's doc comment is its `--help` text).
+macro_rules! value_enum {
+    ($(#[$m:meta])* $name:ident => $lib:ident { $($(#[$doc:meta])* $v:ident => $lv:ident,)* }) => {
+        $(#[$m])*
+        #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+        pub enum $name { $($(#[$doc])* $v,)* }
+        impl From<$name> for $lib {
+            fn from(x: $name) -> Self {
+                match x { $($name::$v => $lib::$lv,)* }
+            }
+        }
+    };
+}
+
+/// Asynchronous multi-camera visual odometry: evaluation, plots and fusion.
+///
+/// Metrics follow the evo toolkit's definitions exactly (`evo_rpe`, `evo_ape`), so numbers can be
+/// cross-checked with tools you trust. Trajectory files may be TUM (`t x y z qx qy qz qw`), KITTI
+/// (12 numbers per line, optional times file) or EuRoC CSV; the format is detected from the
+/// content unless given.
+#[derive(Parser, Debug)]
+#[command(name = "aftvo", version, about, long_about, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Evaluate an estimated trajectory against ground truth (RPE, APE, KITTI metric).
+    #[command(subcommand)]
+    Eval(EvalCommand),
+    /// Plot trajectories (top view) or their errors over time, as PNG or SVG.
+    #[command(subcommand)]
+    Plot(PlotCommand),
+    /// Generate a synthetic asynchronous multi-camera dataset (the built-in benchmark).
+    ///
+    /// Example: aftvo synth --preset nuscenes --sequences 100 --seconds 20 --seed 1 --out data/nusc
+    Synth(SynthArgs),
+    /// Inspect or assemble dataset directories.
+    #[command(subcommand)]
+    Dataset(DatasetCommand),
+    /// Make and combine Measurement files (JSON Lines), e.g. from any VO system's trajectory.
+    #[command(subcommand)]
+    Measurements(MeasurementsCommand),
+    /// Train a fusion model.
+    #[command(subcommand)]
+    Train(TrainCommand),
+    /// Fuse measurements with a trained AFT into body trajectories (TUM), offline or streaming.
+    ///
+    /// Example: aftvo fuse --run runs/small --data data/nusc --split test --out fused/
+    Fuse(FuseArgs),
+    /// Generate a benchmark, train the AFT, run the baselines, write a report (≈ 5 min on 2 cores).
+    ///
+    /// Writes demo-out/REPORT.md (the paper's Table III analogue: single camera, EKF,
+    /// interpolation and AFT-VO per condition), trajectory plots per condition, results.csv/json,
+    /// every trajectory, the trained run and the EKF's tuning. Rerunning reuses what is done.
+    Demo(DemoArgs),
+    /// Reproduce the paper's experiments on a dataset.
+    #[command(subcommand)]
+    Experiment(ExperimentCommand),
+    /// Baselines that fuse (or do not fuse) the same measurements.
+    #[command(subcommand)]
+    Baseline(BaselineCommand),
+    /// Write a model's weights, fixed inputs and outputs for scripts/torch_crosscheck.py.
+    #[command(hide = true)]
+    ExportReference(ExportArgs),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum TrainCommand {
+    /// The Asynchronous Fusion Transformer.
+    ///
+    /// Example: aftvo train aft --data data/nusc --config small --out runs/small
+    Aft(TrainArgs),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ExperimentCommand {
+    /// Tables I–III of the paper (camera sets, module ablations, conditions vs baselines), plus
+    /// test-time camera loss and the `ideal` preset, as REPORT/REPORT.md with CSV, JSON and plots.
+    ///
+    /// Trains about ten AFT variants (reused or resumed when the report folder already holds
+    /// them), tunes the EKF on the train split, and evaluates every method on the test split with
+    /// evo's RPE (translation, delta 1 query).
+    Paper(PaperArgs),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BaselineCommand {
+    /// One camera's measurements, dead-reckoned in the body frame, read at the ground-truth stamps.
+    ///
+    /// The paper's MDN-VO row when the measurements come from MDN-VO.
+    Single(SingleArgs),
+    /// Extended Kalman filter (pose + body twist, constant velocity) fusing every camera asynchronously.
+    ///
+    /// Each measurement becomes a body-frame twist over [t_prev, t] (through the camera's
+    /// extrinsics, covariance from the mixture's moments) and is applied in time order whatever
+    /// camera it comes from; late arrivals rewind and replay. Without --config the process noise
+    /// is grid-searched on the train split (98 filters, by RPE) and the choice written to
+    /// OUT/ekf.toml with every point in OUT/tuning.csv.
+    Ekf(EkfArgs),
+    /// Interpolation fusion: every camera interpolated to the query times, inverse-variance averaged.
+    ///
+    /// The synchronising approach the paper contrasts with; it uses frames after each query.
+    Interp(InterpArgs),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum EvalCommand {
+    /// Relative pose error (drift over a delta), as `evo_rpe`.
+    ///
+    /// Example: aftvo eval rpe --gt KITTI_00_gt.txt --est KITTI_00_ORB.txt --delta 1
+    Rpe(RpeArgs),
+    /// Absolute pose error (global consistency, usually after alignment), as `evo_ape`.
+    ///
+    /// Example: aftvo eval ape --gt gt.tum --est est.tum --align se3
+    Ape(ApeArgs),
+    /// KITTI odometry benchmark metric: translational (%) and rotational (deg/100 m) error over
+    /// segments of 100…800 m.
+    Kitti(KittiArgs),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum PlotCommand {
+    /// Top view of the ground truth and one or more estimates (equal axes, metres).
+    Traj(PlotTrajArgs),
+    /// Error of one or more estimates over time (or pose index).
+    Error(PlotErrorArgs),
+}
+
+value_enum! {
+    /// File format of a trajectory.
+    FormatArg => Format {
+        /// `t tx ty tz qx qy qz qw` (seconds, metres)
+        Tum => Tum,
+        /// 12 numbers per line, row-major 3×4 `[R|t]`; timestamps from a separate times file
+        Kitti => Kitti,
+        /// EuRoC CSV: `t[ns],x,y,z,qw,qx,qy,qz,…`
+        Euroc => Euroc,
+    }
+}
+
+value_enum! {
+    /// Alignment of the estimate to the ground truth.
+    AlignArg => Alignment {
+        /// no alignment
+        None => None,
+        /// rigid Umeyama alignment (evo -a)
+        Se3 => Se3,
+        /// similarity Umeyama alignment, rotation + translation + scale (evo -as)
+        Sim3 => Sim3,
+        /// scale correction only (evo -s)
+        Scale => Scale,
+        /// move the first estimated pose onto the first ground-truth pose (evo --align_origin)
+        Origin => Origin,
+    }
+}
+
+value_enum! {
+    /// What to measure of the error pose.
+    RelationArg => PoseRelation {
+        /// translation part, m
+        Trans => Translation,
+        /// rotation angle, degrees
+        RotDeg => RotationAngleDeg,
+        /// rotation angle, radians
+        RotRad => RotationAngleRad,
+        /// ‖R − I‖_F of the rotation part
+        RotPart => RotationPart,
+        /// ‖E − I‖_F of the whole 4×4 error
+        Full => Full,
+        /// difference of travelled straight-line distances, m
+        PointDistance => PointDistance,
+        /// point distance error in % of the reference distance (RPE only)
+        PointDistanceErrorRatio => PointDistanceErrorRatio,
+    }
+}
+
+value_enum! {
+    /// Unit of the RPE delta.
+    DeltaUnitArg => DeltaUnit {
+        /// pose index steps
+        Frames => Frames,
+        /// metres of travelled path
+        M => Meters,
+        /// degrees of accumulated rotation
+        Deg => Degrees,
+        /// radians of accumulated rotation
+        Rad => Radians,
+    }
+}
+
+/// The two trajectories to compare and how to read and associate them.
+#[derive(Args, Debug, Clone)]
+pub struct PairArgs {
+    /// Ground-truth (reference) trajectory file.
+    #[arg(long, value_name = "FILE")]
+    pub gt: PathBuf,
+    /// Estimated trajectory file.
+    #[arg(long, value_name = "FILE")]
+    pub est: PathBuf,
+    #[command(flatten)]
+    pub read: ReadArgs,
+    #[command(flatten)]
+    pub assoc: AssocArgs,
+}
+
+/// How to read trajectory files.
+#[derive(Args, Debug, Clone)]
+pub struct ReadArgs {
+    /// Format of both files (detected from the content if omitted).
+    #[arg(long, value_enum, conflicts_with_all = ["gt_format", "est_format"])]
+    pub format: Option<FormatArg>,
+    /// Format of the ground-truth file.
+    #[arg(long, value_enum)]
+    pub gt_format: Option<FormatArg>,
+    /// Format of the estimate file(s).
+    #[arg(long, value_enum)]
+    pub est_format: Option<FormatArg>,
+    /// Timestamps (seconds, one per line) for a ground truth without them (KITTI).
+    #[arg(long, value_name = "FILE")]
+    pub gt_times: Option<PathBuf>,
+    /// Timestamps (seconds, one per line) for an estimate without them (KITTI).
+    #[arg(long, value_name = "FILE")]
+    pub est_times: Option<PathBuf>,
+}
+
+/// Association and alignment options.
+#[derive(Args, Debug, Clone)]
+pub struct AssocArgs {
+    /// Alignment of the estimate to the ground truth before the metric.
+    #[arg(long, value_enum, default_value = "none")]
+    pub align: AlignArg,
+    /// Use only the first N poses to compute the alignment (default: all).
+    #[arg(long, value_name = "N")]
+    pub n_to_align: Option<usize>,
+    /// Largest time difference (s) for associating poses by timestamp (when both have them).
+    #[arg(long, default_value_t = 0.01, value_name = "S")]
+    pub max_diff: f64,
+    /// Time offset (s) added to the estimate's timestamps before association.
+    #[arg(
+        long,
+        default_value_t = 0.0,
+        allow_negative_numbers = true,
+        value_name = "S"
+    )]
+    pub offset: f64,
+}
+
+#[derive(Args, Debug)]
+pub struct RpeArgs {
+    #[command(flatten)]
+    pub pair: PairArgs,
+    /// What to measure of the relative error pose.
+    #[arg(long, value_enum, default_value = "trans")]
+    pub relation: RelationArg,
+    /// Distance between the two poses of a pair (see --delta-unit).
+    #[arg(long, default_value_t = 1.0)]
+    pub delta: f64,
+    /// Unit of --delta.
+    #[arg(long, value_enum, default_value = "frames")]
+    pub delta_unit: DeltaUnitArg,
+    /// Relative tolerance of delta in --all-pairs mode with m/deg/rad units.
+    #[arg(long, default_value_t = 0.1)]
+    pub delta_tol: f64,
+    /// Let every pose start a pair (instead of consecutive, non-overlapping pairs).
+    #[arg(long)]
+    pub all_pairs: bool,
+    /// Choose the pose pairs on the ground truth instead of the estimate.
+    #[arg(long)]
+    pub pairs_from_reference: bool,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct ApeArgs {
+    #[command(flatten)]
+    pub pair: PairArgs,
+    /// What to measure of the absolute error pose.
+    #[arg(long, value_enum, default_value = "trans")]
+    pub relation: RelationArg,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct KittiArgs {
+    #[command(flatten)]
+    pub pair: PairArgs,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What a plot draws and where: the trajectories, how to read and align them, title, file.
+#[derive(Args, Debug)]
+pub struct PlotInputs {
+    /// Ground-truth trajectory file.
+    #[arg(long, value_name = "FILE")]
+    pub gt: PathBuf,
+    /// Estimated trajectory file (repeat for several).
+    #[arg(long, value_name = "FILE", required = true)]
+    pub est: Vec<PathBuf>,
+    /// Legend label of each estimate (default: file names), in the order of --est.
+    #[arg(long, value_name = "NAME")]
+    pub label: Vec<String>,
+    #[command(flatten)]
+    pub read: ReadArgs,
+    #[command(flatten)]
+    pub assoc: AssocArgs,
+    /// Title of the figure.
+    #[arg(long)]
+    pub title: Option<String>,
+    /// Output file: .png or .svg.
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+}
+
+value_enum! {
+    /// Plane of a top-view plot.
+    PlaneArg => Plane {
+        /// the two axes along which the ground truth extends most
+        Auto => Auto,
+        /// x right, y up (TUM, EuRoC, vehicle body frames: z up)
+        Xy => Xy,
+        /// x right, z up (KITTI camera frame: y points down)
+        Xz => Xz,
+        /// y right, z up
+        Yz => Yz,
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct PlotTrajArgs {
+    #[command(flatten)]
+    pub input: PlotInputs,
+    /// Ground plane to draw.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub plane: PlaneArg,
+}
+
+/// Metric of an error plot.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum MetricArg {
+    /// absolute pose error of every pose
+    Ape,
+    /// relative pose error of consecutive pairs (delta 1 frame)
+    Rpe,
+}
+
+/// X axis of an error plot.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum XAxisArg {
+    /// seconds from the start (falls back to index without timestamps)
+    Time,
+    /// pose index
+    Index,
+}
+
+#[derive(Args, Debug)]
+pub struct PlotErrorArgs {
+    #[command(flatten)]
+    pub input: PlotInputs,
+    /// Which error to plot.
+    #[arg(long, value_enum, default_value = "ape")]
+    pub metric: MetricArg,
+    /// What to measure of the error pose.
+    #[arg(long, value_enum, default_value = "trans")]
+    pub relation: RelationArg,
+    /// X axis.
+    #[arg(long, value_enum, default_value = "time")]
+    pub x: XAxisArg,
+}
+
+value_enum! {
+    /// Built-in simulation presets.
+    PresetArg => Preset {
+        /// nuScenes' six asynchronous 12 Hz cameras, realistic VO errors (biases, correlated noise, failures, over-confident sigmas)
+        Nuscenes => Nuscenes,
+        /// KITTI's synchronous 10 Hz stereo pair, realistic VO errors
+        Kitti => Kitti,
+        /// nuScenes' rig with unbiased, white, calibrated, single-component measurements (EKF near optimal)
+        Ideal => Ideal,
+    }
+}
+
+/// `aftvo synth`.
+#[derive(Args, Debug)]
+pub struct SynthArgs {
+    /// Rig and measurement-model preset.
+    #[arg(long, value_enum, default_value = "nuscenes")]
+    pub preset: PresetArg,
+    /// TOML file overriding preset values: [driving] and [model] keys one by one, [[camera]] the whole rig
+    /// (see --print-config for every key).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Print the resolved configuration (every constant, as TOML) and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// Number of sequences.
+    #[arg(long, default_value_t = 10)]
+    pub sequences: usize,
+    /// Length of each sequence, seconds.
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Seed: the same seed gives the same bytes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Relative frequency of each condition.
+    #[arg(long, default_value = "daylight=0.64,rain=0.12,night=0.24")]
+    pub conditions: String,
+    /// Fractions of the splits (assigned per condition).
+    #[arg(long, default_value = "train=0.7,val=0.1,test=0.2")]
+    pub split: String,
+    /// Replay this real trajectory as ground truth instead of the procedural generator
+    /// (KITTI poses are camera poses and are converted to the body frame; TUM is taken as body poses).
+    #[arg(long, value_name = "FILE")]
+    pub trajectory: Option<PathBuf>,
+    /// Format of --trajectory (detected if omitted).
+    #[arg(long, value_enum)]
+    pub format: Option<FormatArg>,
+    /// Times file (seconds per line) for a --trajectory without timestamps (KITTI).
+    #[arg(long, value_name = "FILE")]
+    pub times: Option<PathBuf>,
+    /// Rate of the ground truth written to gt.tum (the default decoder queries), Hz.
+    #[arg(long, default_value_t = 10.0)]
+    pub gt_rate: f64,
+    /// Output dataset directory.
+    #[arg(long, value_name = "DIR", required_unless_present = "print_config")]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum DatasetCommand {
+    /// Per sequence and camera: frames, mean rate, phase offset, gaps.
+    Info(InfoArgs),
+    /// Add a sequence made of real VO outputs (Measurement files) and a ground truth to a dataset
+    /// directory, so that fusion can train and run on it.
+    Assemble(AssembleArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct InfoArgs {
+    /// Dataset directory.
+    pub dir: PathBuf,
+    /// Only this sequence.
+    #[arg(long)]
+    pub sequence: Option<String>,
+    /// Print JSON instead of tables.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct AssembleArgs {
+    /// Ground-truth body trajectory (needs timestamps: TUM, EuRoC, or KITTI with --gt-times).
+    #[arg(long, value_name = "FILE")]
+    pub gt: PathBuf,
+    /// Format of --gt (detected if omitted).
+    #[arg(long, value_enum)]
+    pub gt_format: Option<FormatArg>,
+    /// Times file for a KITTI ground truth.
+    #[arg(long, value_name = "FILE")]
+    pub gt_times: Option<PathBuf>,
+    /// Measurement files (JSON Lines), one or more.
+    #[arg(long, value_name = "FILE", required = true, num_args = 1..)]
+    pub measurements: Vec<PathBuf>,
+    /// Rig TOML ([[camera]] with name, position_m, yaw_deg, rate_hz, …) giving each camera's
+    /// extrinsics; without it every camera gets the identity (its VO is already in the body frame).
+    #[arg(long, value_name = "FILE")]
+    pub rig: Option<PathBuf>,
+    /// Sequence name (default: the ground truth's file stem).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Split of the sequence.
+    #[arg(long, default_value = "test")]
+    pub split: Split,
+    /// Condition of the sequence.
+    #[arg(long, default_value = "daylight")]
+    pub condition: Condition,
+    /// Dataset directory (created if needed; an existing sequence of the same name is replaced).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum MeasurementsCommand {
+    /// Turn any VO system's absolute trajectory (ORB-SLAM, S-PTAM, …) into measurements:
+    /// the relative motion between consecutive (sub-sampled) poses, with given sigmas.
+    ///
+    /// Example: aftvo measurements from-trajectory --traj orb.txt --format kitti --times times.txt
+    ///          --camera CAM_LEFT --every 2 --phase 1 --out left.jsonl
+    FromTrajectory(FromTrajectoryArgs),
+    /// Merge measurement files into one stream sorted by time.
+    Merge(MergeArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct FromTrajectoryArgs {
+    /// The VO trajectory.
+    #[arg(long, value_name = "FILE")]
+    pub traj: PathBuf,
+    /// Its format (detected if omitted).
+    #[arg(long, value_enum)]
+    pub format: Option<FormatArg>,
+    /// Times file (seconds per line) for a trajectory without timestamps (KITTI).
+    #[arg(long, value_name = "FILE")]
+    pub times: Option<PathBuf>,
+    /// Camera name written into each measurement.
+    #[arg(long)]
+    pub camera: String,
+    /// Use every N-th pose (several sources at different N / phases become asynchronous).
+    #[arg(long, default_value_t = 1)]
+    pub every: usize,
+    /// First pose index to use (0 ≤ phase < every).
+    #[arg(long, default_value_t = 0)]
+    pub phase: usize,
+    /// Reported translation sigma, m.
+    #[arg(long, default_value_t = 0.05)]
+    pub sigma_trans: f64,
+    /// Reported rotation sigma, rad.
+    #[arg(long, default_value_t = 0.005)]
+    pub sigma_rot: f64,
+    /// Keep poses at or after this time, s.
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub from: Option<f64>,
+    /// Keep poses at or before this time, s.
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub to: Option<f64>,
+    /// Output measurement file (.jsonl).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct MergeArgs {
+    /// Input measurement files.
+    #[arg(required = true, num_args = 1..)]
+    pub inputs: Vec<PathBuf>,
+    /// Output measurement file.
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+}
+
+/// Options shared by the baselines.
+#[derive(Args, Debug)]
+pub struct CommonArgs {
+    /// Dataset directory.
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// Split whose sequences are estimated.
+    #[arg(long, default_value = "test")]
+    pub split: Split,
+    /// Output folder: DIR/<sequence>.tum, at the ground-truth stamps.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+}
+
+/// `aftvo baseline single`.
+#[derive(Args, Debug)]
+pub struct SingleArgs {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Camera whose measurements are dead-reckoned.
+    #[arg(long)]
+    pub camera: String,
+}
+
+/// `aftvo baseline ekf`.
+#[derive(Args, Debug)]
+pub struct EkfArgs {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Cameras fused, comma-separated (default all).
+    #[arg(long, value_delimiter = ',')]
+    pub cameras: Vec<String>,
+    /// A TOML file of the filter (q_linear, q_angular, stamp, gate, r_scale); without it the
+    /// process noise is grid-searched on --tune-split and the choice saved to OUT/ekf.toml.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Split the grid search runs on.
+    #[arg(long, default_value = "train")]
+    pub tune_split: Split,
+}
+
+/// `aftvo baseline interp`.
+#[derive(Args, Debug)]
+pub struct InterpArgs {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Cameras fused, comma-separated (default all).
+    #[arg(long, value_delimiter = ',')]
+    pub cameras: Vec<String>,
+}
+
+value_enum! {
+    /// Where the model runs.
+    DeviceArg => DeviceKind {
+        /// burn's pure-Rust CPU backend (flex), all cores
+        Cpu => Cpu,
+        /// NVIDIA GPU (build with --features cuda)
+        Cuda => Cuda,
+    }
+}
+
+/// `aftvo train aft`.
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// Dataset directory (trains on its train split, validates on val).
+    #[arg(long, value_name = "DIR", required_unless_present = "print_config")]
+    pub data: Option<PathBuf>,
+    /// `small` (d_model 128, 2+2 layers: minutes on 2 cores), `paper` (512, 4+4 layers), or a TOML
+    /// file (missing keys take the paper's values; see `--print-config`).
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Print the resolved configuration as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// Run directory: config.toml, run.json, best.safetensors, last.bpk, optimizer.bpk, metrics.csv, loss.png.
+    #[arg(long, value_name = "RUN", required_unless_present = "print_config")]
+    pub out: Option<PathBuf>,
+    /// Continue the run in --out from its last finished epoch (with optimizer state).
+    #[arg(long)]
+    pub resume: bool,
+    /// Train until this many epochs in total.
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Seed of initialisation, windows and dropout.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Camera subset, comma-separated (e.g. CAM_FRONT,CAM_BACK); default all.
+    #[arg(long, value_delimiter = ',')]
+    pub cameras: Vec<String>,
+    /// Device.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub device: DeviceArg,
+}
+
+/// `aftvo fuse`.
+#[derive(Args, Debug)]
+pub struct FuseArgs {
+    /// Trained run directory.
+    #[arg(long, value_name = "RUN")]
+    pub run: PathBuf,
+    /// Dataset directory: fuses every sequence of --split into DIR/<sequence>.tum.
+    #[arg(long, value_name = "DIR", conflicts_with = "measurements")]
+    pub data: Option<PathBuf>,
+    /// Split of --data.
+    #[arg(long, default_value = "test")]
+    pub split: Split,
+    /// A measurement file to fuse (its cameras must be the run's).
+    #[arg(long, value_name = "FILE")]
+    pub measurements: Option<PathBuf>,
+    /// Query timestamps: `gt` (the dataset's ground-truth stamps; 10 Hz when there is none), a
+    /// rate such as `10hz`, or a TUM file whose stamps are used.
+    #[arg(long, default_value = "gt")]
+    pub queries: String,
+    /// Length of the sliding windows, s.
+    #[arg(long, default_value_t = 2.0)]
+    pub window_seconds: f64,
+    /// Output folder (with --data) or TUM file (with --measurements / --stream: `-` for stdout).
+    #[arg(long, value_name = "DIR_OR_FILE")]
+    pub out: PathBuf,
+    /// Read measurements from stdin (JSON Lines) and print each fused pose (TUM) as soon as it is decided.
+    #[arg(long)]
+    pub stream: bool,
+    /// Device.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub device: DeviceArg,
+}
+
+/// `aftvo export-reference` (hidden): a model with fixed weights, fixed inputs and its outputs,
+/// for `scripts/torch_crosscheck.py`.
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// `small`, `paper` or a TOML file.
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Seed of the weights and inputs.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output folder (weights.safetensors, reference.json).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+}
+
+/// `aftvo experiment paper`.
+#[derive(Args, Debug)]
+pub struct PaperArgs {
+    /// Dataset directory (nuScenes preset or layout: six cameras for Table I).
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// Report folder: REPORT.md, results.csv, results.json, *.png, runs/, traj/, ekf/.
+    #[arg(long, value_name = "REPORT")]
+    pub out: PathBuf,
+    /// AFT configuration: `small`, `paper` or a TOML file.
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Epochs of every training run (default: the configuration's).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Seed of every training run (default: the configuration's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Which tables: 1 (cameras), 2 (modules), 3 (conditions, baselines).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+    pub tables: Vec<u8>,
+    /// Skip the `ideal`-preset comparison (it generates a dataset like --data and trains once more).
+    #[arg(long)]
+    pub no_ideal: bool,
+    /// Skip the test-time camera-removal study.
+    #[arg(long)]
+    pub no_degradation: bool,
+    /// Length of the AFT's sliding windows at test time, s.
+    #[arg(long, default_value_t = 2.0)]
+    pub window_seconds: f64,
+    /// Device.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub device: DeviceArg,
+}
+
+/// `aftvo demo`.
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Output folder (data/, runs/, REPORT.md, plots).
+    #[arg(long, default_value = "demo-out")]
+    pub out: PathBuf,
+    /// Sequences to generate (nuScenes preset).
+    #[arg(long, default_value_t = 100)]
+    pub sequences: usize,
+    /// Length of each sequence, s.
+    #[arg(long, default_value_t = 30.0)]
+    pub seconds: f64,
+    /// AFT configuration: `small`, `paper` or a TOML file.
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Training epochs.
+    #[arg(long, default_value_t = 8)]
+    pub epochs: usize,
+    /// Training windows per epoch (8 × 1280 ≈ 2.7 min on 2 cores; the example report's
+    /// 20 × 1280 halves the AFT's error).
+    #[arg(long, default_value_t = 1280)]
+    pub windows_per_epoch: usize,
+    /// Seed of the data and the training.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}

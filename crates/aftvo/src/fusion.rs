@@ -1,0 +1,128 @@
+//! `aftvo train aft`, `aftvo fuse` and `aftvo export-reference`.
+
+use crate::args::{ExportArgs, FuseArgs, TrainArgs};
+use aftvo_core::dataset::Dataset;
+use aftvo_core::formats::{Format, write_trajectory};
+use aftvo_core::measurement::{Measurement, read_measurements};
+use aftvo_experiment::progress::bar;
+use aftvo_experiment::runs::{named_config, train_with_progress};
+use aftvo_nn::RunDir;
+use aftvo_nn::config::AftConfig;
+use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence, stream_jsonl};
+use anyhow::{Result, bail};
+use std::path::Path;
+
+/// The configuration named by `--config` with the overrides of the other flags.
+fn resolve_config(a: &TrainArgs) -> Result<AftConfig> {
+    let mut cfg = named_config(&a.config)?;
+    if let Some(e) = a.epochs {
+        cfg.train.epochs = e;
+    }
+    if let Some(s) = a.seed {
+        cfg.train.seed = s;
+    }
+    if !a.cameras.is_empty() {
+        cfg.train.cameras = a.cameras.clone();
+    }
+    Ok(cfg)
+}
+
+/// `aftvo train aft`.
+pub fn train_aft(a: &TrainArgs) -> Result<()> {
+    let cfg = resolve_config(a)?;
+    if a.print_config {
+        print!("{}", cfg.to_toml());
+        return Ok(());
+    }
+    let (Some(out), Some(data)) = (&a.out, &a.data) else {
+        bail!("--data and --out are required")
+    };
+    let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
+    let run = RunDir::new(out);
+    let state = train_with_progress(data, &cfg, &run, a.resume, &dev)?;
+    eprintln!(
+        "best validation loss {:.5}; run in {} (best.safetensors, metrics.csv, loss.png)",
+        state.best_val,
+        out.display()
+    );
+    Ok(())
+}
+
+fn check_cameras(ms: &[Measurement], fusion: &Fusion, what: &str) -> Result<()> {
+    let known: Vec<&str> = fusion
+        .cameras
+        .cameras
+        .iter()
+        .map(|c| c.name.as_str())
+        .collect();
+    if !ms.iter().any(|m| known.contains(&m.camera.as_str())) {
+        bail!(
+            "{what}: none of its cameras is one the run was trained with ({})",
+            known.join(", ")
+        );
+    }
+    Ok(())
+}
+
+/// `aftvo fuse`.
+pub fn fuse(a: &FuseArgs) -> Result<()> {
+    let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
+    let fusion = Fusion::load(&RunDir::new(&a.run), &dev)?;
+    if a.stream {
+        let queries = Queries::parse(&a.queries, None)?;
+        let stdin = std::io::stdin().lock();
+        let mut out = std::io::stdout().lock();
+        stream_jsonl(
+            &fusion,
+            a.window_seconds,
+            queries,
+            stdin,
+            &mut out,
+            Path::new("<stdin>"),
+        )?;
+        return Ok(());
+    }
+    if let Some(data) = &a.data {
+        let ds = Dataset::open(data)?;
+        let seqs = ds.load_split(a.split, &[])?;
+        std::fs::create_dir_all(&a.out).map_err(|e| aftvo_core::Error::io(&a.out, e))?;
+        let b = bar(seqs.len(), "fusing");
+        for s in &seqs {
+            check_cameras(&s.measurements, &fusion, &s.entry.name)?;
+            let queries = Queries::parse(&a.queries, Some(&s.gt))?;
+            s.write_estimate(
+                &a.out,
+                &fuse_sequence(&fusion, &s.measurements, queries, a.window_seconds),
+            )?;
+            b.inc(1);
+        }
+        b.finish_and_clear();
+        eprintln!(
+            "wrote the fused trajectories of {} to {}",
+            a.split.name(),
+            a.out.display()
+        );
+        return Ok(());
+    }
+    let Some(path) = &a.measurements else {
+        bail!("give --data DIR, --measurements FILE or --stream")
+    };
+    let ms = read_measurements(path)?;
+    check_cameras(&ms, &fusion, &path.display().to_string())?;
+    let queries = Queries::parse(&a.queries, None)?;
+    let t = fuse_sequence(&fusion, &ms, queries, a.window_seconds);
+    write_trajectory(&a.out, &t, Format::Tum)?;
+    eprintln!("wrote {} fused poses to {}", t.len(), a.out.display());
+    Ok(())
+}
+
+/// `aftvo export-reference` (hidden): weights, inputs and burn's outputs for
+/// `scripts/torch_crosscheck.py`.
+pub fn export_reference(a: &ExportArgs) -> Result<()> {
+    aftvo_nn::reference::export_reference(&named_config(&a.config)?, a.seed, &a.out)?;
+    eprintln!(
+        "wrote {}/weights.safetensors and reference.json",
+        a.out.display()
+    );
+    Ok(())
+}
