@@ -139,12 +139,8 @@ pub struct TwistObservation {
 /// Converts a camera's measurement into a body-frame twist observation.
 pub fn twist_observation(m: &Measurement, t_body_cam: &Pose, stamp: Stamp) -> TwistObservation {
     let dt = (m.t - m.t_prev) as f64 / 1e6;
-    let rel = Pose::from_vec6(&Vector6::from(m.mean()));
-    let body = t_body_cam.conjugate(&rel);
-    let z = se3_log(&body) / dt;
-    let j = adjoint(t_body_cam);
-    let var = Matrix6::from_diagonal(&Vector6::from(m.variance()));
-    let r = j * var * j.transpose() / (dt * dt);
+    let z = se3_log(&m.body_motion(t_body_cam)) / dt;
+    let r = m.to_body(t_body_cam).cov / (dt * dt);
     let t_us = match stamp {
         Stamp::Mid => m.t_prev + (m.t - m.t_prev) / 2,
         Stamp::End => m.t,

@@ -8,7 +8,7 @@ use crate::{FilterError, Result};
 use aftvo_core::Trajectory;
 use aftvo_core::geometry::Pose;
 use aftvo_core::measurement::{Measurement, dead_reckon};
-use nalgebra::{Matrix6, Vector6};
+use nalgebra::Vector6;
 use std::collections::{BTreeMap, HashMap};
 
 struct CameraTrack {
@@ -57,15 +57,10 @@ pub fn interpolation_fusion(
         .iter()
         .filter_map(|(camera, ms)| {
             let t_bc = extrinsics[*camera];
-            let j = aftvo_core::geometry::adjoint(&t_bc);
             let dr = dead_reckon(measurements, camera, &t_bc)?;
             let mut segments: Vec<(i64, i64, Vector6<f64>)> = ms
                 .iter()
-                .map(|m| {
-                    let cov =
-                        j * Matrix6::from_diagonal(&Vector6::from(m.variance())) * j.transpose();
-                    (m.t_prev, m.t, cov.diagonal())
-                })
+                .map(|m| (m.t_prev, m.t, m.to_body(&t_bc).cov.diagonal()))
                 .collect();
             segments.sort_by_key(|s| s.1);
             Some(CameraTrack { dr, segments })

@@ -6,7 +6,6 @@ use aftvo_core::Trajectory;
 use aftvo_core::dataset::CameraMeta;
 use aftvo_core::geometry::Pose;
 use aftvo_core::measurement::Measurement;
-use nalgebra::{Matrix3, Vector6};
 use serde::{Deserialize, Serialize};
 
 /// The cameras a run knows, in Source-Encoding order, with their extrinsics.
@@ -80,25 +79,6 @@ impl FeatureNorm {
     }
 }
 
-/// Moves a relative camera motion (6-vector) into the body frame: `T_bc · M · T_bc⁻¹`; the
-/// diagonal covariance is rotated and its diagonal kept.
-fn to_body(mu: [f64; 6], sigma: [f64; 6], t_bc: &Pose) -> ([f64; 6], [f64; 6]) {
-    let m = Pose::from_vec6(&Vector6::from(mu));
-    let b = t_bc.conjugate(&m).to_vec6();
-    let r = t_bc.rotation;
-    let rot_diag = |s: [f64; 3]| -> [f64; 3] {
-        let cov =
-            r * Matrix3::from_diagonal(&nalgebra::Vector3::from(s.map(|x| x * x))) * r.transpose();
-        [cov[(0, 0)].sqrt(), cov[(1, 1)].sqrt(), cov[(2, 2)].sqrt()]
-    };
-    let st = rot_diag([sigma[0], sigma[1], sigma[2]]);
-    let sr = rot_diag([sigma[3], sigma[4], sigma[5]]);
-    (
-        std::array::from_fn(|k| b[k]),
-        [st[0], st[1], st[2], sr[0], sr[1], sr[2]],
-    )
-}
-
 /// The feature row of one measurement: `[weights (X), means (6X), ln sigmas (6X)]`, components
 /// sorted by weight (descending) and padded with weight 0.
 pub fn token_features(m: &Measurement, x: usize, frame: InputFrame, t_bc: &Pose) -> Vec<f32> {
@@ -114,7 +94,15 @@ pub fn token_features(m: &Measurement, x: usize, frame: InputFrame, t_bc: &Pose)
             None => (0.0, [0.0; 6], fallback),
         };
         let (mean, sigma) = match frame {
-            InputFrame::Body => to_body(mean, sigma, t_bc),
+            InputFrame::Body => {
+                let c = aftvo_core::measurement::Component {
+                    w: weight,
+                    mu: mean,
+                    sigma,
+                };
+                let g = c.to_body(t_bc);
+                (std::array::from_fn(|k| g.mean[k]), g.sigma())
+            }
             InputFrame::Camera => (mean, sigma),
         };
         w[k] = weight as f32;
@@ -361,7 +349,7 @@ mod tests {
             "C",
             0,
             &Pose::new(
-                Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0),
+                nalgebra::Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0),
                 nalgebra::Vector3::new(1.5, 0.0, 1.0),
             ),
             12.0,
@@ -375,9 +363,16 @@ mod tests {
             &f[3..9]
         );
         assert!((f[3 + 6] - 2.0).abs() < 1e-6);
-        assert!((f[21] - 0.1f32.ln()).abs() < 1e-6);
+        // The lever arm t = (1.5, 0, 1) turns rotation sigma into translation sigma (full
+        // adjoint): var_x = 0.1² · (1 + |t|² − t_x²) = 2 · 0.1²; rotation keeps 0.1.
         assert!(
-            (f[33] - 0.1f32.ln()).abs() < 1e-6,
+            (f[21] - (0.1f32 * 2f32.sqrt()).ln()).abs() < 1e-5,
+            "{}",
+            f[21]
+        );
+        assert!((f[24] - 0.1f32.ln()).abs() < 1e-6);
+        assert!(
+            (f[33] - f[21]).abs() < 1e-6,
             "padding copies the main sigma"
         );
         let raw = token_features(&m, 3, InputFrame::Camera, &cam.pose());
