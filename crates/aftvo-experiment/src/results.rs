@@ -90,17 +90,22 @@ pub struct Row {
 pub const CSV_HEADER: &str =
     "table,row,method,cameras,condition,sequences,n,rmse_m,max_m,mean_m,std_m,rot_rmse_deg\n";
 
-/// The rows as `results.csv`.
+/// A CSV field in double quotes (inner quotes doubled, RFC 4180).
+fn quoted(text: &str) -> String {
+    format!("\"{}\"", text.replace('"', "\"\""))
+}
+
+/// The rows as `results.csv` (text fields quoted: labels hold commas).
 pub fn to_csv(rows: &[Row]) -> String {
     let mut csv = String::from(CSV_HEADER);
     for r in rows {
         let _ = writeln!(
             csv,
-            "{},\"{}\",{},\"{}\",{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6}",
+            "{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6}",
             r.table.name(),
-            r.row,
-            r.method.name(),
-            r.cameras,
+            quoted(&r.row),
+            quoted(r.method.name()),
+            quoted(&r.cameras),
             condition_name(&r.condition),
             r.sequences,
             r.n,

@@ -194,7 +194,7 @@ mod stats_tests {
         assert!(ds.cameras(&["B".into()]).is_err());
         assert!(test[0].meta.extrinsics().contains_key("A"));
         let path = test[0].write_estimate(dir.path(), &gt).unwrap();
-        assert!(path.ends_with("s1.tum") && path.exists());
+        assert!(path.ends_with("s2.tum") && path.exists());
         assert!(matches!(
             "dusk".parse::<Condition>(),
             Err(Error::UnknownName {

@@ -1,0 +1,135 @@
+//! The experiment pipeline called as a library on a tiny generated dataset (no binary spawned):
+//! the methods, Table III with its plots and the camera-loss study, the files a report writes,
+//! rows that agree with the metric on the written trajectories, and a rerun that trains nothing.
+
+use aftvo_core::dataset::{Dataset, Split};
+use aftvo_core::eval::{EvalOptions, evaluate_rpe};
+use aftvo_core::formats::{Format, read_trajectory};
+use aftvo_core::metrics::RpeOptions;
+use aftvo_experiment::methods::{Estimator, Method, default_single_camera, tune_ekf};
+use aftvo_experiment::paper::{self, Parts, Plan};
+use aftvo_experiment::results::{RpeErrors, Table};
+use aftvo_experiment::{ExperimentError, tables};
+use aftvo_filter::tune::Grid;
+use aftvo_sim::synth::Preset;
+use std::path::Path;
+
+const TINY: &str = "[model]\nd_model = 16\nd_ff = 32\nn_heads = 2\nencoder_layers = 1\ndecoder_layers = 1\n[train]\nepochs = 1\nwindows_per_epoch = 16\nbatch_size = 8\n";
+
+fn dataset(dir: &Path) -> std::path::PathBuf {
+    let data = dir.join("data");
+    paper::synthesise(Preset::Nuscenes, 10, 6.0, 5, &data).unwrap();
+    data
+}
+
+#[test]
+fn the_fusion_baselines_beat_one_camera_and_the_ekf_tunes() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = Dataset::open(&dataset(dir.path())).unwrap();
+    let train = ds.load_split(Split::Train, &[]).unwrap();
+    let test = ds.load_split(Split::Test, &[]).unwrap();
+    let (cfg, points) = tune_ekf(&train, &Grid::default(), &dir.path().join("ekf")).unwrap();
+    assert_eq!(points.len(), 98);
+    assert!(
+        points.windows(2).all(|w| w[0].rmse <= w[1].rmse),
+        "best first"
+    );
+    assert!(dir.path().join("ekf/ekf.toml").exists());
+    let camera = default_single_camera(&test[0].meta.camera_names());
+    assert_eq!(camera, "CAM_FRONT");
+    let rmse = |e: Estimator<'_>| {
+        let t = e.run_all(&test, None, "test").unwrap();
+        RpeErrors::of(&test, &t).unwrap().rmse(None)
+    };
+    let single = rmse(Estimator::Single { camera: &camera });
+    let ekf = rmse(Estimator::Ekf(&cfg));
+    let interp = rmse(Estimator::Interpolation);
+    eprintln!("test RPE: single {single:.4}, EKF {ekf:.4}, interpolation {interp:.4}");
+    assert!(ekf < single && interp < single, "{ekf} {interp} {single}");
+    // A camera the rig does not have is named, with the ones it has.
+    let e = Estimator::Single { camera: "CAM_NOPE" }
+        .estimate(&test[0])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("CAM_NOPE") && e.contains("CAM_BACK_LEFT"), "{e}");
+}
+
+#[test]
+fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let cfg = dir.path().join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let out = dir.path().join("report");
+    let mut plan = Plan::new(&data, &out, cfg.to_str().unwrap()).unwrap();
+    plan.parts = Parts::tables(&[3], true, false).unwrap();
+    let o = paper::run(&plan).unwrap();
+    // Table III: 5 methods × (conditions + all); degradation: AFT and EKF per camera count.
+    let t3: Vec<_> = o.rows.iter().filter(|r| r.table == Table::III).collect();
+    let ds = Dataset::open(&data).unwrap();
+    let test = ds.load_split(Split::Test, &[]).unwrap();
+    let mut conditions: Vec<_> = test.iter().map(|s| s.entry.condition).collect();
+    conditions.sort();
+    conditions.dedup();
+    assert_eq!(t3.len(), 5 * (conditions.len() + 1));
+    let deg = o
+        .rows
+        .iter()
+        .filter(|r| r.table == Table::Degradation)
+        .count();
+    assert_eq!(deg, 2 * 5, "6, 5, 4, 2 and 1 cameras");
+    for r in &o.rows {
+        assert!(r.rmse.is_finite() && r.rmse > 0.0 && r.n > 0, "{r:?}");
+    }
+    // The EKF's row is the metric of the trajectories it wrote.
+    let (mut sse, mut n) = (0.0, 0usize);
+    for s in &test {
+        let est = out.join("traj/ekf").join(format!("{}.tum", s.entry.name));
+        let est = read_trajectory(&est, Some(Format::Tum), None).unwrap();
+        let (_, r) =
+            evaluate_rpe(&s.gt, &est, &EvalOptions::default(), &RpeOptions::default()).unwrap();
+        sse += r.stats.sse;
+        n += r.stats.n;
+    }
+    let ekf = o.rmse(Table::III, Method::Ekf);
+    assert!(((sse / n as f64).sqrt() - ekf).abs() < 1e-9, "{ekf}");
+    for f in [
+        "REPORT.md",
+        "results.csv",
+        "results.json",
+        "degradation.png",
+        "runs/all/best.safetensors",
+    ] {
+        assert!(out.join(f).exists(), "missing {f}");
+    }
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), o.rows.len() + 1);
+    assert!(
+        csv.contains(",\"AFT-VO, ≤ 0.1 s latency\","),
+        "labels with commas are quoted"
+    );
+    let md = std::fs::read_to_string(&o.report).unwrap();
+    assert!(md.contains("## Table III") && md.contains("cameras lost at test time"));
+    assert!(!md.contains("## Table I "));
+    // A rerun reuses the finished run and reproduces every number.
+    let again = paper::run(&plan).unwrap();
+    assert_eq!(
+        std::fs::read_to_string(out.join("results.csv")).unwrap(),
+        csv
+    );
+    assert_eq!(again.rows.len(), o.rows.len());
+}
+
+#[test]
+fn options_and_camera_sets_are_checked() {
+    assert!(matches!(
+        Parts::tables(&[1, 4], true, true),
+        Err(ExperimentError::InvalidOption { name: "tables", .. })
+    ));
+    assert_eq!(tables::cameras_of("F+B"), vec!["CAM_FRONT", "CAM_BACK"]);
+    assert!(tables::cameras_of("All").is_empty());
+    assert_eq!(tables::short_of("CAM_BACK_LEFT"), "BL");
+    assert_eq!(tables::short_of("CAM_X"), "CAM_X");
+    let e = aftvo_experiment::runs::named_config("/no/such.toml").unwrap_err();
+    assert!(e.to_string().contains("/no/such.toml"), "{e}");
+}
