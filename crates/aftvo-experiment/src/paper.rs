@@ -220,6 +220,34 @@ pub fn synthesise(
     Ok(())
 }
 
+/// The demo's closing lines: the figures, what they show, where everything is, what to run next.
+pub fn demo_summary(o: &Outcome, out: &Path) -> String {
+    let get = |m| o.rmse(Table::III, m);
+    let (aft, ekf, single) = (
+        get(Method::Aft),
+        get(Method::Ekf),
+        get(Method::SingleCamera),
+    );
+    format!(
+        "done in {:.0} s. Test split, RPE translation RMSE per 0.1 s: AFT-VO {aft:.4} m, EKF {ekf:.4} m, \
+         interpolation {:.4} m, single camera (CAM_FRONT) {single:.4} m.\n\
+         what it shows: against CAM_FRONT alone, the AFT's error is {:.2}× and the EKF's {:.2}×; \
+         the AFT's is {:.2}× the tuned EKF's (below 1× is better; REPORT.md has it per condition, \
+         and the AFT here had a short CPU training).\n\
+         report: {}  ·  plots: {}/traj_<condition>.png  ·  numbers: results.csv, results.json  ·  trajectories: {}/traj/\n\
+         next: `aftvo experiment paper --data {} --out report` runs all three tables (about 10 trainings).",
+        o.seconds,
+        get(Method::Interpolation),
+        aft / single,
+        ekf / single,
+        aft / ekf,
+        o.report.display(),
+        out.display(),
+        out.display(),
+        out.join("data").display()
+    )
+}
+
 /// `aftvo demo`'s settings.
 #[derive(Debug, Clone)]
 pub struct Demo {

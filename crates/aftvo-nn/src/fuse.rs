@@ -91,6 +91,31 @@ impl Fusion {
     }
 }
 
+impl Fusion {
+    /// Whether any of `measurements` comes from a camera the run was trained with; `what` names
+    /// them in the error.
+    pub fn check_cameras(&self, measurements: &[Measurement], what: &str) -> crate::Result<()> {
+        let known: Vec<String> = self
+            .cameras
+            .cameras
+            .iter()
+            .map(|c| c.name.clone())
+            .collect();
+        match measurements.iter().find(|m| known.contains(&m.camera)) {
+            Some(_) => Ok(()),
+            None => Err(aftvo_core::Error::UnknownCamera {
+                camera: measurements
+                    .first()
+                    .map(|m| m.camera.clone())
+                    .unwrap_or_default(),
+                known,
+                context: format!("{what}: none of its cameras is one the run was trained with"),
+            }
+            .into()),
+        }
+    }
+}
+
 /// Streaming fusion with a trained model.
 pub struct StreamFuser<'a> {
     fusion: &'a Fusion,

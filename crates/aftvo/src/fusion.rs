@@ -3,7 +3,7 @@
 use crate::args::{ExportArgs, FuseArgs, TrainArgs};
 use aftvo_core::dataset::Dataset;
 use aftvo_core::formats::{Format, write_trajectory};
-use aftvo_core::measurement::{Measurement, read_measurements};
+use aftvo_core::measurement::read_measurements;
 use aftvo_experiment::progress::bar;
 use aftvo_experiment::runs::{named_config, train_with_progress};
 use aftvo_nn::RunDir;
@@ -48,22 +48,6 @@ pub fn train_aft(a: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
-fn check_cameras(ms: &[Measurement], fusion: &Fusion, what: &str) -> Result<()> {
-    let known: Vec<&str> = fusion
-        .cameras
-        .cameras
-        .iter()
-        .map(|c| c.name.as_str())
-        .collect();
-    if !ms.iter().any(|m| known.contains(&m.camera.as_str())) {
-        bail!(
-            "{what}: none of its cameras is one the run was trained with ({})",
-            known.join(", ")
-        );
-    }
-    Ok(())
-}
-
 /// `aftvo fuse`.
 pub fn fuse(a: &FuseArgs) -> Result<()> {
     let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
@@ -88,7 +72,7 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
         std::fs::create_dir_all(&a.out).map_err(|e| aftvo_core::Error::io(&a.out, e))?;
         let b = bar(seqs.len(), "fusing");
         for s in &seqs {
-            check_cameras(&s.measurements, &fusion, &s.entry.name)?;
+            fusion.check_cameras(&s.measurements, &s.entry.name)?;
             let queries = Queries::parse(&a.queries, Some(&s.gt))?;
             s.write_estimate(
                 &a.out,
@@ -108,7 +92,7 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
         bail!("give --data DIR, --measurements FILE or --stream")
     };
     let ms = read_measurements(path)?;
-    check_cameras(&ms, &fusion, &path.display().to_string())?;
+    fusion.check_cameras(&ms, &path.display().to_string())?;
     let queries = Queries::parse(&a.queries, None)?;
     let t = fuse_sequence(&fusion, &ms, queries, a.window_seconds);
     write_trajectory(&a.out, &t, Format::Tum)?;
