@@ -358,3 +358,28 @@ pub fn series_of(label: &str, t: &Trajectory, axes: (usize, usize)) -> Series {
             .collect(),
     }
 }
+
+/// An error curve of a metric's result: error against seconds from the reference's first pose
+/// when `timed` (and the reference has stamps), else against pose index.
+pub fn error_series(
+    label: &str,
+    pair: &aftvo_core::eval::PreparedPair,
+    result: &aftvo_core::metrics::MetricResult,
+    timed: bool,
+) -> Series {
+    let stamps = pair.reference.stamps_s.as_ref().filter(|_| timed);
+    let t0 = stamps.and_then(|s| s.first().copied());
+    let points = result
+        .ids
+        .iter()
+        .zip(&result.errors)
+        .map(|(&i, &e)| match (stamps, t0) {
+            (Some(s), Some(t0)) => (s[i] - t0, e),
+            _ => (i as f64, e),
+        })
+        .collect();
+    Series {
+        label: label.to_string(),
+        points,
+    }
+}

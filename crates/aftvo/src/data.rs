@@ -4,6 +4,7 @@
 use crate::args::{AssembleArgs, DatasetCommand, InfoArgs, MeasurementsCommand, SynthArgs};
 use aftvo_core::dataset::{
     CameraMeta, Dataset, SequenceEntry, assemble_sequence, camera_stats, identity_cameras,
+    stats_table,
 };
 use aftvo_core::formats::{Format, read_trajectory};
 use aftvo_core::measurement::{
@@ -118,16 +119,7 @@ fn info(a: &InfoArgs) -> Result<()> {
             e.condition.name(),
             ms.len()
         );
-        println!(
-            "  {:<18} {:>7} {:>9} {:>10} {:>5} {:>11}",
-            "camera", "frames", "rate Hz", "offset ms", "gaps", "max gap ms"
-        );
-        for s in stats {
-            println!(
-                "  {:<18} {:>7} {:>9.2} {:>10.1} {:>5} {:>11.1}",
-                s.camera, s.frames, s.mean_rate_hz, s.offset_ms, s.gaps, s.max_gap_ms
-            );
-        }
+        print!("{}", stats_table(&stats));
     }
     if a.json {
         println!("{}", serde_json::to_string(&json)?);

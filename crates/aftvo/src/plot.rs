@@ -5,7 +5,9 @@ use crate::args::{MetricArg, PlotErrorArgs, PlotTrajArgs, XAxisArg};
 use crate::eval::{eval_options, load_est, load_gt};
 use aftvo_core::eval::{evaluate_ape, evaluate_rpe, prepare};
 use aftvo_core::metrics::{PoseRelation, RpeOptions};
-use aftvo_experiment::plot::{AXIS_NAMES, Figure, Series, plane_axes, render, series_of};
+use aftvo_experiment::plot::{
+    AXIS_NAMES, Figure, Series, error_series, plane_axes, render, series_of,
+};
 use anyhow::Result;
 use std::path::Path;
 
@@ -88,29 +90,13 @@ pub fn error(o: &PlotErrorArgs) -> Result<()> {
         .iter()
         .enumerate()
         .map(|(k, (pair, result))| {
-            let t0 = pair
-                .reference
-                .stamps_s
-                .as_ref()
-                .and_then(|s| s.first().copied());
-            let points = result
-                .ids
-                .iter()
-                .zip(&result.errors)
-                .map(|(&i, &e)| match (&pair.reference.stamps_s, t0, timed) {
-                    (Some(s), Some(t0), true) => (s[i] - t0, e),
-                    _ => (i as f64, e),
-                })
-                .collect();
-            Series {
-                label: format!(
-                    "{} (rmse {:.4} {})",
-                    label_for(&o.input.label, k, &o.input.est[k]),
-                    result.stats.rmse,
-                    relation.unit()
-                ),
-                points,
-            }
+            let label = label_for(&o.input.label, k, &o.input.est[k]);
+            let label = format!(
+                "{label} (rmse {:.4} {})",
+                result.stats.rmse,
+                relation.unit()
+            );
+            error_series(&label, pair, result, timed)
         })
         .collect();
     let metric = match o.metric {

@@ -23,7 +23,7 @@ mod assemble;
 mod stats;
 
 pub use assemble::{assemble_sequence, identity_cameras};
-pub use stats::{CameraStats, camera_stats};
+pub use stats::{CameraStats, camera_stats, stats_table};
 
 /// Lighting/weather condition of a sequence (the paper's Table III).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]

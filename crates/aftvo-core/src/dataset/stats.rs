@@ -23,6 +23,21 @@ pub struct CameraStats {
     pub max_gap_ms: f64,
 }
 
+/// The statistics as a table (`aftvo dataset info`): one line per camera, indented.
+pub fn stats_table(stats: &[CameraStats]) -> String {
+    let mut out = format!(
+        "  {:<18} {:>7} {:>9} {:>10} {:>5} {:>11}\n",
+        "camera", "frames", "rate Hz", "offset ms", "gaps", "max gap ms"
+    );
+    for s in stats {
+        out += &format!(
+            "  {:<18} {:>7} {:>9.2} {:>10.1} {:>5} {:>11.1}\n",
+            s.camera, s.frames, s.mean_rate_hz, s.offset_ms, s.gaps, s.max_gap_ms
+        );
+    }
+    out
+}
+
 /// Per-camera timing statistics of a measurement stream, in order of first appearance.
 pub fn camera_stats(measurements: &[Measurement]) -> Vec<CameraStats> {
     let t_first = measurements.iter().map(|m| m.t_prev).min().unwrap_or(0);
