@@ -13,6 +13,29 @@ pub struct SyncOptions {
     pub offset_s: f64,
 }
 
+impl SyncOptions {
+    /// Checked options: `max_diff_s` a finite number ≥ 0, `offset_s` finite
+    /// ([`crate::Error::InvalidOption`] names `max_diff` or `offset`).
+    pub fn new(max_diff_s: f64, offset_s: f64) -> crate::Result<Self> {
+        if !(max_diff_s.is_finite() && max_diff_s >= 0.0) {
+            return Err(crate::Error::invalid(
+                "max_diff",
+                format!("must be a non-negative number of seconds, got {max_diff_s}"),
+            ));
+        }
+        if !offset_s.is_finite() {
+            return Err(crate::Error::invalid(
+                "offset",
+                "must be a finite number of seconds",
+            ));
+        }
+        Ok(SyncOptions {
+            max_diff_s,
+            offset_s,
+        })
+    }
+}
+
 impl Default for SyncOptions {
     fn default() -> Self {
         SyncOptions {

@@ -84,6 +84,23 @@ impl SimConfig {
         toml::to_string(self).unwrap_or_default()
     }
 
+    /// The preset, overridden by the TOML file at `path` when one is given (see
+    /// [`SimConfig::from_toml`]); errors name the file.
+    pub fn load(preset: Preset, path: Option<&Path>) -> Result<Self, SynthError> {
+        let Some(path) = path else {
+            return Ok(SimConfig::preset(preset));
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| aftvo_core::Error::io(path, e))?;
+        SimConfig::from_toml(preset, &text).map_err(|e| match e {
+            SynthError::Toml(reason) => SynthError::Toml(format!("{}: {reason}", path.display())),
+            SynthError::UnknownSection { section } => SynthError::Toml(format!(
+                "{}: unknown section {section:?}; expected [driving], [model] or [[camera]]",
+                path.display()
+            )),
+            other => other,
+        })
+    }
+
     /// The preset overridden by a TOML file: `[driving]` and `[model]` keys replace the preset's
     /// values one by one; `[[camera]]` tables, if any, replace the whole rig.
     pub fn from_toml(preset: Preset, text: &str) -> Result<Self, SynthError> {

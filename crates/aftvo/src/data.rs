@@ -17,21 +17,9 @@ use aftvo_sim::synth::{SimConfig, SynthOptions, generate, read_replay};
 use anyhow::{Context, Result, bail};
 use std::time::Instant;
 
-fn resolve_config(a: &SynthArgs) -> Result<SimConfig> {
-    Ok(match &a.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            SimConfig::from_toml(a.preset.into(), &text)
-                .with_context(|| path.display().to_string())?
-        }
-        None => SimConfig::preset(a.preset.into()),
-    })
-}
-
 /// `aftvo synth`.
 pub fn synth(a: &SynthArgs) -> Result<()> {
-    let config = resolve_config(a)?;
+    let config = SimConfig::load(a.preset.into(), a.config.as_deref())?;
     if a.print_config {
         print!("{}", config.to_toml());
         return Ok(());

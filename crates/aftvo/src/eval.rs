@@ -25,20 +25,8 @@ pub fn load_est(path: &Path, read: &ReadArgs) -> Result<Trajectory> {
 
 /// Association/alignment options of the CLI as the library's.
 pub fn eval_options(a: &AssocArgs) -> Result<EvalOptions> {
-    anyhow::ensure!(
-        a.max_diff.is_finite() && a.max_diff >= 0.0,
-        "--max-diff must be a non-negative number of seconds, got {}",
-        a.max_diff
-    );
-    anyhow::ensure!(
-        a.offset.is_finite(),
-        "--offset must be a finite number of seconds"
-    );
     Ok(EvalOptions {
-        sync: SyncOptions {
-            max_diff_s: a.max_diff,
-            offset_s: a.offset,
-        },
+        sync: SyncOptions::new(a.max_diff, a.offset)?,
         alignment: a.align.into(),
         n_to_align: a.n_to_align,
     })
