@@ -92,6 +92,16 @@ fn synth_rejects_bad_options_clearly() {
     let out = aftvo(&["synth", "--conditions", "sunny=1", "--out", s(dir.path())]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown condition"));
+    // The library names the option by its field; the CLI shows the flag.
+    for (args, flag) in [
+        (["--seconds", "0.5"], "--seconds: must be > 1"),
+        (["--gt-rate", "0"], "--gt-rate: must be > 0 Hz"),
+        (["--split", "train=2"], "--split: split fractions"),
+    ] {
+        let out = aftvo(&["synth", args[0], args[1], "--out", s(dir.path())]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(flag), "{err}");
+    }
     let cfg = dir.path().join("sim.toml");
     std::fs::write(&cfg, "[model]\nsigma_trans = 1\n").unwrap();
     let out = aftvo(&["synth", "--config", s(&cfg), "--out", s(dir.path())]);
