@@ -627,10 +627,8 @@ pub struct TrainArgs {
     /// Dataset directory (trains on its train split, validates on val).
     #[arg(long, value_name = "DIR", required_unless_present = "print_config")]
     pub data: Option<PathBuf>,
-    /// `small` (d_model 128, 2+2 layers: minutes on 2 cores), `paper` (512, 4+4 layers), or a TOML
-    /// file (missing keys take the paper's values; see `--print-config`).
-    #[arg(long, default_value = "small")]
-    pub config: String,
+    #[command(flatten)]
+    pub model: ModelArgs,
     /// Print the resolved configuration as TOML and exit.
     #[arg(long)]
     pub print_config: bool,
@@ -640,18 +638,41 @@ pub struct TrainArgs {
     /// Continue the run in --out from its last finished epoch (with optimizer state).
     #[arg(long)]
     pub resume: bool,
-    /// Train until this many epochs in total.
-    #[arg(long)]
-    pub epochs: Option<usize>,
-    /// Seed of initialisation, windows and dropout.
-    #[arg(long)]
-    pub seed: Option<u64>,
     /// Camera subset, comma-separated (e.g. CAM_FRONT,CAM_BACK); default all.
     #[arg(long, value_delimiter = ',')]
     pub cameras: Vec<String>,
+}
+
+/// The AFT configuration, its overrides and where it runs (`train aft`, `experiment paper`).
+#[derive(Args, Debug)]
+pub struct ModelArgs {
+    /// `small` (d_model 128, 2+2 layers: minutes on 2 cores), `paper` (512, 4+4 layers), or a TOML
+    /// file (missing keys take the paper's values; see `train aft --print-config`).
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Epochs of training (in total, with --resume), default the configuration's.
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Seed of initialisation, windows and dropout, default the configuration's.
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     pub device: DeviceArg,
+}
+
+impl ModelArgs {
+    /// The named configuration with the overrides applied.
+    pub fn resolve(&self) -> aftvo_experiment::Result<aftvo_nn::AftConfig> {
+        let mut cfg = aftvo_experiment::runs::named_config(&self.config)?;
+        if let Some(e) = self.epochs {
+            cfg.train.epochs = e;
+        }
+        if let Some(s) = self.seed {
+            cfg.train.seed = s;
+        }
+        Ok(cfg)
+    }
 }
 
 /// `aftvo fuse`.
@@ -711,15 +732,8 @@ pub struct PaperArgs {
     /// Report folder: REPORT.md, results.csv, results.json, *.png, runs/, traj/, ekf/.
     #[arg(long, value_name = "REPORT")]
     pub out: PathBuf,
-    /// AFT configuration: `small`, `paper` or a TOML file.
-    #[arg(long, default_value = "small")]
-    pub config: String,
-    /// Epochs of every training run (default: the configuration's).
-    #[arg(long)]
-    pub epochs: Option<usize>,
-    /// Seed of every training run (default: the configuration's).
-    #[arg(long)]
-    pub seed: Option<u64>,
+    #[command(flatten)]
+    pub model: ModelArgs,
     /// Which tables: 1 (cameras), 2 (modules), 3 (conditions, baselines).
     #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
     pub tables: Vec<u8>,
@@ -732,9 +746,6 @@ pub struct PaperArgs {
     /// Length of the AFT's sliding windows at test time, s.
     #[arg(long, default_value_t = 2.0)]
     pub window_seconds: f64,
-    /// Device.
-    #[arg(long, value_enum, default_value = "cpu")]
-    pub device: DeviceArg,
 }
 
 /// `aftvo demo`.

@@ -14,16 +14,11 @@ fn command_line() -> String {
 
 /// `aftvo experiment paper`.
 pub fn paper(a: &PaperArgs) -> Result<()> {
-    let mut plan = Plan::new(&a.data, &a.out, &a.config)?;
-    if let Some(e) = a.epochs {
-        plan.base.train.epochs = e;
-    }
-    if let Some(s) = a.seed {
-        plan.base.train.seed = s;
-    }
+    let mut plan = Plan::new(&a.data, &a.out, &a.model.config)?;
+    plan.base = a.model.resolve()?;
     plan.parts = Parts::tables(&a.tables, !a.no_degradation, !a.no_ideal)?;
     plan.window_s = a.window_seconds;
-    plan.device = a.device.into();
+    plan.device = a.model.device.into();
     plan.command = command_line();
     let o = paper::run(&plan)?;
     eprintln!(

@@ -7,29 +7,16 @@ use aftvo_core::measurement::read_measurements;
 use aftvo_experiment::progress::bar;
 use aftvo_experiment::runs::{named_config, train_with_progress};
 use aftvo_nn::RunDir;
-use aftvo_nn::config::AftConfig;
 use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence, stream_jsonl};
 use anyhow::{Result, bail};
 use std::path::Path;
 
-/// The configuration named by `--config` with the overrides of the other flags.
-fn resolve_config(a: &TrainArgs) -> Result<AftConfig> {
-    let mut cfg = named_config(&a.config)?;
-    if let Some(e) = a.epochs {
-        cfg.train.epochs = e;
-    }
-    if let Some(s) = a.seed {
-        cfg.train.seed = s;
-    }
+/// `aftvo train aft`.
+pub fn train_aft(a: &TrainArgs) -> Result<()> {
+    let mut cfg = a.model.resolve()?;
     if !a.cameras.is_empty() {
         cfg.train.cameras = a.cameras.clone();
     }
-    Ok(cfg)
-}
-
-/// `aftvo train aft`.
-pub fn train_aft(a: &TrainArgs) -> Result<()> {
-    let cfg = resolve_config(a)?;
     if a.print_config {
         print!("{}", cfg.to_toml());
         return Ok(());
@@ -37,7 +24,7 @@ pub fn train_aft(a: &TrainArgs) -> Result<()> {
     let (Some(out), Some(data)) = (&a.out, &a.data) else {
         bail!("--data and --out are required")
     };
-    let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
+    let dev = aftvo_nn::DeviceKind::from(a.model.device).device()?;
     let run = RunDir::new(out);
     let state = train_with_progress(data, &cfg, &run, a.resume, &dev)?;
     eprintln!(

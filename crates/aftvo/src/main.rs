@@ -52,24 +52,25 @@ fn flag(name: &str) -> String {
     }
 }
 
+/// The option a library error names, if it is an invalid option.
+fn invalid_option(c: &(dyn std::error::Error + 'static)) -> Option<(String, String)> {
+    use aftvo_experiment::ExperimentError;
+    if let Some(aftvo_core::Error::InvalidOption { name, reason }) = c.downcast_ref() {
+        return Some((name.clone(), reason.clone()));
+    }
+    if let Some(aftvo_sim::SynthError::InvalidOption { name, reason }) = c.downcast_ref() {
+        return Some((name.to_string(), reason.clone()));
+    }
+    if let Some(ExperimentError::InvalidOption { name, reason }) = c.downcast_ref() {
+        return Some((name.to_string(), reason.clone()));
+    }
+    None
+}
+
 /// The error as the user reads it: the libraries name their options by field, the CLI by flag.
 fn explain(e: &anyhow::Error) -> String {
     let text = format!("{e:#}");
-    let invalid = e.chain().find_map(|c| {
-        if let Some(aftvo_core::Error::InvalidOption { name, reason }) = c.downcast_ref() {
-            return Some((name.clone(), reason.clone()));
-        }
-        if let Some(aftvo_sim::SynthError::InvalidOption { name, reason }) = c.downcast_ref() {
-            return Some((name.to_string(), reason.clone()));
-        }
-        if let Some(aftvo_experiment::ExperimentError::InvalidOption { name, reason }) =
-            c.downcast_ref()
-        {
-            return Some((name.to_string(), reason.clone()));
-        }
-        None
-    });
-    match invalid {
+    match e.chain().find_map(invalid_option) {
         Some((name, reason)) => text.replace(
             &format!("{name}: {reason}"),
             &format!("{}: {reason}", flag(&name)),
