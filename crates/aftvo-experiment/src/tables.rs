@@ -54,15 +54,14 @@ pub fn short_of(camera: &str) -> String {
         .unwrap_or_else(|| camera.to_string())
 }
 
-/// Copies of the sequences keeping only the measurements of `cameras` (all when empty).
-pub fn restrict(seqs: &[SequenceData], cameras: &[String]) -> Vec<SequenceData> {
+/// Copies of the sequences keeping only the measurements of `cameras` (all when empty); see
+/// [`SequenceData::restrict_to`].
+pub fn restrict(seqs: &[SequenceData], cameras: &[String]) -> Result<Vec<SequenceData>> {
     seqs.iter()
         .map(|s| {
             let mut s = s.clone();
-            if !cameras.is_empty() {
-                s.measurements.retain(|m| cameras.contains(&m.camera));
-            }
-            s
+            s.restrict_to(cameras)?;
+            Ok(s)
         })
         .collect()
 }
@@ -206,7 +205,7 @@ pub fn table1(x: &mut Experiment, sh: &Shared) -> Result<Vec<Row>> {
             continue;
         }
         let cams = cameras_of(set);
-        let seqs = restrict(&sh.test, &cams);
+        let seqs = restrict(&sh.test, &cams)?;
         let name = set.replace('+', "-");
         let mut cfg = x.base.clone();
         cfg.train.cameras = cams.clone();
@@ -216,7 +215,7 @@ pub fn table1(x: &mut Experiment, sh: &Shared) -> Result<Vec<Row>> {
         rows.push(RpeErrors::of(&seqs, &t)?.row(Table::I, set, Method::Aft, set, None));
         // The EKF tuned for these cameras, like the AFT trained for them.
         let dir = x.out.join(format!("ekf-{name}"));
-        let (cfg_sub, _) = tune_ekf(&restrict(&sh.train, &cams), &Grid::default(), &dir)?;
+        let (cfg_sub, _) = tune_ekf(&restrict(&sh.train, &cams)?, &Grid::default(), &dir)?;
         let e = Estimator::Ekf(&cfg_sub).run_all(&seqs, None, "EKF")?;
         rows.push(RpeErrors::of(&seqs, &e)?.row(Table::I, set, Method::Ekf, set, None));
     }
@@ -448,13 +447,15 @@ pub fn degradation(x: &Experiment, sh: &Shared) -> Result<Degradation> {
                 .filter(|c| !removed.contains(c))
                 .cloned()
                 .collect();
-            let seqs = restrict(&sh.test, &keep);
+            let seqs = restrict(&sh.test, &keep)?;
             if removed.is_empty() {
+                // Every camera: the full model's and the EKF's test trajectories as they are.
                 aft_t.extend(sh.aft.iter().cloned());
+                ekf_t.extend(sh.ekf_trajs.iter().cloned());
             } else {
                 aft_t.extend(aft.run_all(&seqs, None, &format!("{kept} cameras, AFT"))?);
+                ekf_t.extend(ekf.run_all(&seqs, None, &format!("{kept} cameras, EKF"))?);
             }
-            ekf_t.extend(ekf.run_all(&seqs, None, &format!("{kept} cameras, EKF"))?);
             seqs_all.extend(seqs);
         }
         let (name, cams) = (format!("{kept} cameras"), label.join(", "));

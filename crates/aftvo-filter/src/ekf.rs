@@ -140,7 +140,7 @@ pub struct TwistObservation {
 pub fn twist_observation(m: &Measurement, t_body_cam: &Pose, stamp: Stamp) -> TwistObservation {
     let dt = (m.t - m.t_prev) as f64 / 1e6;
     let z = se3_log(&m.body_motion(t_body_cam)) / dt;
-    let r = m.to_body(t_body_cam).cov / (dt * dt);
+    let r = m.body_covariance(t_body_cam) / (dt * dt);
     let t_us = match stamp {
         Stamp::Mid => m.t_prev + (m.t - m.t_prev) / 2,
         Stamp::End => m.t,

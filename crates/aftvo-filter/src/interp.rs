@@ -60,7 +60,7 @@ pub fn interpolation_fusion(
             let dr = dead_reckon(measurements, camera, &t_bc)?;
             let mut segments: Vec<(i64, i64, Vector6<f64>)> = ms
                 .iter()
-                .map(|m| (m.t_prev, m.t, m.to_body(&t_bc).cov.diagonal()))
+                .map(|m| (m.t_prev, m.t, m.body_covariance(&t_bc).diagonal()))
                 .collect();
             segments.sort_by_key(|s| s.1);
             Some(CameraTrack { dr, segments })

@@ -665,13 +665,18 @@ impl ModelArgs {
     /// The named configuration with the overrides applied.
     pub fn resolve(&self) -> aftvo_experiment::Result<aftvo_nn::AftConfig> {
         let mut cfg = aftvo_experiment::runs::named_config(&self.config)?;
+        self.apply(&mut cfg);
+        Ok(cfg)
+    }
+
+    /// Applies `--epochs` and `--seed` to a configuration.
+    pub fn apply(&self, cfg: &mut aftvo_nn::AftConfig) {
         if let Some(e) = self.epochs {
             cfg.train.epochs = e;
         }
         if let Some(s) = self.seed {
             cfg.train.seed = s;
         }
-        Ok(cfg)
     }
 }
 

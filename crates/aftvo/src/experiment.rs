@@ -15,7 +15,7 @@ fn command_line() -> String {
 /// `aftvo experiment paper`.
 pub fn paper(a: &PaperArgs) -> Result<()> {
     let mut plan = Plan::new(&a.data, &a.out, &a.model.config)?;
-    plan.base = a.model.resolve()?;
+    a.model.apply(&mut plan.base);
     plan.parts = Parts::tables(&a.tables, !a.no_degradation, !a.no_ideal)?;
     plan.window_s = a.window_seconds;
     plan.device = a.model.device.into();

@@ -77,12 +77,17 @@ impl Measurement {
         t_body_cam.conjugate(&Pose::from_vec6(&Vector6::from(self.mean())))
     }
 
+    /// The mixture's full covariance carried into the body frame: `Ad(T_bc) · Σ · Ad(T_bc)ᵀ`.
+    pub fn body_covariance(&self, t_body_cam: &Pose) -> Matrix6<f64> {
+        let a = adjoint(t_body_cam);
+        a * self.covariance() * a.transpose()
+    }
+
     /// The moment-matched mixture moved into the body frame.
     pub fn to_body(&self, t_body_cam: &Pose) -> BodyGaussian {
-        let a = adjoint(t_body_cam);
         BodyGaussian {
             mean: self.body_motion(t_body_cam).to_vec6(),
-            cov: a * self.covariance() * a.transpose(),
+            cov: self.body_covariance(t_body_cam),
         }
     }
 }
