@@ -140,3 +140,131 @@ pub fn result_table(title: &str, pair: &PreparedPair, r: &MetricResult) -> Strin
     }
     out
 }
+
+/// Whole-trajectory figures of one estimate, the ones a user sees on a plot (beside the paper's
+/// per-step RPE, which is blind to a small bias that accumulates).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct WholeTrajectory {
+    /// APE translation RMSE after SE(3) Umeyama alignment (evo `ape -a`), m.
+    pub ape_m: f64,
+    /// RPE translation RMSE over 50 m of path, origin-aligned (evo `rpe --delta 50
+    /// --delta_unit m --align_origin`), m; NaN for a path shorter than 50 m.
+    pub rpe_50m_m: f64,
+    /// Heading drift: |change of yaw (about the world's z axis) from the first to the last
+    /// associated pose, estimate − reference|, degrees (z-up worlds: nuScenes, the benchmark).
+    pub heading_deg: f64,
+    /// Path length of the estimate / of the reference over the associated poses.
+    pub path_ratio: f64,
+}
+
+fn path_length(t: &Trajectory) -> f64 {
+    t.poses
+        .windows(2)
+        .map(|p| (p[1].translation - p[0].translation).norm())
+        .sum()
+}
+
+/// [`WholeTrajectory`] of `est` against `reference` (associated by timestamps when both have
+/// them).
+pub fn whole_trajectory(reference: &Trajectory, est: &Trajectory) -> Result<WholeTrajectory> {
+    let se3 = EvalOptions {
+        alignment: Alignment::Se3,
+        ..EvalOptions::default()
+    };
+    // A straight path cannot be Umeyama-aligned (degenerate): its APE is NaN, the rest stands.
+    let ape_m = match evaluate_ape(reference, est, &se3, PoseRelation::Translation) {
+        Ok((_, r)) => r.stats.rmse,
+        Err(crate::Error::Alignment(_)) => f64::NAN,
+        Err(e) => return Err(e),
+    };
+    let pair = prepare(reference, est, &EvalOptions::default())?;
+    let origin = EvalOptions {
+        alignment: Alignment::Origin,
+        ..EvalOptions::default()
+    };
+    let d50 = RpeOptions {
+        delta: 50.0,
+        delta_unit: crate::metrics::DeltaUnit::Meters,
+        ..RpeOptions::default()
+    };
+    let rpe_50m_m = match evaluate_rpe(reference, est, &origin, &d50) {
+        Ok((_, r)) if !r.errors.is_empty() => r.stats.rmse,
+        _ => f64::NAN,
+    };
+    let (g, e) = (&pair.reference.poses, &pair.estimate.poses);
+    let yaw = |p: &crate::geometry::Pose| p.rotation[(1, 0)].atan2(p.rotation[(0, 0)]);
+    let (heading_deg, path_ratio) = match (g.first(), g.last(), e.first(), e.last()) {
+        (Some(g0), Some(g1), Some(e0), Some(e1)) => {
+            let err = (yaw(e1) - yaw(e0)) - (yaw(g1) - yaw(g0));
+            let wrapped = (err + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            let truth = path_length(&pair.reference);
+            (
+                wrapped.abs().to_degrees(),
+                path_length(&pair.estimate) / truth.max(1e-12),
+            )
+        }
+        _ => (f64::NAN, f64::NAN),
+    };
+    Ok(WholeTrajectory {
+        ape_m,
+        rpe_50m_m,
+        heading_deg,
+        path_ratio,
+    })
+}
+
+#[cfg(test)]
+mod whole_tests {
+    use super::*;
+    use crate::geometry::Pose;
+    use nalgebra::Vector6;
+
+    /// 200 m at 1 m per stamp on a gentle curve (0.2° per step); the estimate turns by
+    /// `yaw_per_step` more and scales by `scale` each step.
+    fn pair(yaw_per_step: f64, scale: f64) -> (Trajectory, Trajectory) {
+        let mut g = Pose::identity();
+        let mut e = Pose::identity();
+        let (mut gs, mut es) = (vec![g], vec![e]);
+        for _ in 0..200 {
+            let turn = 0.2f64.to_radians();
+            g = g.compose(&Pose::from_vec6(&Vector6::new(
+                1.0, 0.0, 0.0, 0.0, 0.0, turn,
+            )));
+            e = e.compose(&Pose::from_vec6(&Vector6::new(
+                scale,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                turn + yaw_per_step,
+            )));
+            gs.push(g);
+            es.push(e);
+        }
+        let t: Vec<f64> = (0..=200).map(|i| i as f64 * 0.1).collect();
+        (
+            Trajectory::from_stamped("gt", t.clone(), gs),
+            Trajectory::from_stamped("est", t, es),
+        )
+    }
+
+    #[test]
+    fn drift_shows_in_heading_path_and_ape_but_not_in_a_perfect_estimate() {
+        let (g, e) = pair(0.0, 1.0);
+        let w = whole_trajectory(&g, &e).unwrap();
+        assert!(
+            w.ape_m < 1e-9 && w.rpe_50m_m < 1e-9 && w.heading_deg < 1e-6,
+            "{w:?}"
+        );
+        assert!((w.path_ratio - 1.0).abs() < 1e-12);
+        // 0.05° per step over 200 steps: 10° of heading drift; per-step error stays tiny.
+        let (g, e) = pair(0.05f64.to_radians(), 1.0);
+        let w = whole_trajectory(&g, &e).unwrap();
+        assert!((w.heading_deg - 10.0).abs() < 1e-6, "{}", w.heading_deg);
+        assert!(w.ape_m > 1.0 && w.rpe_50m_m > 1.0, "{w:?}");
+        let (g, e) = pair(0.0, 0.95);
+        let w = whole_trajectory(&g, &e).unwrap();
+        assert!((w.path_ratio - 0.95).abs() < 1e-9, "{}", w.path_ratio);
+    }
+}

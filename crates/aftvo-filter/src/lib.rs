@@ -7,6 +7,8 @@
 //!   search of its process noise ([`tune`]);
 //! - [`interp`]: interpolation fusion — each camera interpolated to the query times and averaged
 //!   with inverse-variance weights (the synchronising approach; it looks into the future);
+//! - [`smoother`]: a fixed-lag RTS smoother with the EKF's model, for comparisons at equal
+//!   look-ahead;
 //! - [`single`]: one camera dead-reckoned (the MDN-VO row of the paper's Table III).
 //!
 //! Nothing here depends on burn.
@@ -16,6 +18,7 @@
 pub mod ekf;
 pub mod interp;
 pub mod single;
+pub mod smoother;
 pub mod tune;
 
 mod error;
