@@ -37,16 +37,21 @@ def sinusoid_table(positions, d):
 
 
 class TorchAft(torch.nn.Module):
-    def __init__(self, m, feature_dim, n_cameras, target_mean, target_std):
+    def __init__(self, m, feature_dim, n_cameras, target_mean, target_std, residual_mean, residual_std):
         super().__init__()
         self.register_buffer("target_mean", torch.tensor(target_mean, dtype=torch.float32))
         self.register_buffer("target_std", torch.tensor(target_std, dtype=torch.float32))
+        self.register_buffer("residual_mean", torch.tensor(residual_mean, dtype=torch.float32))
+        self.register_buffer("residual_std", torch.tensor(residual_std, dtype=torch.float32))
+        self.with_prior = m.get("prior", "none") != "none"
+        self.feedback = m.get("feedback", "outputs")
         d = m["d_model"]
         self.time_encoding = m["time_encoding"]
         self.source_encoding = m["source_encoding"]
         self.input = torch.nn.Linear(feature_dim, d)
         self.source = torch.nn.Linear(n_cameras, d, bias=False)
         self.target_embed = torch.nn.Linear(6, d)
+        self.prior_embed = torch.nn.Linear(12, d) if self.with_prior else None
         self.output = torch.nn.Linear(d, 6)
         enc_layer = torch.nn.TransformerEncoderLayer(d, m["n_heads"], m["d_ff"], dropout=0.0, activation="relu",
                                                      layer_norm_eps=1e-5, batch_first=True, norm_first=False)
@@ -67,13 +72,23 @@ class TorchAft(torch.nn.Module):
             x = x + self.source(token_camera)
         return self.encoder(x, src_key_padding_mask=token_pad)
 
-    def decode_step(self, memory, decoder_in, query_pos, token_pad, query_pad=None):
+    def decode_step(self, memory, decoder_in, prior, query_pos, token_pad, query_pad=None):
         # Poses are modelled standardised: fed back as (y - mean) / std, read out as mean + std * out.
-        y = self.target_embed((decoder_in - self.target_mean) / self.target_std) + self.pos(query_pos)
+        if self.feedback == "outputs":
+            y = self.target_embed((decoder_in - self.target_mean) / self.target_std) + self.pos(query_pos)
+        else:  # nothing fed back: the step is its query's position (and prior)
+            y = torch.zeros(decoder_in.shape[0], decoder_in.shape[1], self.pe.shape[1]) + self.pos(query_pos)
+        if self.with_prior:
+            # The step's prior: its mean standardised as the poses, its ln sigmas as given; the
+            # output is the prior's mean plus a standardised correction.
+            p = torch.cat([(prior[..., :6] - self.target_mean) / self.target_std, prior[..., 6:]], dim=-1)
+            y = y + self.prior_embed(p)
         u = y.shape[1]
         causal = torch.triu(torch.ones(u, u, dtype=torch.bool), diagonal=1)
         h = self.decoder(y, memory, tgt_mask=causal, tgt_key_padding_mask=query_pad,
                          memory_key_padding_mask=token_pad)
+        if self.with_prior:
+            return prior[..., :6] + self.output(h) * self.residual_std + self.residual_mean
         return self.output(h) * self.target_std + self.target_mean
 
 
@@ -100,6 +115,8 @@ def load(model, w, m):
     linear(model.input, w, "input")
     linear(model.source, w, "source", bias=False)
     linear(model.target_embed, w, "target_embed")
+    if model.with_prior:
+        linear(model.prior_embed, w, "prior_embed")
     linear(model.output, w, "output")
     for i, layer in enumerate(model.encoder.layers):
         p = f"encoder.layers.{i}"
@@ -129,7 +146,8 @@ def main():
     m = ref["model"]
     s = ref["shape"]
     b, n, f, u = s["batch"], s["tokens"], s["features"], s["steps"]
-    model = TorchAft(m, f, ref["n_cameras"], ref["target_mean"], ref["target_std"]).eval()
+    model = TorchAft(m, f, ref["n_cameras"], ref["target_mean"], ref["target_std"],
+                     ref["residual_mean"], ref["residual_std"]).eval()
     load(model, w, m)
     t = lambda key, shape, dtype=torch.float32: torch.tensor(ref[key], dtype=dtype).reshape(shape)
     features = t("features", (b, n, f))
@@ -139,15 +157,17 @@ def main():
     decoder_in = t("decoder_in", (b, u, 6))
     query_pos = t("query_pos", (b, u), torch.long)
     query_pad = t("query_pad", (b, u), torch.bool)
+    prior = t("prior", (b, u, 12))
     burn_forward = np.array(ref["forward"], dtype=np.float32).reshape(b, u, 6)
     burn_decode = np.array(ref["decode"], dtype=np.float32).reshape(b, u, 6)
     with torch.no_grad():
         memory = model.encode(features, token_pos, token_camera, token_pad)
-        forward = model.decode_step(memory, decoder_in, query_pos, token_pad, query_pad).numpy()
+        forward = model.decode_step(memory, decoder_in, prior, query_pos, token_pad, query_pad).numpy()
         inputs = torch.zeros(b, 1, 6)
         outs = []
         for step in range(u):
-            o = model.decode_step(memory, inputs, query_pos[:, : step + 1], token_pad)[:, -1:, :]
+            o = model.decode_step(memory, inputs, prior[:, : step + 1], query_pos[:, : step + 1],
+                                  token_pad)[:, -1:, :]
             outs.append(o)
             inputs = torch.cat([inputs, o], dim=1)
         decode = torch.cat(outs, dim=1).numpy()

@@ -22,7 +22,7 @@ fn main() {
     let run = RunDir::new(&args[1]);
     let (model, cfg, state) = run.load_best(&dev).unwrap();
     let ds = Dataset::open(std::path::Path::new(&args[2])).unwrap();
-    let seqs = load_split(&ds, Split::Test, &state.cameras, &cfg).unwrap();
+    let seqs = load_split(&ds, Split::Test, &state.cameras, &state.calibration, &cfg).unwrap();
     let windows = tiling_windows(&seqs, cfg.train.window_s, &state.norm);
     let nc = state.cameras.cameras.len();
     let (mut tf, mut ar, mut n) = (0.0, 0.0, 0.0);

@@ -25,6 +25,8 @@ pub struct Batch {
     pub targets: Tensor<3>,
     /// 1 at valid steps, 0 at padding `[B, U]`.
     pub target_mask: Tensor<2>,
+    /// Each step's prior `[B, U, 12]`: raw mean (6), standardised ln sigma (6).
+    pub prior: Tensor<3>,
     /// Valid decoder steps per window.
     pub steps: Vec<usize>,
 }
@@ -49,6 +51,7 @@ pub fn batch(windows: &[Window], cfg: &AftConfig, n_cameras: usize, device: &Dev
     let mut qpad = vec![true; b * u];
     let mut tgt = vec![0.0f32; b * u * 6];
     let mut tmask = vec![0.0f32; b * u];
+    let mut prior = vec![0.0f32; b * u * 12];
     for (i, w) in windows.iter().enumerate() {
         let pos = w.token_positions(cfg);
         for (j, row) in w.features.iter().enumerate() {
@@ -62,6 +65,9 @@ pub fn batch(windows: &[Window], cfg: &AftConfig, n_cameras: usize, device: &Dev
             qpos[i * u + s] = qp[s] as i64;
             qpad[i * u + s] = false;
             tmask[i * u + s] = 1.0;
+            if let Some(p) = w.prior.get(s) {
+                prior[(i * u + s) * 12..(i * u + s + 1) * 12].copy_from_slice(p);
+            }
             if let Some(t) = &w.targets {
                 tgt[(i * u + s) * 6..(i * u + s + 1) * 6].copy_from_slice(&t[s]);
                 if s + 1 < w.steps() {
@@ -80,6 +86,7 @@ pub fn batch(windows: &[Window], cfg: &AftConfig, n_cameras: usize, device: &Dev
         query_pad: Tensor::from_data(TensorData::new(qpad, [b, u]), device),
         targets: Tensor::from_data(TensorData::new(tgt, [b, u, 6]), device),
         target_mask: Tensor::from_data(TensorData::new(tmask, [b, u]), device),
+        prior: Tensor::from_data(TensorData::new(prior, [b, u, 12]), device),
         steps: windows.iter().map(Window::steps).collect(),
     }
 }

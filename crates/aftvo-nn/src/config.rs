@@ -25,6 +25,37 @@ pub enum InputFrame {
     Camera,
 }
 
+/// What the decoder starts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Prior {
+    /// Each step's motion from the fixed-lag RTS smoother over the window's measurements
+    /// (calibrated sigmas, process noise fitted on the training ground truth): a fusion that
+    /// already smooths over time; the decoder step gets it as an input and outputs it plus a
+    /// learned correction (zero at the start).
+    Smoother,
+    /// Each step's inverse-variance fusion of the window's measurements (calibrated sigmas) is
+    /// an input of the decoder step, and the output is that estimate plus a learned correction
+    /// (its last layer starts at zero, so an untrained model is the inverse-variance fusion).
+    InverseVariance,
+    /// The paper's AFT: the pose is decoded from the tokens alone.
+    None,
+}
+
+/// What a decoder step gets besides its query's time (and prior).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Feedback {
+    /// The paper's autoregressive decoder: the previous relative pose (the ground truth in
+    /// training — teacher forcing — and the model's own output in inference).
+    Outputs,
+    /// Nothing: every step is decoded from its query, its prior and the encoder's memory (causal
+    /// self-attention kept), in one pass. Training and inference see the same inputs, so there is
+    /// no exposure bias: a model that leans on the true previous pose in training cannot drift on
+    /// its own outputs.
+    None,
+}
+
 /// The model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -53,6 +84,11 @@ pub struct ModelConfig {
     pub max_positions: usize,
     /// Frame of the inputs.
     pub input_frame: InputFrame,
+    /// What the decoder starts from (`smoother`, `inverse-variance`, or `none` for the paper's
+    /// AFT).
+    pub prior: Prior,
+    /// What each decoder step is fed (`none`, or `outputs` for the paper's autoregression).
+    pub feedback: Feedback,
 }
 
 impl Default for ModelConfig {
@@ -70,6 +106,8 @@ impl Default for ModelConfig {
             bin_ms: 20.0,
             max_positions: 1024,
             input_frame: InputFrame::Body,
+            prior: Prior::Smoother,
+            feedback: Feedback::None,
         }
     }
 }
@@ -92,6 +130,9 @@ pub struct TrainConfig {
     pub epsilon: f32,
     /// Weight Ω of the rotation term of the loss.
     pub omega: f64,
+    /// Weight of the drift term ([`crate::model::Aft::drift_loss`]) added to the paper's loss;
+    /// 0 is the paper's per-step loss alone.
+    pub drift_weight: f64,
     /// Epochs.
     pub epochs: usize,
     /// Random training windows per epoch.
@@ -100,6 +141,16 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Camera subset to train and fuse with (empty: all cameras of the dataset).
     pub cameras: Vec<String>,
+    /// Fit per-camera variance factors on the training split ([`crate::features::Calibration`]);
+    /// `false` trusts the reported sigmas.
+    pub calibrate: bool,
+    /// Probability that a training window loses all tokens of one camera (augmentation: the
+    /// model learns to fuse whichever cameras are there).
+    pub source_dropout: f64,
+    /// Probability that a training window ends at its last query, as every window of causal
+    /// fusion (`aftvo fuse --lag 0`) does; otherwise its end falls anywhere up to a query period
+    /// after it.
+    pub causal_windows: f64,
 }
 
 impl Default for TrainConfig {
@@ -112,10 +163,14 @@ impl Default for TrainConfig {
             beta2: 0.999,
             epsilon: 1e-8,
             omega: 100.0,
+            drift_weight: 0.0,
             epochs: 20,
             windows_per_epoch: 3200,
             seed: 0,
             cameras: Vec::new(),
+            calibrate: true,
+            source_dropout: 0.0,
+            causal_windows: 0.5,
         }
     }
 }

@@ -1,7 +1,7 @@
 //! From Measurements to model inputs, without tensors: token features, the Discretiser, windows
 //! of a sequence and their targets. The batcher ([`crate::batch`]) only pads and stacks these.
 
-use crate::config::{AftConfig, InputFrame, TimeEncoding};
+use crate::config::{AftConfig, InputFrame, Prior, TimeEncoding};
 use aftvo_core::Trajectory;
 use aftvo_core::dataset::CameraMeta;
 use aftvo_core::geometry::Pose;
@@ -47,6 +47,11 @@ impl FeatureNorm {
         }
     }
 
+    /// Identity normalisation of a 6-vector.
+    pub fn identity6() -> Self {
+        FeatureNorm::identity(6)
+    }
+
     /// Mean and std of every feature over `rows`.
     pub fn fit(rows: &[Vec<f32>], dim: usize) -> Self {
         if rows.is_empty() {
@@ -79,9 +84,132 @@ impl FeatureNorm {
     }
 }
 
+/// How much to trust each camera: per camera and body-frame dimension, the factor by which its
+/// reported variances are multiplied, fitted on the training split ([`Calibration::fit`]).
+/// Sources that report equal sigmas but differ in quality (two VO programs, say) get different
+/// factors, so the inverse-variance prior and the token features tell them apart.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Calibration {
+    /// Variance factor per camera (Source-Encoding order) and dimension `[tx … rz]`.
+    pub variance_scale: Vec<[f64; 6]>,
+    /// Spectral densities `(linear m²/s³, angular rad²/s³)` of the body twist's random walk,
+    /// from the ground truth's twist increments (the smoother prior's process noise); `None`
+    /// takes the EKF's defaults.
+    #[serde(default)]
+    pub process_noise: Option<(f64, f64)>,
+}
+
+/// The median of χ²(1): a calibrated Gaussian's median squared standardised error.
+const CHI2_1_MEDIAN: f64 = 0.454_936_423_119_572_8;
+
+impl Calibration {
+    /// Every camera trusted as it reports.
+    pub fn identity(n_cameras: usize) -> Self {
+        Calibration {
+            variance_scale: vec![[1.0; 6]; n_cameras],
+            process_noise: None,
+        }
+    }
+
+    /// The smoother prior's configuration: the EKF's twist model with these process noises,
+    /// no gate (outliers are the network's to see), the reported (calibrated) variances.
+    pub fn smoother_config(&self) -> aftvo_filter::ekf::EkfConfig {
+        let mut cfg = aftvo_filter::ekf::EkfConfig::default();
+        if let Some((l, a)) = self.process_noise {
+            cfg.q_linear = l;
+            cfg.q_angular = a;
+        }
+        cfg
+    }
+
+    /// Fits the factors on `(features, ground truth)` pairs: for each measurement the body-frame
+    /// error of its mean against the ground truth's motion over `[t_prev, t]`, standardised by
+    /// its reported variance; the factor is the median of the squared standardised errors over
+    /// the median of χ²(1) (robust to outliers and failures, 1 for a calibrated source),
+    /// clamped to `[1e-3, 1e4]`. Cameras with fewer than 20 measurements keep 1.
+    pub fn fit<'a>(
+        seqs: impl IntoIterator<Item = (&'a SequenceFeatures, &'a Trajectory)>,
+        n_cameras: usize,
+    ) -> Self {
+        let mut ratios: Vec<[Vec<f64>; 6]> = (0..n_cameras).map(|_| Default::default()).collect();
+        // Twist increments of the ground truth: Δξ² / Δt per dimension group.
+        let (mut q_lin, mut q_ang, mut q_n) = (0.0f64, 0.0f64, 0usize);
+        for (f, gt) in seqs {
+            if let Some(stamps) = gt.stamps_us() {
+                let twists: Vec<(i64, nalgebra::Vector6<f64>)> = gt
+                    .poses
+                    .windows(2)
+                    .zip(stamps.windows(2))
+                    .filter(|(_, t)| t[1] > t[0])
+                    .map(|(p, t)| {
+                        let dt = (t[1] - t[0]) as f64 / 1e6;
+                        let xi = aftvo_core::geometry::se3_log(&p[0].relative_to(&p[1])) / dt;
+                        ((t[0] + t[1]) / 2, xi)
+                    })
+                    .collect();
+                for w in twists.windows(2) {
+                    let dt = (w[1].0 - w[0].0) as f64 / 1e6;
+                    let d = w[1].1 - w[0].1;
+                    q_lin += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) / (3.0 * dt);
+                    q_ang += (d[3] * d[3] + d[4] * d[4] + d[5] * d[5]) / (3.0 * dt);
+                    q_n += 1;
+                }
+            }
+            for i in 0..f.t_us.len() {
+                let (Some(a), Some(b)) = (
+                    gt.pose_at(f.t_prev_us[i] as f64 / 1e6),
+                    gt.pose_at(f.t_us[i] as f64 / 1e6),
+                ) else {
+                    continue;
+                };
+                let truth = a.relative_to(&b).to_vec6();
+                for d in 0..6 {
+                    let var = f.body_var[i][d];
+                    if var > 0.0 {
+                        ratios[f.camera[i]][d].push((f.body_mean[i][d] - truth[d]).powi(2) / var);
+                    }
+                }
+            }
+        }
+        Calibration {
+            variance_scale: ratios
+                .into_iter()
+                .map(|mut per_dim| {
+                    std::array::from_fn(|d| {
+                        let r = &mut per_dim[d];
+                        if r.len() < 20 {
+                            return 1.0;
+                        }
+                        r.sort_by(f64::total_cmp);
+                        (r[r.len() / 2] / CHI2_1_MEDIAN).clamp(1e-3, 1e4)
+                    })
+                })
+                .collect(),
+            process_noise: (q_n > 10).then(|| {
+                (
+                    (q_lin / q_n as f64).max(1e-8),
+                    (q_ang / q_n as f64).max(1e-10),
+                )
+            }),
+        }
+    }
+
+    /// The factors of camera `c` (1 for a camera it does not know).
+    pub fn of(&self, c: usize) -> [f64; 6] {
+        self.variance_scale.get(c).copied().unwrap_or([1.0; 6])
+    }
+}
+
 /// The feature row of one measurement: `[weights (X), means (6X), ln sigmas (6X)]`, components
 /// sorted by weight (descending) and padded with weight 0.
-pub fn token_features(m: &Measurement, x: usize, frame: InputFrame, t_bc: &Pose) -> Vec<f32> {
+/// `scale` multiplies the body-frame variances (a [`Calibration`]'s factors; ones for none).
+pub fn token_features(
+    m: &Measurement,
+    x: usize,
+    frame: InputFrame,
+    t_bc: &Pose,
+    scale: &[f64; 6],
+) -> Vec<f32> {
     let mut comps: Vec<&aftvo_core::measurement::Component> = m.mixture.iter().collect();
     comps.sort_by(|a, b| b.w.total_cmp(&a.w));
     let mut w = vec![0.0f32; x];
@@ -101,7 +229,11 @@ pub fn token_features(m: &Measurement, x: usize, frame: InputFrame, t_bc: &Pose)
                     sigma,
                 };
                 let g = c.to_body(t_bc);
-                (std::array::from_fn(|k| g.mean[k]), g.sigma())
+                let sigma = g.sigma();
+                (
+                    std::array::from_fn(|k| g.mean[k]),
+                    std::array::from_fn(|k| sigma[k] * scale[k].sqrt()),
+                )
             }
             InputFrame::Camera => (mean, sigma),
         };
@@ -136,6 +268,9 @@ pub struct Window {
     pub query_t_us: Vec<i64>,
     /// The U true relative body poses between consecutive queries (training, evaluation).
     pub targets: Option<Vec<[f32; 6]>>,
+    /// The inverse-variance prior of each of the U steps: `[mean (6, raw), ln sigma (6,
+    /// standardised like the tokens' ln sigmas)]` ([`SequenceFeatures::prior`]).
+    pub prior: Vec<[f32; 12]>,
 }
 
 impl Window {
@@ -207,22 +342,44 @@ pub struct SequenceFeatures {
     pub camera: Vec<usize>,
     /// Unnormalised features.
     pub features: Vec<Vec<f32>>,
+    /// Body-frame mean motion of each measurement (the mixture's moments, conjugated).
+    pub body_mean: Vec<[f64; 6]>,
+    /// Its SE(3) logarithm (the constant twist × duration that explains it).
+    pub body_log: Vec<[f64; 6]>,
+    /// Its body-frame variances (the adjoint rule's diagonal × the calibration's factors).
+    pub body_var: Vec<[f64; 6]>,
+    /// Which prior the windows get.
+    pub prior_kind: Prior,
+    /// The smoother prior's model.
+    pub smoother: aftvo_filter::ekf::EkfConfig,
 }
 
 impl SequenceFeatures {
-    /// Features of every measurement of a camera in `cameras` (others are dropped).
-    pub fn new(measurements: &[Measurement], cameras: &CameraSet, cfg: &AftConfig) -> Self {
+    /// Features of every measurement of a camera in `cameras` (others are dropped), with the
+    /// variances scaled by `cal`.
+    pub fn new(
+        measurements: &[Measurement],
+        cameras: &CameraSet,
+        cal: &Calibration,
+        cfg: &AftConfig,
+    ) -> Self {
         let mut out = SequenceFeatures {
             t_us: Vec::new(),
             t_prev_us: Vec::new(),
             camera: Vec::new(),
             features: Vec::new(),
+            body_mean: Vec::new(),
+            body_log: Vec::new(),
+            body_var: Vec::new(),
+            prior_kind: cfg.model.prior,
+            smoother: cal.smoother_config(),
         };
         let poses: Vec<Pose> = cameras.cameras.iter().map(|c| c.pose()).collect();
         for m in measurements {
             let Some(c) = cameras.index(&m.camera) else {
                 continue;
             };
+            let scale = cal.of(c);
             out.t_us.push(m.t);
             out.t_prev_us.push(m.t_prev);
             out.camera.push(c);
@@ -231,7 +388,78 @@ impl SequenceFeatures {
                 cfg.model.components,
                 cfg.model.input_frame,
                 &poses[c],
+                &scale,
             ));
+            let g = m.to_body(&poses[c]);
+            out.body_mean.push(std::array::from_fn(|k| g.mean[k]));
+            let log = aftvo_core::geometry::se3_log(&Pose::from_vec6(&g.mean));
+            out.body_log.push(std::array::from_fn(|k| log[k]));
+            out.body_var
+                .push(std::array::from_fn(|k| g.cov[(k, k)].max(1e-18) * scale[k]));
+        }
+        out
+    }
+
+    /// The inverse-variance fusion of measurements `tokens` (indices) over each query interval
+    /// `[q_s, q_s+1]`, the model's starting estimate of each step: per camera, every measurement
+    /// contributes the fraction of its motion's SE(3) logarithm that falls inside the interval (variance × the
+    /// fraction squared, as interpolation fusion); a camera covering only part of the interval
+    /// (≥ 20 %) is extrapolated at its rate; the cameras are then averaged per dimension with
+    /// inverse-variance weights. An interval no camera covers repeats the previous step's mean
+    /// with 3× its sigma (zero motion, sigma 1, at the start). Returns `(mean, sigma)` per step.
+    pub fn prior(&self, tokens: &[usize], queries: &[i64]) -> Vec<([f64; 6], [f64; 6])> {
+        if self.prior_kind == Prior::Smoother && !tokens.is_empty() {
+            return self.smoothed(tokens, queries);
+        }
+        let n_cam = self.camera.iter().copied().max().map_or(0, |c| c + 1);
+        let mut out: Vec<([f64; 6], [f64; 6])> = Vec::with_capacity(queries.len());
+        for q in queries.windows(2) {
+            let (a, b) = (q[0], q[1]);
+            let len = (b - a).max(1) as f64;
+            // Per camera: covered duration, motion, variance.
+            let mut acc = vec![(0.0f64, [0.0f64; 6], [0.0f64; 6]); n_cam];
+            for &i in tokens {
+                let (s0, s1) = (self.t_prev_us[i], self.t_us[i]);
+                let overlap = (s1.min(b) - s0.max(a)).max(0) as f64;
+                if overlap <= 0.0 || s1 <= s0 {
+                    continue;
+                }
+                let frac = overlap / (s1 - s0) as f64;
+                let e = &mut acc[self.camera[i]];
+                e.0 += overlap;
+                for d in 0..6 {
+                    e.1[d] += frac * self.body_log[i][d];
+                    e.2[d] += frac * frac * self.body_var[i][d];
+                }
+            }
+            let mut num = [0.0f64; 6];
+            let mut den = [0.0f64; 6];
+            for (covered, mean, var) in &acc {
+                let c = (covered / len).min(1.0);
+                if c < 0.2 {
+                    continue;
+                }
+                for d in 0..6 {
+                    let v = var[d] / (c * c);
+                    num[d] += mean[d] / c / v;
+                    den[d] += 1.0 / v;
+                }
+            }
+            let step = if den.iter().all(|&x| x > 0.0) {
+                // The fused motion is a logarithm (constant-twist pieces add exactly).
+                let log = nalgebra::Vector6::from_fn(|d, _| num[d] / den[d]);
+                let v = aftvo_core::geometry::se3_exp(&log).to_vec6();
+                (
+                    std::array::from_fn(|d| v[d]),
+                    std::array::from_fn(|d| den[d].recip().sqrt()),
+                )
+            } else {
+                match out.last() {
+                    Some((m, s)) => (*m, s.map(|x| 3.0 * x)),
+                    None => ([0.0; 6], [1.0; 6]),
+                }
+            };
+            out.push(step);
         }
         out
     }
@@ -245,19 +473,89 @@ impl SequenceFeatures {
         targets: Option<Vec<[f32; 6]>>,
         norm: &FeatureNorm,
     ) -> Window {
+        self.window_without(start_us, end_us, queries, targets, norm, None)
+    }
+
+    /// The smoother prior: the RTS smoother ([`aftvo_filter::smoother`]) over the tokens'
+    /// twists (the SE(3) logarithm of the mean motion / its duration, stamped mid-interval), integrated over each query
+    /// interval; the sigma is the smoothed twist's at the interval's middle × its duration.
+    pub fn smoothed(&self, tokens: &[usize], queries: &[i64]) -> Vec<([f64; 6], [f64; 6])> {
+        use aftvo_filter::smoother::{integrate, smooth, twist_cov_at};
+        let obs: Vec<aftvo_filter::ekf::TwistObservation> = tokens
+            .iter()
+            .filter(|&&i| self.t_us[i] > self.t_prev_us[i])
+            .map(|&i| {
+                let dt = (self.t_us[i] - self.t_prev_us[i]) as f64 / 1e6;
+                aftvo_filter::ekf::TwistObservation {
+                    t_us: self.t_prev_us[i] + (self.t_us[i] - self.t_prev_us[i]) / 2,
+                    z: nalgebra::Vector6::from(self.body_log[i]) / dt,
+                    r: nalgebra::Matrix6::from_diagonal(&nalgebra::Vector6::from(self.body_var[i]))
+                        / (dt * dt),
+                    camera: String::new(),
+                }
+            })
+            .collect();
+        let knots = smooth(&obs, &self.smoother);
+        queries
+            .windows(2)
+            .map(|q| {
+                let (a, b) = (q[0], q[1]);
+                let dt = (b - a) as f64 / 1e6;
+                let v = integrate(&knots, a, b).to_vec6();
+                let cov = twist_cov_at(&knots, a + (b - a) / 2)
+                    .unwrap_or_else(nalgebra::Matrix6::identity);
+                (
+                    std::array::from_fn(|d| v[d]),
+                    std::array::from_fn(|d| cov[(d, d)].max(0.0).sqrt() * dt),
+                )
+            })
+            .collect()
+    }
+
+    /// [`SequenceFeatures::window`] without the tokens of camera `drop` (source dropout).
+    pub fn window_without(
+        &self,
+        start_us: i64,
+        end_us: i64,
+        queries: Vec<i64>,
+        targets: Option<Vec<[f32; 6]>>,
+        norm: &FeatureNorm,
+        drop: Option<usize>,
+    ) -> Window {
         let lo = self.t_us.partition_point(|&t| t < start_us);
         let hi = self.t_us.partition_point(|&t| t <= end_us);
+        let tokens: Vec<usize> = (lo..hi)
+            .filter(|&i| self.t_prev_us[i] >= start_us && Some(self.camera[i]) != drop)
+            .collect();
+        // The prior's ln sigmas are standardised like the first component's ln sigmas.
+        let x = self.features.first().map_or(0, |f| f.len() / 13);
+        let prior = self
+            .prior(&tokens, &queries)
+            .into_iter()
+            .map(|(mean, sigma)| {
+                std::array::from_fn(|k| {
+                    if k < 6 {
+                        mean[k] as f32
+                    } else {
+                        let j = 7 * x + (k - 6);
+                        let (m, s) = (
+                            norm.mean.get(j).copied().unwrap_or(0.0),
+                            norm.std.get(j).copied().unwrap_or(1.0),
+                        );
+                        ((sigma[k - 6].max(1e-12).ln() as f32) - m) / s
+                    }
+                })
+            })
+            .collect();
         let mut w = Window {
             features: Vec::new(),
             token_t_us: Vec::new(),
             token_camera: Vec::new(),
             query_t_us: queries,
             targets,
+            prior,
         };
-        for i in lo..hi {
-            if self.t_prev_us[i] < start_us {
-                continue;
-            }
+        for i in tokens {
             let mut f = self.features[i].clone();
             norm.apply(&mut f);
             w.features.push(f);
@@ -312,6 +610,7 @@ mod tests {
             token_camera: vec![0, 1, 0],
             query_t_us: vec![1_005_000, 1_045_000, 1_105_000],
             targets: None,
+            prior: Vec::new(),
         };
         let cfg = AftConfig::default();
         // t_min is the earliest of tokens and queries (1.005 s), shared by both.
@@ -354,7 +653,7 @@ mod tests {
             ),
             12.0,
         );
-        let f = token_features(&m, 3, InputFrame::Body, &cam.pose());
+        let f = token_features(&m, 3, InputFrame::Body, &cam.pose(), &[1.0; 6]);
         assert_eq!(f.len(), 39);
         assert_eq!(&f[..3], &[0.7, 0.3, 0.0]);
         assert!(
@@ -375,7 +674,7 @@ mod tests {
             (f[33] - f[21]).abs() < 1e-6,
             "padding copies the main sigma"
         );
-        let raw = token_features(&m, 3, InputFrame::Camera, &cam.pose());
+        let raw = token_features(&m, 3, InputFrame::Camera, &cam.pose(), &[1.0; 6]);
         assert!((raw[5] - 1.0).abs() < 1e-6);
     }
 }

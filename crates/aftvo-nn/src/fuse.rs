@@ -5,7 +5,7 @@
 
 use crate::batch::batch;
 use crate::config::AftConfig;
-use crate::features::{CameraSet, FeatureNorm, SequenceFeatures};
+use crate::features::{Calibration, CameraSet, FeatureNorm, SequenceFeatures};
 use crate::model::Aft;
 use aftvo_core::Trajectory;
 use aftvo_core::geometry::Pose;
@@ -73,6 +73,8 @@ pub struct Fusion {
     pub cameras: CameraSet,
     /// Its feature normalisation.
     pub norm: FeatureNorm,
+    /// Its per-camera variance factors.
+    pub calibration: Calibration,
     /// Where it runs.
     pub device: Device,
 }
@@ -86,6 +88,7 @@ impl Fusion {
             cfg,
             cameras: state.cameras,
             norm: state.norm,
+            calibration: state.calibration,
             device: device.clone(),
         })
     }
@@ -130,6 +133,8 @@ pub struct StreamFuser<'a> {
     current: Pose,
     query_list: Vec<i64>,
     started: bool,
+    /// Windows end at each query time + this lag (µs) instead of every stride.
+    lag_us: Option<i64>,
 }
 
 impl<'a> StreamFuser<'a> {
@@ -151,7 +156,27 @@ impl<'a> StreamFuser<'a> {
             current: Pose::identity(),
             query_list,
             started: false,
+            lag_us: None,
         }
+    }
+
+    /// Causal fusion: a window ends at every query time and decides it from the measurements
+    /// that arrived by then (look-ahead 0; one decoding per query).
+    pub fn causal(self) -> Self {
+        self.with_lag(0.0)
+    }
+
+    /// Fixed look-ahead: a window ends `lag_s` after every query and decides it (so every query
+    /// has seen exactly `lag_s` of later measurements; one decoding per query).
+    pub fn with_lag(mut self, lag_s: f64) -> Self {
+        self.lag_us = Some((lag_s.max(0.0) * 1e6).round() as i64);
+        self
+    }
+
+    /// The next query not decided yet.
+    fn next_query(&self) -> Option<i64> {
+        let i = if self.started { self.decided } else { 0 };
+        self.query_list.get(i).copied()
     }
 
     fn extend_rate_queries(&mut self, up_to_us: i64) {
@@ -178,11 +203,19 @@ impl<'a> StreamFuser<'a> {
         }
         self.measurements.push(m);
         let mut out = Vec::new();
+        if let Some(lag) = self.lag_us {
+            // Every measurement with t ≤ q + lag is in once a later one arrives (time order).
+            self.extend_rate_queries(t - lag);
+            while let Some(q) = self.next_query().filter(|&q| q + lag < t) {
+                out.extend(self.run_window(q + lag, q));
+            }
+            return out;
+        }
         while let Some(end) = self.next_end_us {
             if t <= end {
                 break;
             }
-            out.extend(self.run_window(end));
+            out.extend(self.run_window(end, end));
             self.next_end_us = Some(end + self.stride_us);
         }
         out
@@ -200,9 +233,16 @@ impl<'a> StreamFuser<'a> {
             return Vec::new();
         };
         let mut out = Vec::new();
+        if let Some(lag) = self.lag_us {
+            self.extend_rate_queries(last_t);
+            while let Some(q) = self.next_query() {
+                out.extend(self.run_window(q + lag, q));
+            }
+            return out;
+        }
         let mut end = self.next_end_us.unwrap_or(last_t);
         loop {
-            out.extend(self.run_window(end));
+            out.extend(self.run_window(end, end));
             if end >= last_t {
                 break;
             }
@@ -212,13 +252,13 @@ impl<'a> StreamFuser<'a> {
     }
 
     /// Runs the window ending at `end` and decides the undecided queries up to `end`.
-    fn run_window(&mut self, end: i64) -> Vec<FusedPose> {
+    fn run_window(&mut self, end: i64, decide_to: i64) -> Vec<FusedPose> {
         self.extend_rate_queries(end);
         let start = end - self.window_us;
         let mut out = Vec::new();
         if !self.started
             && let Some(&q0) = self.query_list.first()
-            && q0 <= end
+            && q0 <= decide_to
         {
             out.push(FusedPose {
                 t_us: q0,
@@ -234,7 +274,7 @@ impl<'a> StreamFuser<'a> {
         // relative pose) to the last query ≤ end.
         let lo = self.decided - 1;
         let hi = self.query_list.partition_point(|&q| q <= end);
-        if hi <= self.decided {
+        if self.query_list.partition_point(|&q| q <= decide_to) <= self.decided {
             return out;
         }
         // Decoding starts at the window's first query, as in training (a zero start token in the
@@ -246,7 +286,7 @@ impl<'a> StreamFuser<'a> {
         let keep_from = start - self.window_us;
         self.measurements.retain(|m| m.t >= keep_from);
         let f = self.fusion;
-        let feats = SequenceFeatures::new(&self.measurements, &f.cameras, &f.cfg);
+        let feats = SequenceFeatures::new(&self.measurements, &f.cameras, &f.calibration, &f.cfg);
         let w = feats.window(start.min(queries[0]), end, queries.clone(), None, &f.norm);
         let rel: Vec<[f32; 6]> = if w.features.is_empty() {
             vec![[0.0; 6]; queries.len() - 1]
@@ -268,6 +308,9 @@ impl<'a> StreamFuser<'a> {
             let idx = base + s + 1;
             if idx < self.decided {
                 continue;
+            }
+            if self.query_list[idx] > decide_to {
+                break;
             }
             let v = Vector6::from_iterator(r.iter().map(|x| *x as f64));
             self.current = self.current.compose(&Pose::from_vec6(&v));
@@ -294,6 +337,8 @@ pub fn fuse_sequence(
 /// [`fuse_sequence`] with windows ending every `stride_s`: a query is decided by the first window
 /// ending at or after it, so it has seen at most `stride_s` of measurements after its time
 /// (0.1 s: a real-time output 0.1 s late, at ten times the inference cost of the default).
+/// `stride_s` = 0 is causal fusion ([`StreamFuser::causal`]): windows end at the queries.
+/// [`fuse_sequence_lagged`] gives every query the same look-ahead.
 pub fn fuse_sequence_strided(
     fusion: &Fusion,
     measurements: &[Measurement],
@@ -301,7 +346,12 @@ pub fn fuse_sequence_strided(
     window_s: f64,
     stride_s: f64,
 ) -> Trajectory {
-    let mut f = StreamFuser::new(fusion, window_s, queries).with_stride(stride_s);
+    let mut f = StreamFuser::new(fusion, window_s, queries);
+    f = if stride_s <= 0.0 {
+        f.causal()
+    } else {
+        f.with_stride(stride_s)
+    };
     let mut poses = Vec::new();
     for m in measurements {
         poses.extend(f.push(m.clone()));
@@ -314,12 +364,36 @@ pub fn fuse_sequence_strided(
     )
 }
 
-/// Live fusion of a JSON Lines stream: reads measurements (in time order) from `input` and
-/// writes each fused pose as a TUM line to `out` as soon as it is decided, flushing after every
+/// Fuses a whole recorded sequence with a window ending `lag_s` after every query
+/// ([`StreamFuser::with_lag`]; 0 is causal).
+pub fn fuse_sequence_lagged(
+    fusion: &Fusion,
+    measurements: &[Measurement],
+    queries: Queries,
+    window_s: f64,
+    lag_s: f64,
+) -> Trajectory {
+    let mut f = StreamFuser::new(fusion, window_s, queries).with_lag(lag_s);
+    let mut poses = Vec::new();
+    for m in measurements {
+        poses.extend(f.push(m.clone()));
+    }
+    poses.extend(f.finish());
+    Trajectory::from_stamped(
+        "aft",
+        poses.iter().map(|p| p.t_us as f64 / 1e6).collect(),
+        poses.iter().map(|p| p.pose).collect(),
+    )
+}
+
+/// Live fusion of a JSON Lines stream (`lag_s`: a window that long after every query, see
+/// [`StreamFuser::with_lag`]; default windows every half window): reads measurements (in time order) from `input` and writes each fused
+/// pose as a TUM line to `out` as soon as it is decided, flushing after every
 /// measurement. `label` names the input in errors (`<stdin>:LINE: …`). Returns the poses written.
 pub fn stream_jsonl(
     fusion: &Fusion,
     window_s: f64,
+    lag_s: Option<f64>,
     queries: Queries,
     input: impl std::io::BufRead,
     out: &mut dyn std::io::Write,
@@ -328,6 +402,9 @@ pub fn stream_jsonl(
     use aftvo_core::error::{LineProblem, ParseError};
     let io = |e: std::io::Error| aftvo_core::Error::io(label, e);
     let mut f = StreamFuser::new(fusion, window_s, queries);
+    if let Some(lag) = lag_s {
+        f = f.with_lag(lag);
+    }
     let mut written = 0;
     let mut write = |out: &mut dyn std::io::Write, poses: Vec<FusedPose>| -> crate::Result<()> {
         for p in poses {

@@ -6,7 +6,7 @@
 //! cross-attention to the encoder output → Linear → 6-DoF relative pose.
 
 use crate::batch::Batch;
-use crate::config::{AftConfig, TimeEncoding};
+use crate::config::{AftConfig, Feedback, Prior, TimeEncoding};
 use burn::module::Module;
 use burn::nn::activation::ActivationConfig;
 use burn::nn::attention::generate_autoregressive_mask;
@@ -45,6 +45,9 @@ pub struct Aft {
     pub source: Linear,
     /// Decoder input embedding of the previous relative pose.
     pub target_embed: Linear,
+    /// Decoder input embedding of the step's prior (mean standardised as the targets, ln sigma);
+    /// absent for the paper's AFT ([`crate::config::Prior::None`]).
+    pub prior_embed: Option<Linear>,
     /// Fusion encoder.
     pub encoder: TransformerEncoder,
     /// Fusion decoder.
@@ -60,10 +63,17 @@ pub struct Aft {
     pub target_mean: Tensor<1>,
     /// Per-dimension std of the training targets (a constant).
     pub target_std: Tensor<1>,
+    /// With a prior, the correction is modelled standardised: `ŷ = prior + mean + std ⊙
+    /// Linear(h)`, with these constants fitted on the residuals `target − prior`.
+    pub residual_mean: Tensor<1>,
+    /// Std of the residuals (a constant).
+    pub residual_std: Tensor<1>,
     #[module(skip)]
     time_encoding: TimeEncoding,
     #[module(skip)]
     source_encoding: bool,
+    #[module(skip)]
+    feedback: Feedback,
 }
 
 impl AftConfig {
@@ -81,6 +91,13 @@ impl AftConfig {
             .with_activation(ActivationConfig::Relu)
             .init(device);
         let table = sinusoid_table(m.max_positions, m.d_model);
+        let with_prior = m.prior != Prior::None;
+        // With a prior, the correction starts at zero: an untrained model is the prior.
+        let output_init = if with_prior {
+            Initializer::Zeros
+        } else {
+            xavier()
+        };
         Aft {
             input: LinearConfig::new(self.feature_dim(), m.d_model)
                 .with_initializer(xavier())
@@ -92,17 +109,25 @@ impl AftConfig {
             target_embed: LinearConfig::new(6, m.d_model)
                 .with_initializer(xavier())
                 .init(device),
+            prior_embed: with_prior.then(|| {
+                LinearConfig::new(12, m.d_model)
+                    .with_initializer(xavier())
+                    .init(device)
+            }),
             encoder: enc,
             decoder: dec,
             output: LinearConfig::new(m.d_model, 6)
-                .with_initializer(xavier())
+                .with_initializer(output_init)
                 .init(device),
             dropout: DropoutConfig::new(m.dropout).init(),
             pe: Tensor::from_data(TensorData::new(table, [m.max_positions, m.d_model]), device),
             target_mean: Tensor::zeros([6], device),
             target_std: Tensor::ones([6], device),
+            residual_mean: Tensor::zeros([6], device),
+            residual_std: Tensor::ones([6], device),
             time_encoding: m.time_encoding,
             source_encoding: m.source_encoding,
+            feedback: m.feedback,
         }
     }
 }
@@ -116,16 +141,37 @@ impl Aft {
         self
     }
 
+    /// Sets the residual standardisation (from the training split; used with a prior).
+    pub fn with_residual_norm(mut self, mean: &[f32], std: &[f32]) -> Self {
+        let device = self.pe.device();
+        self.residual_mean = Tensor::from_data(TensorData::new(mean.to_vec(), [6]), &device);
+        self.residual_std = Tensor::from_data(TensorData::new(std.to_vec(), [6]), &device);
+        self
+    }
+
+    /// Whether the model decodes a correction of the inverse-variance prior.
+    pub fn has_prior(&self) -> bool {
+        self.prior_embed.is_some()
+    }
+
     fn standardise(&self, poses: Tensor<3>) -> Tensor<3> {
         let mean = self.target_mean.clone().reshape([1, 1, 6]);
         let std = self.target_std.clone().reshape([1, 1, 6]);
         (poses - mean) / std
     }
 
-    fn head(&self, h: Tensor<3>) -> Tensor<3> {
-        let mean = self.target_mean.clone().reshape([1, 1, 6]);
-        let std = self.target_std.clone().reshape([1, 1, 6]);
-        self.output.forward(h) * std + mean
+    /// The output of decoder states `h` `[B, L, d]` whose steps have priors `prior` `[B, L, 12]`.
+    fn head(&self, h: Tensor<3>, prior: Tensor<3>) -> Tensor<3> {
+        if self.has_prior() {
+            let [b, l, _] = prior.dims();
+            let mean = self.residual_mean.clone().reshape([1, 1, 6]);
+            let std = self.residual_std.clone().reshape([1, 1, 6]);
+            prior.slice([0..b, 0..l, 0..6]) + self.output.forward(h) * std + mean
+        } else {
+            let mean = self.target_mean.clone().reshape([1, 1, 6]);
+            let std = self.target_std.clone().reshape([1, 1, 6]);
+            self.output.forward(h) * std + mean
+        }
     }
 
     /// Gathers PE rows for positions `[B, L]` → `[B, L, d]` (zeros without time encoding).
@@ -153,9 +199,24 @@ impl Aft {
             .forward(TransformerEncoderInput::new(x).mask_pad(batch.token_pad.clone()))
     }
 
-    /// Embeds decoder inputs `[B, U, 6]` at query positions `[B, U]`.
-    fn embed_targets(&self, decoder_in: Tensor<3>, query_pos: Tensor<2, Int>) -> Tensor<3> {
-        let mut y = self.target_embed.forward(self.standardise(decoder_in));
+    /// Embeds decoder inputs `[B, U, 6]` with their steps' priors `[B, U, 12]` at query
+    /// positions `[B, U]`.
+    fn embed_targets(
+        &self,
+        decoder_in: Tensor<3>,
+        prior: Tensor<3>,
+        query_pos: Tensor<2, Int>,
+    ) -> Tensor<3> {
+        let [b, l, _] = prior.dims();
+        let mut y = match self.feedback {
+            Feedback::Outputs => self.target_embed.forward(self.standardise(decoder_in)),
+            Feedback::None => Tensor::zeros([b, l, self.pe.dims()[1]], &prior.device()),
+        };
+        if let Some(embed) = &self.prior_embed {
+            let mean = self.standardise(prior.clone().slice([0..b, 0..l, 0..6]));
+            let sigma = prior.slice([0..b, 0..l, 6..12]);
+            y = y + embed.forward(Tensor::cat(vec![mean, sigma], 2));
+        }
         if let Some(pe) = self.positional(query_pos) {
             y = y + pe;
         }
@@ -165,14 +226,18 @@ impl Aft {
     /// Teacher-forced forward pass: the relative poses `[B, U, 6]` of every query step.
     pub fn forward(&self, batch: &Batch) -> Tensor<3> {
         let memory = self.encode(batch);
-        let y = self.embed_targets(batch.decoder_in.clone(), batch.query_pos.clone());
+        let y = self.embed_targets(
+            batch.decoder_in.clone(),
+            batch.prior.clone(),
+            batch.query_pos.clone(),
+        );
         let [b, u, _] = y.dims();
         let causal = generate_autoregressive_mask(b, u, &y.device());
         let input = TransformerDecoderInput::new(y, memory)
             .memory_mask_pad(batch.token_pad.clone())
             .target_mask_pad(batch.query_pad.clone())
             .target_mask_attn(causal);
-        self.head(self.decoder.forward(input))
+        self.head(self.decoder.forward(input), batch.prior.clone())
     }
 
     /// The paper's loss: mean over valid steps of `‖t − t̂‖² + Ω ‖r − r̂‖²`.
@@ -190,9 +255,33 @@ impl Aft {
         per_step.sum() / valid
     }
 
+    /// The drift term: per window, the squared sum of the step errors over its U valid steps
+    /// divided by U (translation + Ω rotation), averaged over windows. Independent step errors
+    /// score as in [`Aft::loss`], a constant bias b scores U·b² instead of b², so a small bias
+    /// that the per-step loss barely sees dominates it.
+    pub fn drift_loss(&self, pred: Tensor<3>, batch: &Batch, omega: f64) -> Tensor<1> {
+        let [b, u, _] = pred.dims();
+        let mask = batch.target_mask.clone().reshape([b, u, 1]);
+        let err = (pred - batch.targets.clone()) * mask;
+        let summed = err.sum_dim(1).reshape([b, 6]).powf_scalar(2.0);
+        let trans = summed.clone().slice([0..b, 0..3]).sum_dim(1).reshape([b]);
+        let rot = summed.slice([0..b, 3..6]).sum_dim(1).reshape([b]);
+        let steps = batch
+            .target_mask
+            .clone()
+            .sum_dim(1)
+            .reshape([b])
+            .clamp_min(1.0);
+        ((trans + rot.mul_scalar(omega)) / steps).mean()
+    }
+
     /// Autoregressive decoding of every window of the batch from its own predictions (no
     /// targets needed), with burn's key/value cache when `cached`; returns `[B, U, 6]`.
     pub fn decode(&self, batch: &Batch, cached: bool) -> Tensor<3> {
+        if self.feedback == Feedback::None {
+            // Nothing is fed back: one pass decodes every step.
+            return self.forward(batch);
+        }
         let memory = self.encode(batch);
         let [b, u] = batch.query_pos.dims();
         let device = memory.device();
@@ -202,7 +291,8 @@ impl Aft {
         for step in 0..u {
             let len = step + 1;
             let pos = batch.query_pos.clone().slice([0..b, 0..len]);
-            let y = self.embed_targets(inputs.clone(), pos);
+            let prior = batch.prior.clone().slice([0..b, 0..len, 0..12]);
+            let y = self.embed_targets(inputs.clone(), prior, pos);
             let causal = generate_autoregressive_mask(b, len, &device);
             let input = TransformerDecoderInput::new(y, memory.clone())
                 .memory_mask_pad(batch.token_pad.clone())
@@ -215,7 +305,7 @@ impl Aft {
             };
             let [_, l, d] = h.dims();
             let last = h.slice([0..b, (l - 1)..l, 0..d]);
-            let out = self.head(last);
+            let out = self.head(last, batch.prior.clone().slice([0..b, step..len, 0..12]));
             outputs.push(out.clone());
             inputs = Tensor::cat(vec![inputs, out], 1);
         }

@@ -49,6 +49,9 @@ fn random_windows(cfg: &AftConfig, n_cameras: usize, seed: u64) -> Vec<Window> {
                     .map(|_| std::array::from_fn(|_| 0.2 * rng.normal() as f32))
                     .collect(),
             ),
+            prior: (1..q)
+                .map(|_| std::array::from_fn(|_| 0.2 * rng.normal() as f32))
+                .collect(),
         })
         .collect()
 }
@@ -64,7 +67,18 @@ pub fn export_reference(cfg: &AftConfig, seed: u64, out: &Path) -> Result<()> {
         [1.0f32, 0.0, 0.0, 0.0, 0.0, 0.005],
         [0.5f32, 0.05, 0.02, 0.002, 0.003, 0.02],
     );
-    let model = cfg.init(n_cameras, &dev).with_target_norm(&t_mean, &t_std);
+    let (r_mean, r_std) = (
+        [0.01f32, -0.002, 0.0, 0.0001, 0.0, -0.0003],
+        [0.05f32, 0.01, 0.005, 0.0005, 0.0007, 0.002],
+    );
+    let mut model = cfg
+        .init(n_cameras, &dev)
+        .with_target_norm(&t_mean, &t_std)
+        .with_residual_norm(&r_mean, &r_std);
+    // With a prior the output layer starts at zero; random weights make the check see it.
+    model.output = burn::nn::LinearConfig::new(cfg.model.d_model, 6)
+        .with_initializer(crate::model::xavier())
+        .init(&dev);
     let windows = random_windows(cfg, n_cameras, seed);
     let b = batch(&windows, cfg, n_cameras, &dev);
     let forward = floats(model.forward(&b))?;
@@ -78,6 +92,9 @@ pub fn export_reference(cfg: &AftConfig, seed: u64, out: &Path) -> Result<()> {
         "n_cameras": n_cameras,
         "target_mean": t_mean,
         "target_std": t_std,
+        "residual_mean": r_mean,
+        "residual_std": r_std,
+        "prior": floats(b.prior.clone())?,
         "shape": {"batch": bn, "tokens": n, "features": f, "steps": u},
         "steps": b.steps,
         "features": floats(b.features.clone())?,

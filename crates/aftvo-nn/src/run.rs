@@ -10,7 +10,7 @@
 //! ```
 
 use crate::config::AftConfig;
-use crate::features::{CameraSet, FeatureNorm};
+use crate::features::{Calibration, CameraSet, FeatureNorm};
 use crate::model::Aft;
 use aftvo_core::formats::write_atomic;
 use burn::module::Module;
@@ -45,6 +45,12 @@ pub struct RunState {
     pub norm: FeatureNorm,
     /// Target (relative pose) standardisation fitted on the training split.
     pub target_norm: FeatureNorm,
+    /// Per-camera variance factors fitted on the training split (empty: none).
+    #[serde(default)]
+    pub calibration: Calibration,
+    /// Standardisation of the residuals `target − prior` (with a prior).
+    #[serde(default = "FeatureNorm::identity6")]
+    pub residual_norm: FeatureNorm,
     /// Dataset the run was trained on.
     pub data: String,
     /// Finished epochs, with their metrics.
@@ -198,7 +204,8 @@ impl RunDir {
         })?;
         let model = cfg
             .init(state.cameras.cameras.len(), device)
-            .with_target_norm(&state.target_norm.mean, &state.target_norm.std);
+            .with_target_norm(&state.target_norm.mean, &state.target_norm.std)
+            .with_residual_norm(&state.residual_norm.mean, &state.residual_norm.std);
         let model = Self::load_safetensors(model, &self.best_path())?;
         Ok((model.no_grad(), cfg, state))
     }

@@ -3,9 +3,12 @@
 
 use crate::batch::batch;
 use crate::config::AftConfig;
-use crate::data::{fit_norm, fit_target_norm, load_split, random_windows, tiling_windows};
+use crate::data::{
+    Augment, fit_norm, fit_residual_norm, fit_target_norm, load_split, random_windows,
+    tiling_windows,
+};
 use crate::error::{NnError, Result};
-use crate::features::{CameraSet, FeatureNorm, Window};
+use crate::features::{Calibration, CameraSet, FeatureNorm, Window};
 use crate::model::Aft;
 use crate::run::{EpochRow, RunDir, RunState};
 use aftvo_core::dataset::{Dataset, Split};
@@ -44,7 +47,8 @@ fn adam(cfg: &AftConfig) -> ModuleOptimizer {
         .init()
 }
 
-/// Mean loss over `windows` without dropout or gradients.
+/// Mean training objective (the paper's loss + the drift term) over `windows`, without
+/// dropout or gradients.
 pub fn evaluate(
     model: &Aft,
     windows: &[Window],
@@ -57,9 +61,16 @@ pub fn evaluate(
     for chunk in windows.chunks(cfg.train.batch_size.max(1)) {
         let b = batch(chunk, cfg, n_cameras, device);
         let n: usize = b.steps.iter().sum();
-        let loss = model
-            .loss(model.forward(&b), &b, cfg.train.omega)
+        let pred = model.forward(&b);
+        let mut loss = model
+            .loss(pred.clone(), &b, cfg.train.omega)
             .into_scalar::<f32>() as f64;
+        if cfg.train.drift_weight > 0.0 {
+            loss += cfg.train.drift_weight
+                * model
+                    .drift_loss(pred, &b, cfg.train.omega)
+                    .into_scalar::<f32>() as f64;
+        }
         sum += loss * n as f64;
         steps += n as f64;
     }
@@ -91,15 +102,35 @@ pub fn train(
         }
         (false, None) => {
             let cameras = CameraSet::of(&ds, &cfg.train.cameras)?;
-            let seqs = load_split(&ds, Split::Train, &cameras, cfg)?;
+            let n = cameras.cameras.len();
+            let identity = Calibration::identity(n);
+            let calibration = if cfg.train.calibrate {
+                let raw = load_split(&ds, Split::Train, &cameras, &identity, cfg)?;
+                Calibration::fit(raw.iter().map(|s| (&s.features, &s.gt)), n)
+            } else {
+                identity
+            };
+            let seqs = load_split(&ds, Split::Train, &cameras, &calibration, cfg)?;
             let norm = fit_norm(&seqs, cfg.feature_dim());
             let target_norm = fit_target_norm(&seqs);
+            // The residuals of a sample of training windows (their own random stream).
+            let sample = random_windows(
+                &seqs,
+                512,
+                cfg.train.window_s,
+                &norm,
+                Augment::default(),
+                &mut Rng::derive(cfg.train.seed, u64::MAX),
+            );
+            let residual_norm = fit_residual_norm(&sample);
             (
                 cfg.clone(),
                 RunState {
                     cameras,
                     norm,
                     target_norm,
+                    calibration,
+                    residual_norm,
                     data: data.display().to_string(),
                     history: Vec::new(),
                     best_val: f64::INFINITY,
@@ -109,8 +140,9 @@ pub fn train(
     };
     run.write_config(&cfg)?;
     let n_cameras = state.cameras.cameras.len();
-    let train_seqs = load_split(&ds, Split::Train, &state.cameras, &cfg)?;
-    let val_seqs = load_split(&ds, Split::Val, &state.cameras, &cfg)?;
+    let cal = &state.calibration;
+    let train_seqs = load_split(&ds, Split::Train, &state.cameras, cal, &cfg)?;
+    let val_seqs = load_split(&ds, Split::Val, &state.cameras, cal, &cfg)?;
     if train_seqs.is_empty() {
         return Err(aftvo_core::Error::EmptySplit {
             dir: data.to_path_buf(),
@@ -132,10 +164,22 @@ pub fn train(
     train_device.seed(cfg.train.seed);
     let mut model = cfg
         .init(n_cameras, &train_device)
-        .with_target_norm(&state.target_norm.mean, &state.target_norm.std);
+        .with_target_norm(&state.target_norm.mean, &state.target_norm.std)
+        .with_residual_norm(&state.residual_norm.mean, &state.residual_norm.std);
     let mut optim = adam(&cfg);
     if !state.history.is_empty() {
         (model, optim) = run.load_last(model, optim)?;
+    }
+    if state.history.is_empty() && model.has_prior() && state.best_val.is_infinite() {
+        // With a prior the untrained model is that prior: the best checkpoint starts as it, so
+        // training can only keep or improve the validation loss of the classical fusion.
+        let valid_model = model.valid();
+        let val0 = evaluate(&valid_model, &val_windows, &cfg, n_cameras, device);
+        if val0.is_finite() {
+            state.best_val = val0;
+            RunDir::save_safetensors(&valid_model, &run.best_path())?;
+            run.write_state(&state)?;
+        }
     }
     let start_epoch = state.history.len() + 1;
     for epoch in start_epoch..=cfg.train.epochs {
@@ -152,6 +196,7 @@ pub fn train(
             cfg.train.windows_per_epoch,
             cfg.train.window_s,
             &norm,
+            Augment::of(&cfg),
             &mut rng,
         );
         let batches: Vec<&[Window]> = windows.chunks(cfg.train.batch_size.max(1)).collect();
@@ -164,7 +209,14 @@ pub fn train(
         let mut done = 0usize;
         for chunk in &batches {
             let b = batch(chunk, &cfg, n_cameras, &train_device);
-            let loss = model.loss(model.forward(&b), &b, cfg.train.omega);
+            let pred = model.forward(&b);
+            let mut loss = model.loss(pred.clone(), &b, cfg.train.omega);
+            if cfg.train.drift_weight > 0.0 {
+                loss = loss
+                    + model
+                        .drift_loss(pred, &b, cfg.train.omega)
+                        .mul_scalar(cfg.train.drift_weight);
+            }
             let value = loss.clone().into_scalar::<f32>() as f64;
             if !value.is_finite() {
                 return Err(NnError::Diverged { epoch, loss: value });
@@ -188,7 +240,7 @@ pub fn train(
             seconds,
             windows_per_s: done as f64 / seconds.max(1e-9),
         };
-        if val_loss < state.best_val || state.history.is_empty() {
+        if val_loss < state.best_val || !state.best_val.is_finite() {
             state.best_val = val_loss;
             RunDir::save_safetensors(&valid_model, &run.best_path())?;
         }

@@ -28,6 +28,10 @@ fn tiny() -> AftConfig {
     c.model.decoder_layers = 2;
     c.model.dropout = 0.0;
     c.model.max_positions = 256;
+    // The paper's AFT: these tests check the transformer's machinery (with a prior, an untrained
+    // model's output is the prior whatever the transformer does; `tests/prior.rs` covers it).
+    c.model.prior = aftvo_nn::config::Prior::None;
+    c.model.feedback = aftvo_nn::config::Feedback::Outputs;
     c
 }
 
@@ -50,6 +54,9 @@ fn window(n_tokens: usize, n_queries: usize, seed: u64) -> Window {
                 .map(|_| std::array::from_fn(|_| rng.normal() as f32 * 0.1))
                 .collect(),
         ),
+        prior: (1..n_queries)
+            .map(|_| std::array::from_fn(|_| rng.normal() as f32 * 0.1))
+            .collect(),
     }
 }
 
@@ -315,6 +322,7 @@ fn random_fusion(seed: u64) -> (aftvo_core::dataset::SequenceData, aftvo_nn::fus
     let fusion = aftvo_nn::fuse::Fusion {
         model: cfg.init(cameras.cameras.len(), &device),
         norm: aftvo_nn::features::FeatureNorm::identity(cfg.feature_dim()),
+        calibration: aftvo_nn::features::Calibration::default(),
         cfg,
         cameras,
         device,
@@ -387,7 +395,12 @@ fn each_window_is_decoded_from_its_first_query_as_in_training() {
     let start = e2 - 2_000_000;
     let first = queries.partition_point(|&q| q < start);
     let last = queries.partition_point(|&q| q <= e2);
-    let feats = aftvo_nn::features::SequenceFeatures::new(&seq.measurements, cameras, cfg);
+    let feats = aftvo_nn::features::SequenceFeatures::new(
+        &seq.measurements,
+        cameras,
+        &fusion.calibration,
+        cfg,
+    );
     let w = feats.window(start, e2, queries[first..last].to_vec(), None, &fusion.norm);
     let b = batch(std::slice::from_ref(&w), cfg, n_cameras, device);
     let steps = values(fusion.model.decode(&b, true));
@@ -407,4 +420,105 @@ fn each_window_is_decoded_from_its_first_query_as_in_training() {
         checked += 1;
     }
     assert!(checked >= 8, "{checked}");
+}
+
+#[test]
+fn a_lagged_fusion_never_uses_measurements_later_than_its_lag() {
+    let _guard = lock();
+    let (seq, mut fusion) = random_fusion(11);
+    // With the default prior, so the check covers the prior's inputs too.
+    let mut cfg = fusion.cfg.clone();
+    cfg.model.prior = aftvo_nn::config::Prior::Smoother;
+    let device = fusion.device.clone();
+    fusion.model = cfg.init(fusion.cameras.cameras.len(), &device);
+    fusion.cfg = cfg;
+    let queries: Vec<i64> = seq.gt.stamps_us().unwrap();
+    let cut = queries[queries.len() / 2];
+    let mut corrupted = seq.measurements.clone();
+    for m in corrupted.iter_mut().filter(|m| m.t > cut) {
+        m.mixture[0].mu[0] += 5.0;
+    }
+    for lag in [0.0, 0.5] {
+        let fuse = |ms: &[aftvo_core::measurement::Measurement]| {
+            aftvo_nn::fuse::fuse_sequence_lagged(
+                &fusion,
+                ms,
+                aftvo_nn::fuse::Queries::Times(queries.clone()),
+                2.0,
+                lag,
+            )
+        };
+        let (a, b) = (fuse(&seq.measurements), fuse(&corrupted));
+        assert_eq!(a.len(), queries.len(), "every query is decided");
+        let lag_us = (lag * 1e6) as i64;
+        let mut same = 0;
+        for (k, &q) in queries.iter().enumerate() {
+            if q + lag_us <= cut {
+                assert_eq!(
+                    a.poses[k], b.poses[k],
+                    "lag {lag}: query {k} saw the future"
+                );
+                same += 1;
+            }
+        }
+        assert!(same > 5, "{same}");
+        assert_ne!(
+            a.poses.last(),
+            b.poses.last(),
+            "the corruption is visible later"
+        );
+    }
+}
+
+#[test]
+fn the_drift_term_sees_a_constant_bias_that_the_per_step_loss_barely_sees() {
+    let cfg = tiny();
+    let device = Device::flex();
+    let model = cfg.init(3, &device);
+    let w = window(10, 11, 4);
+    let b = batch(std::slice::from_ref(&w), &cfg, 3, &device);
+    let steps = w.steps() as f32;
+    let targets = b.targets.clone();
+    // A constant bias of 0.01 m in x on every step.
+    let bias = Tensor::<3>::from_data(
+        TensorData::new(
+            (0..w.steps())
+                .flat_map(|_| [0.01f32, 0.0, 0.0, 0.0, 0.0, 0.0])
+                .collect::<Vec<_>>(),
+            [1, w.steps(), 6],
+        ),
+        &device,
+    );
+    let pred = targets.clone() + bias;
+    let per_step = model.loss(pred.clone(), &b, 100.0).into_scalar::<f32>();
+    let drift = model.drift_loss(pred, &b, 100.0).into_scalar::<f32>();
+    assert!((per_step - 1e-4).abs() < 1e-8, "{per_step}");
+    assert!(
+        (drift - steps * 1e-4).abs() < 1e-6,
+        "{drift} vs {}",
+        steps * 1e-4
+    );
+    // Alternating errors cancel in the drift term.
+    let alt = Tensor::<3>::from_data(
+        TensorData::new(
+            (0..w.steps())
+                .flat_map(|k| {
+                    [
+                        if k % 2 == 0 { 0.01f32 } else { -0.01 },
+                        0.0,
+                        0.0,
+                        0.0,
+                        0.0,
+                        0.0,
+                    ]
+                })
+                .collect::<Vec<_>>(),
+            [1, w.steps(), 6],
+        ),
+        &device,
+    );
+    let drift = model
+        .drift_loss(targets + alt, &b, 100.0)
+        .into_scalar::<f32>();
+    assert!(drift < 1e-4 / steps + 1e-9, "{drift}");
 }
