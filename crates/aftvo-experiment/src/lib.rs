@@ -27,6 +27,7 @@ pub mod progress;
 pub mod report;
 pub mod results;
 pub mod runs;
+pub mod sources;
 pub mod tables;
 
 pub use error::{ExperimentError, Result};

@@ -9,8 +9,9 @@ use aftvo_core::dataset::SequenceData;
 use aftvo_filter::ekf::{EkfConfig, run_ekf};
 use aftvo_filter::interp::interpolation_fusion;
 use aftvo_filter::single::single_camera;
+use aftvo_filter::smoother::fixed_lag_smoother;
 use aftvo_filter::tune::{Grid, GridPoint, TuneSequence, grid_search};
-use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence_strided};
+use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence_lagged, fuse_sequence_strided};
 use serde::{Serialize, Serializer};
 use std::path::Path;
 
@@ -23,10 +24,16 @@ pub enum Method {
     Ekf,
     /// Interpolation fusion.
     Interpolation,
-    /// The AFT as `aftvo fuse` runs it (2 s windows every 1 s).
+    /// The AFT as `aftvo fuse` runs it (2 s windows every 1 s: up to 1 s of look-ahead).
     Aft,
-    /// The AFT deciding every query at most 0.1 s after its time.
-    AftLowLatency,
+    /// The AFT deciding every query from the measurements arrived by its time (look-ahead 0).
+    AftCausal,
+    /// The AFT deciding every query 1 s after its time (a window ending there).
+    AftLag,
+    /// The fixed-lag RTS smoother with the EKF's model, look-ahead 0.
+    SmootherCausal,
+    /// The fixed-lag RTS smoother, look-ahead 1 s (the AFT's longest).
+    Smoother,
 }
 
 impl Method {
@@ -37,7 +44,21 @@ impl Method {
             Method::Ekf => "EKF",
             Method::Interpolation => "Interpolation",
             Method::Aft => "AFT-VO",
-            Method::AftLowLatency => "AFT-VO, ≤ 0.1 s latency",
+            Method::AftCausal => "AFT-VO, causal",
+            Method::AftLag => "AFT-VO, 1 s lag",
+            Method::SmootherCausal => "RTS smoother, causal",
+            Method::Smoother => "RTS smoother, 1 s lag",
+        }
+    }
+
+    /// Seconds of measurements after a query that the method may use (at most): 0 for the causal
+    /// ones, the AFT's stride for the AFT (its default: half of a 2 s window, so 0–1 s), the lag
+    /// of the lagged ones; interpolation needs the next frame of every camera (about 0.1 s).
+    pub fn look_ahead_s(self) -> f64 {
+        match self {
+            Method::SingleCamera | Method::Ekf | Method::AftCausal | Method::SmootherCausal => 0.0,
+            Method::Interpolation => 0.1,
+            Method::Aft | Method::AftLag | Method::Smoother => 1.0,
         }
     }
 }
@@ -60,7 +81,19 @@ pub enum Estimator<'a> {
     Ekf(&'a EkfConfig),
     /// Interpolation fusion of every camera in the measurements.
     Interpolation,
-    /// The AFT with sliding windows of `window_s` ending every `stride_s`.
+    /// The fixed-lag RTS smoother with the EKF's model and `lag_s` of look-ahead.
+    Smoother(&'a EkfConfig, f64),
+    /// The AFT with a window ending `lag_s` after every query (0: causal).
+    AftLagged {
+        /// The loaded model.
+        fusion: &'a Fusion,
+        /// Window length, s.
+        window_s: f64,
+        /// Look-ahead, s.
+        lag_s: f64,
+    },
+    /// The AFT with sliding windows of `window_s` ending every `stride_s` (0: at every query,
+    /// causal).
     Aft {
         /// The loaded model.
         fusion: &'a Fusion,
@@ -77,7 +110,8 @@ impl Estimator<'_> {
             Estimator::Single { .. } => "single camera",
             Estimator::Ekf(_) => "EKF",
             Estimator::Interpolation => "interpolation",
-            Estimator::Aft { .. } => "AFT",
+            Estimator::Smoother(..) => "smoother",
+            Estimator::Aft { .. } | Estimator::AftLagged { .. } => "AFT",
         }
     }
 
@@ -100,6 +134,10 @@ impl Estimator<'_> {
                 interpolation_fusion(&s.measurements, &s.meta.extrinsics(), &queries)
                     .within(what)?,
             ),
+            Estimator::Smoother(cfg, lag_s) => Some(
+                fixed_lag_smoother(&s.measurements, &s.meta.extrinsics(), &queries, cfg, lag_s)
+                    .within(what)?,
+            ),
             Estimator::Aft {
                 fusion,
                 window_s,
@@ -110,6 +148,17 @@ impl Estimator<'_> {
                 Queries::Times(queries),
                 window_s,
                 stride_s,
+            )),
+            Estimator::AftLagged {
+                fusion,
+                window_s,
+                lag_s,
+            } => Some(fuse_sequence_lagged(
+                fusion,
+                &s.measurements,
+                Queries::Times(queries),
+                window_s,
+                lag_s,
             )),
         })
     }

@@ -222,25 +222,44 @@ pub fn synthesise(
 
 /// The demo's closing lines: the figures, what they show, where everything is, what to run next.
 pub fn demo_summary(o: &Outcome, out: &Path) -> String {
-    let get = |m| o.rmse(Table::III, m);
-    let (aft, ekf, single) = (
-        get(Method::Aft),
-        get(Method::Ekf),
-        get(Method::SingleCamera),
+    let mut table = String::from(
+        "method                      look-ahead  RPE/0.1 s   APE (SE3)   RPE/50 m   heading   path err\n",
     );
+    for m in [
+        Method::Aft,
+        Method::AftLag,
+        Method::Smoother,
+        Method::AftCausal,
+        Method::Ekf,
+        Method::SingleCamera,
+    ] {
+        if let Some(r) = find(&o.rows, Table::III, m, None) {
+            table += &format!(
+                "{:<28}{:>6.1} s {:>9.4} m {:>9.3} m {:>9.3} m {:>8.2}° {:>8.2} %\n",
+                m.name(),
+                m.look_ahead_s(),
+                r.rmse,
+                r.ape_m,
+                r.rpe_50m_m,
+                r.heading_deg,
+                r.path_err_pct
+            );
+        }
+    }
+    let get = |m| o.rmse(Table::III, m);
     format!(
-        "done in {:.0} s. Test split, RPE translation RMSE per 0.1 s: AFT-VO {aft:.4} m, EKF {ekf:.4} m, \
-         interpolation {:.4} m, single camera (CAM_FRONT) {single:.4} m.\n\
-         what it shows: against CAM_FRONT alone, the AFT's error is {:.2}× and the EKF's {:.2}×; \
-         the AFT's is {:.2}× the tuned EKF's (below 1× is better; REPORT.md has it per condition, \
+        "done in {:.0} s. Test split, per step (the paper's RPE, translation RMSE per 0.1 s) and whole trajectories \
+         (means over sequences):\n{table}\
+         what it shows: at equal look-ahead the AFT's per-step error is {:.2}× the EKF's (causal) and {:.2}× the \
+         1 s-lag smoother's; its APE is {:.2}× the EKF's (below 1× is better; REPORT.md has it per condition, \
          and the AFT here had a short CPU training).\n\
          report: {}  ·  plots: {}/traj_<condition>.png  ·  numbers: results.csv, results.json  ·  trajectories: {}/traj/\n\
          next: `aftvo experiment paper --data {} --out report` runs all three tables (about 10 trainings).",
         o.seconds,
-        get(Method::Interpolation),
-        aft / single,
-        ekf / single,
-        aft / ekf,
+        get(Method::AftCausal) / get(Method::Ekf),
+        get(Method::AftLag) / get(Method::Smoother),
+        find(&o.rows, Table::III, Method::Aft, None).map_or(f64::NAN, |r| r.ape_m)
+            / find(&o.rows, Table::III, Method::Ekf, None).map_or(f64::NAN, |r| r.ape_m),
         o.report.display(),
         out.display(),
         out.display(),

@@ -158,10 +158,12 @@ pub fn table2(rows: &[Row]) -> String {
 pub fn table3(t: &Table3) -> String {
     let mut md = format!(
         "## Table III — conditions\n\nSingle camera: {}'s measurements dead-reckoned (the MDN-VO row); \
-         EKF and interpolation fuse every camera; AFT is the full model. What each has seen when it outputs a pose: \
-         the EKF only measurements up to the query (a causal filter); interpolation the camera frames on both sides \
-         of it; AFT-VO, as `aftvo fuse` runs it (2 s windows every 1 s), up to 1 s after it (0.5 s on average); \
-         the last row is the same model with windows every 0.1 s, so at most 0.1 s after it.\n\n",
+         the others fuse every camera. Methods are grouped by what they have seen when they output a pose \
+         (look-ahead): the causal ones only measurements arrived by the query (the EKF, with mid-interval \
+         stamps, up to half a frame after it); interpolation needs every camera's next frame; the RTS smoother \
+         with a 1 s lag and AFT-VO as `aftvo fuse` runs it (2 s windows every 1 s) up to 1 s after it. \
+         `AFT-VO, causal` and `AFT-VO, 1 s lag` are the same model with a window ending at (1 s after) every \
+         query, so they compare with the EKF and the smoothers at exactly equal look-ahead.\n\n",
         t.single_camera
     );
     let mut head = String::from("| Method |");
@@ -214,12 +216,56 @@ pub fn table3(t: &Table3) -> String {
     );
     let _ = writeln!(
         md,
-        "Overall (all conditions):\n\n| Method | {TABLE_HEAD} |\n|---|---|---|---|---|"
+        "Overall (all conditions), the paper's per-step RPE beside the whole trajectories (means over \
+         sequences: APE after SE(3) alignment, RPE over 50 m of path, heading drift from the first to the \
+         last pose, path-length error):\n\n\
+         | Method | look-ahead (s) | {TABLE_HEAD} | APE (m) | RPE/50 m (m) | heading (°) | path err (%) |\n\
+         |---|---|---|---|---|---|---|---|---|---|"
     );
     for m in TABLE3 {
         if let Some(r) = cell(m, None) {
-            let _ = writeln!(md, "| {} | {} |", m.name(), fmt_row(r));
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {:.3} | {:.3} | {:.2} | {:.2} |",
+                m.name(),
+                m.look_ahead_s(),
+                fmt_row(r),
+                r.ape_m,
+                r.rpe_50m_m,
+                r.heading_deg,
+                r.path_err_pct
+            );
         }
+    }
+    let all = |m: Method| cell(m, None);
+    if let (Some(a), Some(ac), Some(al), Some(e), Some(sm)) = (
+        all(Method::Aft),
+        all(Method::AftCausal),
+        all(Method::AftLag),
+        all(Method::Ekf),
+        all(Method::Smoother),
+    ) {
+        let _ = writeln!(
+            md,
+            "\nWhole trajectories, AFT-VO against the EKF: APE {:.3} vs {:.3} m — {}; heading drift {:.2}° vs \
+             {:.2}° — {}; path-length error {:.2} % vs {:.2} % — {}. Per step at equal look-ahead: causal AFT-VO \
+             {:.4} m vs the EKF {:.4} m — {}; AFT-VO with a 1 s lag {:.4} m vs the 1 s-lag smoother {:.4} m — {}.",
+            a.ape_m,
+            e.ape_m,
+            holds(a.ape_m < e.ape_m),
+            a.heading_deg,
+            e.heading_deg,
+            holds(a.heading_deg <= e.heading_deg),
+            a.path_err_pct,
+            e.path_err_pct,
+            holds(a.path_err_pct <= e.path_err_pct),
+            ac.rmse,
+            e.rmse,
+            holds(ac.rmse < e.rmse),
+            al.rmse,
+            sm.rmse,
+            holds(al.rmse < sm.rmse),
+        );
     }
     let _ = writeln!(
         md,

@@ -4,7 +4,7 @@ use crate::error::{Context, Result};
 use crate::methods::Method;
 use aftvo_core::Trajectory;
 use aftvo_core::dataset::{Condition, SequenceData};
-use aftvo_core::eval::{EvalOptions, evaluate_rpe};
+use aftvo_core::eval::{EvalOptions, WholeTrajectory, evaluate_rpe, whole_trajectory};
 use aftvo_core::metrics::{PoseRelation, RpeOptions, Statistics};
 use serde::{Serialize, Serializer};
 use std::collections::BTreeMap;
@@ -84,11 +84,19 @@ pub struct Row {
     pub std: f64,
     /// RPE rotation-angle RMSE, degrees.
     pub rot_rmse_deg: f64,
+    /// Whole trajectories, mean over sequences: APE (SE(3)-aligned) RMSE, m.
+    pub ape_m: f64,
+    /// RPE translation RMSE over 50 m of path (origin-aligned), m.
+    pub rpe_50m_m: f64,
+    /// Heading drift first → last pose, degrees.
+    pub heading_deg: f64,
+    /// Path-length error |estimate / reference − 1|, %.
+    pub path_err_pct: f64,
 }
 
 /// The header of `results.csv`.
-pub const CSV_HEADER: &str =
-    "table,row,method,cameras,condition,sequences,n,rmse_m,max_m,mean_m,std_m,rot_rmse_deg\n";
+pub const CSV_HEADER: &str = "table,row,method,cameras,condition,sequences,n,rmse_m,max_m,mean_m,std_m,rot_rmse_deg,\
+     ape_m,rpe_50m_m,heading_deg,path_err_pct\n";
 
 /// A CSV field in double quotes (inner quotes doubled, RFC 4180).
 fn quoted(text: &str) -> String {
@@ -101,7 +109,7 @@ pub fn to_csv(rows: &[Row]) -> String {
     for r in rows {
         let _ = writeln!(
             csv,
-            "{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6}",
+            "{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4}",
             r.table.name(),
             quoted(&r.row),
             quoted(r.method.name()),
@@ -113,7 +121,11 @@ pub fn to_csv(rows: &[Row]) -> String {
             r.max,
             r.mean,
             r.std,
-            r.rot_rmse_deg
+            r.rot_rmse_deg,
+            r.ape_m,
+            r.rpe_50m_m,
+            r.heading_deg,
+            r.path_err_pct
         );
     }
     csv
@@ -141,6 +153,14 @@ pub struct RpeErrors {
     trans: BTreeMap<Option<Condition>, Vec<f64>>,
     rot: BTreeMap<Option<Condition>, Vec<f64>>,
     seqs: BTreeMap<Option<Condition>, usize>,
+    whole: BTreeMap<Option<Condition>, Vec<WholeTrajectory>>,
+}
+
+fn mean_of(v: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = v
+        .filter(|x| x.is_finite())
+        .fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    if n == 0 { f64::NAN } else { sum / n as f64 }
 }
 
 impl RpeErrors {
@@ -156,7 +176,9 @@ impl RpeErrors {
             let (_, tr) = evaluate_rpe(&s.gt, t, &EvalOptions::default(), &RpeOptions::default())
                 .within(what)?;
             let (_, rr) = evaluate_rpe(&s.gt, t, &EvalOptions::default(), &rot).within(what)?;
+            let w = whole_trajectory(&s.gt, t).within(what)?;
             for key in [None, Some(s.entry.condition)] {
+                e.whole.entry(key).or_default().push(w);
                 e.trans.entry(key).or_default().extend(&tr.errors);
                 e.rot.entry(key).or_default().extend(&rr.errors);
                 *e.seqs.entry(key).or_default() += 1;
@@ -174,6 +196,23 @@ impl RpeErrors {
         Statistics::of(Self::errors(&self.trans, condition)).rmse
     }
 
+    /// The mean whole-trajectory figures of a condition (or all, `None`).
+    pub fn whole(&self, condition: Option<Condition>) -> WholeTrajectory {
+        let w = self.whole.get(&condition).map_or(&[][..], |v| &v[..]);
+        WholeTrajectory {
+            ape_m: mean_of(w.iter().map(|x| x.ape_m)),
+            rpe_50m_m: mean_of(w.iter().map(|x| x.rpe_50m_m)),
+            heading_deg: mean_of(w.iter().map(|x| x.heading_deg)),
+            path_ratio: mean_of(w.iter().map(|x| x.path_ratio)),
+        }
+    }
+
+    /// The mean path-length error |ratio − 1| of a condition, %.
+    pub fn path_err_pct(&self, condition: Option<Condition>) -> f64 {
+        let w = self.whole.get(&condition).map_or(&[][..], |v| &v[..]);
+        100.0 * mean_of(w.iter().map(|x| (x.path_ratio - 1.0).abs()))
+    }
+
     /// The result row of these errors.
     pub fn row(
         &self,
@@ -185,6 +224,7 @@ impl RpeErrors {
     ) -> Row {
         let t = Statistics::of(Self::errors(&self.trans, condition));
         let r = Statistics::of(Self::errors(&self.rot, condition));
+        let w = self.whole(condition);
         Row {
             table,
             row: row.into(),
@@ -198,6 +238,10 @@ impl RpeErrors {
             mean: t.mean,
             std: t.std,
             rot_rmse_deg: r.rmse,
+            ape_m: w.ape_m,
+            rpe_50m_m: w.rpe_50m_m,
+            heading_deg: w.heading_deg,
+            path_err_pct: self.path_err_pct(condition),
         }
     }
 }

@@ -9,6 +9,7 @@ use crate::results::{Row, RpeErrors, Table};
 use crate::runs::{TrainedRun, ensure_run};
 use aftvo_core::Trajectory;
 use aftvo_core::dataset::{Condition, Dataset, SequenceData, Split};
+use aftvo_core::eval::whole_trajectory;
 use aftvo_filter::ekf::EkfConfig;
 use aftvo_filter::tune::{Grid, GridPoint};
 use aftvo_nn::Device;
@@ -109,6 +110,27 @@ impl Experiment {
             fusion: &fusion,
             window_s: self.window_s,
             stride_s,
+        }
+        .run_all(
+            seqs,
+            Some(&self.traj_dir(method)),
+            &format!("fusing ({method})"),
+        )
+    }
+
+    /// Fuses with a window ending `lag_s` after every query (0: causal).
+    pub fn fuse_lagged(
+        &self,
+        run: &RunDir,
+        seqs: &[SequenceData],
+        method: &str,
+        lag_s: f64,
+    ) -> Result<Vec<Trajectory>> {
+        let fusion = Fusion::load(run, &self.dev)?;
+        Estimator::AftLagged {
+            fusion: &fusion,
+            window_s: self.window_s,
+            lag_s,
         }
         .run_all(
             seqs,
@@ -264,13 +286,16 @@ pub struct Table3 {
     pub plots: Vec<(String, String)>,
 }
 
-/// Table III's methods, in order.
-pub const TABLE3: [Method; 5] = [
+/// Table III's methods, in order: the causal ones (look-ahead 0), then those that look ahead.
+pub const TABLE3: [Method; 8] = [
     Method::SingleCamera,
     Method::Ekf,
+    Method::SmootherCausal,
+    Method::AftCausal,
     Method::Interpolation,
+    Method::Smoother,
+    Method::AftLag,
     Method::Aft,
-    Method::AftLowLatency,
 ];
 
 /// Table III: every method per condition, and a trajectory plot per condition.
@@ -284,16 +309,35 @@ pub fn table3(x: &mut Experiment, sh: &Shared) -> Result<Table3> {
         "single",
     )?;
     let interp = x.baseline(Estimator::Interpolation, &sh.test, "interp")?;
-    // The same model deciding every query at most 0.1 s after its time (windows every 0.1 s):
-    // the default fusion decides a query up to one stride (half a window) after it, so it has
-    // seen measurements from after the query, which the EKF never has.
-    let aft_rt = x.fuse(&sh.full_run, &sh.test, "aft-realtime", 0.1)?;
+    // Equal look-ahead: the default fusion decides a query up to one stride (1 s) after it, so
+    // it is set beside the smoother with a 1 s lag; the same model deciding every query at its
+    // time (windows ending at the queries) beside the EKF and the causal smoother.
+    let smoother0 = x.baseline(
+        Estimator::Smoother(&sh.ekf, 0.0),
+        &sh.test,
+        "smoother-causal",
+    )?;
+    let smoother = x.baseline(
+        Estimator::Smoother(&sh.ekf, Method::Aft.look_ahead_s()),
+        &sh.test,
+        "smoother",
+    )?;
+    let aft_causal = x.fuse_lagged(&sh.full_run, &sh.test, "aft-causal", 0.0)?;
+    let aft_lag = x.fuse_lagged(
+        &sh.full_run,
+        &sh.test,
+        "aft-lag",
+        Method::AftLag.look_ahead_s(),
+    )?;
     let errors = [
         RpeErrors::of(&sh.test, &single)?,
         sh.e_ekf.clone(),
+        RpeErrors::of(&sh.test, &smoother0)?,
+        RpeErrors::of(&sh.test, &aft_causal)?,
         RpeErrors::of(&sh.test, &interp)?,
+        RpeErrors::of(&sh.test, &smoother)?,
+        RpeErrors::of(&sh.test, &aft_lag)?,
         sh.e_aft.clone(),
-        RpeErrors::of(&sh.test, &aft_rt)?,
     ];
     let conditions: Vec<(Condition, usize)> = Condition::ALL
         .into_iter()
@@ -344,14 +388,29 @@ fn trajectory_plots(
             t
         };
         let reference = series_of("ground truth", &s.gt, axes);
+        // Each legend entry carries the trajectory's whole-sequence figures.
+        let label = |name: &str, t: &Trajectory| match whole_trajectory(&s.gt, t) {
+            Ok(w) => format!(
+                "{name}: APE {:.2} m, heading {:.1}°, path {:+.1} %",
+                w.ape_m,
+                w.heading_deg,
+                100.0 * (w.path_ratio - 1.0)
+            ),
+            Err(_) => name.to_string(),
+        };
+        let single_name = format!("single ({})", short_of(single_camera));
         let estimates = [
             series_of(
-                &format!("single ({})", short_of(single_camera)),
+                &label(&single_name, &single[k]),
                 &anchored(&single[k]),
                 axes,
             ),
-            series_of("EKF", &anchored(&sh.ekf_trajs[k]), axes),
-            series_of("AFT-VO", &anchored(&sh.aft[k]), axes),
+            series_of(
+                &label("EKF", &sh.ekf_trajs[k]),
+                &anchored(&sh.ekf_trajs[k]),
+                axes,
+            ),
+            series_of(&label("AFT-VO", &sh.aft[k]), &anchored(&sh.aft[k]), axes),
         ];
         let file = format!("traj_{}.png", c.name());
         let title = format!("{} — {}", s.entry.name, c.name());

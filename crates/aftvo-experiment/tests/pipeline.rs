@@ -64,14 +64,40 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
     let mut plan = Plan::new(&data, &out, cfg.to_str().unwrap()).unwrap();
     plan.parts = Parts::tables(&[3], true, false).unwrap();
     let o = paper::run(&plan).unwrap();
-    // Table III: 5 methods × (conditions + all); degradation: AFT and EKF per camera count.
+    // Table III: 8 methods × (conditions + all); degradation: AFT and EKF per camera count.
     let t3: Vec<_> = o.rows.iter().filter(|r| r.table == Table::III).collect();
     let ds = Dataset::open(&data).unwrap();
     let test = ds.load_split(Split::Test, &[]).unwrap();
     let mut conditions: Vec<_> = test.iter().map(|s| s.entry.condition).collect();
     conditions.sort();
     conditions.dedup();
-    assert_eq!(t3.len(), 5 * (conditions.len() + 1));
+    assert_eq!(t3.len(), 8 * (conditions.len() + 1));
+    // Whole trajectories beside the per-step metric, and no drift: the AFT (a correction on top
+    // of the smoother, here barely trained) keeps heading and path length within bounds of the
+    // EKF's, and the causal AFT too.
+    let all = |m: Method| {
+        t3.iter()
+            .find(|r| r.method == m && r.condition.is_none())
+            .copied()
+            .unwrap()
+    };
+    let ekf_row = all(Method::Ekf);
+    for m in [Method::Aft, Method::AftCausal, Method::AftLag] {
+        let r = all(m);
+        assert!(r.ape_m.is_finite() && r.heading_deg.is_finite(), "{r:?}");
+        assert!(
+            r.heading_deg <= 1.5 * ekf_row.heading_deg + 0.5,
+            "{m:?} heading drift {:.2}° vs the EKF's {:.2}°",
+            r.heading_deg,
+            ekf_row.heading_deg
+        );
+        assert!(
+            r.path_err_pct <= ekf_row.path_err_pct + 1.0,
+            "{m:?} path-length error {:.2} % vs the EKF's {:.2} %",
+            r.path_err_pct,
+            ekf_row.path_err_pct
+        );
+    }
     let deg = o
         .rows
         .iter()
@@ -105,7 +131,7 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
     assert_eq!(csv.lines().count(), o.rows.len() + 1);
     assert!(
-        csv.contains(",\"AFT-VO, ≤ 0.1 s latency\","),
+        csv.contains(",\"AFT-VO, causal\","),
         "labels with commas are quoted"
     );
     let md = std::fs::read_to_string(&o.report).unwrap();

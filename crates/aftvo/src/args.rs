@@ -118,6 +118,14 @@ pub enum BaselineCommand {
     ///
     /// The synchronising approach the paper contrasts with; it uses frames after each query.
     Interp(InterpArgs),
+    /// Fixed-lag RTS smoother: the EKF's twist model smoothed over a look-ahead.
+    ///
+    /// Each interval between queries is decided from the measurements arrived by its end +
+    /// --lag: `--lag 0` is causal, `--lag 1` matches the AFT's default look-ahead (2 s windows
+    /// every 1 s), so methods can be compared at equal latency.
+    ///
+    /// Example: aftvo baseline smoother --data data/nusc --config ekf/ekf.toml --lag 1 --out traj/smoother
+    Smoother(SmootherArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -455,6 +463,48 @@ pub enum DatasetCommand {
     /// Add a sequence made of real VO outputs (Measurement files) and a ground truth to a dataset
     /// directory, so that fusion can train and run on it.
     Assemble(AssembleArgs),
+    /// Build the two-source scenario: a real VO trajectory and a second, worse source of the same
+    /// drive reporting the same sigmas, split by frame into train / val / test sequences.
+    ///
+    /// Source B is the ground truth read --offset later (asynchronous), each relative motion
+    /// perturbed by independent noise --noise-factor × the VO's own per-frame error. Train the
+    /// AFT on it and it has to learn from the data which source to trust.
+    ///
+    /// Example: aftvo dataset two-sources --gt KITTI_00_gt.txt --times KITTI_00_gt_times.txt
+    ///          --vo KITTI_00_ORB.txt --out data/two-sources
+    TwoSources(TwoSourcesArgs),
+}
+
+/// `aftvo dataset two-sources`.
+#[derive(Args, Debug)]
+pub struct TwoSourcesArgs {
+    /// Ground truth (KITTI poses, or any format with timestamps).
+    #[arg(long, value_name = "FILE")]
+    pub gt: PathBuf,
+    /// The VO trajectory of the same frames.
+    #[arg(long, value_name = "FILE")]
+    pub vo: PathBuf,
+    /// Times file (seconds per line) for KITTI files.
+    #[arg(long, value_name = "FILE")]
+    pub times: Option<PathBuf>,
+    /// Source B's noise as a multiple of the VO's per-frame error.
+    #[arg(long, default_value_t = 2.0)]
+    pub noise_factor: f64,
+    /// Source B's poses are this much later than the VO's, s.
+    #[arg(long, default_value_t = 0.05)]
+    pub offset: f64,
+    /// First frame of the validation sequence.
+    #[arg(long, default_value_t = 2600)]
+    pub val_from: usize,
+    /// First frame of the test sequence.
+    #[arg(long, default_value_t = 3000)]
+    pub test_from: usize,
+    /// Seed of source B's noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output dataset directory.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -601,6 +651,23 @@ pub struct EkfArgs {
     pub tune_split: Split,
 }
 
+/// `aftvo baseline smoother`.
+#[derive(Args, Debug)]
+pub struct SmootherArgs {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Cameras fused, comma-separated (default all).
+    #[arg(long, value_delimiter = ',')]
+    pub cameras: Vec<String>,
+    /// The EKF's TOML (q_linear, q_angular, gate, r_scale), e.g. the ekf.toml that
+    /// `aftvo baseline ekf` tuned; without it the EKF's defaults.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Look-ahead, s: measurements arrived up to this long after a query are used for it.
+    #[arg(long, default_value_t = 1.0)]
+    pub lag: f64,
+}
+
 /// `aftvo baseline interp`.
 #[derive(Args, Debug)]
 pub struct InterpArgs {
@@ -702,6 +769,11 @@ pub struct FuseArgs {
     /// Length of the sliding windows, s.
     #[arg(long, default_value_t = 2.0)]
     pub window_seconds: f64,
+    /// Fixed look-ahead, s: a window ends this long after every query and decides it from the
+    /// measurements arrived by then (`--lag 0`: causal, real-time output; one decoding per query).
+    /// Without it windows end every half window, so a query sees 0 to 1 s of later measurements.
+    #[arg(long, value_name = "S")]
+    pub lag: Option<f64>,
     /// Output folder (with --data) or TUM file (with --measurements / --stream: `-` for stdout).
     #[arg(long, value_name = "DIR_OR_FILE")]
     pub out: PathBuf,

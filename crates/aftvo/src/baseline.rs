@@ -1,6 +1,6 @@
-//! `aftvo baseline single|ekf|interp`: the classical baselines over a dataset's measurements.
+//! `aftvo baseline single|ekf|interp|smoother`: the classical baselines over a dataset's measurements.
 
-use crate::args::{CommonArgs, EkfArgs, InterpArgs, SingleArgs};
+use crate::args::{CommonArgs, EkfArgs, InterpArgs, SingleArgs, SmootherArgs};
 use aftvo_core::dataset::{Dataset, SequenceData};
 use aftvo_experiment::methods::{Estimator, read_ekf_config, tune_ekf};
 use aftvo_filter::tune::Grid;
@@ -74,5 +74,21 @@ pub fn interp(a: &InterpArgs) -> Result<()> {
         &seqs,
         Estimator::Interpolation,
         "interpolation-fusion",
+    )
+}
+
+/// `aftvo baseline smoother`.
+pub fn smoother(a: &SmootherArgs) -> Result<()> {
+    let ds = open(&a.common)?;
+    let cfg = match &a.config {
+        Some(path) => read_ekf_config(path)?,
+        None => aftvo_filter::ekf::EkfConfig::default(),
+    };
+    let seqs = ds.load_split(a.common.split, &a.cameras)?;
+    write_all(
+        &a.common,
+        &seqs,
+        Estimator::Smoother(&cfg, a.lag),
+        &format!("smoother ({} s lag)", a.lag),
     )
 }

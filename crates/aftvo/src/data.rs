@@ -1,7 +1,9 @@
 //! `aftvo synth`, `aftvo dataset …` and `aftvo measurements …`: making, inspecting and
 //! assembling datasets of asynchronous Measurements.
 
-use crate::args::{AssembleArgs, DatasetCommand, InfoArgs, MeasurementsCommand, SynthArgs};
+use crate::args::{
+    AssembleArgs, DatasetCommand, InfoArgs, MeasurementsCommand, SynthArgs, TwoSourcesArgs,
+};
 use aftvo_core::dataset::{
     CameraMeta, Dataset, SequenceEntry, assemble_sequence, camera_stats, identity_cameras,
     stats_table,
@@ -64,6 +66,7 @@ pub fn dataset(c: &DatasetCommand) -> Result<()> {
     match c {
         DatasetCommand::Info(a) => info(a),
         DatasetCommand::Assemble(a) => assemble(a),
+        DatasetCommand::TwoSources(a) => two_sources(a),
     }
 }
 
@@ -191,5 +194,35 @@ pub fn measurements(c: &MeasurementsCommand) -> Result<()> {
             eprintln!("wrote {} measurements to {}", all.len(), a.out.display());
         }
     }
+    Ok(())
+}
+
+/// `aftvo dataset two-sources`.
+fn two_sources(a: &TwoSourcesArgs) -> Result<()> {
+    use aftvo_experiment::sources::{TwoSources, build};
+    let gt = read_trajectory(&a.gt, None, a.times.as_deref())?;
+    let vo = read_trajectory(&a.vo, None, a.times.as_deref())?;
+    let o = TwoSources {
+        noise_factor: a.noise_factor,
+        offset_s: a.offset,
+        val_from: a.val_from,
+        test_from: a.test_from,
+        seed: a.seed,
+        ..TwoSources::default()
+    };
+    let built = build(&gt, &vo, &o, &a.out)?;
+    eprintln!(
+        "wrote {} (sequences train, val, test): {} = the VO (per-frame error {:.4} m, {:.5} rad on the \
+         training part), {} = the ground truth {} s later with {}× that noise; both report {} m / {} rad",
+        a.out.display(),
+        o.name_a,
+        built.a_error.0,
+        built.a_error.1,
+        o.name_b,
+        o.offset_s,
+        o.noise_factor,
+        o.sigma_trans_m,
+        o.sigma_rot_rad
+    );
     Ok(())
 }

@@ -7,7 +7,7 @@ use aftvo_core::measurement::read_measurements;
 use aftvo_experiment::progress::bar;
 use aftvo_experiment::runs::{named_config, train_with_progress};
 use aftvo_nn::RunDir;
-use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence, stream_jsonl};
+use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence, fuse_sequence_lagged, stream_jsonl};
 use anyhow::{Result, bail};
 use std::path::Path;
 
@@ -35,6 +35,19 @@ pub fn train_aft(a: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// Fuses one sequence: windows every half window, or one `--lag` after every query.
+fn fuse_one(
+    fusion: &Fusion,
+    a: &FuseArgs,
+    ms: &[aftvo_core::measurement::Measurement],
+    queries: Queries,
+) -> aftvo_core::Trajectory {
+    match a.lag {
+        Some(lag) => fuse_sequence_lagged(fusion, ms, queries, a.window_seconds, lag),
+        None => fuse_sequence(fusion, ms, queries, a.window_seconds),
+    }
+}
+
 /// `aftvo fuse`.
 pub fn fuse(a: &FuseArgs) -> Result<()> {
     let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
@@ -46,6 +59,7 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
         stream_jsonl(
             &fusion,
             a.window_seconds,
+            a.lag,
             queries,
             stdin,
             &mut out,
@@ -61,10 +75,7 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
         for s in &seqs {
             fusion.check_cameras(&s.measurements, &s.entry.name)?;
             let queries = Queries::parse(&a.queries, Some(&s.gt))?;
-            s.write_estimate(
-                &a.out,
-                &fuse_sequence(&fusion, &s.measurements, queries, a.window_seconds),
-            )?;
+            s.write_estimate(&a.out, &fuse_one(&fusion, a, &s.measurements, queries))?;
             b.inc(1);
         }
         b.finish_and_clear();
@@ -81,7 +92,7 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
     let ms = read_measurements(path)?;
     fusion.check_cameras(&ms, &path.display().to_string())?;
     let queries = Queries::parse(&a.queries, None)?;
-    let t = fuse_sequence(&fusion, &ms, queries, a.window_seconds);
+    let t = fuse_one(&fusion, a, &ms, queries);
     write_trajectory(&a.out, &t, Format::Tum)?;
     eprintln!("wrote {} fused poses to {}", t.len(), a.out.display());
     Ok(())

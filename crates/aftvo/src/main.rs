@@ -33,6 +33,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Baseline(BaselineCommand::Single(a)) => baseline::single(&a),
         Command::Baseline(BaselineCommand::Ekf(a)) => baseline::ekf(&a),
         Command::Baseline(BaselineCommand::Interp(a)) => baseline::interp(&a),
+        Command::Baseline(BaselineCommand::Smoother(a)) => baseline::smoother(&a),
         Command::Demo(a) => experiment::demo(&a),
         Command::Experiment(ExperimentCommand::Paper(a)) => experiment::paper(&a),
         Command::ExportReference(a) => fusion::export_reference(&a),

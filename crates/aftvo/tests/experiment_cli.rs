@@ -91,12 +91,38 @@ fn baselines_write_trajectories_and_the_ekf_saves_its_tuning() {
         "--out",
         s(&single),
     ]));
+    let smoother = dir.path().join("smoother");
+    ok(&aftvo(&[
+        "baseline",
+        "smoother",
+        "--data",
+        s(&data),
+        "--config",
+        s(&ekf.join("ekf.toml")),
+        "--lag",
+        "0.5",
+        "--out",
+        s(&smoother),
+    ]));
     assert_eq!(tum_files(&interp), files);
     assert_eq!(tum_files(&single), files);
+    assert_eq!(tum_files(&smoother), files);
+    let bad = aftvo(&[
+        "baseline",
+        "smoother",
+        "--data",
+        s(&data),
+        "--lag",
+        "-1",
+        "--out",
+        s(&smoother),
+    ]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("lag"));
     // Every output evaluates against its ground truth.
     let seq = files[0].trim_end_matches(".tum");
     let gt = data.join(seq).join("gt.tum");
-    for d in [&ekf, &interp, &single] {
+    for d in [&ekf, &interp, &single, &smoother] {
         let j = ok(&aftvo(&[
             "eval",
             "rpe",
@@ -262,6 +288,17 @@ fn demo_runs_end_to_end() {
         err.contains("AFT-VO") && err.contains("EKF") && err.contains("REPORT.md"),
         "{err}"
     );
+    // It ends with the whole-trajectory figures beside the per-step one, at equal look-ahead.
+    for needle in [
+        "APE",
+        "RPE/50 m",
+        "heading",
+        "path err",
+        "AFT-VO, causal",
+        "RTS smoother",
+    ] {
+        assert!(err.contains(needle), "missing {needle} in:\n{err}");
+    }
     let md = std::fs::read_to_string(out_dir.join("REPORT.md")).unwrap();
     assert!(md.contains("## Table III"));
     assert!(!md.contains("## Table I "));

@@ -198,6 +198,64 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
         "about 5 Hz over 8 s: {}",
         from_file.len()
     );
+    // Causal fusion (a window ending at every query) streams the same poses as offline too.
+    let causal_out = dir.join("c.tum");
+    ok(&aftvo(&[
+        "fuse",
+        "--run",
+        s(run),
+        "--measurements",
+        s(ms),
+        "--queries",
+        "5hz",
+        "--lag",
+        "0",
+        "--out",
+        s(&causal_out),
+    ]));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_aftvo"))
+        .args([
+            "fuse",
+            "--run",
+            s(run),
+            "--stream",
+            "--queries",
+            "5hz",
+            "--lag",
+            "0",
+            "--out",
+            "-",
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(&std::fs::read(ms).unwrap())
+        .unwrap();
+    let streamed = child.wait_with_output().unwrap();
+    assert!(streamed.status.success());
+    let causal: Vec<String> = std::fs::read_to_string(&causal_out)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(String::from)
+        .collect();
+    assert_eq!(
+        String::from_utf8(streamed.stdout)
+            .unwrap()
+            .lines()
+            .collect::<Vec<_>>(),
+        causal
+    );
+    assert_eq!(causal.len(), from_file.len(), "every query is decided");
+    assert_ne!(
+        causal, from_file,
+        "a causal fusion sees less than the default"
+    );
 }
 
 /// The single-camera baseline writes one trajectory per test sequence; an unknown camera is named.
