@@ -150,8 +150,9 @@ pub struct WholeTrajectory {
     /// RPE translation RMSE over 50 m of path, origin-aligned (evo `rpe --delta 50
     /// --delta_unit m --align_origin`), m; NaN for a path shorter than 50 m.
     pub rpe_50m_m: f64,
-    /// Heading drift: |change of yaw (about the world's z axis) from the first to the last
-    /// associated pose, estimate − reference|, degrees (z-up worlds: nuScenes, the benchmark).
+    /// Heading drift: |change of heading from the first to the last associated pose, estimate −
+    /// reference|, degrees; heading is the rotation about the vertical, taken as the axis along
+    /// which the reference extends least (z in a vehicle's world, y in KITTI's camera frame).
     pub heading_deg: f64,
     /// Path length of the estimate / of the reference over the associated poses.
     pub path_ratio: f64,
@@ -192,7 +193,29 @@ pub fn whole_trajectory(reference: &Trajectory, est: &Trajectory) -> Result<Whol
         _ => f64::NAN,
     };
     let (g, e) = (&pair.reference.poses, &pair.estimate.poses);
-    let yaw = |p: &crate::geometry::Pose| p.rotation[(1, 0)].atan2(p.rotation[(0, 0)]);
+    // The vertical is the axis along which the reference extends least (z for a vehicle's
+    // world, y for KITTI's camera frame); heading is the rotation about it.
+    let up = {
+        let n = g.len().max(1) as f64;
+        let mean = g
+            .iter()
+            .map(|p| p.translation)
+            .sum::<nalgebra::Vector3<f64>>()
+            / n;
+        let var = g
+            .iter()
+            .map(|p| (p.translation - mean).map(|x| x * x))
+            .sum::<nalgebra::Vector3<f64>>();
+        var.imin()
+    };
+    let yaw = |p: &crate::geometry::Pose| {
+        let r = &p.rotation;
+        match up {
+            0 => r[(2, 1)].atan2(r[(1, 1)]),
+            1 => r[(0, 2)].atan2(r[(0, 0)]),
+            _ => r[(1, 0)].atan2(r[(0, 0)]),
+        }
+    };
     let (heading_deg, path_ratio) = match (g.first(), g.last(), e.first(), e.last()) {
         (Some(g0), Some(g1), Some(e0), Some(e1)) => {
             let err = (yaw(e1) - yaw(e0)) - (yaw(g1) - yaw(g0));

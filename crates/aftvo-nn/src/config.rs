@@ -186,9 +186,16 @@ pub struct AftConfig {
 }
 
 impl AftConfig {
-    /// The paper's configuration (4 + 4 layers, d_model 512, 4 heads).
+    /// The paper's AFT: 4 + 4 layers, d_model 512, 4 heads, and its decoder — no prior, the
+    /// previous pose fed back, the reported sigmas trusted (`configs/aft-paper.toml`). The
+    /// defaults differ only in the decoder (a correction of the smoother prior).
     pub fn paper() -> Self {
-        AftConfig::default()
+        let mut c = AftConfig::default();
+        c.model.prior = Prior::None;
+        c.model.feedback = Feedback::Outputs;
+        c.train.calibrate = false;
+        c.train.causal_windows = 0.0;
+        c
     }
 
     /// A configuration that trains in minutes on 2 CPU cores (d_model 128, 2 + 2 layers).

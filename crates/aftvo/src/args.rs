@@ -64,11 +64,13 @@ pub enum Command {
     ///
     /// Example: aftvo fuse --run runs/small --data data/nusc --split test --out fused/
     Fuse(FuseArgs),
-    /// Generate a benchmark, train the AFT, run the baselines, write a report (≈ 5 min on 2 cores).
+    /// Generate a benchmark, train the AFT, run the baselines, write a report (≈ 10 min on 2 cores).
     ///
-    /// Writes demo-out/REPORT.md (the paper's Table III analogue: single camera, EKF,
-    /// interpolation and AFT-VO per condition), trajectory plots per condition, results.csv/json,
-    /// every trajectory, the trained run and the EKF's tuning. Rerunning reuses what is done.
+    /// Writes demo-out/REPORT.md (the paper's Table III analogue: single camera, EKF, RTS
+    /// smoother, interpolation and AFT-VO per condition, at equal look-ahead, with APE, RPE over
+    /// 50 m, heading drift and path-length error beside the per-step RPE), trajectory plots per
+    /// condition, results.csv/json, every trajectory, the trained run and the EKF's tuning.
+    /// Rerunning reuses what is done.
     Demo(DemoArgs),
     /// Reproduce the paper's experiments on a dataset.
     #[command(subcommand)]
@@ -141,6 +143,12 @@ pub enum EvalCommand {
     /// KITTI odometry benchmark metric: translational (%) and rotational (deg/100 m) error over
     /// segments of 100…800 m.
     Kitti(KittiArgs),
+    /// Whole-trajectory figures: APE after SE(3) alignment, RPE over 50 m (origin-aligned),
+    /// heading drift (yaw change, first to last pose, against the reference) and path-length
+    /// ratio — what a plot shows and the per-step RPE does not.
+    ///
+    /// Example: aftvo eval whole --gt gt.tum --est fused.tum --json
+    Whole(KittiArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -664,7 +672,7 @@ pub struct SmootherArgs {
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Look-ahead, s: measurements arrived up to this long after a query are used for it.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub lag: f64,
 }
 
@@ -772,7 +780,7 @@ pub struct FuseArgs {
     /// Fixed look-ahead, s: a window ends this long after every query and decides it from the
     /// measurements arrived by then (`--lag 0`: causal, real-time output; one decoding per query).
     /// Without it windows end every half window, so a query sees 0 to 1 s of later measurements.
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", value_parser = non_negative_seconds, allow_negative_numbers = true)]
     pub lag: Option<f64>,
     /// Output folder (with --data) or TUM file (with --measurements / --stream: `-` for stdout).
     #[arg(long, value_name = "DIR_OR_FILE")]
@@ -850,4 +858,12 @@ pub struct DemoArgs {
     /// Seed of the data and the training.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+}
+
+/// A number of seconds ≥ 0 (for `--lag`).
+fn non_negative_seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!("{text}: expected a number of seconds ≥ 0")),
+    }
 }

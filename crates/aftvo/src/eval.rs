@@ -107,3 +107,20 @@ pub fn kitti(a: &KittiArgs) -> Result<()> {
     );
     Ok(())
 }
+
+/// `aftvo eval whole`.
+pub fn whole(a: &KittiArgs) -> Result<()> {
+    let pair = &a.pair;
+    let gt = load_gt(&pair.gt, &pair.read)?;
+    let est = load_est(&pair.est, &pair.read)?;
+    let w = aftvo_core::eval::whole_trajectory(&gt, &est)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&w)?);
+        return Ok(());
+    }
+    println!(
+        "APE (SE(3)-aligned) {:.4} m · RPE over 50 m {:.4} m · heading drift {:.3}° · path length {:.4} × the reference's",
+        w.ape_m, w.rpe_50m_m, w.heading_deg, w.path_ratio
+    );
+    Ok(())
+}

@@ -23,6 +23,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(EvalCommand::Rpe(a)) => eval::rpe(&a),
         Command::Eval(EvalCommand::Ape(a)) => eval::ape(&a),
         Command::Eval(EvalCommand::Kitti(a)) => eval::kitti(&a),
+        Command::Eval(EvalCommand::Whole(a)) => eval::whole(&a),
         Command::Plot(PlotCommand::Traj(a)) => plot::traj(&a),
         Command::Plot(PlotCommand::Error(a)) => plot::error(&a),
         Command::Synth(a) => data::synth(&a),

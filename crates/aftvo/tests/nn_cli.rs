@@ -251,7 +251,22 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
             .collect::<Vec<_>>(),
         causal
     );
-    assert_eq!(causal.len(), from_file.len(), "every query is decided");
+    // The same 5 Hz queries up to the last measurement (the default's last window, ending after
+    // it, may decide one more).
+    let stamp = |l: &String| l.split_whitespace().next().unwrap_or_default().to_string();
+    assert!(
+        causal.len() + 1 >= from_file.len() && causal.len() <= from_file.len(),
+        "{} vs {}",
+        causal.len(),
+        from_file.len()
+    );
+    assert!(
+        causal
+            .iter()
+            .zip(&from_file)
+            .all(|(a, b)| stamp(a) == stamp(b)),
+        "every query is decided at the same stamps"
+    );
     assert_ne!(
         causal, from_file,
         "a causal fusion sees less than the default"
