@@ -92,8 +92,7 @@ pub enum Estimator<'a> {
         /// Look-ahead, s.
         lag_s: f64,
     },
-    /// The AFT with sliding windows of `window_s` ending every `stride_s` (0: at every query,
-    /// causal).
+    /// The AFT with sliding windows of `window_s` ending every `stride_s`.
     Aft {
         /// The loaded model.
         fusion: &'a Fusion,

@@ -337,8 +337,7 @@ pub fn fuse_sequence(
 /// [`fuse_sequence`] with windows ending every `stride_s`: a query is decided by the first window
 /// ending at or after it, so it has seen at most `stride_s` of measurements after its time
 /// (0.1 s: a real-time output 0.1 s late, at ten times the inference cost of the default).
-/// `stride_s` = 0 is causal fusion ([`StreamFuser::causal`]): windows end at the queries.
-/// [`fuse_sequence_lagged`] gives every query the same look-ahead.
+/// [`fuse_sequence_lagged`] gives every query the same look-ahead (0: causal).
 pub fn fuse_sequence_strided(
     fusion: &Fusion,
     measurements: &[Measurement],
@@ -346,12 +345,14 @@ pub fn fuse_sequence_strided(
     window_s: f64,
     stride_s: f64,
 ) -> Trajectory {
-    let mut f = StreamFuser::new(fusion, window_s, queries);
-    f = if stride_s <= 0.0 {
-        f.causal()
-    } else {
-        f.with_stride(stride_s)
-    };
+    fuse_recorded(
+        StreamFuser::new(fusion, window_s, queries).with_stride(stride_s),
+        measurements,
+    )
+}
+
+/// Pushes a recorded sequence through a fuser and finishes it: the whole trajectory.
+fn fuse_recorded(mut f: StreamFuser<'_>, measurements: &[Measurement]) -> Trajectory {
     let mut poses = Vec::new();
     for m in measurements {
         poses.extend(f.push(m.clone()));
@@ -373,16 +374,9 @@ pub fn fuse_sequence_lagged(
     window_s: f64,
     lag_s: f64,
 ) -> Trajectory {
-    let mut f = StreamFuser::new(fusion, window_s, queries).with_lag(lag_s);
-    let mut poses = Vec::new();
-    for m in measurements {
-        poses.extend(f.push(m.clone()));
-    }
-    poses.extend(f.finish());
-    Trajectory::from_stamped(
-        "aft",
-        poses.iter().map(|p| p.t_us as f64 / 1e6).collect(),
-        poses.iter().map(|p| p.pose).collect(),
+    fuse_recorded(
+        StreamFuser::new(fusion, window_s, queries).with_lag(lag_s),
+        measurements,
     )
 }
 

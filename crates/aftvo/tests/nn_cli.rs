@@ -143,11 +143,9 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
     single_camera_baseline(dir.path(), &data, name);
 }
 
-/// The same measurements fused from a file and as a stream at 5 Hz give the same poses.
-fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
-    // The same measurements as a file and as a stream at 5 Hz.
-    let file_out = dir.join("f.tum");
-    ok(&aftvo(&[
+/// `aftvo fuse` of a measurement file at 5 Hz (with `extra` flags): the TUM lines written.
+fn fuse_file(run: &Path, ms: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
+    let mut args = vec![
         "fuse",
         "--run",
         s(run),
@@ -155,20 +153,25 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
         s(ms),
         "--queries",
         "5hz",
-        "--out",
-        s(&file_out),
-    ]));
+    ];
+    args.extend_from_slice(extra);
+    args.extend(["--out", s(out)]);
+    ok(&aftvo(&args));
+    std::fs::read_to_string(out)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(String::from)
+        .collect()
+}
+
+/// `aftvo fuse --stream` of the same file fed to stdin (with `extra` flags): the lines printed.
+fn fuse_stream(run: &Path, ms: &Path, extra: &[&str]) -> Vec<String> {
+    let mut args = vec!["fuse", "--run", s(run), "--stream", "--queries", "5hz"];
+    args.extend_from_slice(extra);
+    args.extend(["--out", "-"]);
     let mut child = Command::new(env!("CARGO_BIN_EXE_aftvo"))
-        .args([
-            "fuse",
-            "--run",
-            s(run),
-            "--stream",
-            "--queries",
-            "5hz",
-            "--out",
-            "-",
-        ])
+        .args(&args)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .spawn()
@@ -181,15 +184,18 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
         .unwrap();
     let streamed = child.wait_with_output().unwrap();
     assert!(streamed.status.success());
-    let streamed = String::from_utf8(streamed.stdout).unwrap();
-    let from_file: Vec<String> = std::fs::read_to_string(&file_out)
+    String::from_utf8(streamed.stdout)
         .unwrap()
         .lines()
-        .filter(|l| !l.starts_with('#'))
         .map(String::from)
-        .collect();
+        .collect()
+}
+
+/// The same measurements fused from a file and as a stream at 5 Hz give the same poses.
+fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
+    let from_file = fuse_file(run, ms, &dir.join("f.tum"), &[]);
     assert_eq!(
-        streamed.lines().collect::<Vec<_>>(),
+        fuse_stream(run, ms, &[]),
         from_file,
         "streaming and offline fusion differ"
     );
@@ -199,58 +205,8 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
         from_file.len()
     );
     // Causal fusion (a window ending at every query) streams the same poses as offline too.
-    let causal_out = dir.join("c.tum");
-    ok(&aftvo(&[
-        "fuse",
-        "--run",
-        s(run),
-        "--measurements",
-        s(ms),
-        "--queries",
-        "5hz",
-        "--lag",
-        "0",
-        "--out",
-        s(&causal_out),
-    ]));
-    let mut child = Command::new(env!("CARGO_BIN_EXE_aftvo"))
-        .args([
-            "fuse",
-            "--run",
-            s(run),
-            "--stream",
-            "--queries",
-            "5hz",
-            "--lag",
-            "0",
-            "--out",
-            "-",
-        ])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(&std::fs::read(ms).unwrap())
-        .unwrap();
-    let streamed = child.wait_with_output().unwrap();
-    assert!(streamed.status.success());
-    let causal: Vec<String> = std::fs::read_to_string(&causal_out)
-        .unwrap()
-        .lines()
-        .filter(|l| !l.starts_with('#'))
-        .map(String::from)
-        .collect();
-    assert_eq!(
-        String::from_utf8(streamed.stdout)
-            .unwrap()
-            .lines()
-            .collect::<Vec<_>>(),
-        causal
-    );
+    let causal = fuse_file(run, ms, &dir.join("c.tum"), &["--lag", "0"]);
+    assert_eq!(fuse_stream(run, ms, &["--lag", "0"]), causal);
     // The same 5 Hz queries up to the last measurement (the default's last window, ending after
     // it, may decide one more).
     let stamp = |l: &String| l.split_whitespace().next().unwrap_or_default().to_string();
