@@ -183,6 +183,14 @@ pub enum Error {
     /// Alignment is impossible (e.g. degenerate, collinear points).
     #[error("{0}")]
     Alignment(String),
+    /// A result that would contain NaN or infinity: refused instead of written.
+    #[error("{what}: {detail}; nothing was written")]
+    NonFinite {
+        /// The result (a file, a metric).
+        what: String,
+        /// Where the first non-finite value is, and where it may come from.
+        detail: String,
+    },
 }
 
 impl Error {

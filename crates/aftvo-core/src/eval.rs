@@ -61,7 +61,38 @@ pub fn evaluate_rpe(
 ) -> Result<(PreparedPair, MetricResult)> {
     let pair = prepare(reference, est, opts)?;
     let result = rpe(&pair.reference, &pair.estimate, rpe_opts)?;
+    finite_result("RPE", &pair, &result)?;
     Ok((pair, result))
+}
+
+/// A metric over no pair, or with a NaN or infinite error value, is refused: a result that
+/// reads `"rmse": null` (or NaN in a table) is not a number anyone can use.
+fn finite_result(metric: &str, pair: &PreparedPair, r: &MetricResult) -> Result<()> {
+    let names = || {
+        format!(
+            "{} of {} against {}",
+            metric, pair.estimate.name, pair.reference.name
+        )
+    };
+    if r.errors.is_empty() {
+        return Err(crate::Error::Metric(format!(
+            "{}: no pose pair to evaluate ({} associated poses); use a smaller --delta or longer trajectories",
+            names(),
+            pair.reference.len()
+        )));
+    }
+    if let Some(i) = r.errors.iter().position(|e| !e.is_finite()) {
+        return Err(crate::Error::NonFinite {
+            what: names(),
+            detail: format!(
+                "the error of value {} (pose {}) is {}: the poses hold values too large (or not finite) to compare",
+                i + 1,
+                r.ids.get(i).copied().unwrap_or(i) + 1,
+                r.errors[i]
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// `evo_ape`: association, alignment, APE.
@@ -73,6 +104,7 @@ pub fn evaluate_ape(
 ) -> Result<(PreparedPair, MetricResult)> {
     let pair = prepare(reference, est, opts)?;
     let result = ape(&pair.reference, &pair.estimate, relation)?;
+    finite_result("APE", &pair, &result)?;
     Ok((pair, result))
 }
 

@@ -25,6 +25,7 @@ pub mod metrics;
 pub mod rng;
 pub mod sync;
 pub mod trajectory;
+pub mod validate;
 
 pub use error::{Error, LineProblem, ParseError, Result};
 pub use geometry::Pose;

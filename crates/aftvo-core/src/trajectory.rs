@@ -48,6 +48,31 @@ impl Trajectory {
         self.poses.is_empty()
     }
 
+    /// The first pose (or stamp) holding NaN or infinity, as "pose I (t = T s)", if any: what a
+    /// writer refuses to write.
+    pub fn first_non_finite(&self) -> Option<String> {
+        let stamp = |i: usize| {
+            self.stamps_s
+                .as_ref()
+                .and_then(|s| s.get(i))
+                .map(|t| format!(" (t = {t} s)"))
+                .unwrap_or_default()
+        };
+        let bad_stamp = self
+            .stamps_s
+            .as_ref()
+            .and_then(|s| s.iter().position(|t| !t.is_finite()));
+        let bad_pose = self.poses.iter().position(|p| {
+            !(p.translation.iter().all(|x| x.is_finite())
+                && p.rotation.iter().all(|x| x.is_finite()))
+        });
+        let i = match (bad_stamp, bad_pose) {
+            (Some(a), Some(b)) => a.min(b),
+            (a, b) => a.or(b)?,
+        };
+        Some(format!("pose {}{} is not finite", i + 1, stamp(i)))
+    }
+
     /// Moves the world frame onto the first pose, which becomes the identity (`T₀⁻¹ · T_i`):
     /// how every estimator of the project starts its output.
     pub fn rebase_to_first(&mut self) {

@@ -33,6 +33,36 @@ pub fn assemble_sequence(
     gt: &Trajectory,
     mut measurements: Vec<Measurement>,
 ) -> Result<()> {
+    crate::validate::name("name", &entry.name)?;
+    if entry.name.contains(['/', '\\']) || entry.name.starts_with('.') {
+        return Err(Error::invalid(
+            "name",
+            format!("{:?}: expected a sequence name, not a path", entry.name),
+        ));
+    }
+    let (Some(first), Some(last)) = (
+        measurements.iter().map(|m| m.t_prev).min(),
+        measurements.iter().map(|m| m.t).max(),
+    ) else {
+        return Err(Error::invalid(
+            "measurements",
+            "the files hold no measurement",
+        ));
+    };
+    let stamps = gt.stamps_s.as_deref().unwrap_or_default();
+    let (g0, g1) = (
+        stamps.first().copied().unwrap_or(f64::NAN),
+        stamps.last().copied().unwrap_or(f64::NAN),
+    );
+    let (m0, m1) = (first as f64 / 1e6, last as f64 / 1e6);
+    if !(g0 < m1 && m0 < g1) {
+        return Err(Error::invalid(
+            "gt",
+            format!(
+                "the ground truth spans [{g0:.3}, {g1:.3}] s and the measurements [{m0:.3}, {m1:.3}] s: they do not overlap; check that both use the same clock (seconds vs µs, epoch)"
+            ),
+        ));
+    }
     for m in &measurements {
         if !cameras.iter().any(|c| c.name == m.camera) {
             return Err(Error::UnknownCamera {

@@ -160,6 +160,28 @@ impl CameraMeta {
         }
     }
 
+    /// Whether the entry can be used: finite, `T_body_cam` rigid (orthonormal rotation within
+    /// 1e-6, last row 0 0 0 1), a rate ≥ 0.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let v = &self.t_body_cam;
+        if !v.iter().all(|x| x.is_finite() && x.abs() < 1e6) {
+            return Err("T_body_cam holds a value that is not finite (or ≥ 1e6)".into());
+        }
+        let r = self.pose().rotation;
+        let dev = (r * r.transpose() - Matrix3::identity()).abs().max();
+        if dev > 1e-6 || r.determinant() < 0.0 || v[12..] != [0.0, 0.0, 0.0, 1.0] {
+            return Err(format!(
+                "T_body_cam is not a rigid transform (|R·Rᵀ − I| = {dev:.2e}, det {:.4}, last row {:?}); expected a rotation and a translation",
+                r.determinant(),
+                &v[12..]
+            ));
+        }
+        if !(self.rate_hz.is_finite() && self.rate_hz >= 0.0) {
+            return Err(format!("rate_hz is {}, expected ≥ 0", self.rate_hz));
+        }
+        crate::validate::name("name", &self.name).map_err(|e| e.to_string())
+    }
+
     /// The extrinsics as a pose.
     pub fn pose(&self) -> Pose {
         let v = &self.t_body_cam;
@@ -291,9 +313,33 @@ pub struct Dataset {
 }
 
 impl Dataset {
-    /// Opens `dir/dataset.json`.
+    /// Opens `dir/dataset.json` (sequence names are checked: unique, and names rather than
+    /// paths, so an index never points outside its folder).
     pub fn open(dir: &Path) -> Result<Dataset> {
-        let index: DatasetIndex = read_json(&dir.join("dataset.json"))?;
+        let path = dir.join("dataset.json");
+        let index: DatasetIndex = read_json(&path)?;
+        let bad = |reason: String| {
+            Error::from(crate::error::ParseError {
+                path: path.clone(),
+                line: 0,
+                problem: crate::error::LineProblem::Other(reason),
+            })
+        };
+        for (i, e) in index.sequences.iter().enumerate() {
+            if e.name.is_empty()
+                || e.name.starts_with('.')
+                || e.name.contains(['/', '\\'])
+                || e.name.chars().any(char::is_control)
+            {
+                return Err(bad(format!(
+                    "sequence {:?} is not a folder name of the dataset; expected a name without path separators",
+                    e.name
+                )));
+            }
+            if index.sequences[..i].iter().any(|o| o.name == e.name) {
+                return Err(bad(format!("sequence {:?} is listed twice", e.name)));
+            }
+        }
         Ok(Dataset {
             dir: dir.to_path_buf(),
             index,
@@ -314,9 +360,24 @@ impl Dataset {
             .filter(move |e| split.is_none_or(|s| e.split == s))
     }
 
-    /// Reads a sequence's `meta.json`.
+    /// Reads a sequence's `meta.json` (each camera's `T_body_cam` must be a rigid transform).
     pub fn meta(&self, name: &str) -> Result<SequenceMeta> {
-        read_json(&self.dir.join(name).join("meta.json"))
+        let path = self.dir.join(name).join("meta.json");
+        let meta: SequenceMeta = read_json(&path)?;
+        for c in &meta.cameras {
+            if let Err(reason) = c.check() {
+                return Err(crate::error::ParseError {
+                    path: path.clone(),
+                    line: 0,
+                    problem: crate::error::LineProblem::Other(format!(
+                        "camera {:?}: {reason}",
+                        c.name
+                    )),
+                }
+                .into());
+            }
+        }
+        Ok(meta)
     }
 
     /// The cameras of the dataset (those of its first sequence), restricted to `subset` when it

@@ -127,8 +127,15 @@ pub fn read_trajectory(
     Ok(traj)
 }
 
-/// Writes a trajectory in the given format (TUM and EuRoC need timestamps).
+/// Writes a trajectory in the given format (TUM and EuRoC need timestamps). A trajectory with
+/// a NaN or infinite value is refused ([`Error::NonFinite`], naming the file and the pose).
 pub fn write_trajectory(path: &Path, traj: &Trajectory, format: Format) -> Result<()> {
+    if let Some(detail) = traj.first_non_finite() {
+        return Err(Error::NonFinite {
+            what: format!("{} (trajectory {:?})", path.display(), traj.name),
+            detail,
+        });
+    }
     let text = match format {
         Format::Tum => write_tum(traj)?,
         Format::Kitti => write_kitti(traj),

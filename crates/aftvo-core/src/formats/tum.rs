@@ -38,6 +38,12 @@ pub fn write_tum(traj: &Trajectory) -> Result<String> {
         trajectory: traj.name.clone(),
         needed_for: "TUM needs them (give a times file)".into(),
     })?;
+    if let Some(detail) = traj.first_non_finite() {
+        return Err(Error::NonFinite {
+            what: format!("TUM output of trajectory {:?}", traj.name),
+            detail,
+        });
+    }
     let mut out = String::from("# timestamp tx ty tz qx qy qz qw\n");
     for (t, p) in stamps.iter().zip(&traj.poses) {
         let [w, x, y, z] = matrix_to_quaternion_wxyz(&p.rotation);

@@ -43,14 +43,13 @@ pub fn measurements_from_trajectory(
             ),
         ));
     }
-    if !(o.sigma_trans_m > 0.0 && o.sigma_rot_rad > 0.0) {
-        return Err(Error::invalid(
-            "sigma_trans/sigma_rot",
-            format!(
-                "sigmas must be > 0 (got {} m, {} rad)",
-                o.sigma_trans_m, o.sigma_rot_rad
-            ),
-        ));
+    crate::validate::positive("sigma_trans", o.sigma_trans_m, 1e3)?;
+    crate::validate::positive("sigma_rot", o.sigma_rot_rad, std::f64::consts::PI)?;
+    crate::validate::name("camera", &o.camera)?;
+    for (name, v) in [("from", o.from_s), ("to", o.to_s)] {
+        if let Some(v) = v {
+            crate::validate::finite(name, &[v])?;
+        }
     }
     let keep: Vec<usize> = (0..traj.len())
         .filter(|i| *i >= o.phase && (*i - o.phase).is_multiple_of(o.every))
@@ -77,7 +76,7 @@ pub fn measurements_from_trajectory(
             o.sigma_rot_rad,
             o.sigma_rot_rad,
         ];
-        out.push(Measurement {
+        let m = Measurement {
             camera: o.camera.clone(),
             t_prev,
             t,
@@ -87,7 +86,23 @@ pub fn measurements_from_trajectory(
                 sigma: s,
             }],
             truth: None,
-        });
+        };
+        // What this writes, aftvo reads: poses a minute apart or absurd stamps are refused
+        // here, naming the pose, instead of in a later command.
+        if let Err(reason) = m.validate() {
+            return Err(Error::invalid(
+                "traj",
+                format!(
+                    "{}: poses {} and {} (t = {} s, {} s) give no usable measurement: {reason}",
+                    traj.name,
+                    i + 1,
+                    j + 1,
+                    stamps[i],
+                    stamps[j]
+                ),
+            ));
+        }
+        out.push(m);
     }
     if out.is_empty() {
         return Err(Error::invalid(

@@ -8,12 +8,14 @@
 //!
 //! Modules: the type and its moments here, the file format in `jsonl`, the import of any VO
 //! system's trajectory in `import`, the move into the body frame (mean and covariance, one rule
-//! for every fusion method) in `frame`, one camera's dead reckoning in `dead_reckon`.
+//! for every fusion method) in `frame`, one camera's dead reckoning in `dead_reckon`, the bounded reordering
+//! buffer of live streams in `reorder`.
 
 mod dead_reckon;
 mod frame;
 mod import;
 mod jsonl;
+mod reorder;
 
 pub use dead_reckon::dead_reckon;
 pub use frame::BodyGaussian;
@@ -22,8 +24,14 @@ pub use jsonl::{
     format_measurements, parse_measurements, read_measurements, sort_measurements,
     write_measurements,
 };
+pub use reorder::{Arrival, Reorder};
 
 use serde::{Deserialize, Serialize};
+
+/// Largest |timestamp| of a measurement, µs (about 3000 years: far from `i64` overflow).
+pub const MAX_ABS_TIME_US: i64 = 100_000_000_000_000_000;
+/// Longest interval `t − t_prev` of a measurement, µs (one minute).
+pub const MAX_INTERVAL_US: i64 = 60_000_000;
 
 /// One Gaussian component with diagonal covariance.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -84,14 +92,36 @@ impl Measurement {
         if self.camera.is_empty() {
             return Err("camera name is empty".into());
         }
+        if self.camera.chars().any(char::is_control) {
+            return Err(format!(
+                "camera name {:?} holds control characters",
+                self.camera
+            ));
+        }
         if self.t <= self.t_prev {
             return Err(format!(
                 "t ({}) must be after t_prev ({})",
                 self.t, self.t_prev
             ));
         }
-        if self.mixture.is_empty() {
-            return Err("mixture has no components; expected at least one".into());
+        if self.t_prev.abs() > MAX_ABS_TIME_US || self.t.abs() > MAX_ABS_TIME_US {
+            return Err(format!(
+                "t_prev/t ({}, {}) are beyond ±{MAX_ABS_TIME_US} µs; expected microseconds of a real clock",
+                self.t_prev, self.t
+            ));
+        }
+        if self.t - self.t_prev > MAX_INTERVAL_US {
+            return Err(format!(
+                "t − t_prev is {} s; expected a frame pair at most {} s apart",
+                (self.t - self.t_prev) as f64 / 1e6,
+                MAX_INTERVAL_US / 1_000_000
+            ));
+        }
+        if self.mixture.is_empty() || self.mixture.len() > 64 {
+            return Err(format!(
+                "mixture has {} components; expected 1 to 64",
+                self.mixture.len()
+            ));
         }
         let mut sum = 0.0;
         for (i, c) in self.mixture.iter().enumerate() {
@@ -101,12 +131,17 @@ impl Measurement {
                     c.w
                 ));
             }
-            if c.mu.iter().any(|v| !v.is_finite()) {
-                return Err(format!("component {i}: mu has a non-finite value"));
-            }
-            if c.sigma.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+            if c.mu.iter().any(|v| !(v.is_finite() && v.abs() <= 1e4)) {
                 return Err(format!(
-                    "component {i}: every sigma must be a finite number > 0"
+                    "component {i}: mu has a value that is not finite or beyond ±1e4; expected metres and radians of one frame pair"
+                ));
+            }
+            if c.sigma
+                .iter()
+                .any(|v| !(v.is_finite() && (1e-12..=1e4).contains(v)))
+            {
+                return Err(format!(
+                    "component {i}: every sigma must be a number in [1e-12, 1e4]"
                 ));
             }
             sum += c.w;
