@@ -162,11 +162,18 @@ pub fn measure(
             }
         }
     }
+    let mut components = mixture(cfg, rng, mu, reported);
+    // Extreme (but valid) configurations can multiply beyond what the Measurement format
+    // accepts: keep every value inside it (no preset comes near these limits).
+    for c in &mut components {
+        c.mu = c.mu.map(|v| v.clamp(-1e4, 1e4));
+        c.sigma = c.sigma.map(|v| v.clamp(1e-12, 1e4));
+    }
     Measurement {
         camera: camera.to_string(),
         t_prev,
         t,
-        mixture: mixture(cfg, rng, mu, reported),
+        mixture: components,
         truth: Some(truth),
     }
 }

@@ -164,6 +164,38 @@ impl Rig {
             if !(0.0..1.0).contains(&c.drop_probability) {
                 return Err(invalid(Some(&c.name), "drop_probability must be in [0, 1)"));
             }
+            aftvo_core::validate::name("camera.name", &c.name)?;
+            if rig.cameras.iter().filter(|o| o.name == c.name).count() > 1 {
+                return Err(invalid(Some(&c.name), "two cameras have this name"));
+            }
+            let finite = |v: f64| v.is_finite() && v.abs() <= 1e4;
+            if !(c.position_m.iter().all(|v| finite(*v))
+                && finite(c.yaw_deg)
+                && finite(c.pitch_deg)
+                && c.rate_changes.iter().all(|r| finite(r.at_s)))
+            {
+                return Err(invalid(
+                    Some(&c.name),
+                    "position_m, yaw_deg, pitch_deg and rate_changes.at_s must be finite (|v| ≤ 1e4)",
+                ));
+            }
+            if c.rate_hz > 1000.0 || c.rate_changes.iter().any(|r| r.rate_hz > 1000.0) {
+                return Err(invalid(Some(&c.name), "rates must be ≤ 1000 Hz"));
+            }
+            if !(c.phase_ms.is_finite() && (0.0..=1e4).contains(&c.phase_ms))
+                || !(c.jitter_ms.is_finite() && (0.0..=1e3).contains(&c.jitter_ms))
+            {
+                return Err(invalid(
+                    Some(&c.name),
+                    "phase_ms must be in [0, 10000] and jitter_ms in [0, 1000]",
+                ));
+            }
+            if !(c.noise_factor.is_finite() && (0.01..=1e3).contains(&c.noise_factor)) {
+                return Err(invalid(
+                    Some(&c.name),
+                    "noise_factor must be in [0.01, 1000]",
+                ));
+            }
         }
         Ok(())
     }

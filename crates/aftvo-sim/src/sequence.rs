@@ -46,6 +46,11 @@ pub fn simulate(
                 .map(|p| p.compose(&t_body_cam))
         };
         for w in times.windows(2) {
+            // A camera silent for more than a minute (a stop, drops) has lost track: no
+            // measurement spans the gap (the Measurement format's longest interval).
+            if w[1] - w[0] > aftvo_core::measurement::MAX_INTERVAL_US {
+                continue;
+            }
             let (Some(a), Some(b)) = (pose_cam(w[0]), pose_cam(w[1])) else {
                 continue;
             };

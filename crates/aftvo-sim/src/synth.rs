@@ -97,6 +97,11 @@ impl SimConfig {
                 "{}: unknown section {section:?}; expected [driving], [model] or [[camera]]",
                 path.display()
             )),
+            // A field out of range: name the file too.
+            other @ (SynthError::InvalidRig { .. }
+            | SynthError::Core(aftvo_core::Error::InvalidOption { .. })) => {
+                SynthError::Toml(format!("{}: {other}", path.display()))
+            }
             other => other,
         })
     }
@@ -134,11 +139,65 @@ impl SimConfig {
         let cfg: SimConfig = toml::Value::Table(merged)
             .try_into()
             .map_err(|e: toml::de::Error| SynthError::Toml(e.to_string()))?;
-        Rig {
-            cameras: cfg.cameras.clone(),
-        }
-        .validate()?;
+        cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// Range-checks every field (the error names it as `section.field` with the valid range),
+    /// so that a config never writes a dataset that aftvo's own readers then reject.
+    pub fn validate(&self) -> Result<(), SynthError> {
+        use aftvo_core::validate::{below, count, in_range, positive};
+        let d = &self.driving;
+        let pair = |name: &str, v: [f64; 2], max: f64| -> aftvo_core::Result<()> {
+            positive(name, v[0], max)?;
+            in_range(name, v[1], v[0], max)
+        };
+        pair("driving.cruise_speed_mps", d.cruise_speed_mps, 70.0)?;
+        positive("driving.max_accel_mps2", d.max_accel_mps2, 20.0)?;
+        positive("driving.max_decel_mps2", d.max_decel_mps2, 20.0)?;
+        positive("driving.turn_speed_mps", d.turn_speed_mps, 70.0)?;
+        positive("driving.turn_radius_m", d.turn_radius_m, 1e4)?;
+        pair("driving.arc_radius_m", d.arc_radius_m, 1e5)?;
+        below("driving.stop_probability", d.stop_probability, 0.0, 1.0)?;
+        in_range("driving.grade_amplitude", d.grade_amplitude, 0.0, 0.5)?;
+        in_range("driving.roll_amplitude_rad", d.roll_amplitude_rad, 0.0, 0.5)?;
+        in_range("driving.sample_rate_hz", d.sample_rate_hz, 20.0, 2000.0)?;
+        let m = &self.model;
+        // Reported sigmas are products of these factors and must stay ≥ 1e-12 (the readers'
+        // floor): each factor has a floor.
+        in_range("model.sigma_trans_m", m.sigma_trans_m, 1e-6, 10.0)?;
+        in_range("model.sigma_rot_rad", m.sigma_rot_rad, 1e-6, 1.0)?;
+        in_range(
+            "model.speed_factor_per_mps",
+            m.speed_factor_per_mps,
+            0.0,
+            10.0,
+        )?;
+        for f in m.condition_factor {
+            in_range("model.condition_factor", f, 0.01, 100.0)?;
+        }
+        below("model.correlation", m.correlation, 0.0, 1.0)?;
+        in_range("model.scale_bias_std", m.scale_bias_std, 0.0, 0.5)?;
+        in_range("model.rot_bias_std_rad", m.rot_bias_std_rad, 0.0, 0.5)?;
+        for f in m.failures_per_minute {
+            in_range("model.failures_per_minute", f, 0.0, 600.0)?;
+        }
+        in_range("model.failure_duration_s", m.failure_duration_s, 0.0, 600.0)?;
+        in_range("model.failure_trans_m", m.failure_trans_m, 0.0, 100.0)?;
+        in_range("model.failure_rot_rad", m.failure_rot_rad, 0.0, 3.0)?;
+        in_range(
+            "model.sigma_report_factor",
+            m.sigma_report_factor,
+            0.01,
+            100.0,
+        )?;
+        count("model.components", m.components, 1, 16)?;
+        positive("model.main_weight", m.main_weight, 1.0)?;
+        in_range("model.component_spread", m.component_spread, 0.0, 100.0)?;
+        Rig {
+            cameras: self.cameras.clone(),
+        }
+        .validate()
     }
 }
 
@@ -422,6 +481,13 @@ fn write_sequence(
     Ok(seq.measurements.len())
 }
 
+/// Longest sequence `generate` makes, s (two hours).
+pub const MAX_SECONDS: f64 = 7200.0;
+/// Most sequences in one dataset.
+pub const MAX_SEQUENCES: usize = 100_000;
+/// Most driving in one dataset, s (about 11 days; ~70 GB of measurements at six cameras).
+pub const MAX_TOTAL_SECONDS: f64 = 1e6;
+
 /// Generates the dataset into `out` (in parallel; the bytes depend only on the options).
 /// `progress` is called once per finished sequence. `dataset.json` is written last, so an
 /// interrupted run never leaves an index that names missing sequences.
@@ -430,23 +496,48 @@ pub fn generate(
     out: &Path,
     progress: &(dyn Fn() + Sync),
 ) -> Result<SynthSummary, SynthError> {
-    if opts.seconds.is_nan() || opts.seconds <= 1.0 || opts.seconds.is_infinite() {
+    if !(opts.seconds > 1.0 && opts.seconds <= MAX_SECONDS) {
         return Err(SynthError::invalid(
             "seconds",
-            format!("must be > 1, got {}", opts.seconds),
+            format!(
+                "expected a number in (1, {MAX_SECONDS}], got {}",
+                opts.seconds
+            ),
         ));
     }
-    if opts.gt_rate_hz.is_nan() || opts.gt_rate_hz <= 0.0 || opts.gt_rate_hz.is_infinite() {
+    if !(opts.gt_rate_hz > 0.0 && opts.gt_rate_hz <= 1000.0) {
         return Err(SynthError::invalid(
             "gt_rate_hz",
-            format!("must be > 0 Hz, got {}", opts.gt_rate_hz),
+            format!("expected a rate in (0, 1000] Hz, got {}", opts.gt_rate_hz),
         ));
     }
-    if opts.sequences == 0 {
-        return Err(SynthError::invalid("sequences", "must be ≥ 1"));
+    if !(1..=MAX_SEQUENCES).contains(&opts.sequences) {
+        return Err(SynthError::invalid(
+            "sequences",
+            format!(
+                "expected an integer in 1..={MAX_SEQUENCES}, got {}",
+                opts.sequences
+            ),
+        ));
     }
+    if opts.sequences as f64 * opts.seconds > MAX_TOTAL_SECONDS {
+        return Err(SynthError::invalid(
+            "sequences",
+            format!(
+                "{} sequences × {} s is more than {MAX_TOTAL_SECONDS} s of driving in one dataset; generate fewer or shorter sequences",
+                opts.sequences, opts.seconds
+            ),
+        ));
+    }
+    opts.config.validate()?;
     let entries = assign(opts)?;
     std::fs::create_dir_all(out).map_err(|e| aftvo_core::Error::io(out, e))?;
+    // An index left from an earlier dataset here would name sequences that this run is
+    // overwriting: it goes first, and the new one is written last.
+    let index = out.join("dataset.json");
+    if index.exists() {
+        std::fs::remove_file(&index).map_err(|e| aftvo_core::Error::io(&index, e))?;
+    }
     let counts: Vec<usize> = entries
         .par_iter()
         .enumerate()
