@@ -141,24 +141,30 @@ impl Estimator<'_> {
                 fusion,
                 window_s,
                 stride_s,
-            } => Some(fuse_sequence_strided(
-                fusion,
-                &s.measurements,
-                Queries::Times(queries),
-                window_s,
-                stride_s,
-            )),
+            } => Some(
+                fuse_sequence_strided(
+                    fusion,
+                    &s.measurements,
+                    Queries::Times(queries),
+                    window_s,
+                    stride_s,
+                )
+                .within(what)?,
+            ),
             Estimator::AftLagged {
                 fusion,
                 window_s,
                 lag_s,
-            } => Some(fuse_sequence_lagged(
-                fusion,
-                &s.measurements,
-                Queries::Times(queries),
-                window_s,
-                lag_s,
-            )),
+            } => Some(
+                fuse_sequence_lagged(
+                    fusion,
+                    &s.measurements,
+                    Queries::Times(queries),
+                    window_s,
+                    lag_s,
+                )
+                .within(what)?,
+            ),
         })
     }
 

@@ -160,6 +160,28 @@ fn pe<E: std::error::Error + Send + Sync + 'static>(e: DrawingAreaErrorKind<E>) 
     format!("plotting failed: {e}")
 }
 
+/// Largest coordinate a plot draws: beyond it the axis arithmetic overflows (and no trajectory
+/// is that long).
+const MAX_COORD: f64 = 1e12;
+
+/// Refuses points that cannot be drawn (NaN, infinite or beyond ±[`MAX_COORD`]), naming the
+/// series and the value.
+fn drawable<'a>(series: impl IntoIterator<Item = &'a Series>) -> Result<(), String> {
+    for s in series {
+        if let Some(&(x, y)) = s
+            .points
+            .iter()
+            .find(|(x, y)| !(x.abs() <= MAX_COORD && y.abs() <= MAX_COORD))
+        {
+            return Err(format!(
+                "{}: a point at ({x:e}, {y:e}) cannot be drawn; expected finite values within ±{MAX_COORD:e}",
+                s.label
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Pads a range so that an empty or tiny extent still draws.
 fn padded(lo: f64, hi: f64) -> (f64, f64) {
     let span = (hi - lo).max(1e-6);
@@ -177,6 +199,7 @@ pub fn draw_top_view<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
+    drawable(std::iter::once(reference).chain(estimates))?;
     root.fill(&WHITE).map_err(pe)?;
     let all = reference
         .points
@@ -268,6 +291,7 @@ pub fn draw_curves<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
+    drawable(curves)?;
     root.fill(&WHITE).map_err(pe)?;
     let pts = || curves.iter().flat_map(|s| s.points.iter());
     let x0 = pts().map(|p| p.0).fold(f64::INFINITY, f64::min);

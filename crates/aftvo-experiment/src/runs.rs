@@ -18,12 +18,20 @@ pub fn named_config(name: &str) -> Result<AftConfig> {
         "paper" => AftConfig::paper(),
         path => {
             let text = std::fs::read_to_string(path).map_err(|e| aftvo_core::Error::io(path, e))?;
-            AftConfig::from_toml(&text)
+            let (cfg, defaults) = AftConfig::from_toml_with_defaults(&text)
                 .map_err(|reason| aftvo_nn::NnError::Config {
                     path: Some(path.into()),
                     reason,
                 })
-                .within(|| format!("the AFT configuration {path}"))?
+                .within(|| format!("the AFT configuration {path}"))?;
+            if !defaults.is_empty() {
+                eprintln!(
+                    "note: {path} does not set {} keys; they take the defaults (the paper-size model with the smoother prior): {}",
+                    defaults.len(),
+                    defaults.join(", ")
+                );
+            }
+            cfg
         }
     })
 }

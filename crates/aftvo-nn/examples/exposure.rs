@@ -72,7 +72,8 @@ fn main() {
             &s.measurements,
             aftvo_nn::fuse::Queries::Times(q.clone()),
             2.0,
-        );
+        )
+        .expect("fuse");
         let gt_rel = s.gt.relative_poses();
         let est_rel = t.relative_poses();
         assert_eq!(t.len(), s.gt.len());

@@ -2,6 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Longest window the model reads, s (attention is quadratic in its tokens).
+pub const MAX_WINDOW_S: f64 = 60.0;
+
 /// How timestamps are encoded (the paper's Table II ablations).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -217,9 +220,95 @@ impl AftConfig {
         }
     }
 
-    /// Parses TOML; missing keys take the defaults of `base`.
+    /// Parses TOML (missing keys take [`AftConfig::default`]'s values) and range-checks it.
     pub fn from_toml(text: &str) -> Result<Self, String> {
-        toml::from_str(text).map_err(|e| e.to_string())
+        let cfg: AftConfig = toml::from_str(text).map_err(|e| e.to_string())?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// [`AftConfig::from_toml`], and the keys the text does not set with the default each
+    /// took (`model.d_model = 512`), so that a partial file does not silently become the
+    /// paper-size model.
+    pub fn from_toml_with_defaults(text: &str) -> Result<(Self, Vec<String>), String> {
+        let cfg = Self::from_toml(text)?;
+        let given: toml::Table = toml::from_str(text).map_err(|e| e.to_string())?;
+        let defaults = toml::Table::try_from(AftConfig::default()).map_err(|e| e.to_string())?;
+        let mut taken = Vec::new();
+        for (section, table) in &defaults {
+            let Some(table) = table.as_table() else {
+                continue;
+            };
+            let set = given.get(section).and_then(|v| v.as_table());
+            for (key, value) in table {
+                if set.is_none_or(|t| !t.contains_key(key)) {
+                    taken.push(format!("{section}.{key} = {value}"));
+                }
+            }
+        }
+        Ok((cfg, taken))
+    }
+
+    /// Range-checks every field; the error names it (`model.n_heads: expected …`).
+    pub fn validate(&self) -> Result<(), String> {
+        self.check().map_err(|e| e.to_string())
+    }
+
+    fn check(&self) -> aftvo_core::Result<()> {
+        use aftvo_core::validate::{below, count, in_range, name, positive};
+        let m = &self.model;
+        count("model.d_model", m.d_model, 1, 8192)?;
+        count("model.n_heads", m.n_heads, 1, 128)?;
+        if !m.d_model.is_multiple_of(m.n_heads) {
+            return Err(aftvo_core::Error::invalid(
+                "model.d_model",
+                format!(
+                    "{} is not divisible by model.n_heads = {}; expected a multiple of it",
+                    m.d_model, m.n_heads
+                ),
+            ));
+        }
+        count("model.d_ff", m.d_ff, 1, 65536)?;
+        count("model.encoder_layers", m.encoder_layers, 1, 48)?;
+        count("model.decoder_layers", m.decoder_layers, 1, 48)?;
+        below("model.dropout", m.dropout, 0.0, 1.0)?;
+        count("model.components", m.components, 1, 32)?;
+        positive("model.bin_ms", m.bin_ms, 1000.0)?;
+        count("model.max_positions", m.max_positions, 1, 1 << 20)?;
+        let t = &self.train;
+        positive("train.window_s", t.window_s, MAX_WINDOW_S)?;
+        if m.time_encoding == TimeEncoding::Discretiser {
+            let bins = (t.window_s * 1000.0 / m.bin_ms).ceil();
+            if bins > m.max_positions as f64 {
+                return Err(aftvo_core::Error::invalid(
+                    "model.max_positions",
+                    format!(
+                        "{} rows cannot index a window of {} s in bins of {} ms ({bins} bins); expected ≥ {bins}",
+                        m.max_positions, t.window_s, m.bin_ms
+                    ),
+                ));
+            }
+        }
+        count("train.batch_size", t.batch_size, 1, 65536)?;
+        positive("train.lr", t.lr, 1.0)?;
+        below("train.beta1", f64::from(t.beta1), 0.0, 1.0)?;
+        below("train.beta2", f64::from(t.beta2), 0.0, 1.0)?;
+        positive("train.epsilon", f64::from(t.epsilon), 1.0)?;
+        in_range("train.omega", t.omega, 0.0, 1e6)?;
+        in_range("train.drift_weight", t.drift_weight, 0.0, 1e6)?;
+        count("train.epochs", t.epochs, 1, 1_000_000)?;
+        count(
+            "train.windows_per_epoch",
+            t.windows_per_epoch,
+            1,
+            100_000_000,
+        )?;
+        below("train.source_dropout", t.source_dropout, 0.0, 1.0)?;
+        in_range("train.causal_windows", t.causal_windows, 0.0, 1.0)?;
+        for c in &t.cameras {
+            name("train.cameras", c)?;
+        }
+        Ok(())
     }
 
     /// As TOML.

@@ -61,6 +61,36 @@ pub enum NnError {
     /// A device that this build cannot use.
     #[error("{0}")]
     Device(String),
+    /// Query times outside the measurements' span (beyond the extrapolation limit).
+    #[error(
+        "{what}: {before} query times before and {after} after the measurements' span [{span_start_s:.3}, {span_end_s:.3}] s by more than the extrapolation limit of {limit_s} s; aftvo does not invent motion there: fuse the queries inside the span (or raise --extrapolate)"
+    )]
+    Uncovered {
+        /// The input.
+        what: String,
+        /// Queries earlier than the span.
+        before: usize,
+        /// Queries later than the span.
+        after: usize,
+        /// First measurement's start, s.
+        span_start_s: f64,
+        /// Last measurement's end, s.
+        span_end_s: f64,
+        /// The limit, s.
+        limit_s: f64,
+    },
+    /// A window with no measurement of the run's cameras, inside the stream.
+    #[error(
+        "no measurement of the run's cameras in the window [{start_s:.3}, {end_s:.3}] s that decides the queries up to {query_s:.3} s: the input has a gap longer than the window; fuse the parts before and after it separately or use a longer --window-seconds"
+    )]
+    Gap {
+        /// Window start, s.
+        start_s: f64,
+        /// Window end, s.
+        end_s: f64,
+        /// The last query it decides, s.
+        query_s: f64,
+    },
 }
 
 /// Result alias.

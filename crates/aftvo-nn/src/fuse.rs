@@ -22,6 +22,35 @@ pub struct FusedPose {
     pub pose: Pose,
 }
 
+/// Highest query rate, Hz (one query per ms; the timestamps are integer µs).
+pub const MAX_QUERY_HZ: f64 = 1000.0;
+/// Longest look-ahead, s.
+pub const MAX_LAG_S: f64 = 60.0;
+/// Default extrapolation limit, s: queries at most this far outside the measurements' span are
+/// fused (a rig's first frames come a phase after the ground truth starts); farther ones are
+/// refused offline and skipped with a warning in a stream.
+pub const DEFAULT_EXTRAPOLATE_S: f64 = 0.5;
+
+/// Checks a window length (s) for a model: > 0, at most [`crate::config::MAX_WINDOW_S`], and
+/// within the model's Discretiser table.
+pub fn check_window(window_s: f64, cfg: &AftConfig) -> crate::Result<()> {
+    aftvo_core::validate::positive("window_seconds", window_s, crate::config::MAX_WINDOW_S)?;
+    if cfg.model.time_encoding == crate::config::TimeEncoding::Discretiser {
+        let bins = (window_s * 1000.0 / cfg.model.bin_ms).ceil();
+        if bins > cfg.model.max_positions as f64 {
+            return Err(aftvo_core::Error::invalid(
+                "window_seconds",
+                format!(
+                    "{window_s} s is {bins} bins of {} ms, more than the model's {} positions",
+                    cfg.model.bin_ms, cfg.model.max_positions
+                ),
+            )
+            .into());
+        }
+    }
+    Ok(())
+}
+
 /// Where query timestamps come from.
 #[derive(Debug, Clone)]
 pub enum Queries {
@@ -45,10 +74,10 @@ impl Queries {
             let hz: f64 = r.parse().map_err(|_| {
                 aftvo_core::Error::invalid("queries", format!("{spec}: not a rate like 10hz"))
             })?;
-            if !(hz.is_finite() && hz > 0.0) {
+            if !(hz.is_finite() && hz > 0.0 && hz <= MAX_QUERY_HZ) {
                 return Err(aftvo_core::Error::invalid(
                     "queries",
-                    format!("{spec}: the rate must be > 0"),
+                    format!("{spec}: expected a rate in (0, {MAX_QUERY_HZ}] Hz"),
                 )
                 .into());
             }
@@ -94,32 +123,134 @@ impl Fusion {
     }
 }
 
+/// Which cameras of an input a run knows.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct CameraReport {
+    /// Cameras the run was not trained with, with their measurement counts (not fused).
+    pub unknown: Vec<(String, usize)>,
+    /// The run's cameras with no measurement in the input.
+    pub missing: Vec<String>,
+}
+
+impl CameraReport {
+    /// One warning sentence per problem, naming the input.
+    pub fn warnings(&self, what: &str) -> Vec<String> {
+        let mut out = Vec::new();
+        if !self.unknown.is_empty() {
+            let n: usize = self.unknown.iter().map(|u| u.1).sum();
+            let names: Vec<String> = self
+                .unknown
+                .iter()
+                .map(|(c, k)| format!("{c} ({k})"))
+                .collect();
+            out.push(format!(
+                "{what}: {n} measurements of {} cameras the run was not trained with are not fused: {}",
+                self.unknown.len(),
+                names.join(", ")
+            ));
+        }
+        if !self.missing.is_empty() {
+            out.push(format!(
+                "{what}: no measurement of the run's camera(s) {}; fusing the others",
+                self.missing.join(", ")
+            ));
+        }
+        out
+    }
+}
+
 impl Fusion {
-    /// Whether any of `measurements` comes from a camera the run was trained with; `what` names
-    /// them in the error.
-    pub fn check_cameras(&self, measurements: &[Measurement], what: &str) -> crate::Result<()> {
-        let known: Vec<String> = self
-            .cameras
+    /// The run's camera names, in Source-Encoding order.
+    pub fn camera_names(&self) -> Vec<String> {
+        self.cameras
             .cameras
             .iter()
             .map(|c| c.name.clone())
-            .collect();
-        match measurements.iter().find(|m| known.contains(&m.camera)) {
-            Some(_) => Ok(()),
-            None => Err(aftvo_core::Error::UnknownCamera {
-                camera: measurements
-                    .first()
-                    .map(|m| m.camera.clone())
+            .collect()
+    }
+
+    /// Which cameras of `measurements` the run knows: an error when none is (`what` names the
+    /// input), otherwise the unknown and the missing ones.
+    pub fn check_cameras(
+        &self,
+        measurements: &[Measurement],
+        what: &str,
+    ) -> crate::Result<CameraReport> {
+        let known = self.camera_names();
+        let mut counts: std::collections::BTreeMap<&str, usize> = Default::default();
+        for m in measurements {
+            *counts.entry(m.camera.as_str()).or_default() += 1;
+        }
+        if !counts.is_empty() && !counts.keys().any(|c| known.iter().any(|k| k == c)) {
+            return Err(aftvo_core::Error::UnknownCamera {
+                camera: counts
+                    .keys()
+                    .next()
+                    .map(|c| c.to_string())
                     .unwrap_or_default(),
                 known,
                 context: format!("{what}: none of its cameras is one the run was trained with"),
             }
-            .into()),
+            .into());
+        }
+        Ok(CameraReport {
+            unknown: counts
+                .iter()
+                .filter(|(c, _)| !known.iter().any(|k| k == *c))
+                .map(|(c, n)| (c.to_string(), *n))
+                .collect(),
+            missing: known
+                .iter()
+                .filter(|k| !counts.contains_key(k.as_str()))
+                .cloned()
+                .collect(),
+        })
+    }
+
+    /// Whether the run knows `camera`.
+    pub fn knows(&self, camera: &str) -> bool {
+        self.cameras.cameras.iter().any(|c| c.name == camera)
+    }
+}
+
+/// Queries the fuser skipped because they lie outside the measurements' span.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Coverage {
+    /// Queries earlier than the first measurement's `t_prev` − limit.
+    pub before: usize,
+    /// Queries later than the last measurement's `t` + limit.
+    pub after: usize,
+    /// First measurement's `t_prev`, µs.
+    pub span_start_us: i64,
+    /// Last measurement's `t`, µs.
+    pub span_end_us: i64,
+    /// The limit, s.
+    pub limit_s: f64,
+}
+
+impl Coverage {
+    /// Whether every query was inside the span (± the limit).
+    pub fn complete(&self) -> bool {
+        self.before == 0 && self.after == 0
+    }
+
+    /// The error of an incomplete coverage (`what` names the input).
+    pub fn error(&self, what: &str) -> crate::NnError {
+        crate::NnError::Uncovered {
+            what: what.to_string(),
+            before: self.before,
+            after: self.after,
+            span_start_s: self.span_start_us as f64 / 1e6,
+            span_end_s: self.span_end_us as f64 / 1e6,
+            limit_s: self.limit_s,
         }
     }
 }
 
 /// Streaming fusion with a trained model.
+///
+/// Memory stays bounded over any stream length: measurements older than every window that can
+/// still run are dropped, and decided queries leave the query list.
 pub struct StreamFuser<'a> {
     fusion: &'a Fusion,
     window_us: i64,
@@ -135,17 +266,25 @@ pub struct StreamFuser<'a> {
     started: bool,
     /// Windows end at each query time + this lag (µs) instead of every stride.
     lag_us: Option<i64>,
+    /// Queries farther than this outside the measurements' span are skipped, µs.
+    extrapolate_us: i64,
+    coverage: Coverage,
+    /// The first measurement's `t` (before it, a window may be empty: nothing has arrived).
+    first_t_us: Option<i64>,
+    pushes: usize,
 }
 
 impl<'a> StreamFuser<'a> {
-    /// A fuser with windows of `window_s` seconds advancing by half a window.
-    pub fn new(fusion: &'a Fusion, window_s: f64, queries: Queries) -> Self {
-        let window_us = (window_s * 1e6) as i64;
+    /// A fuser with windows of `window_s` seconds advancing by half a window; the window is
+    /// range-checked against the model ([`check_window`]).
+    pub fn new(fusion: &'a Fusion, window_s: f64, queries: Queries) -> crate::Result<Self> {
+        check_window(window_s, &fusion.cfg)?;
+        let window_us = (window_s * 1e6).round() as i64;
         let query_list = match &queries {
             Queries::Times(t) => t.clone(),
             Queries::Rate(_) => Vec::new(),
         };
-        StreamFuser {
+        Ok(StreamFuser {
             fusion,
             window_us,
             stride_us: (window_us / 2).max(1),
@@ -157,7 +296,14 @@ impl<'a> StreamFuser<'a> {
             query_list,
             started: false,
             lag_us: None,
-        }
+            extrapolate_us: (DEFAULT_EXTRAPOLATE_S * 1e6) as i64,
+            coverage: Coverage {
+                limit_s: DEFAULT_EXTRAPOLATE_S,
+                ..Coverage::default()
+            },
+            first_t_us: None,
+            pushes: 0,
+        })
     }
 
     /// Causal fusion: a window ends at every query time and decides it from the measurements
@@ -167,10 +313,35 @@ impl<'a> StreamFuser<'a> {
     }
 
     /// Fixed look-ahead: a window ends `lag_s` after every query and decides it (so every query
-    /// has seen exactly `lag_s` of later measurements; one decoding per query).
+    /// has seen exactly `lag_s` of later measurements; one decoding per query). The lag is
+    /// clamped to [0, [`MAX_LAG_S`]] (the CLI refuses values outside it).
     pub fn with_lag(mut self, lag_s: f64) -> Self {
-        self.lag_us = Some((lag_s.max(0.0) * 1e6).round() as i64);
+        let lag = if lag_s.is_finite() {
+            lag_s.clamp(0.0, MAX_LAG_S)
+        } else {
+            0.0
+        };
+        self.lag_us = Some((lag * 1e6).round() as i64);
         self
+    }
+
+    /// Queries more than `limit_s` before the first measurement's start or after the last one's
+    /// end are not fused ([`StreamFuser::coverage`] counts them; default
+    /// [`DEFAULT_EXTRAPOLATE_S`]).
+    pub fn with_extrapolate(mut self, limit_s: f64) -> Self {
+        let limit = if limit_s.is_finite() {
+            limit_s.clamp(0.0, 3600.0)
+        } else {
+            0.0
+        };
+        self.extrapolate_us = (limit * 1e6).round() as i64;
+        self.coverage.limit_s = limit;
+        self
+    }
+
+    /// The queries skipped so far as outside the measurements' span.
+    pub fn coverage(&self) -> Coverage {
+        self.coverage
     }
 
     /// The next query not decided yet.
@@ -181,9 +352,9 @@ impl<'a> StreamFuser<'a> {
 
     fn extend_rate_queries(&mut self, up_to_us: i64) {
         if let Queries::Rate(hz) = self.queries {
-            let step = (1e6 / hz).round() as i64;
-            let first = self.measurements.first().map(|m| m.t_prev).unwrap_or(0);
-            if self.query_list.is_empty() {
+            let step = ((1e6 / hz).round() as i64).max(1);
+            let first = self.first_t_prev();
+            if self.query_list.is_empty() && !self.started {
                 self.query_list.push(first);
             }
             while let Some(&last) = self.query_list.last() {
@@ -195,9 +366,23 @@ impl<'a> StreamFuser<'a> {
         }
     }
 
+    fn first_t_prev(&self) -> i64 {
+        self.coverage.span_start_us
+    }
+
     /// Adds a measurement (in time order) and returns the poses that became decided.
-    pub fn push(&mut self, m: Measurement) -> Vec<FusedPose> {
+    pub fn push(&mut self, m: Measurement) -> crate::Result<Vec<FusedPose>> {
         let t = m.t;
+        if self.first_t_us.is_none() {
+            self.first_t_us = Some(t);
+            self.coverage.span_start_us = m.t_prev;
+            // Queries too early to be covered by any measurement are not fused.
+            let from = m.t_prev - self.extrapolate_us;
+            let early = self.query_list.partition_point(|&q| q < from);
+            self.coverage.before = early;
+            self.query_list.drain(..early);
+        }
+        self.coverage.span_end_us = self.coverage.span_end_us.max(t);
         if self.next_end_us.is_none() {
             self.next_end_us = Some(m.t_prev + self.window_us);
         }
@@ -207,52 +392,66 @@ impl<'a> StreamFuser<'a> {
             // Every measurement with t ≤ q + lag is in once a later one arrives (time order).
             self.extend_rate_queries(t - lag);
             while let Some(q) = self.next_query().filter(|&q| q + lag < t) {
-                out.extend(self.run_window(q + lag, q));
+                out.extend(self.run_window(q + lag, q)?);
             }
-            return out;
-        }
-        while let Some(end) = self.next_end_us {
-            if t <= end {
-                break;
+        } else {
+            while let Some(end) = self.next_end_us {
+                if t <= end {
+                    break;
+                }
+                out.extend(self.run_window(end, end)?);
+                self.next_end_us = Some(end + self.stride_us);
             }
-            out.extend(self.run_window(end, end));
-            self.next_end_us = Some(end + self.stride_us);
         }
-        out
+        self.pushes += 1;
+        if self.pushes.is_multiple_of(1024) {
+            // Every window still to run ends at or after t − lag: what it can read starts at
+            // least two windows before that.
+            let keep_from = t - self.lag_us.unwrap_or(0) - 3 * self.window_us;
+            self.measurements.retain(|m| m.t >= keep_from);
+        }
+        Ok(out)
     }
 
     /// Windows end every `stride_s` (default half a window; at most the window).
     pub fn with_stride(mut self, stride_s: f64) -> Self {
-        self.stride_us = ((stride_s * 1e6).round() as i64).clamp(1, self.window_us.max(1));
+        let stride = if stride_s.is_finite() { stride_s } else { 0.0 };
+        self.stride_us = ((stride * 1e6).round() as i64).clamp(1, self.window_us.max(1));
         self
     }
 
-    /// Ends the stream: decides every remaining query.
-    pub fn finish(&mut self) -> Vec<FusedPose> {
+    /// Ends the stream: decides every remaining query up to the last measurement (+ the
+    /// extrapolation limit); later ones are counted in [`StreamFuser::coverage`].
+    pub fn finish(&mut self) -> crate::Result<Vec<FusedPose>> {
         let Some(last_t) = self.measurements.last().map(|m| m.t) else {
-            return Vec::new();
+            self.coverage.after += self.query_list.len();
+            return Ok(Vec::new());
         };
+        let limit = last_t + self.extrapolate_us;
+        let keep = self.query_list.partition_point(|&q| q <= limit);
+        self.coverage.after += self.query_list.len() - keep;
+        self.query_list.truncate(keep);
         let mut out = Vec::new();
         if let Some(lag) = self.lag_us {
             self.extend_rate_queries(last_t);
             while let Some(q) = self.next_query() {
-                out.extend(self.run_window(q + lag, q));
+                out.extend(self.run_window(q + lag, q)?);
             }
-            return out;
+            return Ok(out);
         }
         let mut end = self.next_end_us.unwrap_or(last_t);
         loop {
-            out.extend(self.run_window(end, end));
-            if end >= last_t {
+            out.extend(self.run_window(end, end)?);
+            if end >= last_t && self.next_query().is_none_or(|q| q <= end) {
                 break;
             }
             end += self.stride_us;
         }
-        out
+        Ok(out)
     }
 
-    /// Runs the window ending at `end` and decides the undecided queries up to `end`.
-    fn run_window(&mut self, end: i64, decide_to: i64) -> Vec<FusedPose> {
+    /// Runs the window ending at `end` and decides the undecided queries up to `decide_to`.
+    fn run_window(&mut self, end: i64, decide_to: i64) -> crate::Result<Vec<FusedPose>> {
         self.extend_rate_queries(end);
         let start = end - self.window_us;
         let mut out = Vec::new();
@@ -268,14 +467,14 @@ impl<'a> StreamFuser<'a> {
             self.decided = 1;
         }
         if !self.started {
-            return out;
+            return Ok(out);
         }
         // Queries of this window: from the last decided one (its pose is the start of the next
         // relative pose) to the last query ≤ end.
         let lo = self.decided - 1;
         let hi = self.query_list.partition_point(|&q| q <= end);
         if self.query_list.partition_point(|&q| q <= decide_to) <= self.decided {
-            return out;
+            return Ok(out);
         }
         // Decoding starts at the window's first query, as in training (a zero start token in the
         // middle of a window is a state the model never saw), and keeps the undecided steps.
@@ -289,6 +488,17 @@ impl<'a> StreamFuser<'a> {
         let feats = SequenceFeatures::new(&self.measurements, &f.cameras, &f.calibration, &f.cfg);
         let w = feats.window(start.min(queries[0]), end, queries.clone(), None, &f.norm);
         let rel: Vec<[f32; 6]> = if w.features.is_empty() {
+            // Before the first measurement has arrived there is nothing to decide from (the
+            // queries are within the extrapolation limit of the start): no motion. Later, an
+            // empty window is a gap in the input, and motion is not invented across it.
+            let waiting = self.first_t_us.is_none_or(|t| decide_to < t);
+            if !waiting {
+                return Err(crate::NnError::Gap {
+                    start_s: start as f64 / 1e6,
+                    end_s: end as f64 / 1e6,
+                    query_s: decide_to as f64 / 1e6,
+                });
+            }
             vec![[0.0; 6]; queries.len() - 1]
         } else {
             let b = batch(
@@ -303,6 +513,17 @@ impl<'a> StreamFuser<'a> {
                 .map(|c| std::array::from_fn(|k| c[k]))
                 .collect()
         };
+        if let Some(s) = rel.iter().position(|r| r.iter().any(|x| !x.is_finite())) {
+            return Err(aftvo_core::Error::NonFinite {
+                what: "the model's output".into(),
+                detail: format!(
+                    "the relative pose to the query at {:.6} s (window ending at {:.3} s) is not finite; check the run's weights (best.safetensors) and the measurements' values",
+                    queries.get(s + 1).copied().unwrap_or(end) as f64 / 1e6,
+                    end as f64 / 1e6
+                ),
+            }
+            .into());
+        }
         // Step s of the window goes from queries[s] to queries[s + 1].
         for (s, r) in rel.iter().enumerate() {
             let idx = base + s + 1;
@@ -320,7 +541,14 @@ impl<'a> StreamFuser<'a> {
             });
             self.decided = idx + 1;
         }
-        out
+        // Decided queries before this window's start are never read again (later windows start
+        // later; only the last decided one starts the next relative pose).
+        let done = first_in_window.min(self.decided - 1);
+        if done > 0 {
+            self.query_list.drain(..done);
+            self.decided -= done;
+        }
+        Ok(out)
     }
 }
 
@@ -330,7 +558,7 @@ pub fn fuse_sequence(
     measurements: &[Measurement],
     queries: Queries,
     window_s: f64,
-) -> Trajectory {
+) -> crate::Result<Trajectory> {
     fuse_sequence_strided(fusion, measurements, queries, window_s, window_s / 2.0)
 }
 
@@ -344,25 +572,34 @@ pub fn fuse_sequence_strided(
     queries: Queries,
     window_s: f64,
     stride_s: f64,
-) -> Trajectory {
+) -> crate::Result<Trajectory> {
     fuse_recorded(
-        StreamFuser::new(fusion, window_s, queries).with_stride(stride_s),
+        StreamFuser::new(fusion, window_s, queries)?.with_stride(stride_s),
         measurements,
     )
 }
 
-/// Pushes a recorded sequence through a fuser and finishes it: the whole trajectory.
-fn fuse_recorded(mut f: StreamFuser<'_>, measurements: &[Measurement]) -> Trajectory {
+/// Pushes a recorded sequence through a fuser and finishes it: the whole trajectory. Queries
+/// outside the measurements' span (beyond the fuser's extrapolation limit) are an error
+/// ([`crate::NnError::Uncovered`]); measurements of cameras the run does not know are skipped.
+pub fn fuse_recorded(
+    mut f: StreamFuser<'_>,
+    measurements: &[Measurement],
+) -> crate::Result<Trajectory> {
     let mut poses = Vec::new();
-    for m in measurements {
-        poses.extend(f.push(m.clone()));
+    for m in measurements.iter().filter(|m| f.fusion.knows(&m.camera)) {
+        poses.extend(f.push(m.clone())?);
     }
-    poses.extend(f.finish());
-    Trajectory::from_stamped(
+    poses.extend(f.finish()?);
+    let coverage = f.coverage();
+    if !coverage.complete() {
+        return Err(coverage.error("the queries"));
+    }
+    Ok(Trajectory::from_stamped(
         "aft",
         poses.iter().map(|p| p.t_us as f64 / 1e6).collect(),
         poses.iter().map(|p| p.pose).collect(),
-    )
+    ))
 }
 
 /// Fuses a whole recorded sequence with a window ending `lag_s` after every query
@@ -373,69 +610,174 @@ pub fn fuse_sequence_lagged(
     queries: Queries,
     window_s: f64,
     lag_s: f64,
-) -> Trajectory {
+) -> crate::Result<Trajectory> {
     fuse_recorded(
-        StreamFuser::new(fusion, window_s, queries).with_lag(lag_s),
+        StreamFuser::new(fusion, window_s, queries)?.with_lag(lag_s),
         measurements,
     )
 }
 
-/// Live fusion of a JSON Lines stream (`lag_s`: a window that long after every query, see
-/// [`StreamFuser::with_lag`]; default windows every half window): reads measurements (in time order) from `input` and writes each fused
-/// pose as a TUM line to `out` as soon as it is decided, flushing after every
-/// measurement. `label` names the input in errors (`<stdin>:LINE: …`). Returns the poses written.
+/// How a live stream is fused ([`stream_jsonl`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StreamOptions {
+    /// Window length, s.
+    pub window_s: f64,
+    /// A window this long after every query (see [`StreamFuser::with_lag`]); `None`: windows
+    /// every half window.
+    pub lag_s: Option<f64>,
+    /// Reordering bound, s ([`aftvo_core::measurement::Reorder`]): measurements up to this much
+    /// out of order are placed correctly; the output is this much later.
+    pub reorder_s: f64,
+    /// Extrapolation limit, s ([`StreamFuser::with_extrapolate`]).
+    pub extrapolate_s: f64,
+}
+
+impl Default for StreamOptions {
+    fn default() -> Self {
+        StreamOptions {
+            window_s: 2.0,
+            lag_s: None,
+            reorder_s: 0.2,
+            extrapolate_s: DEFAULT_EXTRAPOLATE_S,
+        }
+    }
+}
+
+/// What a stream held besides the fused poses.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StreamReport {
+    /// Poses written.
+    pub poses: usize,
+    /// Measurements read.
+    pub measurements: usize,
+    /// Measurements that arrived later than the reordering bound allows (dropped).
+    pub late: usize,
+    /// Repeated measurements (ignored).
+    pub duplicates: usize,
+    /// Measurements of cameras the run does not know, per camera (not fused).
+    pub unknown: std::collections::BTreeMap<String, usize>,
+    /// Queries outside the measurements' span (not fused).
+    pub coverage: Coverage,
+}
+
+impl StreamReport {
+    /// One warning sentence per thing that was not fused.
+    pub fn warnings(&self, what: &str) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.late > 0 {
+            out.push(format!(
+                "{what}: {} measurements arrived later than the reordering bound and were dropped (raise --reorder)",
+                self.late
+            ));
+        }
+        if self.duplicates > 0 {
+            out.push(format!(
+                "{what}: {} repeated measurements ignored",
+                self.duplicates
+            ));
+        }
+        let report = CameraReport {
+            unknown: self.unknown.iter().map(|(c, n)| (c.clone(), *n)).collect(),
+            missing: Vec::new(),
+        };
+        out.extend(report.warnings(what));
+        if !self.coverage.complete() {
+            out.push(format!("{}; they were skipped", self.coverage.error(what)));
+        }
+        out
+    }
+}
+
+/// Live fusion of a JSON Lines stream: reads measurements from `input` (roughly in time order:
+/// see [`StreamOptions::reorder_s`]) and writes each fused pose as a TUM line to `out` as soon as
+/// it is decided, flushing after every measurement. `label` names the input in errors
+/// (`<stdin>:LINE: …`) and warnings, which go to `warn` as they happen (a late measurement) or
+/// in the report (counts).
 pub fn stream_jsonl(
     fusion: &Fusion,
-    window_s: f64,
-    lag_s: Option<f64>,
+    opts: &StreamOptions,
     queries: Queries,
     input: impl std::io::BufRead,
     out: &mut dyn std::io::Write,
     label: &std::path::Path,
-) -> crate::Result<usize> {
-    use aftvo_core::error::{LineProblem, ParseError};
+    warn: &mut dyn FnMut(String),
+) -> crate::Result<StreamReport> {
+    use aftvo_core::error::ParseError;
+    use aftvo_core::measurement::{Arrival, Reorder};
     let io = |e: std::io::Error| aftvo_core::Error::io(label, e);
-    let mut f = StreamFuser::new(fusion, window_s, queries);
-    if let Some(lag) = lag_s {
+    aftvo_core::validate::in_range("reorder", opts.reorder_s, 0.0, 60.0)?;
+    aftvo_core::validate::in_range("extrapolate", opts.extrapolate_s, 0.0, 3600.0)?;
+    if let Some(lag) = opts.lag_s {
+        aftvo_core::validate::in_range("lag", lag, 0.0, MAX_LAG_S)?;
+    }
+    let mut f =
+        StreamFuser::new(fusion, opts.window_s, queries)?.with_extrapolate(opts.extrapolate_s);
+    if let Some(lag) = opts.lag_s {
         f = f.with_lag(lag);
     }
-    let mut written = 0;
-    let mut write = |out: &mut dyn std::io::Write, poses: Vec<FusedPose>| -> crate::Result<()> {
+    let mut reorder = Reorder::new(opts.reorder_s);
+    let mut report = StreamReport::default();
+    let write = |out: &mut dyn std::io::Write,
+                 poses: Vec<FusedPose>,
+                 report: &mut StreamReport|
+     -> crate::Result<()> {
         for p in poses {
             let t = Trajectory::from_stamped("", vec![p.t_us as f64 / 1e6], vec![p.pose]);
             let text = aftvo_core::formats::write_tum(&t)?;
             for line in text.lines().filter(|l| !l.starts_with('#')) {
                 writeln!(out, "{line}").map_err(io)?;
-                written += 1;
+                report.poses += 1;
             }
         }
         out.flush().map_err(io)?;
         Ok(())
     };
-    let mut previous: Option<i64> = None;
     for (i, line) in input.lines().enumerate() {
         let line = line.map_err(io)?;
         if line.trim().is_empty() {
             continue;
         }
-        let at = |problem| ParseError {
-            path: label.to_path_buf(),
-            line: i + 1,
-            problem,
-        };
-        let mut ms = aftvo_core::measurement::parse_measurements(&line, label)
-            .map_err(|e| aftvo_core::Error::from(at(e.problem)))?;
+        let mut ms = aftvo_core::measurement::parse_measurements(&line, label).map_err(|e| {
+            aftvo_core::Error::from(ParseError {
+                path: label.to_path_buf(),
+                line: i + 1,
+                problem: e.problem,
+            })
+        })?;
         let Some(m) = ms.pop() else { continue };
-        if let Some(p) = previous.filter(|&p| m.t < p) {
-            return Err(aftvo_core::Error::from(at(LineProblem::NonIncreasingTime {
-                previous: p as f64,
-                this: m.t as f64,
-            }))
-            .into());
+        report.measurements += 1;
+        if !fusion.knows(&m.camera) {
+            *report.unknown.entry(m.camera).or_default() += 1;
+            continue;
         }
-        previous = Some(m.t);
-        write(out, f.push(m))?;
+        let (camera, t) = (m.camera.clone(), m.t);
+        let (arrival, released) = reorder.push(m);
+        match arrival {
+            Arrival::Accepted => {}
+            Arrival::Duplicate => report.duplicates += 1,
+            Arrival::Late { behind_us } => {
+                report.late += 1;
+                warn(format!(
+                    "{}:{}: measurement of {camera} ending at {:.6} s arrived {:.3} s after a later one was fused (more than --reorder {} s); dropped",
+                    label.display(),
+                    i + 1,
+                    t as f64 / 1e6,
+                    behind_us as f64 / 1e6,
+                    opts.reorder_s
+                ));
+            }
+        }
+        for m in released {
+            let poses = f.push(m)?;
+            write(out, poses, &mut report)?;
+        }
     }
-    write(out, f.finish())?;
-    Ok(written)
+    for m in reorder.finish() {
+        let poses = f.push(m)?;
+        write(out, poses, &mut report)?;
+    }
+    let poses = f.finish()?;
+    write(out, poses, &mut report)?;
+    report.coverage = f.coverage();
+    Ok(report)
 }

@@ -4,8 +4,15 @@
 //! RUN/config.toml        the AftConfig (every hyper-parameter)
 //! RUN/run.json           cameras (names, T_body_cam), feature normalisation, dataset, epochs done
 //! RUN/best.safetensors   the weights with the lowest validation loss
-//! RUN/last.bpk           the weights after the last finished epoch (burnpack: keeps parameter ids)
-//! RUN/optimizer.bpk      Adam's state after the last finished epoch
+//! RUN/last-EEEE.bpk      the weights after finished epoch EEEE (burnpack: keeps parameter ids)
+//! RUN/optimizer-EEEE.bpk Adam's state after epoch EEEE
+//! ```
+//!
+//! Crash safety: every file is written to a temporary name and renamed; the checkpoint of
+//! epoch E is complete before `run.json` says E epochs are done, and the older checkpoints go
+//! only after that, so a run killed at any instant resumes from a consistent epoch.
+//!
+//! ```text
 //! RUN/metrics.csv        epoch, train_loss, val_loss, seconds, windows_per_s
 //! ```
 
@@ -162,9 +169,24 @@ impl RunDir {
         Ok(model)
     }
 
-    /// Saves the resumable checkpoint (weights with parameter ids, optimizer state).
-    pub fn save_last(&self, model: &Aft, optim: &burn::optim::ModuleOptimizer) -> Result<()> {
-        let last = self.dir.join("last.bpk");
+    /// The resumable checkpoint of `epoch`: weights, optimizer state.
+    pub fn checkpoint_paths(&self, epoch: usize) -> (PathBuf, PathBuf) {
+        (
+            self.dir.join(format!("last-{epoch:04}.bpk")),
+            self.dir.join(format!("optimizer-{epoch:04}.bpk")),
+        )
+    }
+
+    /// Saves the resumable checkpoint of `epoch` (weights with parameter ids, optimizer state),
+    /// each through a temporary file; [`RunDir::prune_checkpoints`] removes older ones once
+    /// `run.json` names this epoch.
+    pub fn save_last(
+        &self,
+        model: &Aft,
+        optim: &burn::optim::ModuleOptimizer,
+        epoch: usize,
+    ) -> Result<()> {
+        let (last, opt) = self.checkpoint_paths(epoch);
         let tmp = self.dir.join("last.tmp.bpk");
         let mut store = BurnpackStore::from_file(&tmp)
             .overwrite(true)
@@ -173,25 +195,58 @@ impl RunDir {
             .save_into(&mut store)
             .map_err(|e| store_err(&last, e))?;
         std::fs::rename(&tmp, &last).map_err(|e| aftvo_core::Error::io(&last, e))?;
-        let opt = self.dir.join("optimizer.bpk");
         let tmp = self.dir.join("optimizer.tmp.bpk");
         optim.save(&tmp).map_err(|e| store_err(&opt, e))?;
         std::fs::rename(&tmp, &opt).map_err(|e| aftvo_core::Error::io(&opt, e))?;
         Ok(())
     }
 
-    /// Loads the resumable checkpoint into `model` and `optim`.
+    /// Removes the checkpoints of every epoch but `keep` (and leftover temporary files).
+    pub fn prune_checkpoints(&self, keep: usize) -> Result<()> {
+        let (a, b) = self.checkpoint_paths(keep);
+        let entries =
+            std::fs::read_dir(&self.dir).map_err(|e| aftvo_core::Error::io(&self.dir, e))?;
+        for e in entries.flatten() {
+            let p = e.path();
+            let name = e.file_name().to_string_lossy().into_owned();
+            let old_checkpoint = (name.starts_with("last-") || name.starts_with("optimizer-"))
+                && name.ends_with(".bpk")
+                && p != a
+                && p != b;
+            // Temporary files of a write that a crash interrupted.
+            let temporary = name.ends_with(".tmp.bpk")
+                || name.ends_with(".safetensors.tmp")
+                || (name.starts_with('.') && name.contains(".tmp"));
+            let stale = old_checkpoint || temporary;
+            if stale {
+                std::fs::remove_file(&p).map_err(|e| aftvo_core::Error::io(&p, e))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Loads the resumable checkpoint of `epoch` into `model` and `optim`.
     pub fn load_last(
         &self,
         mut model: Aft,
         optim: burn::optim::ModuleOptimizer,
+        epoch: usize,
     ) -> Result<(Aft, burn::optim::ModuleOptimizer)> {
-        let last = self.dir.join("last.bpk");
+        let (last, opt) = self.checkpoint_paths(epoch);
+        for p in [&last, &opt] {
+            if !p.exists() {
+                return Err(NnError::Store {
+                    path: p.clone(),
+                    message: format!(
+                        "run.json says {epoch} epochs are done but their checkpoint is missing; start the run again"
+                    ),
+                });
+            }
+        }
         let mut store = BurnpackStore::from_file(&last).auto_extension(false);
         model
             .load_from(&mut store)
             .map_err(|e| store_err(&last, e))?;
-        let opt = self.dir.join("optimizer.bpk");
         let optim = optim.load(&opt).map_err(|e| store_err(&opt, e))?;
         Ok((model, optim))
     }

@@ -86,6 +86,8 @@ pub fn train(
     device: &Device,
     progress: &mut dyn FnMut(Progress<'_>),
 ) -> Result<RunState> {
+    cfg.validate()
+        .map_err(|reason| NnError::Config { path: None, reason })?;
     let ds = Dataset::open(data)?;
     let train_device = device.clone().autodiff();
     let (cfg, mut state) = match (resume, run.state()?) {
@@ -168,7 +170,7 @@ pub fn train(
         .with_residual_norm(&state.residual_norm.mean, &state.residual_norm.std);
     let mut optim = adam(&cfg);
     if !state.history.is_empty() {
-        (model, optim) = run.load_last(model, optim)?;
+        (model, optim) = run.load_last(model, optim, state.history.len())?;
     }
     if state.history.is_empty() && model.has_prior() && state.best_val.is_infinite() {
         // With a prior the untrained model is that prior: the best checkpoint starts as it, so
@@ -199,6 +201,15 @@ pub fn train(
             Augment::of(&cfg),
             &mut rng,
         );
+        if windows.is_empty() {
+            return Err(NnError::Config {
+                path: None,
+                reason: format!(
+                    "train.window_s = {} s: no training window fits in the train split (its sequences are shorter, or hold no measurement of the cameras)",
+                    cfg.train.window_s
+                ),
+            });
+        }
         let batches: Vec<&[Window]> = windows.chunks(cfg.train.batch_size.max(1)).collect();
         progress(Progress::EpochStart {
             epoch,
@@ -244,9 +255,10 @@ pub fn train(
             state.best_val = val_loss;
             RunDir::save_safetensors(&valid_model, &run.best_path())?;
         }
-        run.save_last(&model, &optim)?;
+        run.save_last(&model, &optim, epoch)?;
         state.history.push(row);
         run.write_state(&state)?;
+        run.prune_checkpoints(epoch)?;
         progress(Progress::EpochEnd(
             state.history.last().expect("just pushed"),
         ));

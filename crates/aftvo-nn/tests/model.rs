@@ -339,12 +339,13 @@ fn streaming_decides_each_query_from_data_up_to_it_and_covers_every_query() {
         &fusion,
         2.0,
         aftvo_nn::fuse::Queries::Times(queries.clone()),
-    );
+    )
+    .unwrap();
     let mut emitted = Vec::new();
     let mut before_end = 0;
     for m in &seq.measurements {
         let t = m.t;
-        for p in stream.push(m.clone()) {
+        for p in stream.push(m.clone()).unwrap() {
             // Causal: a pose is only emitted once data after its query time has arrived.
             assert!(
                 p.t_us <= t,
@@ -355,7 +356,7 @@ fn streaming_decides_each_query_from_data_up_to_it_and_covers_every_query() {
             emitted.push(p);
         }
     }
-    emitted.extend(stream.finish());
+    emitted.extend(stream.finish().unwrap());
     assert_eq!(emitted.iter().map(|p| p.t_us).collect::<Vec<_>>(), queries);
     assert!(
         before_end > queries.len() / 2,
@@ -366,7 +367,9 @@ fn streaming_decides_each_query_from_data_up_to_it_and_covers_every_query() {
         &seq.measurements,
         aftvo_nn::fuse::Queries::Times(queries.clone()),
         2.0,
-    );
+    )
+    .unwrap();
+    assert_eq!(whole.len(), emitted.len());
     for (a, b) in whole.poses.iter().zip(&emitted) {
         assert!((a.matrix() - b.pose.matrix()).abs().max() < 1e-9);
     }
@@ -387,7 +390,8 @@ fn each_window_is_decoded_from_its_first_query_as_in_training() {
         &seq.measurements,
         aftvo_nn::fuse::Queries::Times(queries.clone()),
         2.0,
-    );
+    )
+    .unwrap();
     assert_eq!(fused.len(), queries.len());
     // The second window: it ends 1 s after the first and decides the queries in between.
     let e1 = seq.measurements[0].t_prev + 2_000_000;
@@ -447,6 +451,7 @@ fn a_lagged_fusion_never_uses_measurements_later_than_its_lag() {
                 2.0,
                 lag,
             )
+            .unwrap()
         };
         let (a, b) = (fuse(&seq.measurements), fuse(&corrupted));
         assert_eq!(a.len(), queries.len(), "every query is decided");
