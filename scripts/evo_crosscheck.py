@@ -280,11 +280,19 @@ def main():
     pairs = generate(gen_dir)
     for p in pairs:
         p["where"] = str(gen_dir)
-    pairs += shared_pairs(Path(args.shared))
+    shared = shared_pairs(Path(args.shared))
+    if not shared:
+        if os.environ.get("CI") == "true":
+            print(f"FAIL: no shared trajectories under {args.shared} (CI=true needs the real pairs)")
+            return 1
+        print(f"note: {args.shared}/data/trajectories not found; checking the generated pairs only")
+    pairs += shared
 
     failures, cases, fixtures = 0, 0, []
+    compared = {}
     for pair in pairs:
         base = Path(pair["where"])
+        compared[pair["name"]] = 0
         for opt in option_grid(pair):
             cases += 1
             label = f"{pair['name']} {json.dumps(opt, sort_keys=True)}"
@@ -303,6 +311,7 @@ def main():
             scale = max(abs(theirs[k]) for k in ("max", "rmse"))
             worst = max(rel_err(ours[k], theirs[k], scale) for k in STATS)
             ok = ours["n"] == theirs["n"] and worst < args.tolerance
+            compared[pair["name"]] += 1
             print(f"{'ok  ' if ok else 'FAIL'} {label}: n={ours['n']}/{theirs['n']} worst rel err {worst:.1e}")
             failures += 0 if ok else 1
             if fixture_dir is not None and not pair["name"].startswith(("kitti00", "fr2desk")):
@@ -312,7 +321,15 @@ def main():
         doc = dict(generated_by="scripts/evo_crosscheck.py --write-fixtures", evo_version=evo.__version__, cases=fixtures)
         (fixture_dir / "cases.json").write_text(json.dumps(doc, indent=1) + "\n")
         print(f"wrote {len(fixtures)} cases to {fixture_dir / 'cases.json'}")
-    print(f"{cases - failures} passed, {failures} failed")
+    # A check that compared nothing has not checked anything.
+    for name, n in compared.items():
+        if n == 0:
+            print(f"FAIL {name}: evo refused every option set, nothing was compared")
+            failures += 1
+    if cases == 0:
+        print("FAIL: no case was compared")
+        return 1
+    print(f"{cases - failures} passed, {failures} failed ({len(compared)} pairs, {len(shared)} of them real)")
     return 1 if failures else 0
 
 

@@ -266,7 +266,12 @@ pub struct AssocArgs {
     #[arg(long, value_name = "N")]
     pub n_to_align: Option<usize>,
     /// Largest time difference (s) for associating poses by timestamp (when both have them).
-    #[arg(long, default_value_t = 0.01, value_name = "S")]
+    #[arg(
+        long,
+        default_value_t = 0.01,
+        value_name = "S",
+        allow_negative_numbers = true
+    )]
     pub max_diff: f64,
     /// Time offset (s) added to the estimate's timestamps before association.
     #[arg(
@@ -671,8 +676,8 @@ pub struct SmootherArgs {
     /// `aftvo baseline ekf` tuned; without it the EKF's defaults.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Look-ahead, s: measurements arrived up to this long after a query are used for it.
-    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    /// Look-ahead, s: measurements arrived up to this long after a query are used for it (0 ≤ S ≤ 60).
+    #[arg(long, default_value_t = 1.0, value_parser = smoother_lag, allow_negative_numbers = true)]
     pub lag: f64,
 }
 
@@ -707,7 +712,7 @@ pub struct TrainArgs {
     /// Print the resolved configuration as TOML and exit.
     #[arg(long)]
     pub print_config: bool,
-    /// Run directory: config.toml, run.json, best.safetensors, last.bpk, optimizer.bpk, metrics.csv, loss.png.
+    /// Run directory: config.toml, run.json, best.safetensors, last-EEEE.bpk, optimizer-EEEE.bpk (epoch EEEE's checkpoint), metrics.csv, loss.png.
     #[arg(long, value_name = "RUN", required_unless_present = "print_config")]
     pub out: Option<PathBuf>,
     /// Continue the run in --out from its last finished epoch (with optimizer state).
@@ -771,22 +776,34 @@ pub struct FuseArgs {
     #[arg(long, value_name = "FILE")]
     pub measurements: Option<PathBuf>,
     /// Query timestamps: `gt` (the dataset's ground-truth stamps; 10 Hz when there is none), a
-    /// rate such as `10hz`, or a TUM file whose stamps are used.
+    /// rate such as `10hz` (at most 1000hz), or a TUM file whose stamps are used.
     #[arg(long, default_value = "gt")]
     pub queries: String,
-    /// Length of the sliding windows, s.
-    #[arg(long, default_value_t = 2.0)]
+    /// Length of the sliding windows, s (0 < S ≤ 60, and within the model's positions).
+    #[arg(long, default_value_t = 2.0, value_parser = window_seconds, allow_negative_numbers = true)]
     pub window_seconds: f64,
     /// Fixed look-ahead, s: a window ends this long after every query and decides it from the
     /// measurements arrived by then (`--lag 0`: causal, real-time output; one decoding per query).
     /// Without it windows end every half window, so a query sees 0 to 1 s of later measurements.
-    #[arg(long, value_name = "S", value_parser = non_negative_seconds, allow_negative_numbers = true)]
+    #[arg(long, value_name = "S", value_parser = lag_seconds, allow_negative_numbers = true)]
     pub lag: Option<f64>,
-    /// Output folder (with --data) or TUM file (with --measurements / --stream: `-` for stdout).
+    /// Queries up to this far before the first measurement or after the last are fused; farther
+    /// ones are refused (a file or dataset) or skipped with a warning (--stream): aftvo does not
+    /// make up motion where nothing was measured.
+    #[arg(long, value_name = "S", default_value_t = aftvo_nn::fuse::DEFAULT_EXTRAPOLATE_S, value_parser = extrapolate_seconds, allow_negative_numbers = true)]
+    pub extrapolate: f64,
+    /// With --stream: measurements up to this much out of time order (cameras' VO arrives with
+    /// different latencies) are put in order; later ones are dropped with a warning. The output
+    /// is this much later. 0: strict time order.
+    #[arg(long, value_name = "S", default_value_t = 0.2, value_parser = reorder_seconds, allow_negative_numbers = true)]
+    pub reorder: f64,
+    /// Output folder (with --data) or TUM file (with --measurements / --stream); `-` writes the
+    /// TUM lines to stdout.
     #[arg(long, value_name = "DIR_OR_FILE")]
     pub out: PathBuf,
-    /// Read measurements from stdin (JSON Lines) and print each fused pose (TUM) as soon as it is decided.
-    #[arg(long)]
+    /// Read measurements from stdin (JSON Lines) and write each fused pose (TUM) as soon as it is
+    /// decided (to --out, flushed per measurement).
+    #[arg(long, conflicts_with_all = ["data", "measurements"])]
     pub stream: bool,
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
@@ -829,7 +846,7 @@ pub struct PaperArgs {
     #[arg(long)]
     pub no_degradation: bool,
     /// Length of the AFT's sliding windows at test time, s.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = window_seconds, allow_negative_numbers = true)]
     pub window_seconds: f64,
 }
 
@@ -860,10 +877,35 @@ pub struct DemoArgs {
     pub seed: u64,
 }
 
-/// A number of seconds ≥ 0 (for `--lag`).
-fn non_negative_seconds(text: &str) -> Result<f64, String> {
+/// A number of seconds in `[lo, hi]` (`open`: excluding `lo`), for clap's value parsers.
+fn seconds_in(text: &str, lo: f64, hi: f64, open: bool) -> Result<f64, String> {
+    let ok = |v: f64| v.is_finite() && v <= hi && if open { v > lo } else { v >= lo };
     match text.parse::<f64>() {
-        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
-        _ => Err(format!("{text}: expected a number of seconds ≥ 0")),
+        Ok(v) if ok(v) => Ok(v),
+        _ => Err(format!(
+            "{text}: expected a number of seconds in {}{lo}, {hi}]",
+            if open { "(" } else { "[" }
+        )),
     }
+}
+
+fn lag_seconds(text: &str) -> Result<f64, String> {
+    seconds_in(text, 0.0, aftvo_nn::fuse::MAX_LAG_S, false)
+}
+
+fn window_seconds(text: &str) -> Result<f64, String> {
+    seconds_in(text, 0.0, aftvo_nn::config::MAX_WINDOW_S, true)
+}
+
+fn extrapolate_seconds(text: &str) -> Result<f64, String> {
+    seconds_in(text, 0.0, 3600.0, false)
+}
+
+fn reorder_seconds(text: &str) -> Result<f64, String> {
+    seconds_in(text, 0.0, 60.0, false)
+}
+
+/// A smoother look-ahead: like `--lag` of `fuse`.
+fn smoother_lag(text: &str) -> Result<f64, String> {
+    lag_seconds(text)
 }

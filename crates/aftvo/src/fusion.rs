@@ -7,8 +7,9 @@ use aftvo_core::measurement::read_measurements;
 use aftvo_experiment::progress::bar;
 use aftvo_experiment::runs::{named_config, train_with_progress};
 use aftvo_nn::RunDir;
-use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence, fuse_sequence_lagged, stream_jsonl};
-use anyhow::{Result, bail};
+use aftvo_nn::fuse::{Fusion, Queries, StreamFuser, StreamOptions, fuse_recorded, stream_jsonl};
+use anyhow::{Context, Result, bail};
+use std::io::Write;
 use std::path::Path;
 
 /// `aftvo train aft`.
@@ -35,47 +36,106 @@ pub fn train_aft(a: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
-/// Fuses one sequence: windows every half window, or one `--lag` after every query.
+/// Fuses one sequence: windows every half window, or one `--lag` after every query; queries
+/// beyond `--extrapolate` of the measurements are refused.
 fn fuse_one(
     fusion: &Fusion,
     a: &FuseArgs,
     ms: &[aftvo_core::measurement::Measurement],
     queries: Queries,
-) -> aftvo_core::Trajectory {
-    match a.lag {
-        Some(lag) => fuse_sequence_lagged(fusion, ms, queries, a.window_seconds, lag),
-        None => fuse_sequence(fusion, ms, queries, a.window_seconds),
+) -> aftvo_nn::Result<aftvo_core::Trajectory> {
+    let mut f =
+        StreamFuser::new(fusion, a.window_seconds, queries)?.with_extrapolate(a.extrapolate);
+    if let Some(lag) = a.lag {
+        f = f.with_lag(lag);
     }
+    fuse_recorded(f, ms)
+}
+
+/// `-` is stdout.
+fn is_stdout(p: &Path) -> bool {
+    p.as_os_str() == "-"
+}
+
+/// Prints the camera warnings of an input.
+fn warn_cameras(
+    fusion: &Fusion,
+    ms: &[aftvo_core::measurement::Measurement],
+    what: &str,
+) -> Result<()> {
+    for w in fusion.check_cameras(ms, what)?.warnings(what) {
+        eprintln!("warning: {w}");
+    }
+    Ok(())
 }
 
 /// `aftvo fuse`.
 pub fn fuse(a: &FuseArgs) -> Result<()> {
     let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
-    let fusion = Fusion::load(&RunDir::new(&a.run), &dev)?;
+    let fusion = Fusion::load(&RunDir::new(&a.run), &dev)
+        .with_context(|| format!("loading the run {}", a.run.display()))?;
+    aftvo_nn::fuse::check_window(a.window_seconds, &fusion.cfg)?;
     if a.stream {
         let queries = Queries::parse(&a.queries, None)?;
         let stdin = std::io::stdin().lock();
-        let mut out = std::io::stdout().lock();
-        stream_jsonl(
-            &fusion,
-            a.window_seconds,
-            a.lag,
-            queries,
-            stdin,
-            &mut out,
-            Path::new("<stdin>"),
-        )?;
+        let mut file;
+        let mut stdout;
+        let out: &mut dyn Write = if is_stdout(&a.out) {
+            stdout = std::io::stdout().lock();
+            &mut stdout
+        } else {
+            file = std::io::BufWriter::new(
+                std::fs::File::create(&a.out).map_err(|e| aftvo_core::Error::io(&a.out, e))?,
+            );
+            &mut file
+        };
+        let opts = StreamOptions {
+            window_s: a.window_seconds,
+            lag_s: a.lag,
+            reorder_s: a.reorder,
+            extrapolate_s: a.extrapolate,
+        };
+        let mut shown = 0usize;
+        let mut warn = |w: String| {
+            shown += 1;
+            if shown <= 20 {
+                eprintln!("warning: {w}");
+            } else if shown == 21 {
+                eprintln!("warning: further warnings are counted at the end");
+            }
+        };
+        let label = Path::new("<stdin>");
+        let report = stream_jsonl(&fusion, &opts, queries, stdin, out, label, &mut warn)?;
+        for w in report.warnings("<stdin>") {
+            eprintln!("warning: {w}");
+        }
+        eprintln!(
+            "fused {} measurements into {} poses{}",
+            report.measurements,
+            report.poses,
+            if is_stdout(&a.out) {
+                String::new()
+            } else {
+                format!(" in {}", a.out.display())
+            }
+        );
         return Ok(());
     }
     if let Some(data) = &a.data {
+        if is_stdout(&a.out) {
+            bail!("--out - writes one trajectory; with --data give an output folder");
+        }
         let ds = Dataset::open(data)?;
         let seqs = ds.load_split(a.split, &[])?;
         std::fs::create_dir_all(&a.out).map_err(|e| aftvo_core::Error::io(&a.out, e))?;
         let b = bar(seqs.len(), "fusing");
         for s in &seqs {
-            fusion.check_cameras(&s.measurements, &s.entry.name)?;
+            let what = format!("{}/{}", data.display(), s.entry.name);
+            b.suspend(|| warn_cameras(&fusion, &s.measurements, &what))?;
             let queries = Queries::parse(&a.queries, Some(&s.gt))?;
-            s.write_estimate(&a.out, &fuse_one(&fusion, a, &s.measurements, queries))?;
+            let t = fuse_one(&fusion, a, &s.measurements, queries)
+                .with_context(|| format!("fusing {what}"))?;
+            s.write_estimate(&a.out, &t)?;
             b.inc(1);
         }
         b.finish_and_clear();
@@ -90,9 +150,19 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
         bail!("give --data DIR, --measurements FILE or --stream")
     };
     let ms = read_measurements(path)?;
-    fusion.check_cameras(&ms, &path.display().to_string())?;
+    let what = path.display().to_string();
+    warn_cameras(&fusion, &ms, &what)?;
     let queries = Queries::parse(&a.queries, None)?;
-    let t = fuse_one(&fusion, a, &ms, queries);
+    let t = fuse_one(&fusion, a, &ms, queries).with_context(|| format!("fusing {what}"))?;
+    if is_stdout(&a.out) {
+        let text = aftvo_core::formats::write_tum(&t)?;
+        std::io::stdout()
+            .lock()
+            .write_all(text.as_bytes())
+            .map_err(|e| aftvo_core::Error::io("<stdout>", e))?;
+        eprintln!("fused {} poses", t.len());
+        return Ok(());
+    }
     write_trajectory(&a.out, &t, Format::Tum)?;
     eprintln!("wrote {} fused poses to {}", t.len(), a.out.display());
     Ok(())

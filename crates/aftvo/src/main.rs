@@ -45,7 +45,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 fn flag(name: &str) -> String {
     match name {
         "gt_rate_hz" => "--gt-rate".into(),
-        "sigma_trans/sigma_rot" => "--sigma-trans/--sigma-rot".into(),
+        // Configuration fields (`model.n_heads`) keep their TOML names.
+        dotted if dotted.contains('.') => dotted.into(),
         other => other
             .split('/')
             .map(|n| format!("--{}", n.replace('_', "-")))
@@ -65,6 +66,11 @@ fn invalid_option(c: &(dyn std::error::Error + 'static)) -> Option<(String, Stri
     }
     if let Some(ExperimentError::InvalidOption { name, reason }) = c.downcast_ref() {
         return Some((name.to_string(), reason.clone()));
+    }
+    if let Some(aftvo_nn::NnError::Core(aftvo_core::Error::InvalidOption { name, reason })) =
+        c.downcast_ref()
+    {
+        return Some((name.clone(), reason.clone()));
     }
     None
 }

@@ -94,8 +94,14 @@ fn synth_rejects_bad_options_clearly() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown condition"));
     // The library names the option by its field; the CLI shows the flag.
     for (args, flag) in [
-        (["--seconds", "0.5"], "--seconds: must be > 1"),
-        (["--gt-rate", "0"], "--gt-rate: must be > 0 Hz"),
+        (
+            ["--seconds", "0.5"],
+            "--seconds: expected a number in (1, 7200]",
+        ),
+        (
+            ["--gt-rate", "0"],
+            "--gt-rate: expected a rate in (0, 1000] Hz",
+        ),
         (["--split", "train=2"], "--split: split fractions"),
     ] {
         let out = aftvo(&["synth", args[0], args[1], "--out", s(dir.path())]);

@@ -46,8 +46,8 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
         "config.toml",
         "run.json",
         "best.safetensors",
-        "last.bpk",
-        "optimizer.bpk",
+        "last-0002.bpk",
+        "optimizer-0002.bpk",
         "metrics.csv",
         "loss.png",
     ] {
