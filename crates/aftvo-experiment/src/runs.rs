@@ -1,7 +1,7 @@
 //! Training runs: named configurations, training with progress, and reuse of finished runs
 //! (or resumption of unfinished ones) so that a rerun of an experiment trains nothing twice.
 
-use crate::error::{Context, Result};
+use crate::error::Result;
 use crate::plot::{Figure, Series, render};
 use crate::progress::{ProgressBar, bar};
 use aftvo_nn::Device;
@@ -18,12 +18,12 @@ pub fn named_config(name: &str) -> Result<AftConfig> {
         "paper" => AftConfig::paper(),
         path => {
             let text = std::fs::read_to_string(path).map_err(|e| aftvo_core::Error::io(path, e))?;
-            let (cfg, defaults) = AftConfig::from_toml_with_defaults(&text)
-                .map_err(|reason| aftvo_nn::NnError::Config {
+            let (cfg, defaults) = AftConfig::from_toml_with_defaults(&text).map_err(|reason| {
+                aftvo_nn::NnError::Config {
                     path: Some(path.into()),
                     reason,
-                })
-                .within(|| format!("the AFT configuration {path}"))?;
+                }
+            })?;
             if !defaults.is_empty() {
                 eprintln!(
                     "note: {path} does not set {} keys; they take the defaults (the paper-size model with the smoother prior): {}",

@@ -149,6 +149,8 @@ pub fn build(gt: &Trajectory, vo: &Trajectory, o: &TwoSources, out: &Path) -> Re
         )
         .into());
     }
+    aftvo_core::validate::in_range("noise_factor", o.noise_factor, 0.0, 100.0)?;
+    aftvo_core::validate::in_range("offset", o.offset_s, -10.0, 10.0)?;
     let mut vo = vo.clone();
     vo.stamps_s = Some(stamps.clone());
     let a_error = per_frame_error(gt, &vo, o.val_from);

@@ -119,6 +119,35 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
     }
     let ekf = o.rmse(Table::III, Method::Ekf);
     assert!(((sse / n as f64).sqrt() - ekf).abs() < 1e-9, "{ekf}");
+    let figure = |m: Method| o.rmse(Table::III, m);
+    eprintln!(
+        "regression figures: EKF {:.6}, smoother {:.6}, AFT {:.6}, AFT causal {:.6}, AFT lag {:.6}, AFT APE {:.6}",
+        figure(Method::Ekf),
+        figure(Method::Smoother),
+        figure(Method::Aft),
+        figure(Method::AftCausal),
+        figure(Method::AftLag),
+        all(Method::Aft).ape_m
+    );
+    // Fusion-accuracy regression: this fixed data and training give these figures (measured
+    // when they were set; rerun with --nocapture to see them). The filters are f64 and
+    // deterministic: 1e-6. The AFT is trained on threads whose float reductions may round
+    // differently: 3 %. A change to features, priors, training or fusion that moves them must
+    // update them knowingly.
+    for (m, expected, tol) in [
+        (Method::Ekf, 0.031744, 1e-4),
+        (Method::Smoother, 0.024011, 1e-4),
+        (Method::Aft, 0.036682, 0.03),
+        (Method::AftCausal, 0.048783, 0.03),
+        (Method::AftLag, 0.031130, 0.03),
+    ] {
+        let got = figure(m);
+        assert!(
+            (got / expected - 1.0).abs() <= tol,
+            "{m:?}: RPE {got:.6}, expected {expected:.6} ± {:.1} %",
+            tol * 100.0
+        );
+    }
     for f in [
         "REPORT.md",
         "results.csv",

@@ -184,8 +184,11 @@ fn without_noise_every_method_follows_the_truth() {
     };
     let s = sim(3, 20.0, &model);
     let queries = s.seq.gt.stamps_us().unwrap();
-    // The EKF's constant-velocity prediction between updates is the only error left.
-    for stamp in [Stamp::Mid, Stamp::End] {
+    // The EKF's constant-velocity prediction between updates is the only error left. Bounds:
+    // 1.5× what the code achieves (measured 5.3e-4 m at mid-interval stamps, 6.6e-3 m at the
+    // end, where the stamp lags the motion by half a frame; interpolation 6.9e-4 m, CAM_FRONT
+    // alone 1.3e-3 m).
+    for (stamp, bound) in [(Stamp::Mid, 8e-4), (Stamp::End, 1e-2)] {
         let cfg = EkfConfig {
             q_linear: 1e3,
             q_angular: 10.0,
@@ -199,14 +202,18 @@ fn without_noise_every_method_follows_the_truth() {
             "noise-free EKF ({}): RPE {rmse:.2e} m, {stats:?}",
             stamp.name()
         );
-        assert!(rmse < 0.01, "{rmse}");
+        assert!(
+            rmse < bound,
+            "{} stamps: {rmse} (bound {bound})",
+            stamp.name()
+        );
     }
     // Interpolating a camera between its frames is the other methods' only error.
     let interp = interpolation_fusion(&s.seq.measurements, &s.seq.extrinsics, &queries).unwrap();
     let (sse, n) = rpe_sse(&s.seq.gt, &interp).unwrap();
     let rmse = (sse / n as f64).sqrt();
     eprintln!("noise-free interpolation: RPE {rmse:.2e} m");
-    assert!(rmse < 5e-3, "{rmse}");
+    assert!(rmse < 1e-3, "{rmse}");
     let front = single_camera(
         &s.seq.measurements,
         "CAM_FRONT",
@@ -217,7 +224,7 @@ fn without_noise_every_method_follows_the_truth() {
     let (sse, n) = rpe_sse(&s.seq.gt, &front).unwrap();
     let rmse = (sse / n as f64).sqrt();
     eprintln!("noise-free CAM_FRONT: RPE {rmse:.2e} m");
-    assert!(rmse < 5e-3, "{rmse}");
+    assert!(rmse < 2e-3, "{rmse}");
 }
 
 #[test]

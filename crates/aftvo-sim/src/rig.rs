@@ -182,9 +182,7 @@ impl Rig {
             if c.rate_hz > 1000.0 || c.rate_changes.iter().any(|r| r.rate_hz > 1000.0) {
                 return Err(invalid(Some(&c.name), "rates must be ≤ 1000 Hz"));
             }
-            if !(c.phase_ms.is_finite() && (0.0..=1e4).contains(&c.phase_ms))
-                || !(c.jitter_ms.is_finite() && (0.0..=1e3).contains(&c.jitter_ms))
-            {
+            if !((0.0..=1e4).contains(&c.phase_ms) && (0.0..=1e3).contains(&c.jitter_ms)) {
                 return Err(invalid(
                     Some(&c.name),
                     "phase_ms must be in [0, 10000] and jitter_ms in [0, 1000]",

@@ -291,13 +291,13 @@ pub struct RpeArgs {
     #[arg(long, value_enum, default_value = "trans")]
     pub relation: RelationArg,
     /// Distance between the two poses of a pair (see --delta-unit).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub delta: f64,
     /// Unit of --delta.
     #[arg(long, value_enum, default_value = "frames")]
     pub delta_unit: DeltaUnitArg,
-    /// Relative tolerance of delta in --all-pairs mode with m/deg/rad units.
-    #[arg(long, default_value_t = 0.1)]
+    /// Relative tolerance of delta in --all-pairs mode with m/deg/rad units (0 to 1).
+    #[arg(long, default_value_t = 0.1, allow_negative_numbers = true)]
     pub delta_tol: f64,
     /// Let every pose start a pair (instead of consecutive, non-overlapping pairs).
     #[arg(long)]
@@ -500,11 +500,11 @@ pub struct TwoSourcesArgs {
     /// Times file (seconds per line) for KITTI files.
     #[arg(long, value_name = "FILE")]
     pub times: Option<PathBuf>,
-    /// Source B's noise as a multiple of the VO's per-frame error.
-    #[arg(long, default_value_t = 2.0)]
+    /// Source B's noise as a multiple of the VO's per-frame error (0 to 100).
+    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true)]
     pub noise_factor: f64,
-    /// Source B's poses are this much later than the VO's, s.
-    #[arg(long, default_value_t = 0.05)]
+    /// Source B's poses are this much later than the VO's, s (−10 to 10).
+    #[arg(long, default_value_t = 0.05, allow_negative_numbers = true)]
     pub offset: f64,
     /// First frame of the validation sequence.
     #[arg(long, default_value_t = 2600)]

@@ -67,9 +67,23 @@ fn invalid_option(c: &(dyn std::error::Error + 'static)) -> Option<(String, Stri
     if let Some(ExperimentError::InvalidOption { name, reason }) = c.downcast_ref() {
         return Some((name.to_string(), reason.clone()));
     }
-    if let Some(aftvo_nn::NnError::Core(aftvo_core::Error::InvalidOption { name, reason })) =
-        c.downcast_ref()
-    {
+    // The libraries' wrappers of a core error are transparent: the core error is not a link
+    // of the chain of its own.
+    let core = c
+        .downcast_ref::<aftvo_nn::NnError>()
+        .and_then(|e| match e {
+            aftvo_nn::NnError::Core(e) => Some(e),
+            _ => None,
+        })
+        .or_else(|| match c.downcast_ref::<ExperimentError>() {
+            Some(ExperimentError::Core(e)) => Some(e),
+            _ => None,
+        })
+        .or_else(|| match c.downcast_ref::<aftvo_sim::SynthError>() {
+            Some(aftvo_sim::SynthError::Core(e)) => Some(e),
+            _ => None,
+        });
+    if let Some(aftvo_core::Error::InvalidOption { name, reason }) = core {
         return Some((name.clone(), reason.clone()));
     }
     None

@@ -38,8 +38,44 @@ fn case(name: &'static str, args: &[&str], expect: Expect) -> Case {
     }
 }
 
-/// Runs one case; returns a failure description, or None when it behaved.
-fn run_case(c: &Case) -> Option<String> {
+/// Runs one case: its row of the corpus table (docs/reliability.md) and a failure description,
+/// or None when it behaved.
+fn run_case(c: &Case) -> (String, Option<String>) {
+    let start = Instant::now();
+    let (first_line, failure) = run_inner(c);
+    let row = format!(
+        "| {} | {} | {:.2} s |",
+        c.name,
+        first_line.replace('|', "\\|"),
+        start.elapsed().as_secs_f64()
+    );
+    (row, failure)
+}
+
+/// The first message line (error or warning) and the failure, if any.
+fn run_inner(c: &Case) -> (String, Option<String>) {
+    let (stderr, failure) = run_child(c);
+    let first = stderr
+        .lines()
+        .find(|l| l.starts_with("error:"))
+        .or_else(|| {
+            stderr
+                .lines()
+                .find(|l| l.starts_with("warning:") || l.starts_with("note:"))
+        })
+        .or_else(|| stderr.lines().last())
+        .unwrap_or("")
+        .to_string();
+    let first = if first.chars().count() > 160 {
+        format!("{}…", first.chars().take(160).collect::<String>())
+    } else {
+        first
+    };
+    (format!("`{first}`"), failure)
+}
+
+/// Runs the binary: stderr and a failure description, or None when it behaved.
+fn run_child(c: &Case) -> (String, Option<String>) {
     let start = Instant::now();
     let mut child = Command::new(env!("CARGO_BIN_EXE_aftvo"))
         .args(&c.args)
@@ -79,20 +115,24 @@ fn run_case(c: &Case) -> Option<String> {
         if start.elapsed() > LIMIT {
             let _ = child.kill();
             let _ = child.wait();
-            return Some(format!(
-                "{}: still running after {LIMIT:?} (a hang)",
-                c.name
-            ));
+            return (
+                String::new(),
+                Some(format!(
+                    "{}: still running after {LIMIT:?} (a hang)",
+                    c.name
+                )),
+            );
         }
         std::thread::sleep(Duration::from_millis(20));
     };
     let _ = out_t.join();
     let stderr = String::from_utf8_lossy(&err_t.join().unwrap_or_default()).into_owned();
+    let fail = |msg: String| (stderr.clone(), Some(msg));
     if stderr.contains("panicked") || status.code() == Some(101) {
-        return Some(format!("{}: panicked: {stderr}", c.name));
+        return fail(format!("{}: panicked: {stderr}", c.name));
     }
     let Some(code) = status.code() else {
-        return Some(format!(
+        return fail(format!(
             "{}: killed by a signal ({status}): {stderr}",
             c.name
         ));
@@ -102,21 +142,21 @@ fn run_case(c: &Case) -> Option<String> {
         Expect::Succeed(t) => (true, *t),
     };
     if want_ok != (code == 0) {
-        return Some(format!(
+        return fail(format!(
             "{}: exit code {code}, expected {}: {stderr}",
             c.name,
             if want_ok { "success" } else { "a refusal" }
         ));
     }
     if !want_ok && !stderr.contains("error:") {
-        return Some(format!("{}: no `error:` line: {stderr}", c.name));
+        return fail(format!("{}: no `error:` line: {stderr}", c.name));
     }
     for t in texts {
         if !stderr.contains(t) {
-            return Some(format!("{}: stderr lacks {t:?}: {stderr}", c.name));
+            return fail(format!("{}: stderr lacks {t:?}: {stderr}", c.name));
         }
     }
-    None
+    (stderr, None)
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
@@ -221,8 +261,8 @@ fn every_bad_input_ends_quickly_with_a_message_and_no_panic() {
 
     // Measurements with 39 cameras the run does not know, beside the known ones.
     let mut unknown = ms_text.clone();
-    for k in 0..39 {
-        let l = lines[k].replace("CAM_", &format!("XCAM{k}_"));
+    for (k, line) in lines.iter().enumerate().take(39) {
+        let l = line.replace("CAM_", &format!("XCAM{k}_"));
         unknown = format!("{l}\n{unknown}");
     }
     let mut sorted: Vec<&str> = unknown.lines().collect();
@@ -856,6 +896,45 @@ fn every_bad_input_ends_quickly_with_a_message_and_no_panic() {
             Expect::Refuse(&["--max-diff"]),
         ),
         case(
+            "eval rpe --delta-tol -1",
+            &[
+                "eval",
+                "rpe",
+                "--gt",
+                s(&line),
+                "--est",
+                s(&line),
+                "--delta",
+                "2",
+                "--delta-unit",
+                "m",
+                "--all-pairs",
+                "--delta-tol",
+                "-1",
+            ],
+            Expect::Refuse(&["--delta-tol", "[0, 1]"]),
+        ),
+        case(
+            "dataset two-sources --noise-factor -1",
+            &[
+                "dataset",
+                "two-sources",
+                "--gt",
+                s(&line),
+                "--vo",
+                s(&line),
+                "--val-from",
+                "3",
+                "--test-from",
+                "6",
+                "--noise-factor",
+                "-1",
+                "--out",
+                s(&d.join("two")),
+            ],
+            Expect::Refuse(&["--noise-factor", "[0, 100]"]),
+        ),
+        case(
             "eval rpe --delta 0",
             &[
                 "eval",
@@ -882,7 +961,13 @@ fn every_bad_input_ends_quickly_with_a_message_and_no_panic() {
         )
     });
 
-    let failures: Vec<String> = cases.iter().filter_map(run_case).collect();
+    let results: Vec<(String, Option<String>)> = cases.iter().map(run_case).collect();
+    // The corpus as a table (`cargo test --workspace -- every_bad_input --nocapture`).
+    eprintln!("| case | first message | time |\n|---|---|---|");
+    for (row, _) in &results {
+        eprintln!("{row}");
+    }
+    let failures: Vec<String> = results.into_iter().filter_map(|r| r.1).collect();
     assert!(
         failures.is_empty(),
         "{} of {} cases misbehaved:\n{}",

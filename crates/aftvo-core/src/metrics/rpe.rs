@@ -46,6 +46,15 @@ pub fn id_pairs(poses: &[Pose], opts: &RpeOptions) -> Result<Vec<(usize, usize)>
             "delta must be a positive number, got {delta}"
         )));
     }
+    if !(opts.rel_delta_tol.is_finite() && (0.0..=1.0).contains(&opts.rel_delta_tol)) {
+        return Err(Error::invalid(
+            "delta_tol",
+            format!(
+                "expected a relative tolerance in [0, 1], got {}",
+                opts.rel_delta_tol
+            ),
+        ));
+    }
     let pairs: Vec<(usize, usize)> = match opts.delta_unit {
         DeltaUnit::Frames => {
             if delta.fract() != 0.0 || delta < 1.0 {
