@@ -376,6 +376,7 @@ impl<'a> StreamFuser<'a> {
         if self.first_t_us.is_none() {
             self.first_t_us = Some(t);
             self.coverage.span_start_us = m.t_prev;
+            self.coverage.span_end_us = t;
             // Queries too early to be covered by any measurement are not fused.
             let from = m.t_prev - self.extrapolate_us;
             let early = self.query_list.partition_point(|&q| q < from);
@@ -717,6 +718,7 @@ pub fn stream_jsonl(
     }
     let mut reorder = Reorder::new(opts.reorder_s);
     let mut report = StreamReport::default();
+    let mut known = 0usize;
     let write = |out: &mut dyn std::io::Write,
                  poses: Vec<FusedPose>,
                  report: &mut StreamReport|
@@ -750,6 +752,7 @@ pub fn stream_jsonl(
             *report.unknown.entry(m.camera).or_default() += 1;
             continue;
         }
+        known += 1;
         let (camera, t) = (m.camera.clone(), m.t);
         let (arrival, released) = reorder.push(m);
         match arrival {
@@ -775,6 +778,17 @@ pub fn stream_jsonl(
     for m in reorder.finish() {
         let poses = f.push(m)?;
         write(out, poses, &mut report)?;
+    }
+    if known == 0 && !report.unknown.is_empty() {
+        return Err(aftvo_core::Error::UnknownCamera {
+            camera: report.unknown.keys().next().cloned().unwrap_or_default(),
+            known: fusion.camera_names(),
+            context: format!(
+                "{}: none of its cameras is one the run was trained with",
+                label.display()
+            ),
+        }
+        .into());
     }
     let poses = f.finish()?;
     write(out, poses, &mut report)?;

@@ -151,6 +151,9 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
     };
     let ms = read_measurements(path)?;
     let what = path.display().to_string();
+    if ms.is_empty() {
+        bail!("{what}: the file holds no measurement");
+    }
     warn_cameras(&fusion, &ms, &what)?;
     let queries = Queries::parse(&a.queries, None)?;
     let t = fuse_one(&fusion, a, &ms, queries).with_context(|| format!("fusing {what}"))?;

@@ -324,6 +324,7 @@ fn every_bad_input_ends_quickly_with_a_message_and_no_panic() {
          [[camera]]\nname = 'A'\nposition_m = [0, 0, 0]\nyaw_deg = 90\nrate_hz = 10\n",
     );
     let garbage = write(d, "garbage.jsonl", &format!("{}\nnot json\n", lines[0]));
+    let empty = write(d, "empty.jsonl", "");
     let inf_ms = write(
         d,
         "inf.jsonl",
@@ -768,6 +769,23 @@ fn every_bad_input_ends_quickly_with_a_message_and_no_panic() {
                 "fuse --stream: a line that is not JSON",
                 &[],
                 Expect::Refuse(&["<stdin>:2:"]),
+            )
+        },
+        Case {
+            args: fuse(&["--stream", "--out", "-"]),
+            stdin: Some(ms_text.replace("\"CAM_", "\"OTHER_").into_bytes()),
+            ..case(
+                "fuse --stream: only unknown cameras",
+                &[],
+                Expect::Refuse(&["none of its cameras"]),
+            )
+        },
+        Case {
+            args: with_out(fuse(&["--measurements", s(&empty)])),
+            ..case(
+                "fuse: an empty measurement file",
+                &[],
+                Expect::Refuse(&["holds no measurement"]),
             )
         },
         // Broken files and run directories.
