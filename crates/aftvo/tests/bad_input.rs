@@ -289,7 +289,12 @@ fn every_bad_input_ends_quickly_with_a_message_and_no_panic() {
         }
     }
     let beyond = write(d, "beyond.tum", &beyond);
+    let before: String = (0..100)
+        .map(|k| tum_line((t0 - 20_000_000 + k * 100_000) as f64 / 1e6, 0.0))
+        .collect::<String>()
+        + &inside;
     let inside = write(d, "inside.tum", &inside);
+    let before = write(d, "before.tum", &before);
     // A dataset whose ground truth is 1000 s away from its measurements.
     let far_gt: String = (0..60)
         .map(|k| tum_line((t0 as f64) / 1e6 + 1000.0 + k as f64 * 0.1, k as f64))
@@ -697,6 +702,14 @@ fn every_bad_input_ends_quickly_with_a_message_and_no_panic() {
                 "fuse: queries 20 s after the measurements",
                 &[],
                 Expect::Refuse(&["after the measurements' span", "--extrapolate"]),
+            )
+        },
+        Case {
+            args: with_out(fuse(&["--measurements", s(&ms), "--queries", s(&before)])),
+            ..case(
+                "fuse: queries 20 s before the measurements",
+                &[],
+                Expect::Refuse(&["100 query times before", "--extrapolate"]),
             )
         },
         Case {
