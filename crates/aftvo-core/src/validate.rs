@@ -48,7 +48,7 @@ pub fn count(name: &str, value: usize, min: usize, max: usize) -> Result<()> {
     ))
 }
 
-/// Every value finite (`what` names them in the error, e.g. "pose 12 (t = 1.2 s)").
+/// Every value finite.
 pub fn finite(name: &str, values: &[f64]) -> Result<()> {
     match values.iter().find(|v| !v.is_finite()) {
         None => Ok(()),

@@ -186,18 +186,6 @@ fn poison_safetensors(path: &Path) {
     std::fs::write(path, out).expect("write safetensors");
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).expect("mkdir");
-    for e in std::fs::read_dir(from).expect("read_dir") {
-        let e = e.expect("entry");
-        if e.path().is_dir() {
-            copy_dir(&e.path(), &to.join(e.file_name()));
-        } else {
-            std::fs::copy(e.path(), to.join(e.file_name())).expect("copy");
-        }
-    }
-}
-
 #[test]
 fn every_bad_input_ends_quickly_with_a_message_and_no_panic() {
     let dir = tempfile::tempdir().unwrap();

@@ -34,7 +34,7 @@ pub fn assemble_sequence(
     mut measurements: Vec<Measurement>,
 ) -> Result<()> {
     crate::validate::name("name", &entry.name)?;
-    if entry.name.contains(['/', '\\']) || entry.name.starts_with('.') {
+    if !super::is_folder_name(&entry.name) {
         return Err(Error::invalid(
             "name",
             format!("{:?}: expected a sequence name, not a path", entry.name),

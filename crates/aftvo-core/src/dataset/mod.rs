@@ -303,6 +303,15 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     write_atomic(path, text.as_bytes())
 }
 
+/// Whether `name` can be a sequence's folder inside a dataset: not empty, no path separator, not
+/// starting with `.` (so neither `..` nor a hidden file), no control character.
+pub fn is_folder_name(name: &str) -> bool {
+    !name.is_empty()
+        && !name.starts_with('.')
+        && !name.contains(['/', '\\'])
+        && !name.chars().any(char::is_control)
+}
+
 /// A dataset directory.
 #[derive(Debug, Clone)]
 pub struct Dataset {
@@ -326,11 +335,7 @@ impl Dataset {
             })
         };
         for (i, e) in index.sequences.iter().enumerate() {
-            if e.name.is_empty()
-                || e.name.starts_with('.')
-                || e.name.contains(['/', '\\'])
-                || e.name.chars().any(char::is_control)
-            {
+            if !is_folder_name(&e.name) {
                 return Err(bad(format!(
                     "sequence {:?} is not a folder name of the dataset; expected a name without path separators",
                     e.name
