@@ -151,6 +151,17 @@ pub enum Error {
         /// The split.
         split: crate::dataset::Split,
     },
+    /// A sequence has ground truth (and frames) but no Measurements yet.
+    #[error(
+        "{}/{sequence} has no measurements.jsonl (an imported dataset has ground truth and frames only); make Measurements first, e.g. `aftvo measurements from-trajectory` and `aftvo dataset assemble`, or MDN-VO on its frames",
+        dir.display()
+    )]
+    NoMeasurements {
+        /// The dataset directory.
+        dir: PathBuf,
+        /// The sequence.
+        sequence: String,
+    },
     /// An option has a value that cannot be used.
     #[error("{name}: {reason}")]
     InvalidOption {

@@ -476,6 +476,7 @@ fn write_sequence(
         preset: opts.preset.name().into(),
         gt_rate_hz: opts.gt_rate_hz,
         extra: serde_json::to_value(&opts.config).unwrap_or_default(),
+        source_frames: None,
     };
     write_json(&dir.join("meta.json"), &meta)?;
     Ok(seq.measurements.len())
@@ -553,6 +554,7 @@ pub fn generate(
             preset: opts.preset.name().into(),
             seed: opts.seed,
             sequences: entries,
+            root: None,
         },
     )?;
     Ok(SynthSummary {

@@ -90,6 +90,7 @@ pub fn assemble_sequence(
             preset: "assembled".into(),
             gt_rate_hz: 0.0,
             extra: serde_json::Value::Null,
+            source_frames: None,
         },
     )?;
     let mut index = if dir.join("dataset.json").exists() {
@@ -99,6 +100,7 @@ pub fn assemble_sequence(
             preset: "assembled".into(),
             seed: 0,
             sequences: Vec::new(),
+            root: None,
         }
     };
     index.sequences.retain(|e| e.name != entry.name);

@@ -5,8 +5,14 @@
 //! DIR/dataset.json                  {"preset", "seed", "sequences": [{"name", "split", "condition"}]}
 //! DIR/<sequence>/meta.json          cameras (name, id, T_body_cam row-major 4×4, rate), condition, …
 //! DIR/<sequence>/gt.tum             body ground truth (T_world_body) at the query rate
-//! DIR/<sequence>/measurements.jsonl every camera's Measurements, sorted by t
+//! DIR/<sequence>/measurements.jsonl every camera's Measurements, sorted by t (optional: an
+//!                                   imported dataset has ground truth and frames only)
+//! DIR/<sequence>/frames/<CAM>.jsonl each camera's frames {"t": µs, "image": path} (optional)
 //! ```
+//!
+//! The ground truth may instead be `gt.kitti` with `gt_times.txt` (KITTI poses, kept as read:
+//! KITTI's rounded rotation matrices are not exactly orthonormal, and a quaternion would change
+//! them). Image paths are relative to `root` in `dataset.json` (see [`frames`]).
 
 use crate::error::{Error, LineProblem, ParseError, Result};
 use crate::formats::{Format, read_trajectory, write_atomic};
@@ -20,10 +26,12 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 mod assemble;
+pub mod frames;
 mod stats;
 
 pub use assemble::{assemble_sequence, identity_cameras};
-pub use stats::{CameraStats, camera_stats, stats_table};
+pub use frames::{Frame, Intrinsics, read_frames, write_frames};
+pub use stats::{CameraStats, camera_stats, frame_stats, stats_table};
 
 /// Lighting/weather condition of a sequence (the paper's Table III).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -126,6 +134,47 @@ pub struct DatasetIndex {
     pub seed: u64,
     /// The sequences.
     pub sequences: Vec<SequenceEntry>,
+    /// Where frame indexes' image paths start: absolute, or relative to the dataset directory
+    /// (the directory itself when absent). An imported dataset records the original dataset's
+    /// folder here.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub root: Option<PathBuf>,
+}
+
+/// A pose as 16 row-major numbers (the JSON form of `T_body_cam` and friends).
+pub fn pose_to_array(p: &Pose) -> [f64; 16] {
+    let m = p.matrix();
+    let mut v = [0.0; 16];
+    for r in 0..4 {
+        for c in 0..4 {
+            v[r * 4 + c] = m[(r, c)];
+        }
+    }
+    v
+}
+
+/// The pose of 16 row-major numbers (the last row is not read).
+pub fn pose_from_array(v: &[f64; 16]) -> Pose {
+    Pose::new(
+        Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]),
+        Vector3::new(v[3], v[7], v[11]),
+    )
+}
+
+/// How an imported sequence's frames relate to its source dataset's, so that trajectories can
+/// be written back in the source's convention (`aftvo dataset export --frame source`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SourceFrames {
+    /// The source (`kitti`, `nuscenes`).
+    pub source: String,
+    /// aftvo's world frame in the source's world frame, `T_sourceworld_world`, row-major.
+    #[serde(rename = "T_source_world")]
+    pub t_source_world: [f64; 16],
+    /// The source's body frame (KITTI: camera 0) in aftvo's body frame, `T_body_source`.
+    #[serde(rename = "T_body_source")]
+    pub t_body_source: [f64; 16],
+    /// What the frames are, in words.
+    pub note: String,
 }
 
 /// One camera in `meta.json`.
@@ -140,24 +189,27 @@ pub struct CameraMeta {
     pub t_body_cam: [f64; 16],
     /// Nominal frame rate, Hz.
     pub rate_hz: f64,
+    /// Pinhole intrinsics and image size, for cameras with images.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intrinsics: Option<Intrinsics>,
 }
 
 impl CameraMeta {
     /// A camera entry from its extrinsics.
     pub fn new(name: &str, id: u16, t_body_cam: &Pose, rate_hz: f64) -> Self {
-        let m = t_body_cam.matrix();
-        let mut v = [0.0; 16];
-        for r in 0..4 {
-            for c in 0..4 {
-                v[r * 4 + c] = m[(r, c)];
-            }
-        }
         CameraMeta {
             name: name.to_string(),
             id,
-            t_body_cam: v,
+            t_body_cam: pose_to_array(t_body_cam),
             rate_hz,
+            intrinsics: None,
         }
+    }
+
+    /// The same camera with intrinsics.
+    pub fn with_intrinsics(mut self, k: Intrinsics) -> Self {
+        self.intrinsics = Some(k);
+        self
     }
 
     /// Whether the entry can be used: finite, `T_body_cam` rigid (orthonormal rotation within
@@ -179,16 +231,15 @@ impl CameraMeta {
         if !(self.rate_hz.is_finite() && self.rate_hz >= 0.0) {
             return Err(format!("rate_hz is {}, expected ≥ 0", self.rate_hz));
         }
+        if let Some(k) = &self.intrinsics {
+            k.check()?;
+        }
         crate::validate::name("name", &self.name).map_err(|e| e.to_string())
     }
 
     /// The extrinsics as a pose.
     pub fn pose(&self) -> Pose {
-        let v = &self.t_body_cam;
-        Pose::new(
-            Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]),
-            Vector3::new(v[3], v[7], v[11]),
-        )
+        pose_from_array(&self.t_body_cam)
     }
 }
 
@@ -210,6 +261,9 @@ pub struct SequenceMeta {
     /// Anything else the producer wants to record (the simulator stores its whole config).
     #[serde(default, skip_serializing_if = "serde_json::Value::is_null")]
     pub extra: serde_json::Value,
+    /// For an imported sequence: its frames in the source dataset's convention.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source_frames: Option<SourceFrames>,
 }
 
 impl SequenceMeta {
@@ -425,15 +479,81 @@ impl Dataset {
             .collect()
     }
 
-    /// Loads a whole sequence.
+    /// Loads a whole sequence; one without `measurements.jsonl` (an imported dataset) is
+    /// [`Error::NoMeasurements`].
     pub fn load(&self, entry: &SequenceEntry) -> Result<SequenceData> {
         let dir = self.dir.join(&entry.name);
+        let path = dir.join("measurements.jsonl");
+        if !path.exists() && dir.join("meta.json").exists() {
+            return Err(Error::NoMeasurements {
+                dir: self.dir.clone(),
+                sequence: entry.name.clone(),
+            });
+        }
         Ok(SequenceData {
             entry: entry.clone(),
             meta: self.meta(&entry.name)?,
-            gt: read_trajectory(&dir.join("gt.tum"), Some(Format::Tum), None)?,
-            measurements: read_measurements(&dir.join("measurements.jsonl"))?,
+            gt: self.ground_truth(&entry.name)?,
+            measurements: read_measurements(&path)?,
         })
+    }
+
+    /// A sequence's body ground truth: `gt.tum`, or `gt.kitti` with `gt_times.txt`.
+    pub fn ground_truth(&self, name: &str) -> Result<Trajectory> {
+        let dir = self.dir.join(name);
+        let kitti = dir.join("gt.kitti");
+        if !dir.join("gt.tum").exists() && kitti.exists() {
+            return read_trajectory(&kitti, Some(Format::Kitti), Some(&dir.join("gt_times.txt")));
+        }
+        read_trajectory(&dir.join("gt.tum"), Some(Format::Tum), None)
+    }
+
+    /// The folder that frame indexes' image paths are relative to.
+    pub fn image_root(&self) -> PathBuf {
+        match &self.index.root {
+            Some(r) if r.is_absolute() => r.clone(),
+            Some(r) => self.dir.join(r),
+            None => self.dir.clone(),
+        }
+    }
+
+    /// The sensors of a sequence that have a frame index (`frames/<name>.jsonl`): the rig's
+    /// cameras first, in id order, then any other sensor by name.
+    pub fn frame_channels(&self, name: &str) -> Result<Vec<String>> {
+        let dir = self.dir.join(name).join("frames");
+        if !dir.exists() {
+            return Ok(Vec::new());
+        }
+        let mut found: Vec<String> = std::fs::read_dir(&dir)
+            .map_err(|e| Error::io(&dir, e))?
+            .filter_map(|e| e.ok())
+            .filter_map(|e| {
+                let n = e.file_name().to_string_lossy().into_owned();
+                n.strip_suffix(".jsonl").map(str::to_string)
+            })
+            .collect();
+        found.sort();
+        let meta = self.meta(name)?;
+        let mut out: Vec<String> = meta
+            .cameras
+            .iter()
+            .map(|c| c.name.clone())
+            .filter(|c| found.contains(c))
+            .collect();
+        let others: Vec<String> = found.into_iter().filter(|c| !out.contains(c)).collect();
+        out.extend(others);
+        Ok(out)
+    }
+
+    /// A sensor's frame index in a sequence.
+    pub fn frames(&self, name: &str, channel: &str) -> Result<Vec<Frame>> {
+        read_frames(
+            &self
+                .dir
+                .join(name)
+                .join("frames")
+                .join(format!("{channel}.jsonl")),
+        )
     }
 }
 

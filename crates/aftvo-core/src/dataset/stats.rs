@@ -21,17 +21,36 @@ pub struct CameraStats {
     pub gaps: usize,
     /// Longest interval, ms.
     pub max_gap_ms: f64,
+    /// First frame time, µs.
+    pub first_t_us: i64,
+    /// Last frame time, µs.
+    pub last_t_us: i64,
+    /// Key frames (frame indexes that mark them, e.g. nuScenes' samples).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub key_frames: Option<usize>,
 }
 
 /// The statistics as a table (`aftvo dataset info`): one line per camera, indented.
 pub fn stats_table(stats: &[CameraStats]) -> String {
+    let keys = stats.iter().any(|s| s.key_frames.is_some());
     let mut out = format!(
-        "  {:<18} {:>7} {:>9} {:>10} {:>5} {:>11}\n",
-        "camera", "frames", "rate Hz", "offset ms", "gaps", "max gap ms"
+        "  {:<18} {:>7} {:>9} {:>10} {:>5} {:>11}{}\n",
+        "camera",
+        "frames",
+        "rate Hz",
+        "offset ms",
+        "gaps",
+        "max gap ms",
+        if keys { "  key frames" } else { "" }
     );
     for s in stats {
+        let key = match (keys, s.key_frames) {
+            (true, Some(k)) => format!(" {k:>12}"),
+            (true, None) => format!(" {:>12}", "-"),
+            _ => String::new(),
+        };
         out += &format!(
-            "  {:<18} {:>7} {:>9.2} {:>10.1} {:>5} {:>11.1}\n",
+            "  {:<18} {:>7} {:>9.2} {:>10.1} {:>5} {:>11.1}{key}\n",
             s.camera, s.frames, s.mean_rate_hz, s.offset_ms, s.gaps, s.max_gap_ms
         );
     }
@@ -54,54 +73,67 @@ pub fn camera_stats(measurements: &[Measurement]) -> Vec<CameraStats> {
             let mut frames: Vec<i64> = ms.iter().flat_map(|m| [m.t_prev, m.t]).collect();
             frames.sort_unstable();
             frames.dedup();
-            let intervals: Vec<i64> = frames.windows(2).map(|w| w[1] - w[0]).collect();
-            let mut sorted = intervals.clone();
-            sorted.sort_unstable();
-            let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0).max(1) as f64;
-            let span_s = (frames[frames.len() - 1] - frames[0]) as f64 / 1e6;
-            // The period: least-squares slope of frame time over frame number, numbering frames
-            // by the median interval so that dropped frames keep their slots.
-            let k: Vec<f64> = frames
-                .iter()
-                .map(|&t| ((t - frames[0]) as f64 / median).round())
-                .collect();
-            let t_rel: Vec<f64> = frames.iter().map(|&t| (t - frames[0]) as f64).collect();
-            let n = k.len() as f64;
-            let (mk, mt) = (k.iter().sum::<f64>() / n, t_rel.iter().sum::<f64>() / n);
-            let skk: f64 = k.iter().map(|x| (x - mk).powi(2)).sum();
-            let skt: f64 = k.iter().zip(&t_rel).map(|(x, y)| (x - mk) * (y - mt)).sum();
-            let period = if skk > 0.0 { skt / skk } else { median };
-            let (mut s, mut c) = (0.0, 0.0);
-            for &t in &frames {
-                let phase = ((t - t_first) as f64 / period).fract() * std::f64::consts::TAU;
-                s += phase.sin();
-                c += phase.cos();
-            }
-            let mut offset = (s.atan2(c).rem_euclid(std::f64::consts::TAU)) / std::f64::consts::TAU
-                * period
-                / 1e3;
-            // A phase just before the reference (jitter around 0) reads as slightly negative.
-            if offset > 0.95 * period / 1e3 {
-                offset -= period / 1e3;
-            }
             CameraStats {
-                camera: name.to_string(),
-                frames: frames.len(),
                 measurements: ms.len(),
-                mean_rate_hz: if span_s > 0.0 {
-                    (frames.len() - 1) as f64 / span_s
-                } else {
-                    0.0
-                },
-                offset_ms: offset,
-                gaps: intervals
-                    .iter()
-                    .filter(|&&d| d as f64 > 1.5 * median)
-                    .count(),
-                max_gap_ms: intervals.iter().copied().max().unwrap_or(0) as f64 / 1e3,
+                ..frame_stats(name, &frames, t_first)
             }
         })
         .collect()
+}
+
+/// Timing statistics of one sensor's frame times (sorted, distinct, not empty), the phase
+/// measured from `t_first` (the sequence's earliest frame), µs. `measurements` is 0 and
+/// `key_frames` `None`: the caller fills them in.
+pub fn frame_stats(name: &str, frames: &[i64], t_first: i64) -> CameraStats {
+    let intervals: Vec<i64> = frames.windows(2).map(|w| w[1] - w[0]).collect();
+    let mut sorted = intervals.clone();
+    sorted.sort_unstable();
+    let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0).max(1) as f64;
+    let (first, last) = (frames[0], frames[frames.len() - 1]);
+    let span_s = (last - first) as f64 / 1e6;
+    // The period: least-squares slope of frame time over frame number, numbering frames by the
+    // median interval so that dropped frames keep their slots.
+    let k: Vec<f64> = frames
+        .iter()
+        .map(|&t| ((t - first) as f64 / median).round())
+        .collect();
+    let t_rel: Vec<f64> = frames.iter().map(|&t| (t - first) as f64).collect();
+    let n = k.len() as f64;
+    let (mk, mt) = (k.iter().sum::<f64>() / n, t_rel.iter().sum::<f64>() / n);
+    let skk: f64 = k.iter().map(|x| (x - mk).powi(2)).sum();
+    let skt: f64 = k.iter().zip(&t_rel).map(|(x, y)| (x - mk) * (y - mt)).sum();
+    let period = if skk > 0.0 { skt / skk } else { median };
+    let (mut s, mut c) = (0.0, 0.0);
+    for &t in frames {
+        let phase = ((t - t_first) as f64 / period).fract() * std::f64::consts::TAU;
+        s += phase.sin();
+        c += phase.cos();
+    }
+    let mut offset =
+        (s.atan2(c).rem_euclid(std::f64::consts::TAU)) / std::f64::consts::TAU * period / 1e3;
+    // A phase just before the reference (jitter around 0) reads as slightly negative.
+    if offset > 0.95 * period / 1e3 {
+        offset -= period / 1e3;
+    }
+    CameraStats {
+        camera: name.to_string(),
+        frames: frames.len(),
+        measurements: 0,
+        mean_rate_hz: if span_s > 0.0 {
+            (frames.len() - 1) as f64 / span_s
+        } else {
+            0.0
+        },
+        offset_ms: offset,
+        gaps: intervals
+            .iter()
+            .filter(|&&d| d as f64 > 1.5 * median)
+            .count(),
+        max_gap_ms: intervals.iter().copied().max().unwrap_or(0) as f64 / 1e3,
+        first_t_us: first,
+        last_t_us: last,
+        key_frames: None,
+    }
 }
 
 #[cfg(test)]
