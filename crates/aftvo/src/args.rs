@@ -471,8 +471,17 @@ pub struct SynthArgs {
 
 #[derive(Subcommand, Debug)]
 pub enum DatasetCommand {
-    /// Per sequence and camera: frames, mean rate, phase offset, gaps.
+    /// Per sequence and camera: frames, mean rate, phase offset, gaps (of the measurements and,
+    /// for datasets with images, of each camera's frames).
     Info(InfoArgs),
+    /// Import a real dataset (KITTI odometry, nuScenes) as a dataset directory: ground truth,
+    /// each camera's extrinsics, intrinsics and frame index; images stay where they are.
+    #[command(subcommand)]
+    Import(ImportCommand),
+    /// Write a sequence's ground truth: the body's, or one camera's at its frame times.
+    ///
+    /// Example: aftvo dataset export --data data/kitti --sequence 00 --frame source --out 00.txt
+    Export(ExportGtArgs),
     /// Add a sequence made of real VO outputs (Measurement files) and a ground truth to a dataset
     /// directory, so that fusion can train and run on it.
     Assemble(AssembleArgs),
@@ -486,6 +495,117 @@ pub enum DatasetCommand {
     /// Example: aftvo dataset two-sources --gt KITTI_00_gt.txt --times KITTI_00_gt_times.txt
     ///          --vo KITTI_00_ORB.txt --out data/two-sources
     TwoSources(TwoSourcesArgs),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ImportCommand {
+    /// KITTI odometry: sequences/XX/{image_2,image_3,times.txt,calib.txt} and poses/XX.txt.
+    ///
+    /// Body frame: camera 0 turned to x forward, y left, z up (world: KITTI's world turned
+    /// the same way); ground truth in gt.kitti + gt_times.txt, exact. Cameras' extrinsics and
+    /// intrinsics from calib.txt's P matrices, image sizes from the PNGs. Sequences 11–21 (no
+    /// poses) import without ground truth.
+    ///
+    /// Example: aftvo dataset import kitti --root /data/kitti/dataset --sequences 00,05 --out data/kitti
+    Kitti(ImportKittiArgs),
+    /// nuScenes (v1.0 JSON tables): one sequence per scene, every frame of the six cameras (key
+    /// frames and sweeps), the ego pose of every camera and lidar frame as ground truth, the
+    /// condition from the scene description.
+    ///
+    /// Splits: scenes of an official train list get aftvo's train split, of a val list test
+    /// (what is reported); --as-split overrides. Import twice with --scenes and --as-split val
+    /// to hold out validation scenes.
+    ///
+    /// Example: aftvo dataset import nuscenes --root /data/nuscenes --version v1.0-mini --split mini_train --out data/nusc-mini
+    #[command(disable_version_flag = true)]
+    Nuscenes(ImportNuscenesArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ImportKittiArgs {
+    /// KITTI odometry folder (holding sequences/ and poses/).
+    #[arg(long, value_name = "DIR")]
+    pub root: PathBuf,
+    /// Sequences, comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub sequences: Vec<String>,
+    /// Cameras: image_0, image_1 (grey), image_2, image_3 (colour).
+    #[arg(long, value_delimiter = ',', default_value = "image_2,image_3")]
+    pub cameras: Vec<String>,
+    /// Split of the imported sequences.
+    #[arg(long, default_value = "test")]
+    pub split: Split,
+    /// Do not check that every image exists (the first one's size is still read).
+    #[arg(long)]
+    pub no_image_check: bool,
+    /// Print what was imported as JSON (also written to DIR/import.json).
+    #[arg(long)]
+    pub json: bool,
+    /// Dataset directory (new, or an earlier import of the same root: sequences are replaced).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct ImportNuscenesArgs {
+    /// nuScenes folder (holding the version folder, samples/ and sweeps/).
+    #[arg(long, value_name = "DIR")]
+    pub root: PathBuf,
+    /// Version folder of the tables.
+    #[arg(long, default_value = "v1.0-mini")]
+    pub version: String,
+    /// Scenes by name, comma-separated (default: every scene of the version).
+    #[arg(long, value_delimiter = ',', conflicts_with = "split")]
+    pub scenes: Vec<String>,
+    /// The scenes of an official split list: mini_train, mini_val, train, val, test.
+    #[arg(long)]
+    pub split: Option<String>,
+    /// Cameras, comma-separated (default: all six).
+    #[arg(long, value_delimiter = ',')]
+    pub cameras: Vec<String>,
+    /// Give every imported scene this aftvo split (train, val, test).
+    #[arg(long)]
+    pub as_split: Option<Split>,
+    /// Do not check that every frame's file exists (for a copy with the tables only).
+    #[arg(long)]
+    pub no_image_check: bool,
+    /// Print what was imported as JSON (also written to DIR/import.json).
+    #[arg(long)]
+    pub json: bool,
+    /// Dataset directory (new, or an earlier import of the same root: scenes are replaced).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+}
+
+/// In which frames `aftvo dataset export` writes.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExportFrame {
+    /// aftvo's body and world frames (x forward, y left, z up).
+    Body,
+    /// The source dataset's own (KITTI: camera 0's poses as in poses/XX.txt).
+    Source,
+}
+
+#[derive(Args, Debug)]
+pub struct ExportGtArgs {
+    /// Dataset directory.
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// Sequence name.
+    #[arg(long)]
+    pub sequence: String,
+    /// A camera: its pose (body ground truth composed with T_body_cam) at its frame times.
+    #[arg(long)]
+    pub camera: Option<String>,
+    /// Frames of the output.
+    #[arg(long, value_enum, default_value = "body")]
+    pub frame: ExportFrame,
+    /// Output format (from the extension if omitted: .tum, .txt/.kitti = KITTI, .csv = EuRoC).
+    #[arg(long, value_enum)]
+    pub format: Option<FormatArg>,
+    /// Output file (`-` for stdout).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
 }
 
 /// `aftvo dataset two-sources`.

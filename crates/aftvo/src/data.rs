@@ -2,17 +2,20 @@
 //! assembling datasets of asynchronous Measurements.
 
 use crate::args::{
-    AssembleArgs, DatasetCommand, InfoArgs, MeasurementsCommand, SynthArgs, TwoSourcesArgs,
+    AssembleArgs, DatasetCommand, ExportFrame, ExportGtArgs, ImportCommand, ImportKittiArgs,
+    ImportNuscenesArgs, InfoArgs, MeasurementsCommand, SynthArgs, TwoSourcesArgs,
 };
 use aftvo_core::dataset::{
-    CameraMeta, Dataset, SequenceEntry, assemble_sequence, camera_stats, identity_cameras,
-    stats_table,
+    CameraMeta, CameraStats, Dataset, SequenceEntry, assemble_sequence, camera_stats, frame_stats,
+    identity_cameras, pose_from_array, stats_table,
 };
 use aftvo_core::formats::{Format, read_trajectory};
 use aftvo_core::measurement::{
     FromTrajectory, measurements_from_trajectory, read_measurements, sort_measurements,
     write_measurements,
 };
+use aftvo_data::nuscenes::{NuscenesOptions, OfficialSplit, SceneSelection};
+use aftvo_data::{ImportSummary, ImportedSequence};
 use aftvo_experiment::progress::bar;
 use aftvo_sim::rig::Rig;
 use aftvo_sim::synth::{SimConfig, SynthOptions, generate, read_replay};
@@ -65,6 +68,9 @@ pub fn synth(a: &SynthArgs) -> Result<()> {
 pub fn dataset(c: &DatasetCommand) -> Result<()> {
     match c {
         DatasetCommand::Info(a) => info(a),
+        DatasetCommand::Import(ImportCommand::Kitti(a)) => import_kitti(a),
+        DatasetCommand::Import(ImportCommand::Nuscenes(a)) => import_nuscenes(a),
+        DatasetCommand::Export(a) => export(a),
         DatasetCommand::Assemble(a) => assemble(a),
         DatasetCommand::TwoSources(a) => two_sources(a),
     }
@@ -94,26 +100,252 @@ fn info(a: &InfoArgs) -> Result<()> {
         );
     }
     for e in entries {
-        let ms = read_measurements(&ds.dir.join(&e.name).join("measurements.jsonl"))?;
+        let mpath = ds.dir.join(&e.name).join("measurements.jsonl");
+        let ms = if mpath.exists() {
+            read_measurements(&mpath)?
+        } else {
+            Vec::new()
+        };
         let stats = camera_stats(&ms);
+        let frames = frames_stats(&ds, &e.name)?;
         if a.json {
+            let meta = ds.meta(&e.name)?;
             json.push(serde_json::json!({
                 "name": e.name, "split": e.split, "condition": e.condition,
-                "measurements": ms.len(), "cameras": stats,
+                "measurements": ms.len(), "cameras": stats, "frames": frames,
+                "gt_poses": ds.ground_truth(&e.name).map(|g| g.len()).unwrap_or(0),
+                "source": meta.extra,
+                "intrinsics": meta.cameras.iter()
+                    .map(|c| (c.name.clone(), serde_json::json!(c.intrinsics)))
+                    .collect::<serde_json::Map<_, _>>(),
             }));
             continue;
         }
+        let gt = match ds.ground_truth(&e.name) {
+            Ok(g) => format!("{} ground-truth poses", g.len()),
+            Err(_) => "no ground truth".into(),
+        };
         println!(
-            "\n{} ({}, {}): {} measurements",
+            "\n{} ({}, {}): {} measurements, {gt}",
             e.name,
             e.split.name(),
             e.condition.name(),
             ms.len()
         );
-        print!("{}", stats_table(&stats));
+        if !stats.is_empty() {
+            print!("{}", stats_table(&stats));
+        }
+        if !frames.is_empty() {
+            println!("  frames:");
+            print!("{}", stats_table(&frames));
+        }
     }
     if a.json {
         println!("{}", serde_json::to_string(&json)?);
+    }
+    Ok(())
+}
+
+/// Timing statistics of each frame index of a sequence (cameras, then other sensors).
+fn frames_stats(ds: &Dataset, name: &str) -> Result<Vec<CameraStats>> {
+    let mut all = Vec::new();
+    for channel in ds.frame_channels(name)? {
+        let frames = ds.frames(name, &channel)?;
+        all.push((channel, frames));
+    }
+    let t_first = all
+        .iter()
+        .filter_map(|(_, f)| f.first().map(|f| f.t))
+        .min()
+        .unwrap_or(0);
+    Ok(all
+        .into_iter()
+        .map(|(channel, frames)| {
+            let t: Vec<i64> = frames.iter().map(|f| f.t).collect();
+            let keys = frames.iter().filter(|f| f.key_frame).count();
+            CameraStats {
+                key_frames: (keys > 0).then_some(keys),
+                ..frame_stats(&channel, &t, t_first)
+            }
+        })
+        .collect())
+}
+
+/// Writes an import, reports it.
+fn finish_import(
+    out: &std::path::Path,
+    preset: &str,
+    seqs: &[ImportedSequence],
+    summary: &ImportSummary,
+    json: bool,
+) -> Result<()> {
+    aftvo_data::write_dataset(out, &summary.root, preset, seqs, summary)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(summary)?);
+    }
+    let frames: usize = summary
+        .sequences
+        .iter()
+        .flat_map(|s| s.frames.values())
+        .sum();
+    eprintln!(
+        "imported {} sequences ({} frames{}) from {} in {:.2} s to {} (images referenced, not copied)",
+        seqs.len(),
+        frames,
+        if summary.images_checked {
+            ", every file checked"
+        } else {
+            ", files not checked"
+        },
+        summary.root.display(),
+        summary.seconds,
+        out.display()
+    );
+    Ok(())
+}
+
+fn canonical_root(root: &std::path::Path) -> Result<std::path::PathBuf> {
+    std::fs::canonicalize(root)
+        .with_context(|| format!("{}: the dataset folder (--root)", root.display()))
+}
+
+fn import_kitti(a: &ImportKittiArgs) -> Result<()> {
+    let o = aftvo_data::kitti::KittiOptions {
+        cameras: a.cameras.clone(),
+        split: a.split,
+        check_images: !a.no_image_check,
+        ..aftvo_data::kitti::KittiOptions::new(&canonical_root(&a.root)?, &a.sequences)
+    };
+    let b = bar(a.sequences.len(), "import");
+    let (seqs, summary) = aftvo_data::kitti::import_kitti(&o, &|| b.inc(1))?;
+    b.finish_and_clear();
+    finish_import(&a.out, "kitti-import", &seqs, &summary, a.json)
+}
+
+fn import_nuscenes(a: &ImportNuscenesArgs) -> Result<()> {
+    let scenes = match (&a.split, a.scenes.is_empty()) {
+        (Some(s), _) => SceneSelection::Split(OfficialSplit::parse(s)?),
+        (None, false) => SceneSelection::Names(a.scenes.clone()),
+        (None, true) => SceneSelection::All,
+    };
+    let o = NuscenesOptions {
+        scenes,
+        cameras: a.cameras.clone(),
+        as_split: a.as_split,
+        check_images: !a.no_image_check,
+        ..NuscenesOptions::new(&canonical_root(&a.root)?, &a.version)
+    };
+    let b = indicatif::ProgressBar::new_spinner();
+    b.set_message("reading tables");
+    let (seqs, summary) = aftvo_data::nuscenes::import_nuscenes(&o, &|what| {
+        b.set_message(format!("read {what}"));
+        b.tick();
+    })?;
+    b.finish_and_clear();
+    finish_import(&a.out, "nuscenes-import", &seqs, &summary, a.json)
+}
+
+/// `aftvo dataset export`.
+fn export(a: &ExportGtArgs) -> Result<()> {
+    use aftvo_core::Trajectory;
+    let ds = Dataset::open(&a.data)?;
+    let meta = ds.meta(&a.sequence)?;
+    let gt = ds.ground_truth(&a.sequence)?;
+    let source = match a.frame {
+        ExportFrame::Body => None,
+        ExportFrame::Source => Some(match &meta.source_frames {
+            Some(s) => (
+                pose_from_array(&s.t_source_world),
+                pose_from_array(&s.t_body_source),
+            ),
+            None => (aftvo_core::Pose::identity(), aftvo_core::Pose::identity()),
+        }),
+    };
+    let mut out = match &a.camera {
+        None => {
+            let mut t = gt.clone();
+            if let Some((w, b)) = &source {
+                t.poses = t.poses.iter().map(|p| w.compose(p).compose(b)).collect();
+            }
+            t
+        }
+        Some(cam) => {
+            let c = meta.camera(cam)?.pose();
+            let index = ds
+                .dir
+                .join(&a.sequence)
+                .join("frames")
+                .join(format!("{cam}.jsonl"));
+            let frames: Vec<aftvo_core::dataset::Frame> = if index.exists() {
+                ds.frames(&a.sequence, cam)?
+            } else {
+                // No images (a simulated or assembled dataset): the camera's frame times are
+                // those of its measurements.
+                let mut t: Vec<i64> =
+                    read_measurements(&ds.dir.join(&a.sequence).join("measurements.jsonl"))?
+                        .iter()
+                        .filter(|m| &m.camera == cam)
+                        .flat_map(|m| [m.t_prev, m.t])
+                        .collect();
+                t.sort_unstable();
+                t.dedup();
+                t.into_iter()
+                    .map(|t| aftvo_core::dataset::Frame {
+                        t,
+                        image: String::new(),
+                        key_frame: false,
+                    })
+                    .collect()
+            };
+            let (mut stamps, mut poses) = (Vec::new(), Vec::new());
+            let mut outside = 0;
+            // A frame at a ground-truth stamp (to the µs) takes that pose as it is; others are
+            // interpolated.
+            let gt_us = gt.stamps_us().unwrap_or_default();
+            for f in &frames {
+                let t = f.t as f64 / 1e6;
+                let exact = gt_us.binary_search(&f.t).ok().map(|i| gt.poses[i]);
+                match exact.or_else(|| gt.pose_at(t)) {
+                    Some(p) => {
+                        let p = p.compose(&c);
+                        poses.push(source.as_ref().map_or(p, |(w, _)| w.compose(&p)));
+                        stamps.push(t);
+                    }
+                    None => outside += 1,
+                }
+            }
+            if outside > 0 {
+                eprintln!(
+                    "warning: {outside} of {} {cam} frames are outside the ground truth's time span and were left out",
+                    frames.len()
+                );
+            }
+            Trajectory::from_stamped(format!("{}/{cam}", a.sequence), stamps, poses)
+        }
+    };
+    out.name = a.sequence.clone();
+    let format = match a.format {
+        Some(f) => Format::from(f),
+        None => match a.out.extension().and_then(|e| e.to_str()) {
+            Some("txt" | "kitti") => Format::Kitti,
+            Some("csv") => Format::Euroc,
+            _ => Format::Tum,
+        },
+    };
+    if a.out.as_os_str() == "-" {
+        let text = match format {
+            Format::Tum => aftvo_core::formats::write_tum(&out)?,
+            Format::Kitti => aftvo_core::formats::write_kitti(&out),
+            Format::Euroc => aftvo_core::formats::write_euroc(&out)?,
+        };
+        print!("{text}");
+    } else {
+        aftvo_core::formats::write_trajectory(&a.out, &out, format)?;
+        eprintln!(
+            "wrote {} poses ({format}) to {}",
+            out.len(),
+            a.out.display()
+        );
     }
     Ok(())
 }

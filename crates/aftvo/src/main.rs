@@ -67,6 +67,9 @@ fn invalid_option(c: &(dyn std::error::Error + 'static)) -> Option<(String, Stri
     if let Some(ExperimentError::InvalidOption { name, reason }) = c.downcast_ref() {
         return Some((name.to_string(), reason.clone()));
     }
+    if let Some(aftvo_data::DataError::Invalid { name, reason }) = c.downcast_ref() {
+        return Some((name.clone(), reason.clone()));
+    }
     // The libraries' wrappers of a core error are transparent: the core error is not a link
     // of the chain of its own.
     let core = c
@@ -81,6 +84,10 @@ fn invalid_option(c: &(dyn std::error::Error + 'static)) -> Option<(String, Stri
         })
         .or_else(|| match c.downcast_ref::<aftvo_sim::SynthError>() {
             Some(aftvo_sim::SynthError::Core(e)) => Some(e),
+            _ => None,
+        })
+        .or_else(|| match c.downcast_ref::<aftvo_data::DataError>() {
+            Some(aftvo_data::DataError::Core(e)) => Some(e),
             _ => None,
         });
     if let Some(aftvo_core::Error::InvalidOption { name, reason }) = core {

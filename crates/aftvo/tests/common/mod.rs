@@ -41,6 +41,32 @@ pub fn shared_trajectories() -> Option<PathBuf> {
     None
 }
 
+/// `../shared/data/<sub>`, or `None` (with a message) in a user's clone; panics with
+/// `CI=true`, where it must exist.
+pub fn shared_data(sub: &str) -> Option<PathBuf> {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data")
+        .join(sub);
+    if d.is_dir() {
+        return Some(d);
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("../shared/data/{sub} is missing but CI=true");
+    }
+    eprintln!("skipping: ../shared/data/{sub} not found");
+    None
+}
+
+/// Asserts failure and returns stderr.
+pub fn fails(out: &Output) -> String {
+    assert!(
+        !out.status.success(),
+        "expected a failure, got: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 /// The evo fixtures committed with aftvo-core.
 pub fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../aftvo-core/tests/data/evo_cases")
