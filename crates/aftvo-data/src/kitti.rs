@@ -373,3 +373,50 @@ fn import_sequence(o: &KittiOptions, name: &str) -> Result<ImportedSequence> {
         frames,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Sequence 00's colour projection matrices (KITTI odometry `calib.txt`).
+    const CALIB_00: &str = "P0: 7.188560000000e+02 0.000000000000e+00 6.071928000000e+02 0.000000000000e+00 0.000000000000e+00 7.188560000000e+02 1.852157000000e+02 0.000000000000e+00 0.000000000000e+00 0.000000000000e+00 1.000000000000e+00 0.000000000000e+00
+P2: 7.188560000000e+02 0.000000000000e+00 6.071928000000e+02 4.538225000000e+01 0.000000000000e+00 7.188560000000e+02 1.852157000000e+02 -1.130887000000e-01 0.000000000000e+00 0.000000000000e+00 1.000000000000e+00 3.779761000000e-03
+P3: 7.188560000000e+02 0.000000000000e+00 6.071928000000e+02 -3.372877000000e+02 0.000000000000e+00 7.188560000000e+02 1.852157000000e+02 2.369057000000e+00 0.000000000000e+00 0.000000000000e+00 1.000000000000e+00 4.915215000000e-03
+";
+
+    #[test]
+    fn sequence_00_colour_baseline() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("calib.txt");
+        std::fs::write(&p, CALIB_00).unwrap();
+        let c = read_calib(&p).unwrap();
+        let (c2, c3) = (c["P2"].t_cam0_cam(), c["P3"].t_cam0_cam());
+        assert!(
+            (c2.translation.x + 0.0599).abs() < 1e-4,
+            "{}",
+            c2.translation
+        );
+        assert!(
+            (c3.translation.x - 0.4733).abs() < 1e-4,
+            "{}",
+            c3.translation
+        );
+        let base = (c3.translation - c2.translation).norm();
+        assert!((base - 0.533).abs() < 1e-3, "{base}");
+        // The approximation P[0,3]/P[0,0] is within 2 mm of it.
+        let approx = (c["P2"].0[0][3] - c["P3"].0[0][3]) / c["P2"].0[0][0];
+        assert!((approx - base).abs() < 0.002, "{approx} vs {base}");
+        let k = c["P2"].intrinsics(1241, 376);
+        assert_eq!(
+            (k.fx, k.cx, k.cy, k.width),
+            (718.856, 607.1928, 185.2157, 1241)
+        );
+        // In the body frame (y left), camera 2 is 6 cm left of camera 0.
+        let body = cam0_to_body();
+        let b = body.compose(&c2).translation;
+        assert!(
+            (b.y - 0.0599).abs() < 1e-4 && b.x.abs() < 0.01,
+            "camera 2 is left of camera 0: {b}"
+        );
+    }
+}

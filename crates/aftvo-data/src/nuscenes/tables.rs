@@ -156,9 +156,21 @@ pub struct EgoPoseRec {
 /// `f` stops the reading and is returned.
 pub fn for_each_record<T: DeserializeOwned + Send>(
     path: &Path,
+    f: impl FnMut(T) -> Result<()>,
+) -> Result<usize> {
+    for_each_record_in_blocks(path, 16 << 20, f)
+}
+
+/// [`for_each_record`] with blocks of `block` bytes (tests use tiny blocks so that records,
+/// strings and escapes cross block boundaries).
+#[doc(hidden)]
+pub fn for_each_record_in_blocks<T: DeserializeOwned + Send>(
+    path: &Path,
+    block: usize,
     mut f: impl FnMut(T) -> Result<()>,
 ) -> Result<usize> {
     use rayon::prelude::*;
+    let block = block.max(1);
     let mut file = std::fs::File::open(path).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound => DataError::Missing {
             path: path.to_path_buf(),
@@ -174,14 +186,13 @@ pub fn for_each_record<T: DeserializeOwned + Send>(
             line_at(path, offset).unwrap_or(0) + extra_lines
         ),
     };
-    const BLOCK: usize = 16 << 20;
-    let mut buf: Vec<u8> = Vec::with_capacity(BLOCK * 2);
+    let mut buf: Vec<u8> = Vec::with_capacity(block * 2);
     let mut scan = Scanner::default();
     let mut n = 0;
     let mut eof = false;
     while !eof {
         let old = buf.len();
-        buf.resize(old + BLOCK, 0);
+        buf.resize(old + block, 0);
         let k = read_full(&mut file, &mut buf[old..]).map_err(|e| DataError::io(path, e))?;
         buf.truncate(old + k);
         eof = k == 0;
@@ -253,6 +264,10 @@ struct Scanner {
     rec_start: Option<usize>,
     started: bool,
     ended: bool,
+    /// Between records: a record was just closed (a `,` or `]` must come next).
+    after_record: bool,
+    /// Between records: a `,` was just read (a record must come next).
+    after_comma: bool,
 }
 
 impl Scanner {
@@ -295,6 +310,7 @@ impl Scanner {
                                     && let Some(a) = self.rec_start.take()
                                 {
                                     out.push((a, i + 1));
+                                    self.after_record = true;
                                 }
                             }
                         }
@@ -312,11 +328,25 @@ impl Scanner {
                 _ if !self.started => {
                     return Err((at(i), "expected a JSON list of records ([ … ])".into()));
                 }
-                b',' => {}
+                b',' if self.after_record => {
+                    self.after_record = false;
+                    self.after_comma = true;
+                }
+                b',' => return Err((at(i), "expected a record before this `,`".into())),
+                b']' if self.after_comma => {
+                    return Err((
+                        at(i),
+                        "a `,` before the list's end; expected a record".into(),
+                    ));
+                }
                 b']' => self.ended = true,
+                b'{' if self.after_record => {
+                    return Err((at(i), "expected `,` between records".into()));
+                }
                 b'{' => {
                     self.rec_start = Some(i);
                     self.depth = 1;
+                    self.after_comma = false;
                 }
                 _ => {
                     return Err((
