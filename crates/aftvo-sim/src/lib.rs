@@ -11,6 +11,7 @@
 
 pub mod error;
 pub mod model;
+pub mod render;
 pub mod rig;
 pub use aftvo_core::rng;
 pub mod sequence;

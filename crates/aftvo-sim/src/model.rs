@@ -92,6 +92,8 @@ pub struct CameraNoise {
     rot_bias: [f64; 3],
     ar: [f64; 6],
     failure_until_us: i64,
+    /// The failure bursts so far, `(start, end)` µs: the renderer over-exposes these frames.
+    pub failures: Vec<(i64, i64)>,
 }
 
 impl CameraNoise {
@@ -108,6 +110,7 @@ impl CameraNoise {
             ],
             ar: [0.0; 6],
             failure_until_us: i64::MIN,
+            failures: Vec::new(),
         }
     }
 }
@@ -153,6 +156,7 @@ pub fn measure(
         if t > state.failure_until_us && rng.chance(rate * dt_s) {
             let dur = -cfg.failure_duration_s * (1.0 - rng.uniform()).ln();
             state.failure_until_us = t + (dur * 1e6) as i64;
+            state.failures.push((t, state.failure_until_us));
         }
         if t <= state.failure_until_us {
             // Lost tracking or glare: a wrong motion with the usual (small) reported sigma.

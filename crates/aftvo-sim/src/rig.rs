@@ -46,6 +46,13 @@ pub struct CameraConfig {
     /// Multiplier of this camera's VO noise (views with less texture are noisier).
     #[serde(default = "one")]
     pub noise_factor: f64,
+    /// Horizontal field of view of its rendered images, degrees.
+    #[serde(default = "seventy")]
+    pub hfov_deg: f64,
+}
+
+fn seventy() -> f64 {
+    70.0
 }
 
 fn one() -> f64 {
@@ -88,6 +95,7 @@ fn cam(name: &str, pos: [f64; 3], yaw: f64, phase_ms: f64, noise: f64) -> Camera
         drop_probability: 0.01,
         rate_changes: Vec::new(),
         noise_factor: noise,
+        hfov_deg: 70.0,
     }
 }
 
@@ -107,7 +115,10 @@ impl Rig {
                     2.0 * step,
                     1.3,
                 ),
-                cam("CAM_BACK", [0.05, 0.00, 1.57], 180.0, 3.0 * step, 1.1),
+                CameraConfig {
+                    hfov_deg: 110.0,
+                    ..cam("CAM_BACK", [0.05, 0.00, 1.57], 180.0, 3.0 * step, 1.1)
+                },
                 cam("CAM_BACK_LEFT", [1.05, 0.49, 1.56], 110.0, 4.0 * step, 1.3),
                 cam("CAM_FRONT_LEFT", [1.52, 0.49, 1.51], 55.0, 5.0 * step, 1.2),
             ],
@@ -122,6 +133,7 @@ impl Rig {
             c.rate_hz = 10.0;
             c.jitter_ms = 0.0;
             c.drop_probability = 0.0;
+            c.hfov_deg = 81.0;
         }
         Rig {
             cameras: vec![left, right],
@@ -193,6 +205,9 @@ impl Rig {
                     Some(&c.name),
                     "noise_factor must be in [0.01, 1000]",
                 ));
+            }
+            if !(c.hfov_deg.is_finite() && (10.0..=170.0).contains(&c.hfov_deg)) {
+                return Err(invalid(Some(&c.name), "hfov_deg must be in [10, 170]"));
             }
         }
         Ok(())

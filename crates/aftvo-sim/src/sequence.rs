@@ -13,6 +13,19 @@ pub struct Sequence {
     pub truth: Trajectory,
     /// Every camera's measurements, sorted by time.
     pub measurements: Vec<Measurement>,
+    /// Every camera's frames (rig order): what the renderer draws.
+    pub cameras: Vec<CameraFrames>,
+}
+
+/// One camera's frames in a sequence and the measurement model's failure bursts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraFrames {
+    /// Camera name.
+    pub name: String,
+    /// Frame times, µs (after drops, with jitter and rate changes).
+    pub times: Vec<i64>,
+    /// Failure bursts `(start, end)`, µs.
+    pub failures: Vec<(i64, i64)>,
 }
 
 /// Simulates the rig on a ground-truth trajectory: frames per camera, then one measurement per
@@ -32,6 +45,7 @@ pub fn simulate(
     let t0_us = (t0 * 1e6).round() as i64;
     let seconds = t1 - t0;
     let mut measurements = Vec::new();
+    let mut cameras = Vec::new();
     for (ci, cam) in rig.cameras.iter().enumerate() {
         let mut crng = Rng::derive(rng.next_u64(), ci as u64);
         let times: Vec<i64> = frame_times(cam, t0_us, seconds, &mut crng)
@@ -71,10 +85,16 @@ pub fn simulate(
                 truth6,
             ));
         }
+        cameras.push(CameraFrames {
+            name: cam.name.clone(),
+            times,
+            failures: noise.failures,
+        });
     }
     sort_measurements(&mut measurements);
     Sequence {
         truth,
         measurements,
+        cameras,
     }
 }

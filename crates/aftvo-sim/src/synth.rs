@@ -222,6 +222,8 @@ pub struct SynthOptions {
     pub gt_rate_hz: f64,
     /// A real body trajectory to replay instead of the procedural generator.
     pub replay: Option<Trajectory>,
+    /// Render every camera's frames (PNG) and write their frame indexes.
+    pub images: Option<crate::render::ImageOptions>,
 }
 
 impl SynthOptions {
@@ -242,6 +244,7 @@ impl SynthOptions {
             split: [0.7, 0.1, 0.2],
             gt_rate_hz: 10.0,
             replay: None,
+            images: None,
         }
     }
 }
@@ -322,6 +325,10 @@ pub struct SynthSummary {
     pub sequences: usize,
     /// Measurements written.
     pub measurements: usize,
+    /// Images written.
+    pub images: usize,
+    /// Bytes of the images.
+    pub image_bytes: u64,
 }
 
 /// Start time of sequence `i`, µs (nuScenes-like epoch, sequences one hour apart).
@@ -426,13 +433,16 @@ fn ground_truth(opts: &SynthOptions, i: usize, rng: &mut Rng) -> Result<Trajecto
     Ok(Trajectory::from_stamped("replay", times, poses))
 }
 
-/// Generates sequence `i` and writes its folder; returns its number of measurements.
+/// What one sequence wrote: measurements, images and their bytes.
+type Written = (usize, usize, u64);
+
+/// Generates sequence `i` and writes its folder.
 fn write_sequence(
     opts: &SynthOptions,
     entry: &SequenceEntry,
     i: usize,
     out: &Path,
-) -> Result<usize, SynthError> {
+) -> Result<Written, SynthError> {
     let seed = Rng::derive(opts.seed, 1_000_000 + i as u64).next_u64();
     let mut rng = Rng::new(seed);
     let truth = ground_truth(opts, i, &mut rng)?;
@@ -463,14 +473,32 @@ fn write_sequence(
         &dir.join("measurements.jsonl"),
         format_measurements(&seq.measurements).as_bytes(),
     )?;
+    let mut cameras: Vec<CameraMeta> = rig
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(id, c)| CameraMeta::new(&c.name, id as u16, &c.t_body_cam(), c.rate_hz))
+        .collect();
+    let (mut n_images, mut bytes) = (0, 0);
+    for sub in ["images", "frames"] {
+        let old = dir.join(sub);
+        if old.exists() {
+            std::fs::remove_dir_all(&old).map_err(|e| aftvo_core::Error::io(&old, e))?;
+        }
+    }
+    if let Some(size) = opts.images {
+        (n_images, bytes) = write_images(&seq, &rig, entry, seed, size, &dir)?;
+        for (c, cfg) in cameras.iter_mut().zip(&rig.cameras) {
+            c.intrinsics = Some(crate::render::intrinsics(
+                size.width,
+                size.height,
+                cfg.hfov_deg,
+            ));
+        }
+    }
     let meta = SequenceMeta {
         name: entry.name.clone(),
-        cameras: rig
-            .cameras
-            .iter()
-            .enumerate()
-            .map(|(id, c)| CameraMeta::new(&c.name, id as u16, &c.t_body_cam(), c.rate_hz))
-            .collect(),
+        cameras,
         condition: entry.condition,
         seed,
         preset: opts.preset.name().into(),
@@ -479,7 +507,116 @@ fn write_sequence(
         source_frames: None,
     };
     write_json(&dir.join("meta.json"), &meta)?;
-    Ok(seq.measurements.len())
+    Ok((seq.measurements.len(), n_images, bytes))
+}
+
+/// Renders every frame of every camera of a sequence (in parallel; each frame's bytes depend
+/// only on the seed and the frame) into `<seq>/images/<CAMERA>/NNNNNN.png`, and writes the frame
+/// indexes `<seq>/frames/<CAMERA>.jsonl` (paths relative to the dataset folder).
+fn write_images(
+    seq: &crate::sequence::Sequence,
+    rig: &Rig,
+    entry: &SequenceEntry,
+    seed: u64,
+    size: crate::render::ImageOptions,
+    dir: &Path,
+) -> Result<(usize, u64), SynthError> {
+    use crate::render::{FrameJob, Scene, encode_png, render_frame};
+    let scene = Scene::new(&seq.truth, seed ^ 0x5ce4e);
+    let jobs: Vec<FrameJob> = seq
+        .cameras
+        .iter()
+        .enumerate()
+        .flat_map(|(camera, c)| {
+            c.times
+                .iter()
+                .enumerate()
+                .map(move |(index, &t)| FrameJob { camera, index, t })
+        })
+        .collect();
+    for c in &rig.cameras {
+        let d = dir.join("images").join(&c.name);
+        std::fs::create_dir_all(&d).map_err(|e| aftvo_core::Error::io(&d, e))?;
+    }
+    let written: Vec<Option<(usize, aftvo_core::dataset::Frame, u64)>> = jobs
+        .par_iter()
+        .map(|job| {
+            let Some(img) = render_frame(&scene, seq, rig, entry.condition, seed, size, *job)
+            else {
+                return Ok(None);
+            };
+            let png = encode_png(&img);
+            let rel = format!(
+                "{}/images/{}/{:06}.png",
+                entry.name, rig.cameras[job.camera].name, job.index
+            );
+            let path = dir
+                .join("images")
+                .join(&rig.cameras[job.camera].name)
+                .join(format!("{:06}.png", job.index));
+            write_atomic(&path, &png)?;
+            Ok(Some((
+                job.camera,
+                aftvo_core::dataset::Frame {
+                    t: job.t,
+                    image: rel,
+                    key_frame: false,
+                },
+                png.len() as u64,
+            )))
+        })
+        .collect::<Result<_, SynthError>>()?;
+    let mut bytes = 0;
+    let mut n = 0;
+    for (ci, c) in rig.cameras.iter().enumerate() {
+        let frames: Vec<aftvo_core::dataset::Frame> = written
+            .iter()
+            .flatten()
+            .filter(|w| w.0 == ci)
+            .map(|w| w.1.clone())
+            .collect();
+        bytes += written
+            .iter()
+            .flatten()
+            .filter(|w| w.0 == ci)
+            .map(|w| w.2)
+            .sum::<u64>();
+        n += frames.len();
+        if !frames.is_empty() {
+            aftvo_core::dataset::write_frames(
+                &dir.join("frames").join(format!("{}.jsonl", c.name)),
+                &frames,
+            )?;
+        }
+    }
+    Ok((n, bytes))
+}
+
+/// Writes a contact sheet of a rendered dataset: per condition (rows: daylight, rain, night,
+/// those present), the middle frame of every camera (columns) of its first sequence. Returns
+/// the number of rows.
+pub fn write_contact_sheet(dataset: &Path, out: &Path) -> Result<usize, SynthError> {
+    use crate::render::{contact_sheet, decode_png, encode_png};
+    let ds = Dataset::open(dataset)?;
+    let mut rows = Vec::new();
+    for cond in Condition::ALL {
+        let Some(e) = ds.entries(None).find(|e| e.condition == cond) else {
+            continue;
+        };
+        let mut row = Vec::new();
+        for cam in ds.meta(&e.name)?.cameras {
+            let frames = ds.frames(&e.name, &cam.name)?;
+            let f = &frames[frames.len() / 2];
+            let path = ds.image_root().join(&f.image);
+            let bytes = std::fs::read(&path).map_err(|e| aftvo_core::Error::io(&path, e))?;
+            row.push(decode_png(&bytes).map_err(|reason| {
+                SynthError::invalid("contact_sheet", format!("{}: {reason}", path.display()))
+            })?);
+        }
+        rows.push(row);
+    }
+    write_atomic(out, &encode_png(&contact_sheet(&rows)))?;
+    Ok(rows.len())
 }
 
 /// Longest sequence `generate` makes, s (two hours).
@@ -539,7 +676,7 @@ pub fn generate(
     if index.exists() {
         std::fs::remove_file(&index).map_err(|e| aftvo_core::Error::io(&index, e))?;
     }
-    let counts: Vec<usize> = entries
+    let counts: Vec<Written> = entries
         .par_iter()
         .enumerate()
         .map(|(i, e)| {
@@ -559,7 +696,9 @@ pub fn generate(
     )?;
     Ok(SynthSummary {
         sequences: counts.len(),
-        measurements: counts.iter().sum(),
+        measurements: counts.iter().map(|c| c.0).sum(),
+        images: counts.iter().map(|c| c.1).sum(),
+        image_bytes: counts.iter().map(|c| c.2).sum(),
     })
 }
 

@@ -464,6 +464,16 @@ pub struct SynthArgs {
     /// Rate of the ground truth written to gt.tum (the default decoder queries), Hz.
     #[arg(long, default_value_t = 10.0)]
     pub gt_rate: f64,
+    /// Render every camera's frames of the procedural world (PNG, DIR/<seq>/images/<CAMERA>/)
+    /// and write their frame indexes (DIR/<seq>/frames/<CAMERA>.jsonl) and intrinsics.
+    #[arg(long)]
+    pub images: bool,
+    /// Size of the rendered images, WIDTHxHEIGHT.
+    #[arg(long, default_value = "160x90", requires = "images")]
+    pub image_size: aftvo_sim::render::ImageOptions,
+    /// Also write one PNG with a frame of every camera (columns) per condition (rows).
+    #[arg(long, value_name = "FILE", requires = "images")]
+    pub contact_sheet: Option<PathBuf>,
     /// Output dataset directory.
     #[arg(long, value_name = "DIR", required_unless_present = "print_config")]
     pub out: Option<PathBuf>,

@@ -44,6 +44,7 @@ pub fn synth(a: &SynthArgs) -> Result<()> {
         config,
         gt_rate_hz: a.gt_rate,
         replay,
+        images: a.images.then_some(a.image_size),
         ..SynthOptions::new(a.preset.into(), a.sequences, a.seconds, a.seed)
     }
     .with_conditions(&a.conditions)?
@@ -61,6 +62,19 @@ pub fn synth(a: &SynthArgs) -> Result<()> {
         summary.measurements as f64 / secs,
         out.display()
     );
+    if a.images {
+        eprintln!(
+            "rendered {} images of {} ({:.1} KiB per frame, {:.0} frames/s with measurements and writing)",
+            summary.images,
+            a.image_size,
+            summary.image_bytes as f64 / summary.images.max(1) as f64 / 1024.0,
+            summary.images as f64 / secs
+        );
+    }
+    if let Some(sheet) = &a.contact_sheet {
+        let n = aftvo_sim::synth::write_contact_sheet(out, sheet)?;
+        eprintln!("wrote {} ({n} conditions × every camera)", sheet.display());
+    }
     Ok(())
 }
 

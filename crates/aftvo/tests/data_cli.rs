@@ -257,3 +257,78 @@ fn replays_a_real_trajectory_with_the_kitti_preset() {
     let gt = std::fs::read_to_string(out.join("seq_0000/gt.tum")).unwrap();
     assert_eq!(gt.lines().filter(|l| !l.starts_with('#')).count(), 301);
 }
+
+#[test]
+fn synth_images_writes_frames_intrinsics_and_a_contact_sheet() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("img");
+    let sheet = dir.path().join("sheet.png");
+    let run = aftvo(&[
+        "synth",
+        "--preset",
+        "kitti",
+        "--sequences",
+        "4",
+        "--seconds",
+        "2",
+        "--seed",
+        "1",
+        "--conditions",
+        "daylight=1,rain=1,night=1",
+        "--images",
+        "--image-size",
+        "96x32",
+        "--contact-sheet",
+        s(&sheet),
+        "--out",
+        s(&out),
+    ]);
+    ok(&run);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("rendered") && err.contains("96x32"), "{err}");
+    let info: serde_json::Value =
+        serde_json::from_str(&ok(&aftvo(&["dataset", "info", s(&out), "--json"]))).unwrap();
+    let mut conditions: Vec<String> = info
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|q| q["condition"].as_str().unwrap().to_string())
+        .collect();
+    conditions.sort();
+    conditions.dedup();
+    assert_eq!(conditions.len(), 3, "{conditions:?}");
+    for seq in info.as_array().unwrap() {
+        let frames = seq["frames"].as_array().unwrap();
+        assert_eq!(frames.len(), 2, "both KITTI-rig cameras have frames");
+        assert!((frames[0]["mean_rate_hz"].as_f64().unwrap() - 10.0).abs() < 0.1);
+        assert_eq!(seq["intrinsics"]["CAM_LEFT"]["width"], 96);
+        assert_eq!(seq["intrinsics"]["CAM_LEFT"]["height"], 32);
+    }
+    // The sheet: 3 rows (conditions) × 2 columns (cameras) of 96 × 32 with 2-pixel gaps.
+    let png = std::fs::read(&sheet).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let w = u32::from_be_bytes(png[16..20].try_into().unwrap());
+    let h = u32::from_be_bytes(png[20..24].try_into().unwrap());
+    assert_eq!((w, h), (2 * 98 + 2, 3 * 34 + 2));
+    // A camera's export uses its frame index.
+    let cam = dir.path().join("left.tum");
+    ok(&aftvo(&[
+        "dataset",
+        "export",
+        "--data",
+        s(&out),
+        "--sequence",
+        "seq_0000",
+        "--camera",
+        "CAM_LEFT",
+        "--out",
+        s(&cam),
+    ]));
+    assert_eq!(
+        std::fs::read_to_string(&cam).unwrap().lines().count(),
+        1 + 20
+    );
+    let e = aftvo(&["synth", "--image-size", "7x7", "--images", "--out", s(&out)]);
+    assert!(!e.status.success());
+    assert!(String::from_utf8_lossy(&e.stderr).contains("outside [16, 4096]"));
+}

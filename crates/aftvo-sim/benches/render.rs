@@ -1,0 +1,89 @@
+//! Rendering throughput: frames per second of the procedural world at the default 160 × 90
+//! (and 320 × 180), per condition, on one thread and on all, and the PNG bytes per frame.
+//!
+//!     cargo bench -p aftvo-sim --bench render [-- --quick]
+
+use aftvo_sim::model::{Condition, MeasurementConfig};
+use aftvo_sim::render::{FrameJob, ImageOptions, Scene, encode_png, render_frame};
+use aftvo_sim::rig::Rig;
+use aftvo_sim::rng::Rng;
+use aftvo_sim::sequence::simulate;
+use aftvo_sim::world::{DrivingConfig, procedural};
+use rayon::prelude::*;
+use std::time::Instant;
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let rig = Rig::nuscenes();
+    let seconds = if quick { 3.0 } else { 10.0 };
+    println!("rendering a {seconds} s nuScenes-rig sequence (6 cameras, ~12 Hz), best of 3");
+    println!(
+        "{:>9} {:>9} {:>8} {:>12} {:>12} {:>10} {:>11}",
+        "size", "condition", "frames", "1 thread/s", "all/s", "speed-up", "KiB/frame"
+    );
+    for size in [
+        ImageOptions::default(),
+        ImageOptions {
+            width: 320,
+            height: 180,
+        },
+    ] {
+        for cond in Condition::ALL {
+            let mut rng = Rng::new(11);
+            let truth = procedural(
+                &DrivingConfig::default(),
+                seconds,
+                1_532_402_927_000_000,
+                &mut rng,
+            );
+            let seq = simulate(truth, &rig, &MeasurementConfig::default(), cond, &mut rng);
+            let scene = Scene::new(&seq.truth, 5);
+            let jobs: Vec<FrameJob> = seq
+                .cameras
+                .iter()
+                .enumerate()
+                .flat_map(|(camera, c)| {
+                    c.times
+                        .iter()
+                        .enumerate()
+                        .map(move |(index, &t)| FrameJob { camera, index, t })
+                })
+                .collect();
+            let run = |par: bool| {
+                let f = |j: &FrameJob| {
+                    render_frame(&scene, &seq, &rig, cond, 3, size, *j)
+                        .map(|i| encode_png(&i).len())
+                        .unwrap_or(0)
+                };
+                let t = Instant::now();
+                let bytes: usize = if par {
+                    jobs.par_iter().map(f).sum()
+                } else {
+                    jobs.iter().map(f).sum()
+                };
+                (t.elapsed().as_secs_f64(), bytes)
+            };
+            let best = |par| {
+                (0..3)
+                    .map(|_| run(par))
+                    .fold((f64::INFINITY, 0), |a, b| if b.0 < a.0 { b } else { a })
+            };
+            let (one, bytes) = best(false);
+            let (all, _) = best(true);
+            let n = jobs.len() as f64;
+            println!(
+                "{:>9} {:>9} {:>8} {:>12.0} {:>12.0} {:>9.2}× {:>11.1}",
+                size.to_string(),
+                cond.name(),
+                jobs.len(),
+                n / one,
+                n / all,
+                one / all,
+                bytes as f64 / n / 1024.0
+            );
+        }
+        if quick {
+            break;
+        }
+    }
+}
