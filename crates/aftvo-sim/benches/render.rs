@@ -12,8 +12,46 @@ use aftvo_sim::world::{DrivingConfig, procedural};
 use rayon::prelude::*;
 use std::time::Instant;
 
+/// Multiply-accumulates of the FlowNetS encoder (conv1 … conv6_1, padding (k−1)/2) on two
+/// stacked `w × h` RGB frames, at a width multiplier.
+fn flownets_macs(w: usize, h: usize, width: f64) -> f64 {
+    // (out channels, kernel, stride) after the 6-channel input.
+    let layers = [
+        (64, 7, 2),
+        (128, 5, 2),
+        (256, 5, 2),
+        (256, 3, 1),
+        (512, 3, 2),
+        (512, 3, 1),
+        (512, 3, 2),
+        (512, 3, 1),
+        (1024, 3, 2),
+        (1024, 3, 1),
+    ];
+    let (mut cin, mut w, mut h) = (6.0, w, h);
+    let mut macs = 0.0;
+    for (c, k, s) in layers {
+        let cout = (c as f64 * width).round().max(1.0);
+        w = w.div_ceil(s);
+        h = h.div_ceil(s);
+        macs += (w * h * k * k) as f64 * cin * cout;
+        cin = cout;
+    }
+    macs
+}
+
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
+    for (w, h) in [(160, 90), (320, 180)] {
+        let row: Vec<String> = [1.0, 0.5, 0.25]
+            .iter()
+            .map(|m| format!("×{m}: {:.2} GFLOP", 2.0 * flownets_macs(w, h, *m) / 1e9))
+            .collect();
+        println!(
+            "FlowNetS encoder per frame pair at {w}x{h}: {}",
+            row.join(", ")
+        );
+    }
     let rig = Rig::nuscenes();
     let seconds = if quick { 3.0 } else { 10.0 };
     println!("rendering a {seconds} s nuScenes-rig sequence (6 cameras, ~12 Hz), best of 3");

@@ -5,6 +5,9 @@
 //! a measurement model that reports what a learned VO would (biases, correlated noise by
 //! condition, failures with falsely small sigmas, miscalibrated mixtures).
 //!
+//! It also renders what each camera sees ([`render`]): the procedural world along the ground
+//! truth, with rain, night and glare in the pixels, for `aftvo synth --images`.
+//!
 //! It makes aftvo runnable and measurable without the real datasets. No burn dependency.
 
 #![warn(missing_docs)]

@@ -22,7 +22,7 @@ use nalgebra::Vector3;
 const LANE_W: f64 = 3.5;
 /// Cell size of the road map, m.
 const CELL: f64 = 0.5;
-/// Cells per tile side.
+/// Cells per tile side (a power of two: `tile_of` shifts by 6).
 const TILE: i64 = 64;
 /// How far from the path the road map is kept, m.
 const BAND: f64 = 40.0;
@@ -335,8 +335,9 @@ impl Scene {
 
     fn tile_of(x: f64, y: f64) -> ((i64, i64), usize) {
         let (cx, cy) = (floor(x / CELL) as i64, floor(y / CELL) as i64);
-        let (tx, ty) = (cx.div_euclid(TILE), cy.div_euclid(TILE));
-        let (ix, iy) = (cx.rem_euclid(TILE), cy.rem_euclid(TILE));
+        // TILE is 64: floor division and remainder by shifts and masks.
+        let (tx, ty) = (cx >> 6, cy >> 6);
+        let (ix, iy) = (cx & 63, cy & 63);
         ((tx, ty), (iy * TILE + ix) as usize)
     }
 
@@ -801,7 +802,7 @@ impl Scene {
         } else {
             0.5
         };
-        let coarse = fbm(s ^ 2, p.x, p.y, 4.0);
+        let coarse = value_noise(s ^ 2, p.x / 4.0, p.y / 4.0);
         match self.road_at(p.x, p.y) {
             Some((lat, along, _)) => {
                 // Lateral offset from the road's centre (the path is the right lane's centre).
@@ -897,8 +898,8 @@ impl Scene {
         near: &[(usize, Vector3<f64>, f64)],
         lamps: &[Lamp],
         cond: Condition,
-        fx: &FrameEffects,
-    ) -> Rgb {
+        body_inv: Option<&Pose>,
+    ) -> (Rgb, f64) {
         let night = cond == Condition::Night;
         let rain = cond == Condition::Rain;
         let sky = |d: &Vector3<f64>| -> Rgb {
@@ -922,7 +923,7 @@ impl Scene {
             base
         };
         let (albedo, emit, p, n, dist) = match self.trace(o, d, near) {
-            Hit::Sky => return sky(d),
+            Hit::Sky => return (sky(d), f64::INFINITY),
             Hit::Ground { p, dist } => {
                 (self.ground_color(&p, dist), [0.0; 3], p, Vector3::z(), dist)
             }
@@ -946,8 +947,7 @@ impl Scene {
                 }
             }
             // Headlights: two cones forward from the body, fall-off with distance.
-            if let Some(b) = &fx.body_pose {
-                let inv = b.inverse();
+            if let Some(inv) = body_inv {
                 let q = inv.rotation * p + inv.translation;
                 if q.x > 0.5 {
                     let lateral = q.y.abs() / q.x;
@@ -982,7 +982,7 @@ impl Scene {
         // Haze with distance (also hides aliasing far away).
         let haze = (dist / if rain { FAR * 0.6 } else { FAR }).min(1.0).powi(2);
         c = mix(c, sky(&Vector3::new(d.x, d.y, 0.0).normalize()), haze);
-        c
+        (c, dist)
     }
 }
 
@@ -996,13 +996,15 @@ pub struct Image {
     pub rgb: Vec<u8>,
 }
 
+/// The linear image and each pixel's hit distance along its ray (infinite for the sky).
 fn render_linear(
     scene: &Scene,
     t_world_cam: &Pose,
     k: &Intrinsics,
     cond: Condition,
     fx: &FrameEffects,
-) -> Vec<Rgb> {
+) -> (Vec<Rgb>, Vec<f64>) {
+    let body_inv = fx.body_pose.map(|b| b.inverse());
     let o = t_world_cam.translation;
     let fwd = t_world_cam.rotation * Vector3::z();
     let diag =
@@ -1066,6 +1068,7 @@ fn render_linear(
         }
     }
     let mut out = Vec::with_capacity(w * h);
+    let mut depth = Vec::with_capacity(w * h);
     for v in 0..h {
         for u in 0..w {
             let ray_c = Vector3::new(
@@ -1075,10 +1078,72 @@ fn render_linear(
             );
             let d = (t_world_cam.rotation * ray_c).normalize();
             let list = &blocks[(v / B) * bw + u / B];
-            out.push(scene.shade(&o, &d, list, &lamps, cond, fx));
+            let (c, dist) = scene.shade(&o, &d, list, &lamps, cond, body_inv.as_ref());
+            out.push(c);
+            depth.push(dist);
+        }
+    }
+    (out, depth)
+}
+
+/// Motion blur over the exposure: each pixel's world point (from its depth) is projected into
+/// the camera a moment earlier, and the image is averaged along that displacement.
+fn motion_blur(
+    img: &[Rgb],
+    depth: &[f64],
+    t_world_cam: &Pose,
+    earlier: &Pose,
+    k: &Intrinsics,
+) -> Vec<Rgb> {
+    let (w, h) = (k.width as usize, k.height as usize);
+    let inv = earlier.inverse();
+    let mut out = img.to_vec();
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let ray_c = Vector3::new(
+                (u as f64 + 0.5 - k.cx) / k.fx,
+                (v as f64 + 0.5 - k.cy) / k.fy,
+                1.0,
+            );
+            let d = (t_world_cam.rotation * ray_c).normalize();
+            let dist = if depth[i].is_finite() { depth[i] } else { 1e4 };
+            let p = t_world_cam.translation + d * dist;
+            let q = inv.rotation * p + inv.translation;
+            if q.z <= 0.05 {
+                continue;
+            }
+            let (du, dv) = (
+                k.fx * q.x / q.z + k.cx - (u as f64 + 0.5),
+                k.fy * q.y / q.z + k.cy - (v as f64 + 0.5),
+            );
+            let mut acc = img[i];
+            let mut n = 1.0;
+            for s in 1..=3 {
+                let f = s as f64 / 3.0;
+                let (x, y) = (u as f64 + 0.5 + du * f, v as f64 + 0.5 + dv * f);
+                if x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h {
+                    acc = add(acc, img[y as usize * w + x as usize]);
+                    n += 1.0;
+                }
+            }
+            out[i] = scale(acc, 1.0 / n);
         }
     }
     out
+}
+
+/// The mean of the `(2r+1)²` pixels around `(x, y)` (clipped at the borders).
+fn blur_at(img: &[Rgb], w: usize, h: usize, x: usize, y: usize, r: usize) -> Rgb {
+    let mut acc = [0.0; 3];
+    let mut n = 0.0;
+    for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+        for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+            acc = add(acc, img[yy * w + xx]);
+            n += 1.0;
+        }
+    }
+    scale(acc, 1.0 / n)
 }
 
 fn box_blur(img: &[Rgb], w: usize, h: usize, r: i64) -> Vec<Rgb> {
@@ -1136,15 +1201,12 @@ pub fn render(
     fx: &FrameEffects,
 ) -> Image {
     let (w, h) = (k.width as usize, k.height as usize);
-    let mut img = render_linear(scene, t_world_cam, k, cond, fx);
+    let (mut img, depth) = render_linear(scene, t_world_cam, k, cond, fx);
     match cond {
         Condition::Night => {
             // Motion blur: the exposure spans from a moment earlier.
             if let Some(e) = &fx.earlier_pose {
-                let a = render_linear(scene, e, k, cond, fx);
-                for (p, q) in img.iter_mut().zip(&a) {
-                    *p = scale(add(*p, *q), 0.5);
-                }
+                img = motion_blur(&img, &depth, t_world_cam, e, k);
             }
         }
         Condition::Rain => {
@@ -1170,19 +1232,21 @@ pub fn render(
             // Droplets on some lenses (fixed for the sequence): blurred discs.
             let lens = hash(fx.lens);
             if unit(lens) < 0.5 {
-                let blurred = box_blur(&img, w, h, 3);
+                let src = img.clone();
                 let n = 1 + (unit(hash(lens)) * 4.0) as u64;
                 for d in 0..n {
                     let hh = hash(lens ^ hash(d + 7));
                     let (cx, cy) = (unit(hh) * w as f64, unit(hash(hh)) * h as f64);
                     let r = (0.05 + 0.08 * unit(hash(hh ^ 3))) * w as f64;
-                    for y in 0..h {
-                        for x in 0..w {
+                    let (y0, y1) = ((cy - r).max(0.0) as usize, ((cy + r) as usize + 1).min(h));
+                    let (x0, x1) = ((cx - r).max(0.0) as usize, ((cx + r) as usize + 1).min(w));
+                    for y in y0..y1 {
+                        for x in x0..x1 {
                             let dd = ((x as f64 - cx).powi(2) + (y as f64 - cy).powi(2)).sqrt();
                             if dd < r {
                                 let a = 1.0 - (dd / r).powi(4);
-                                img[y * w + x] =
-                                    mix(img[y * w + x], scale(blurred[y * w + x], 1.1), a);
+                                let b = blur_at(&src, w, h, x, y, 3);
+                                img[y * w + x] = mix(img[y * w + x], scale(b, 1.1), a);
                             }
                         }
                     }
@@ -1223,7 +1287,7 @@ pub fn render(
             };
             let noise = (sigma + shot * 0.3)
                 * gauss(fx.key ^ ((i * 3 + c) as u64 + 1).wrapping_mul(0x9E3779B97F4A7C15));
-            rgb.push(((g + noise).clamp(0.0, 1.0) * 255.0).round() as u8);
+            rgb.push(((g + noise).clamp(0.0, 1.0) * 255.0 + 0.5) as u8);
         }
     }
     Image {
