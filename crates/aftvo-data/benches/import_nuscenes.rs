@@ -13,14 +13,7 @@ use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-const CAMS: [&str; 6] = [
-    "CAM_FRONT",
-    "CAM_FRONT_RIGHT",
-    "CAM_BACK_RIGHT",
-    "CAM_BACK",
-    "CAM_BACK_LEFT",
-    "CAM_FRONT_LEFT",
-];
+use aftvo_data::nuscenes::CAMERAS as CAMS;
 const RADARS: [&str; 5] = [
     "RADAR_FRONT",
     "RADAR_FRONT_LEFT",

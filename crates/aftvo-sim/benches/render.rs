@@ -4,7 +4,7 @@
 //!     cargo bench -p aftvo-sim --bench render [-- --quick]
 
 use aftvo_sim::model::{Condition, MeasurementConfig};
-use aftvo_sim::render::{FrameJob, ImageOptions, Scene, encode_png, render_frame};
+use aftvo_sim::render::{FrameJob, ImageOptions, Scene, encode_png, frame_jobs, render_frame};
 use aftvo_sim::rig::Rig;
 use aftvo_sim::rng::Rng;
 use aftvo_sim::sequence::simulate;
@@ -76,17 +76,7 @@ fn main() {
             );
             let seq = simulate(truth, &rig, &MeasurementConfig::default(), cond, &mut rng);
             let scene = Scene::new(&seq.truth, 5);
-            let jobs: Vec<FrameJob> = seq
-                .cameras
-                .iter()
-                .enumerate()
-                .flat_map(|(camera, c)| {
-                    c.times
-                        .iter()
-                        .enumerate()
-                        .map(move |(index, &t)| FrameJob { camera, index, t })
-                })
-                .collect();
+            let jobs = frame_jobs(&seq);
             let run = |par: bool| {
                 let f = |j: &FrameJob| {
                     render_frame(&scene, &seq, &rig, cond, 3, size, *j)

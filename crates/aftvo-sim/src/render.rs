@@ -1408,6 +1408,20 @@ pub struct FrameJob {
     pub t: i64,
 }
 
+/// Every frame of every camera of a sequence, camera by camera.
+pub fn frame_jobs(seq: &crate::sequence::Sequence) -> Vec<FrameJob> {
+    seq.cameras
+        .iter()
+        .enumerate()
+        .flat_map(|(camera, c)| {
+            c.times
+                .iter()
+                .enumerate()
+                .map(move |(index, &t)| FrameJob { camera, index, t })
+        })
+        .collect()
+}
+
 /// Renders one frame of a simulated sequence: the camera's pose from the ground truth and
 /// `T_body_cam`, glare when the frame is inside one of the camera's failure bursts.
 pub fn render_frame(

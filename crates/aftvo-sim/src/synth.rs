@@ -521,19 +521,9 @@ fn write_images(
     size: crate::render::ImageOptions,
     dir: &Path,
 ) -> Result<(usize, u64), SynthError> {
-    use crate::render::{FrameJob, Scene, encode_png, render_frame};
+    use crate::render::{Scene, encode_png, render_frame};
     let scene = Scene::new(&seq.truth, seed ^ 0x5ce4e);
-    let jobs: Vec<FrameJob> = seq
-        .cameras
-        .iter()
-        .enumerate()
-        .flat_map(|(camera, c)| {
-            c.times
-                .iter()
-                .enumerate()
-                .map(move |(index, &t)| FrameJob { camera, index, t })
-        })
-        .collect();
+    let jobs = crate::render::frame_jobs(seq);
     for c in &rig.cameras {
         let d = dir.join("images").join(&c.name);
         std::fs::create_dir_all(&d).map_err(|e| aftvo_core::Error::io(&d, e))?;

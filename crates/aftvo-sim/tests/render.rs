@@ -30,16 +30,7 @@ fn sequence(
 }
 
 fn jobs(seq: &Sequence) -> Vec<FrameJob> {
-    seq.cameras
-        .iter()
-        .enumerate()
-        .flat_map(|(camera, c)| {
-            c.times
-                .iter()
-                .enumerate()
-                .map(move |(index, &t)| FrameJob { camera, index, t })
-        })
-        .collect()
+    aftvo_sim::render::frame_jobs(seq)
 }
 
 /// Mean luma (0–255) of an image.

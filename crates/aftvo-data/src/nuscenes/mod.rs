@@ -370,8 +370,9 @@ pub fn import_nuscenes(
     }
     let sample_by_token: HashMap<Token, &SampleRec> =
         samples.iter().map(|s| (s.token, s)).collect();
+    let scene_tokens: HashSet<Token> = scenes.iter().map(|sc| sc.token).collect();
     for s in &samples {
-        if !scenes.iter().any(|sc| sc.token == s.scene_token) {
+        if !scene_tokens.contains(&s.scene_token) {
             return Err(DataError::Record {
                 table: "sample",
                 token: s.token.to_string(),
@@ -445,9 +446,9 @@ pub fn import_nuscenes(
     progress("sample_data");
 
     // ego_pose: only the poses of kept frames.
-    let mut needed: HashMap<Token, Option<Pose>> =
+    // ego_pose: only the poses of kept frames, with their own timestamps.
+    let mut needed: HashMap<Token, Option<(i64, Pose)>> =
         kept.iter().map(|k| (k.ego_pose, None)).collect();
-    let mut ego_time: HashMap<Token, i64> = HashMap::new();
     let n_ego = for_each_record(&table("ego_pose"), |r: EgoPoseRec| {
         if let Some(slot) = needed.get_mut(&r.token) {
             let q = r.rotation;
@@ -463,8 +464,10 @@ pub fn import_nuscenes(
                     ),
                 });
             }
-            *slot = Some(Pose::from_quaternion_wxyz(q, Vector3::from(r.translation)));
-            ego_time.insert(r.token, r.timestamp);
+            *slot = Some((
+                r.timestamp,
+                Pose::from_quaternion_wxyz(q, Vector3::from(r.translation)),
+            ));
         }
         Ok(())
     })?;
@@ -502,13 +505,17 @@ pub fn import_nuscenes(
             let mut list = Vec::with_capacity(chain.len());
             for (j, &i) in chain.iter().enumerate() {
                 let f = &kept[i];
-                let pose = needed.get(&f.ego_pose).copied().flatten().ok_or_else(|| {
-                    DataError::Record {
-                        table: "sample_data",
-                        token: f.token.to_string(),
-                        reason: format!("ego_pose_token {} not found in ego_pose.json", f.ego_pose),
-                    }
-                })?;
+                let (ego_t, pose) =
+                    needed.get(&f.ego_pose).copied().flatten().ok_or_else(|| {
+                        DataError::Record {
+                            table: "sample_data",
+                            token: f.token.to_string(),
+                            reason: format!(
+                                "ego_pose_token {} not found in ego_pose.json",
+                                f.ego_pose
+                            ),
+                        }
+                    })?;
                 if j > 0 && f.timestamp <= kept[chain[j - 1]].timestamp {
                     return Err(DataError::Record {
                         table: "sample_data",
@@ -550,10 +557,7 @@ pub fn import_nuscenes(
                         reason: "not found".into(),
                     });
                 }
-                gt_pts.push((
-                    ego_time.get(&f.ego_pose).copied().unwrap_or(f.timestamp),
-                    pose,
-                ));
+                gt_pts.push((ego_t, pose));
                 list.push(Frame {
                     t: f.timestamp,
                     image: f.filename.clone(),
