@@ -1,4 +1,5 @@
-//! Image headers: the size of a PNG or JPEG file without decoding it.
+//! Images: the size of a PNG or JPEG file from its header, the pixels of one (8-bit RGB), and
+//! a bilinear resize — what MDN-VO's data pipeline reads frames with.
 
 use crate::error::{DataError, Result};
 use std::io::Read;
@@ -136,5 +137,145 @@ mod tests {
                 .to_string()
                 .contains("truncated")
         );
+    }
+}
+
+/// An 8-bit RGB image, row-major, `rgb.len() == 3 · width · height`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RgbImage {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Interleaved R, G, B bytes, row by row.
+    pub rgb: Vec<u8>,
+}
+
+/// Decodes a PNG (8-bit grey, grey+alpha, RGB or RGBA; 16-bit is reduced to 8) or a JPEG (any
+/// colour space zune-jpeg reads, converted to RGB) into RGB. `record` names the frame in errors.
+pub fn decode_rgb(path: &Path, record: &str) -> Result<RgbImage> {
+    let err = |reason: String| DataError::Image {
+        path: path.to_path_buf(),
+        record: record.to_string(),
+        reason,
+    };
+    let bytes = std::fs::read(path).map_err(|e| err(format!("cannot read: {e}")))?;
+    decode_rgb_bytes(&bytes).map_err(err)
+}
+
+/// [`decode_rgb`] of bytes in memory; the error says what is wrong with them.
+pub fn decode_rgb_bytes(bytes: &[u8]) -> std::result::Result<RgbImage, String> {
+    if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+        decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+        let mut reader = decoder.read_info().map_err(|e| format!("PNG: {e}"))?;
+        let size = reader
+            .output_buffer_size()
+            .ok_or_else(|| "PNG: too large".to_string())?;
+        let mut buf = vec![0u8; size];
+        let info = reader
+            .next_frame(&mut buf)
+            .map_err(|e| format!("PNG: {e}"))?;
+        buf.truncate(info.buffer_size());
+        let (w, h) = (info.width, info.height);
+        let n = w as usize * h as usize;
+        let channels = match info.color_type {
+            png::ColorType::Grayscale => 1,
+            png::ColorType::GrayscaleAlpha => 2,
+            png::ColorType::Rgb => 3,
+            png::ColorType::Rgba => 4,
+            png::ColorType::Indexed => {
+                return Err("PNG: palette not expanded".into());
+            }
+        };
+        if buf.len() < n * channels {
+            return Err(format!(
+                "PNG: {} bytes of pixels for {w}×{h}×{channels}",
+                buf.len()
+            ));
+        }
+        let rgb = match channels {
+            3 => buf,
+            4 => buf
+                .chunks_exact(4)
+                .flat_map(|p| [p[0], p[1], p[2]])
+                .collect(),
+            _ => buf
+                .chunks_exact(channels)
+                .flat_map(|p| [p[0], p[0], p[0]])
+                .collect(),
+        };
+        return Ok(RgbImage {
+            width: w,
+            height: h,
+            rgb,
+        });
+    }
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        let options = zune_jpeg::zune_core::options::DecoderOptions::default()
+            .jpeg_set_out_colorspace(zune_jpeg::zune_core::colorspace::ColorSpace::RGB);
+        let mut decoder = zune_jpeg::JpegDecoder::new_with_options(
+            zune_jpeg::zune_core::bytestream::ZCursor::new(bytes),
+            options,
+        );
+        let rgb = decoder.decode().map_err(|e| format!("JPEG: {e:?}"))?;
+        let info = decoder
+            .info()
+            .ok_or_else(|| "JPEG: no image information".to_string())?;
+        let (w, h) = (info.width as u32, info.height as u32);
+        if rgb.len() != 3 * w as usize * h as usize {
+            return Err(format!(
+                "JPEG: {} bytes of pixels for {w}×{h} RGB",
+                rgb.len()
+            ));
+        }
+        return Ok(RgbImage {
+            width: w,
+            height: h,
+            rgb,
+        });
+    }
+    Err("not a PNG or JPEG file".into())
+}
+
+impl RgbImage {
+    /// Bilinear resize to `w × h` (pixel centres aligned, as OpenCV's `INTER_LINEAR` and
+    /// PyTorch's `align_corners=False`, without antialiasing); the same size is a copy.
+    pub fn resize(&self, w: u32, h: u32) -> RgbImage {
+        if (w, h) == (self.width, self.height) {
+            return self.clone();
+        }
+        let (sw, sh) = (self.width as usize, self.height as usize);
+        let (dw, dh) = (w as usize, h as usize);
+        let axis = |d: usize, s: usize| -> Vec<(usize, usize, f32)> {
+            let scale = s as f32 / d as f32;
+            (0..d)
+                .map(|i| {
+                    let x = ((i as f32 + 0.5) * scale - 0.5).max(0.0);
+                    let x0 = (x.floor() as usize).min(s - 1);
+                    let x1 = (x0 + 1).min(s - 1);
+                    (x0, x1, x - x0 as f32)
+                })
+                .collect()
+        };
+        let xs = axis(dw, sw);
+        let ys = axis(dh, sh);
+        let mut rgb = vec![0u8; dw * dh * 3];
+        for (y, &(y0, y1, fy)) in ys.iter().enumerate() {
+            for (x, &(x0, x1, fx)) in xs.iter().enumerate() {
+                for c in 0..3 {
+                    let p = |yy: usize, xx: usize| self.rgb[(yy * sw + xx) * 3 + c] as f32;
+                    let top = p(y0, x0) * (1.0 - fx) + p(y0, x1) * fx;
+                    let bottom = p(y1, x0) * (1.0 - fx) + p(y1, x1) * fx;
+                    let v = top * (1.0 - fy) + bottom * fy;
+                    rgb[(y * dw + x) * 3 + c] = v.round().clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+        RgbImage {
+            width: w,
+            height: h,
+            rgb,
+        }
     }
 }

@@ -20,6 +20,7 @@
 #![warn(missing_docs)]
 
 pub mod error;
+pub mod mdn;
 pub mod methods;
 pub mod paper;
 pub mod plot;

@@ -309,3 +309,88 @@ pub fn demo(d: &Demo) -> Result<Outcome> {
     plan.command = d.command.clone();
     run(&plan)
 }
+
+/// What `aftvo demo --images` adds to the demo.
+#[derive(Debug, Clone)]
+pub struct ImageDemo {
+    /// MDN-VO's configuration.
+    pub mdn: aftvo_nn::mdn::MdnConfig,
+    /// Rendered frame size.
+    pub images: aftvo_sim::render::ImageOptions,
+}
+
+/// The paper's whole pipeline: renders the benchmark's camera images (unless there), trains
+/// MDN-VO on them (or resumes), predicts every camera of every sequence into `out/data` (the
+/// Measurements the fusion methods read), then runs the demo's Table III on those
+/// Measurements; MDN-VO's evaluation on the test split goes into the report.
+pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::predict::MdnEval)> {
+    use crate::mdn::{predict_dataset, train_mdn_with_progress};
+    use aftvo_nn::mdn::train::MdnRun;
+    let images = d.out.join("images");
+    if !images.join("dataset.json").exists() {
+        eprintln!(
+            "· rendering {} nuScenes-preset sequences × {} s (seed {}) at {}×{} in {}",
+            d.sequences,
+            d.seconds,
+            d.seed,
+            im.images.width,
+            im.images.height,
+            images.display()
+        );
+        let mut opts = SynthOptions::new(Preset::Nuscenes, d.sequences, d.seconds, d.seed);
+        opts.images = Some(im.images);
+        let b = bar(d.sequences, "rendering");
+        generate(&opts, &images, &|| b.inc(1))?;
+        b.finish_and_clear();
+    }
+    let dev = aftvo_nn::DeviceKind::Cpu.device()?;
+    let run = MdnRun::new(d.out.join("runs").join("mdn"));
+    let done = run.state()?.map_or(0, |s| s.history.len());
+    if done < im.mdn.train.epochs {
+        eprintln!(
+            "· training MDN-VO ({} epochs × {} clips of {} pairs) in {}",
+            im.mdn.train.epochs,
+            im.mdn.train.clips_per_epoch,
+            im.mdn.train.clip_len,
+            run.run.dir.display()
+        );
+        train_mdn_with_progress(&images, &im.mdn, &run, done > 0, None, &dev)?;
+    }
+    let data = d.out.join("data");
+    let eval_path = data.join("mdn_eval.json");
+    let eval = if data.join("dataset.json").exists() && eval_path.exists() {
+        let text = std::fs::read_to_string(&eval_path)
+            .map_err(|e| aftvo_core::Error::io(&eval_path, e))?;
+        serde_json::from_str(&text).map_err(|e| aftvo_core::Error::Serialise {
+            path: eval_path.clone(),
+            reason: e.to_string(),
+        })?
+    } else {
+        eprintln!(
+            "· predicting every camera with MDN-VO into {}",
+            data.display()
+        );
+        let s = predict_dataset(&run, &images, None, &data, &dev)?;
+        s.eval
+            .ok_or_else(|| crate::ExperimentError::InvalidOption {
+                name: "images",
+                reason: "the rendered sequences have no ground truth".into(),
+            })?
+    };
+    let outcome = demo(d)?;
+    // MDN-VO's own figures go into the report.
+    let mut report = std::fs::read_to_string(&outcome.report)
+        .map_err(|e| aftvo_core::Error::io(&outcome.report, e))?;
+    report.push_str(&format!(
+        "\n## MDN-VO from the rendered images\n\nEvery fusion method above read the Measurements of MDN-VO (`{}`), trained on the train split's frames. Its own figures on the test split (held out from its training; per-pair relative-motion error in each camera's frame, RMSE; the zero-motion and the training set's mean-motion baselines beside it; σ against error per condition; NLL in standardised units against one Gaussian with the training targets' spread):\n\n{}",
+        run.run.dir.display(),
+        eval_markdown(&eval)
+    ));
+    std::fs::write(&outcome.report, report)
+        .map_err(|e| aftvo_core::Error::io(&outcome.report, e))?;
+    Ok((outcome, eval))
+}
+
+fn eval_markdown(e: &aftvo_nn::mdn::predict::MdnEval) -> String {
+    e.markdown()
+}

@@ -16,6 +16,7 @@ pub mod device;
 pub mod error;
 pub mod features;
 pub mod fuse;
+pub mod mdn;
 pub mod model;
 pub mod reference;
 pub mod run;

@@ -150,7 +150,7 @@ impl RunDir {
     }
 
     /// Saves weights as safetensors (via a temporary file, then rename).
-    pub fn save_safetensors(model: &Aft, path: &Path) -> Result<()> {
+    pub fn save_safetensors<M: Module>(model: &M, path: &Path) -> Result<()> {
         let tmp = path.with_extension("safetensors.tmp");
         let mut store = SafetensorsStore::from_file(&tmp).overwrite(true);
         model
@@ -161,7 +161,7 @@ impl RunDir {
     }
 
     /// Loads safetensors weights into a model of the right shape.
-    pub fn load_safetensors(mut model: Aft, path: &Path) -> Result<Aft> {
+    pub fn load_safetensors<M: Module>(mut model: M, path: &Path) -> Result<M> {
         let mut store = SafetensorsStore::from_file(path);
         model
             .load_from(&mut store)
@@ -180,9 +180,9 @@ impl RunDir {
     /// Saves the resumable checkpoint of `epoch` (weights with parameter ids, optimizer state),
     /// each through a temporary file; [`RunDir::prune_checkpoints`] removes older ones once
     /// `run.json` names this epoch.
-    pub fn save_last(
+    pub fn save_last<M: Module>(
         &self,
-        model: &Aft,
+        model: &M,
         optim: &burn::optim::ModuleOptimizer,
         epoch: usize,
     ) -> Result<()> {
@@ -226,12 +226,12 @@ impl RunDir {
     }
 
     /// Loads the resumable checkpoint of `epoch` into `model` and `optim`.
-    pub fn load_last(
+    pub fn load_last<M: Module>(
         &self,
-        mut model: Aft,
+        mut model: M,
         optim: burn::optim::ModuleOptimizer,
         epoch: usize,
-    ) -> Result<(Aft, burn::optim::ModuleOptimizer)> {
+    ) -> Result<(M, burn::optim::ModuleOptimizer)> {
         let (last, opt) = self.checkpoint_paths(epoch);
         for p in [&last, &opt] {
             if !p.exists() {

@@ -60,6 +60,9 @@ pub enum Command {
     /// Train a fusion model.
     #[command(subcommand)]
     Train(TrainCommand),
+    /// Predict measurements from images with a trained MDN-VO.
+    #[command(subcommand)]
+    Predict(PredictCommand),
     /// Fuse measurements with a trained AFT into body trajectories (TUM), offline or streaming.
     ///
     /// Example: aftvo fuse --run runs/small --data data/nusc --split test --out fused/
@@ -78,6 +81,9 @@ pub enum Command {
     /// Baselines that fuse (or do not fuse) the same measurements.
     #[command(subcommand)]
     Baseline(BaselineCommand),
+    /// Measure throughput (figures on stdout; bench/mdn_torch_reference.py runs PyTorch beside it).
+    #[command(subcommand)]
+    Bench(BenchCommand),
     /// Write a model's weights, fixed inputs and outputs for scripts/torch_crosscheck.py.
     #[command(hide = true)]
     ExportReference(ExportArgs),
@@ -89,6 +95,25 @@ pub enum TrainCommand {
     ///
     /// Example: aftvo train aft --data data/nusc --config small --out runs/small
     Aft(TrainArgs),
+    /// MDN-VO: per-camera visual odometry with uncertainty from the frames' images.
+    ///
+    /// One network for every camera (each predicts its own camera-frame motion), trained on the
+    /// train split's frame pairs by the mixture's negative log-likelihood, validated on val as
+    /// at inference. Needs frame indexes with images: `aftvo synth --images` or an imported
+    /// KITTI/nuScenes dataset.
+    ///
+    /// Example: aftvo train mdn --data data/img --out runs/mdn
+    Mdn(TrainMdnArgs),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum PredictCommand {
+    /// MDN-VO on every camera's frames: writes a dataset directory whose measurements.jsonl
+    /// come from the network (train aft, fuse, baseline and experiment read it unchanged), and
+    /// evaluates it where there is ground truth (mdn_eval.json).
+    ///
+    /// Example: aftvo predict mdn --run runs/mdn --data data/img --out data/img-mdn
+    Mdn(PredictMdnArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -953,6 +978,10 @@ pub struct ExportArgs {
     /// Output folder (weights.safetensors, reference.json).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
+    /// MDN-VO instead of the AFT (for scripts/mdn_torch_crosscheck.py; --config names an MDN
+    /// configuration then).
+    #[arg(long)]
+    pub mdn: bool,
 }
 
 /// `aftvo experiment paper`.
@@ -986,12 +1015,25 @@ pub struct DemoArgs {
     /// Output folder (data/, runs/, REPORT.md, plots).
     #[arg(long, default_value = "demo-out")]
     pub out: PathBuf,
-    /// Sequences to generate (nuScenes preset).
-    #[arg(long, default_value_t = 100)]
-    pub sequences: usize,
-    /// Length of each sequence, s.
-    #[arg(long, default_value_t = 30.0)]
-    pub seconds: f64,
+    /// Sequences to generate (nuScenes preset); default 100, or 12 with --images.
+    #[arg(long)]
+    pub sequences: Option<usize>,
+    /// Length of each sequence, s; default 30, or 10 with --images.
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// The paper's whole pipeline from pixels: render every camera's images, train MDN-VO on
+    /// them, predict every camera's Measurements with it, then fuse those (≈ 20 min on 2 cores).
+    #[arg(long)]
+    pub images: bool,
+    /// Rendered frame size with --images.
+    #[arg(long, default_value = "160x90")]
+    pub image_size: aftvo_sim::render::ImageOptions,
+    /// MDN-VO configuration with --images: `small`, `paper` or a TOML file.
+    #[arg(long, default_value = "small")]
+    pub mdn_config: String,
+    /// MDN-VO training epochs with --images, default the configuration's.
+    #[arg(long)]
+    pub mdn_epochs: Option<usize>,
     /// AFT configuration: `small`, `paper` or a TOML file.
     #[arg(long, default_value = "small")]
     pub config: String,
@@ -1038,4 +1080,96 @@ fn reorder_seconds(text: &str) -> Result<f64, String> {
 /// A smoother look-ahead: like `--lag` of `fuse`.
 fn smoother_lag(text: &str) -> Result<f64, String> {
     lag_seconds(text)
+}
+
+/// `aftvo train mdn`.
+#[derive(Args, Debug)]
+pub struct TrainMdnArgs {
+    /// Dataset directory with frame indexes and images (trains on train, validates on val).
+    #[arg(long, value_name = "DIR", required_unless_present = "print_config")]
+    pub data: Option<PathBuf>,
+    /// `small` (FlowNetS ×0.25 on 160×90, 2 × 128 LSTM: minutes on 2 cores), `paper`
+    /// (full-width FlowNetS-BN on 640×192, 2 × 1000 LSTM: for a GPU), or a TOML file (see
+    /// --print-config; missing keys take the small configuration's values).
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Print the resolved configuration as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// Run directory: mdn.toml, mdn.json, best.safetensors, last-EEEE.bpk, optimizer-EEEE.bpk, metrics.csv.
+    #[arg(long, value_name = "RUN", required_unless_present = "print_config")]
+    pub out: Option<PathBuf>,
+    /// Continue the run in --out from its last finished epoch.
+    #[arg(long)]
+    pub resume: bool,
+    /// A PyTorch FlowNetS checkpoint (.pth / .pth.tar: `state_dict` with convX.0.weight, …) to
+    /// start the encoder from; its width must match the configuration's.
+    #[arg(long, value_name = "FILE")]
+    pub init: Option<PathBuf>,
+    /// Camera subset, comma-separated; default every camera with frames.
+    #[arg(long, value_delimiter = ',')]
+    pub cameras: Vec<String>,
+    /// Epochs (in total, with --resume), default the configuration's.
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Seed, default the configuration's.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Device.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub device: DeviceArg,
+}
+
+/// `aftvo predict mdn`.
+#[derive(Args, Debug)]
+pub struct PredictMdnArgs {
+    /// Trained MDN-VO run.
+    #[arg(long, value_name = "RUN")]
+    pub run: PathBuf,
+    /// Dataset directory with frame indexes and images.
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// Only this split (default: every sequence).
+    #[arg(long)]
+    pub split: Option<Split>,
+    /// Output dataset directory (with --stream: the JSON Lines file, `-` = stdout).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Stream one sequence: its cameras' frames in time order, each Measurement written as
+    /// soon as its frame is processed (LSTM state carried per camera).
+    #[arg(long, value_name = "SEQUENCE")]
+    pub stream: Option<String>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Device.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub device: DeviceArg,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// MDN-VO training and prediction, frame pairs per second, on random frames of the
+    /// configuration's input size (no dataset needed).
+    Mdn(BenchMdnArgs),
+}
+
+/// `aftvo bench mdn`.
+#[derive(Args, Debug)]
+pub struct BenchMdnArgs {
+    /// `small`, `paper` or a TOML file.
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Training steps to time (after one warm-up step).
+    #[arg(long, default_value_t = 5)]
+    pub steps: usize,
+    /// Frame pairs to predict.
+    #[arg(long, default_value_t = 256)]
+    pub pairs: usize,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Device.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub device: DeviceArg,
 }

@@ -31,16 +31,35 @@ pub fn paper(a: &PaperArgs) -> Result<()> {
 
 /// `aftvo demo`: generate, train, fuse, compare, report.
 pub fn demo(a: &DemoArgs) -> Result<()> {
-    let o = paper::demo(&Demo {
+    let d = Demo {
         out: a.out.clone(),
-        sequences: a.sequences,
-        seconds: a.seconds,
+        sequences: a.sequences.unwrap_or(if a.images { 12 } else { 100 }),
+        seconds: a.seconds.unwrap_or(if a.images { 10.0 } else { 30.0 }),
         config: a.config.clone(),
         epochs: a.epochs,
         windows_per_epoch: a.windows_per_epoch,
         seed: a.seed,
         command: command_line(),
-    })?;
+    };
+    if a.images {
+        let mut mdn = crate::mdn::named_config(&a.mdn_config)?;
+        if let Some(e) = a.mdn_epochs {
+            mdn.train.epochs = e;
+        }
+        mdn.model.input = [a.image_size.width, a.image_size.height];
+        mdn.validate().map_err(|e| anyhow::anyhow!(e))?;
+        let (o, eval) = paper::demo_images(
+            &d,
+            &paper::ImageDemo {
+                mdn,
+                images: a.image_size,
+            },
+        )?;
+        eprintln!("\nMDN-VO on the test split:\n{}", eval.markdown());
+        eprintln!("\n{}", paper::demo_summary(&o, &a.out));
+        return Ok(());
+    }
+    let o = paper::demo(&d)?;
     eprintln!("\n{}", paper::demo_summary(&o, &a.out));
     Ok(())
 }

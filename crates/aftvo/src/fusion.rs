@@ -174,7 +174,13 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
 /// `aftvo export-reference` (hidden): weights, inputs and burn's outputs for
 /// `scripts/torch_crosscheck.py`.
 pub fn export_reference(a: &ExportArgs) -> Result<()> {
-    aftvo_nn::reference::export_reference(&named_config(&a.config)?, a.seed, &a.out)?;
+    if a.mdn {
+        let mut cfg = crate::mdn::named_config(&a.config)?;
+        cfg.model.dropout = 0.0;
+        aftvo_nn::mdn::reference::export_reference(&cfg, a.seed, &a.out)?;
+    } else {
+        aftvo_nn::reference::export_reference(&named_config(&a.config)?, a.seed, &a.out)?;
+    }
     eprintln!(
         "wrote {}/weights.safetensors and reference.json",
         a.out.display()

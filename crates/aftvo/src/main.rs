@@ -10,10 +10,12 @@ mod data;
 mod eval;
 mod experiment;
 mod fusion;
+mod mdn;
 mod plot;
 
 use args::{
-    BaselineCommand, Cli, Command, EvalCommand, ExperimentCommand, PlotCommand, TrainCommand,
+    BaselineCommand, BenchCommand, Cli, Command, EvalCommand, ExperimentCommand, PlotCommand,
+    PredictCommand, TrainCommand,
 };
 use clap::Parser;
 use std::process::ExitCode;
@@ -30,6 +32,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Dataset(c) => data::dataset(&c),
         Command::Measurements(c) => data::measurements(&c),
         Command::Train(TrainCommand::Aft(a)) => fusion::train_aft(&a),
+        Command::Train(TrainCommand::Mdn(a)) => mdn::train(&a),
+        Command::Predict(PredictCommand::Mdn(a)) => mdn::predict(&a),
         Command::Fuse(a) => fusion::fuse(&a),
         Command::Baseline(BaselineCommand::Single(a)) => baseline::single(&a),
         Command::Baseline(BaselineCommand::Ekf(a)) => baseline::ekf(&a),
@@ -37,6 +41,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Baseline(BaselineCommand::Smoother(a)) => baseline::smoother(&a),
         Command::Demo(a) => experiment::demo(&a),
         Command::Experiment(ExperimentCommand::Paper(a)) => experiment::paper(&a),
+        Command::Bench(BenchCommand::Mdn(a)) => mdn::bench(&a),
         Command::ExportReference(a) => fusion::export_reference(&a),
     }
 }

@@ -1,0 +1,143 @@
+#!/usr/bin/env python3
+"""MDN-VO throughput in PyTorch beside aftvo's, on the same machine, alternating in one run.
+
+The same network as aftvo's MDN-VO (FlowNetS contracting part at the configuration's width,
+optional batch norm, the 1×1 reduction flattened or global pooling, a stacked LSTM, the mixture
+head and NLL), written as a PyTorch user would: `nn.Conv2d`/`nn.LSTM`, Adam, dropout on in
+training; same shapes (batch × clip pairs at the input size), same thread count. Each round
+runs `aftvo bench mdn --json` and then the PyTorch side; the ratios are aftvo's time over
+PyTorch's (below 1: aftvo is faster).
+
+    cargo build --release -p aftvo
+    ~/.cache/aftvo/torch-venv/bin/python bench/mdn_torch_reference.py --aftvo target/release/aftvo --threads 2
+"""
+
+import argparse
+import json
+import math
+import subprocess
+import time
+import tomllib
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+LAYERS = [("conv1", 6, 64, 7, 2), ("conv2", 64, 128, 5, 2), ("conv3", 128, 256, 5, 2),
+          ("conv3_1", 256, 256, 3, 1), ("conv4", 256, 512, 3, 2), ("conv4_1", 512, 512, 3, 1),
+          ("conv5", 512, 512, 3, 2), ("conv5_1", 512, 512, 3, 1), ("conv6", 512, 1024, 3, 2),
+          ("conv6_1", 1024, 1024, 3, 1)]
+
+
+class MdnVo(nn.Module):
+    def __init__(self, m):
+        super().__init__()
+        ch = lambda c: 6 if c == 6 else max(4, round(c * m["width"]))
+        layers = []
+        for _, cin, cout, k, s in LAYERS:
+            layers.append(nn.Conv2d(ch(cin), ch(cout), k, s, (k - 1) // 2, bias=not m["batch_norm"]))
+            if m["batch_norm"]:
+                layers.append(nn.BatchNorm2d(ch(cout)))
+            layers.append(nn.LeakyReLU(0.1))
+        self.encoder = nn.Sequential(*layers)
+        w, h = m["input"]
+        for _, _, _, _, s in LAYERS:
+            if s == 2:
+                w, h = math.ceil(w / 2), math.ceil(h / 2)
+        self.reduce = nn.Conv2d(ch(1024), m["reduce"], 1) if m["reduce"] > 0 else None
+        feat = m["reduce"] * w * h if m["reduce"] > 0 else ch(1024)
+        self.drop = nn.Dropout(m["dropout"])
+        self.lstm = nn.LSTM(feat, m["lstm_hidden"], m["lstm_layers"], batch_first=True, dropout=m["dropout"])
+        self.x = m["components"]
+        self.floor = m["sigma_floor"]
+        self.head = nn.Linear(m["lstm_hidden"], 13 * self.x)
+
+    def features(self, pairs):
+        f = self.encoder(pairs)
+        if self.reduce is not None:
+            return F.leaky_relu(self.reduce(f), 0.1).flatten(1)
+        return f.mean(dim=(2, 3))
+
+    def forward(self, pairs, b, l):
+        h, _ = self.lstm(self.drop(self.features(pairs).reshape(b, l, -1)))
+        out = self.head(h)
+        x = self.x
+        log_w = F.log_softmax(out[..., :x], -1)
+        mu = out[..., x:7 * x].reshape(b, l, x, 6)
+        sigma = F.softplus(out[..., 7 * x:]).reshape(b, l, x, 6) + self.floor
+        return log_w, mu, sigma
+
+
+def nll(log_w, mu, sigma, y):
+    z = (y.unsqueeze(2) - mu) / sigma
+    lc = -0.5 * (z ** 2).sum(-1) - sigma.log().sum(-1) - 3 * math.log(2 * math.pi)
+    return -torch.logsumexp(log_w + lc, -1)
+
+
+def torch_side(cfg, steps, pairs):
+    m, t = cfg["model"], cfg["train"]
+    b, l = t["batch_size"], t["clip_len"]
+    w, h = m["input"]
+    net = MdnVo(m)
+    opt = torch.optim.Adam(net.parameters(), lr=t["lr"])
+    x = torch.rand(b * l, 6, h, w) - 0.45
+    y = torch.rand(b, l, 6) - 0.45
+
+    def step():
+        opt.zero_grad()
+        loss = nll(*net(x, b, l), y).mean()
+        loss.backward()
+        opt.step()
+
+    net.train()
+    step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
+    train = steps * b * l / (time.perf_counter() - t0)
+    net.eval()
+    frames = torch.rand(32, 6, h, w) - 0.45
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        feats, done = [], 0
+        while done < pairs:
+            n = min(32, pairs - done)
+            feats.append(net.features(frames[:n]))
+            done += n
+        f = torch.cat(feats).unsqueeze(0)
+        net.head(net.lstm(f)[0])
+    predict = pairs / (time.perf_counter() - t0)
+    return train, predict
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--aftvo", default="target/release/aftvo")
+    ap.add_argument("--config", default="small")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--pairs", type=int, default=256)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    text = subprocess.run([a.aftvo, "train", "mdn", "--print-config", "--config", a.config], check=True,
+                          capture_output=True, text=True).stdout
+    cfg = tomllib.loads(text)
+    rows = []
+    for r in range(a.rounds):
+        out = subprocess.run([a.aftvo, "bench", "mdn", "--json", "--config", a.config, "--steps", str(a.steps),
+                              "--pairs", str(a.pairs)], check=True, capture_output=True, text=True).stdout
+        ours = json.loads(out)
+        tt, tp = torch_side(cfg, a.steps, a.pairs)
+        rows.append((ours["train_pairs_per_s"], tt, ours["predict_pairs_per_s"], tp))
+        print(f"round {r + 1}: training aftvo {rows[-1][0]:.1f} / torch {tt:.1f} pairs/s; "
+              f"prediction aftvo {rows[-1][2]:.1f} / torch {tp:.1f} pairs/s")
+    med = lambda i: sorted(x[i] for x in rows)[len(rows) // 2]
+    print(f"median: training aftvo {med(0):.1f}, PyTorch {torch.__version__} {med(1):.1f} pairs/s "
+          f"→ aftvo time / PyTorch time = {med(1) / med(0):.2f}")
+    print(f"median: prediction aftvo {med(2):.1f}, PyTorch {med(3):.1f} pairs/s "
+          f"→ aftvo time / PyTorch time = {med(3) / med(2):.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,188 @@
+//! MDN-VO in the pipeline: training with progress, prediction of a dataset directory's frames
+//! into a dataset directory of Measurements (which every fusion method reads unchanged), and the
+//! held-out evaluation.
+
+use crate::error::Result;
+use crate::progress::bar;
+use aftvo_core::dataset::{Dataset, Split, write_json};
+use aftvo_core::measurement::{Measurement, sort_measurements, write_measurements};
+use aftvo_nn::Device;
+use aftvo_nn::mdn::MdnConfig;
+use aftvo_nn::mdn::data::{Stream, load_streams};
+use aftvo_nn::mdn::predict::{MdnEval, PairPrediction, evaluate, predict_stream};
+use aftvo_nn::mdn::train::{MdnProgress, MdnRun, MdnState, train_mdn};
+use indicatif::ProgressBar;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Trains MDN-VO with progress bars and a line per epoch on stderr.
+pub fn train_mdn_with_progress(
+    data: &Path,
+    cfg: &MdnConfig,
+    run: &MdnRun,
+    resume: bool,
+    init: Option<&Path>,
+    dev: &Device,
+) -> Result<MdnState> {
+    let mut current: Option<ProgressBar> = None;
+    let epochs = cfg.train.epochs;
+    let state = train_mdn(data, cfg, run, resume, init, dev, &mut |p| match p {
+        MdnProgress::Loading {
+            split,
+            streams,
+            frames,
+        } => eprintln!(
+            "{}: {streams} camera streams, {frames} frames read",
+            split.name()
+        ),
+        MdnProgress::EpochStart { epoch, batches } => {
+            current = Some(bar(batches, &format!("epoch {epoch}/{epochs}")));
+        }
+        MdnProgress::Batch { nll, pairs_per_s } => {
+            if let Some(b) = &current {
+                b.set_message(format!(
+                    " batches · NLL {nll:.3} · {pairs_per_s:.1} pairs/s"
+                ));
+                b.inc(1);
+            }
+        }
+        MdnProgress::EpochEnd(row) => {
+            if let Some(b) = current.take() {
+                b.finish_and_clear();
+            }
+            eprintln!(
+                "epoch {:>3}: train NLL {:.4}  val NLL {:.4}  {:.1} s  {:.1} pairs/s",
+                row.epoch, row.train_nll, row.val_nll, row.seconds, row.pairs_per_s
+            );
+        }
+    })?;
+    Ok(state)
+}
+
+/// What [`predict_dataset`] did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PredictSummary {
+    /// Output dataset directory.
+    pub out: PathBuf,
+    /// Sequences written.
+    pub sequences: usize,
+    /// Measurements written.
+    pub measurements: usize,
+    /// Frame pairs per second of prediction (decoding excluded).
+    pub pairs_per_s: f64,
+    /// The split evaluated: `--split`'s, or the test split when every sequence was predicted.
+    pub eval_split: Split,
+    /// The evaluation against the ground truth on `eval_split` (when its sequences have it).
+    pub eval: Option<MdnEval>,
+}
+
+fn copy_dir(from: &Path, to: &Path) -> Result<()> {
+    std::fs::create_dir_all(to).map_err(|e| aftvo_core::Error::io(to, e))?;
+    for e in std::fs::read_dir(from).map_err(|e| aftvo_core::Error::io(from, e))? {
+        let e = e.map_err(|e| aftvo_core::Error::io(from, e))?;
+        let (src, dst) = (e.path(), to.join(e.file_name()));
+        if src.is_dir() {
+            // Rendered images stay where they are: the index's root points at them.
+            if e.file_name() != "images" {
+                copy_dir(&src, &dst)?;
+            }
+        } else if e.file_name() != "measurements.jsonl" {
+            std::fs::copy(&src, &dst).map_err(|e| aftvo_core::Error::io(&src, e))?;
+        }
+    }
+    Ok(())
+}
+
+/// Predicts every camera stream of `data` (the `split`, or all) with the run's best model and
+/// writes a dataset directory at `out`: the same index (its `root` pointing at the original
+/// images), metadata, ground truth and frame indexes, and MDN-VO's `measurements.jsonl` per
+/// sequence (no `truth`). The sequences of `split` (default: test) with ground truth are
+/// evaluated (held out from training when they are val or test).
+pub fn predict_dataset(
+    run: &MdnRun,
+    data: &Path,
+    split: Option<Split>,
+    out: &Path,
+    dev: &Device,
+) -> Result<PredictSummary> {
+    let (model, cfg, state) = run.load_best(dev)?;
+    let ds = Dataset::open(data)?;
+    if out.exists() && out.join("dataset.json").exists() {
+        let same = std::fs::canonicalize(out).ok() == std::fs::canonicalize(data).ok();
+        if same {
+            return Err(aftvo_core::Error::invalid(
+                "out",
+                "is the input dataset; write the predictions to another folder",
+            )
+            .into());
+        }
+    }
+    let eval_split = split.unwrap_or(Split::Test);
+    let mut index = ds.index.clone();
+    index
+        .sequences
+        .retain(|e| split.is_none_or(|s| e.split == s));
+    let root = std::fs::canonicalize(ds.image_root()).unwrap_or_else(|_| ds.image_root());
+    index.root = Some(root);
+    std::fs::create_dir_all(out).map_err(|e| aftvo_core::Error::io(out, e))?;
+    let mut all_streams: Vec<Stream> = Vec::new();
+    let mut all_preds: Vec<Vec<PairPrediction>> = Vec::new();
+    let mut n_meas = 0;
+    let bar = bar(index.sequences.len(), "predicting");
+    let mut pairs = 0usize;
+    let mut seconds = 0.0;
+    for entry in &index.sequences {
+        let one = Dataset {
+            dir: ds.dir.clone(),
+            index: aftvo_core::dataset::DatasetIndex {
+                sequences: vec![entry.clone()],
+                ..ds.index.clone()
+            },
+        };
+        let has_gt = ds.dir.join(&entry.name).join("gt.tum").exists()
+            || ds.dir.join(&entry.name).join("gt.kitti").exists();
+        let streams = load_streams(&one, None, &state.cameras, &cfg, has_gt)?;
+        let t0 = Instant::now();
+        let preds = streams
+            .iter()
+            .map(|s| predict_stream(&model, s, &cfg, dev))
+            .collect::<aftvo_nn::Result<Vec<_>>>()?;
+        seconds += t0.elapsed().as_secs_f64();
+        pairs += preds.iter().map(|p| p.len()).sum::<usize>();
+        let mut ms: Vec<Measurement> = preds
+            .iter()
+            .flat_map(|p| p.iter().map(|x| x.measurement.clone()))
+            .collect();
+        sort_measurements(&mut ms);
+        n_meas += ms.len();
+        copy_dir(&ds.dir.join(&entry.name), &out.join(&entry.name))?;
+        write_measurements(&out.join(&entry.name).join("measurements.jsonl"), &ms)?;
+        if has_gt && entry.split == eval_split {
+            all_streams.extend(streams);
+            all_preds.extend(preds);
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Dataset::write_index(out, &index)?;
+    let eval = (!all_streams.is_empty()).then(|| {
+        evaluate(
+            &all_streams,
+            &all_preds,
+            &state.mean_motion,
+            &state.target_mean,
+            &state.target_std,
+        )
+    });
+    if let Some(e) = &eval {
+        write_json(&out.join("mdn_eval.json"), e)?;
+    }
+    Ok(PredictSummary {
+        out: out.to_path_buf(),
+        sequences: index.sequences.len(),
+        measurements: n_meas,
+        pairs_per_s: pairs as f64 / seconds.max(1e-9),
+        eval_split,
+        eval,
+    })
+}

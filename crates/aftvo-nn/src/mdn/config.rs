@@ -1,0 +1,259 @@
+//! MDN-VO's configuration: the network and its training, TOML on disk
+//! (`configs/mdn-small.toml`, `configs/mdn-paper.toml`).
+
+use serde::{Deserialize, Serialize};
+
+/// The network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MdnModelConfig {
+    /// Width multiplier of FlowNetS's channels (1.0 = the original 64…1024).
+    pub width: f64,
+    /// Batch norm after every convolution (FlowNetS-BN); without it the convolutions have biases.
+    pub batch_norm: bool,
+    /// Network input, pixels `[width, height]`; frames of another size are resized (bilinear).
+    pub input: [u32; 2],
+    /// The reduction of conv6_1's map to the LSTM's input: `reduce` > 0 is a 1×1 convolution to
+    /// that many channels, flattened (where in the image the flow is stays visible: forward
+    /// motion expands, a turn shifts); 0 is global average pooling (translation-invariant: it
+    /// cannot tell the left half's flow from the right half's).
+    pub reduce: usize,
+    /// Hidden units of each LSTM layer.
+    pub lstm_hidden: usize,
+    /// LSTM layers (stacked; dropout between them).
+    pub lstm_layers: usize,
+    /// Dropout on the CNN feature and between LSTM layers.
+    pub dropout: f64,
+    /// Mixture components X.
+    pub components: usize,
+    /// Smallest sigma, in standardised units (`softplus(s) + floor`).
+    pub sigma_floor: f64,
+    /// Inference: 0 carries the LSTM state along a camera's whole stream; k > 0 gives each
+    /// pair the LSTM run from a zero state over its last k pairs (as the clips of training).
+    pub context: usize,
+}
+
+impl Default for MdnModelConfig {
+    fn default() -> Self {
+        MdnModelConfig {
+            width: 0.25,
+            batch_norm: true,
+            input: [160, 90],
+            reduce: 64,
+            lstm_hidden: 128,
+            lstm_layers: 2,
+            dropout: 0.1,
+            components: 3,
+            sigma_floor: 0.01,
+            context: 0,
+        }
+    }
+}
+
+/// Training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MdnTrainConfig {
+    /// Epochs.
+    pub epochs: usize,
+    /// Clips per batch.
+    pub batch_size: usize,
+    /// Frame pairs per clip (the LSTM's training horizon).
+    pub clip_len: usize,
+    /// Clips drawn per epoch (random camera, random start).
+    pub clips_per_epoch: usize,
+    /// Adam's learning rate.
+    pub lr: f64,
+    /// Adam β₁.
+    pub beta1: f64,
+    /// Adam β₂.
+    pub beta2: f64,
+    /// Seed of initialisation, clip sampling and dropout.
+    pub seed: u64,
+    /// Cameras to train on (empty: every camera with a frame index).
+    pub cameras: Vec<String>,
+    /// Random brightness gain and offset per clip (photometric augmentation), fraction of ±.
+    pub photometric: f64,
+    /// Probability that a clip is mirrored left–right (with its motion mirrored accordingly).
+    pub flip: f64,
+}
+
+impl Default for MdnTrainConfig {
+    fn default() -> Self {
+        MdnTrainConfig {
+            epochs: 6,
+            batch_size: 8,
+            clip_len: 6,
+            clips_per_epoch: 320,
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            seed: 1,
+            cameras: Vec::new(),
+            photometric: 0.2,
+            flip: 0.5,
+        }
+    }
+}
+
+/// MDN-VO's whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct MdnConfig {
+    /// The network.
+    pub model: MdnModelConfig,
+    /// Training.
+    pub train: MdnTrainConfig,
+}
+
+/// FlowNetS's convolutions: name, input and output channels at width 1, kernel, stride.
+pub const FLOWNETS_LAYERS: [(&str, usize, usize, usize, usize); 10] = [
+    ("conv1", 6, 64, 7, 2),
+    ("conv2", 64, 128, 5, 2),
+    ("conv3", 128, 256, 5, 2),
+    ("conv3_1", 256, 256, 3, 1),
+    ("conv4", 256, 512, 3, 2),
+    ("conv4_1", 512, 512, 3, 1),
+    ("conv5", 512, 512, 3, 2),
+    ("conv5_1", 512, 512, 3, 1),
+    ("conv6", 512, 1024, 3, 2),
+    ("conv6_1", 1024, 1024, 3, 1),
+];
+
+impl MdnConfig {
+    /// The CPU configuration (the default): FlowNetS-BN at width ×0.25 on 160×90 frames, conv6_1
+    /// reduced to 64 channels by a 1×1 convolution and flattened (3 × 2 × 64), a 2 × 128 LSTM,
+    /// 3 components.
+    pub fn small() -> Self {
+        MdnConfig::default()
+    }
+
+    /// Full-width FlowNetS on DeepVO-size input (608 × 184 … here 640 × 192), 2 × 1000 LSTM,
+    /// batch norm: for GPU users.
+    pub fn paper() -> Self {
+        MdnConfig {
+            model: MdnModelConfig {
+                width: 1.0,
+                batch_norm: true,
+                input: [640, 192],
+                reduce: 64,
+                lstm_hidden: 1000,
+                lstm_layers: 2,
+                dropout: 0.5,
+                components: 5,
+                sigma_floor: 0.01,
+                context: 0,
+            },
+            train: MdnTrainConfig {
+                epochs: 50,
+                batch_size: 8,
+                clip_len: 7,
+                clips_per_epoch: 4000,
+                lr: 1e-4,
+                ..MdnTrainConfig::default()
+            },
+        }
+    }
+
+    /// Channels of a layer at this width (at least 4).
+    pub fn channels(&self, full: usize) -> usize {
+        if full == 6 {
+            return 6;
+        }
+        ((full as f64 * self.model.width).round() as usize).max(4)
+    }
+
+    /// conv6_1's map size `[width, height]` for the input size (each stride-2 layer rounds up).
+    pub fn map_size(&self) -> [usize; 2] {
+        let mut s = [self.model.input[0] as usize, self.model.input[1] as usize];
+        for &(_, _, _, _, stride) in &FLOWNETS_LAYERS {
+            if stride == 2 {
+                s = s.map(|v| v.div_ceil(2));
+            }
+        }
+        s
+    }
+
+    /// Size of the CNN feature the LSTM reads.
+    pub fn feature_dim(&self) -> usize {
+        if self.model.reduce == 0 {
+            self.channels(1024)
+        } else {
+            let [w, h] = self.map_size();
+            self.model.reduce * w * h
+        }
+    }
+
+    /// Parses and validates TOML.
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        let cfg: MdnConfig = toml::from_str(text).map_err(|e| e.to_string())?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The TOML text.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Checks every value's range; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        self.check().map_err(|e| e.to_string())
+    }
+
+    fn check(&self) -> aftvo_core::Result<()> {
+        use aftvo_core::validate::{count, in_range, positive};
+        let m = &self.model;
+        in_range("model.width", m.width, 1.0 / 64.0, 4.0)?;
+        count("model.input[0] (width)", m.input[0] as usize, 16, 4096)?;
+        count("model.input[1] (height)", m.input[1] as usize, 16, 4096)?;
+        count("model.reduce", m.reduce, 0, 4096)?;
+        count("model.lstm_hidden", m.lstm_hidden, 1, 8192)?;
+        count("model.lstm_layers", m.lstm_layers, 1, 8)?;
+        in_range("model.dropout", m.dropout, 0.0, 0.95)?;
+        count("model.components", m.components, 1, 64)?;
+        in_range("model.sigma_floor", m.sigma_floor, 1e-6, 10.0)?;
+        count("model.context", m.context, 0, 10_000)?;
+        let t = &self.train;
+        count("train.epochs", t.epochs, 1, 1_000_000)?;
+        count("train.batch_size", t.batch_size, 1, 4096)?;
+        count("train.clip_len", t.clip_len, 1, 1000)?;
+        count("train.clips_per_epoch", t.clips_per_epoch, 1, 10_000_000)?;
+        positive("train.lr", t.lr, 1.0)?;
+        in_range("train.beta1", t.beta1, 0.0, 0.999_999)?;
+        in_range("train.beta2", t.beta2, 0.0, 0.999_999_999)?;
+        in_range("train.photometric", t.photometric, 0.0, 0.9)?;
+        in_range("train.flip", t.flip, 0.0, 1.0)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_and_round_trip() {
+        for cfg in [MdnConfig::small(), MdnConfig::paper()] {
+            cfg.validate().unwrap();
+            assert_eq!(MdnConfig::from_toml(&cfg.to_toml()).unwrap(), cfg);
+        }
+        // 160×90 → conv6 map 3×2; 640×192 → 10×3.
+        assert_eq!(MdnConfig::small().map_size(), [3, 2]);
+        assert_eq!(MdnConfig::small().feature_dim(), 64 * 6);
+        assert_eq!(MdnConfig::paper().feature_dim(), 64 * 30);
+        let mut pooled = MdnConfig::small();
+        pooled.model.reduce = 0;
+        assert_eq!(pooled.feature_dim(), 256);
+    }
+
+    #[test]
+    fn bad_values_name_their_key() {
+        let e = MdnConfig::from_toml("[model]\ncomponents = 0\n").unwrap_err();
+        assert!(e.contains("model.components"), "{e}");
+        let e = MdnConfig::from_toml("[train]\nlr = -1.0\n").unwrap_err();
+        assert!(e.contains("train.lr"), "{e}");
+        let e = MdnConfig::from_toml("[model]\nwidht = 1.0\n").unwrap_err();
+        assert!(e.contains("widht"), "{e}");
+    }
+}

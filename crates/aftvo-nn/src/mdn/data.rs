@@ -1,0 +1,357 @@
+//! MDN-VO's data: every camera stream of a dataset directory (its frame index, the frames'
+//! pixels resized to the network's input, and the true camera-frame motion of each consecutive
+//! pair from the body ground truth and the camera's extrinsics), clips for training, and the
+//! stacked-pair tensors the network reads.
+
+use super::config::MdnConfig;
+use super::model::FLOWNET_MEAN;
+use crate::error::{NnError, Result};
+use aftvo_core::dataset::{Condition, Dataset, Split};
+use aftvo_core::measurement::MAX_INTERVAL_US;
+use aftvo_core::rng::Rng;
+use aftvo_data::image::decode_rgb;
+use burn::tensor::{Device, Tensor, TensorData};
+use rayon::prelude::*;
+
+/// One camera's frames in one sequence.
+#[derive(Debug, Clone)]
+pub struct Stream {
+    /// Sequence.
+    pub sequence: String,
+    /// Camera.
+    pub camera: String,
+    /// The sequence's condition.
+    pub condition: Condition,
+    /// Frame times, µs.
+    pub t_us: Vec<i64>,
+    /// Frames' pixels at the network input size (RGB, row-major).
+    pub pixels: Vec<Vec<u8>>,
+    /// True motion of pair `i` (frame `i` → `i + 1`) in the camera frame `[t, rotvec]`, if the
+    /// ground truth covers both frames.
+    pub targets: Vec<Option<[f32; 6]>>,
+}
+
+impl Stream {
+    /// Frame pairs (frames − 1).
+    pub fn pairs(&self) -> usize {
+        self.t_us.len().saturating_sub(1)
+    }
+
+    /// Whether pair `i` joins frames within the Measurement's longest interval.
+    pub fn pair_ok(&self, i: usize) -> bool {
+        self.t_us[i + 1] - self.t_us[i] <= MAX_INTERVAL_US && self.t_us[i + 1] > self.t_us[i]
+    }
+}
+
+/// The camera streams of a split (`cameras` empty: every camera with a frame index). Images are
+/// decoded and resized in parallel; a missing or unreadable image is an error that names it.
+pub fn load_streams(
+    ds: &Dataset,
+    split: Option<Split>,
+    cameras: &[String],
+    cfg: &MdnConfig,
+    with_targets: bool,
+) -> Result<Vec<Stream>> {
+    let [w, h] = cfg.model.input;
+    let root = ds.image_root();
+    let mut jobs = Vec::new();
+    for entry in ds.entries(split) {
+        let meta = ds.meta(&entry.name)?;
+        let channels = ds.frame_channels(&entry.name)?;
+        let gt = if with_targets {
+            Some(ds.ground_truth(&entry.name)?)
+        } else {
+            None
+        };
+        for cam in &meta.cameras {
+            if !channels.contains(&cam.name)
+                || (!cameras.is_empty() && !cameras.contains(&cam.name))
+            {
+                continue;
+            }
+            let frames = ds.frames(&entry.name, &cam.name)?;
+            let t_body_cam = cam.pose();
+            let pose_cam = |t: i64| {
+                gt.as_ref()
+                    .and_then(|g| g.pose_at(t as f64 / 1e6))
+                    .map(|p| p.compose(&t_body_cam))
+            };
+            let targets = frames
+                .windows(2)
+                .map(|f| match (pose_cam(f[0].t), pose_cam(f[1].t)) {
+                    (Some(a), Some(b)) => {
+                        let v = a.relative_to(&b).to_vec6();
+                        Some(std::array::from_fn(|k| v[k] as f32))
+                    }
+                    _ => None,
+                })
+                .collect();
+            jobs.push((
+                entry.name.clone(),
+                cam.name.clone(),
+                entry.condition,
+                frames,
+                targets,
+            ));
+        }
+    }
+    if !cameras.is_empty() {
+        for c in cameras {
+            if !jobs.iter().any(|j| &j.1 == c) {
+                return Err(NnError::Config {
+                    path: None,
+                    reason: format!(
+                        "camera {c}: no sequence of {} has a frame index for it (cameras with frames: {})",
+                        ds.dir.display(),
+                        {
+                            let mut names: Vec<&str> = jobs.iter().map(|j| j.1.as_str()).collect();
+                            names.sort();
+                            names.dedup();
+                            names.join(", ")
+                        }
+                    ),
+                });
+            }
+        }
+    }
+    jobs.into_iter()
+        .map(|(sequence, camera, condition, frames, targets)| {
+            let pixels = frames
+                .par_iter()
+                .enumerate()
+                .map(|(i, f)| {
+                    let record = format!("{sequence} {camera} frame {i} (t = {} µs)", f.t);
+                    let img = decode_rgb(&root.join(&f.image), &record)?;
+                    Ok(img.resize(w, h).rgb)
+                })
+                .collect::<std::result::Result<Vec<_>, aftvo_data::DataError>>()
+                .map_err(|e| NnError::Config {
+                    path: None,
+                    reason: e.to_string(),
+                })?;
+            Ok(Stream {
+                sequence,
+                camera,
+                condition,
+                t_us: frames.iter().map(|f| f.t).collect(),
+                pixels,
+                targets,
+            })
+        })
+        .collect()
+}
+
+/// Per-dimension mean and std of every target of `streams` (std ≥ 1e-6).
+pub fn target_norm(streams: &[Stream]) -> ([f32; 6], [f32; 6]) {
+    let mut sum = [0f64; 6];
+    let mut sq = [0f64; 6];
+    let mut n = 0f64;
+    for s in streams {
+        for t in s.targets.iter().flatten() {
+            for k in 0..6 {
+                sum[k] += t[k] as f64;
+                sq[k] += (t[k] as f64).powi(2);
+            }
+            n += 1.0;
+        }
+    }
+    let n = n.max(1.0);
+    let mean: [f32; 6] = std::array::from_fn(|k| (sum[k] / n) as f32);
+    let std: [f32; 6] = std::array::from_fn(|k| {
+        ((sq[k] / n - (sum[k] / n).powi(2)).max(0.0).sqrt() as f32).max(1e-6)
+    });
+    (mean, std)
+}
+
+/// A clip: `len` consecutive pairs of one stream from `start`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Clip {
+    /// Index into the streams.
+    pub stream: usize,
+    /// First pair.
+    pub start: usize,
+    /// Pairs.
+    pub len: usize,
+    /// Photometric gain and offset applied to both frames of every pair (1, 0: none).
+    pub gain: f32,
+    /// Offset, in `[0, 1]` units.
+    pub offset: f32,
+    /// Mirror both frames left–right; the target becomes the mirrored world's motion
+    /// `(−tx, ty, tz, rx, −ry, −rz)` (camera x right: the reflection `x → −x` negates tx and,
+    /// for a rotation vector, ry and rz).
+    pub flip: bool,
+}
+
+/// The camera-frame motion of the left–right mirrored world.
+pub fn mirror_motion(t: [f32; 6]) -> [f32; 6] {
+    [-t[0], t[1], t[2], t[3], -t[4], -t[5]]
+}
+
+/// Every start of a clip of `len` pairs that all have targets and valid intervals.
+pub fn clip_starts(streams: &[Stream], len: usize) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    for (si, s) in streams.iter().enumerate() {
+        let ok: Vec<bool> = (0..s.pairs())
+            .map(|i| s.targets[i].is_some() && s.pair_ok(i))
+            .collect();
+        let mut run = 0usize;
+        for (i, &good) in ok.iter().enumerate() {
+            run = if good { run + 1 } else { 0 };
+            if run >= len {
+                out.push((si, i + 1 - len));
+            }
+        }
+    }
+    out
+}
+
+/// `n` random clips (uniform over valid starts) with photometric jitter `photometric`, each
+/// mirrored with probability `flip`.
+pub fn random_clips(
+    starts: &[(usize, usize)],
+    n: usize,
+    len: usize,
+    photometric: f64,
+    flip: f64,
+    rng: &mut Rng,
+) -> Vec<Clip> {
+    if starts.is_empty() {
+        return Vec::new();
+    }
+    (0..n)
+        .map(|_| {
+            let k = (rng.next_u64() % starts.len() as u64) as usize;
+            let (stream, start) = starts[k];
+            Clip {
+                stream,
+                start,
+                len,
+                gain: rng.range(1.0 - photometric, 1.0 + photometric) as f32,
+                offset: rng.range(-0.5 * photometric, 0.5 * photometric) as f32,
+                flip: flip > 0.0 && rng.chance(flip),
+            }
+        })
+        .collect()
+}
+
+/// Non-overlapping clips covering every valid start stride (validation).
+pub fn tiling_clips(streams: &[Stream], len: usize) -> Vec<Clip> {
+    let mut out: Vec<Clip> = Vec::new();
+    for (stream, start) in clip_starts(streams, len) {
+        if out
+            .last()
+            .is_some_and(|c| c.stream == stream && start < c.start + len)
+        {
+            continue;
+        }
+        out.push(Clip {
+            stream,
+            start,
+            len,
+            gain: 1.0,
+            offset: 0.0,
+            flip: false,
+        });
+    }
+    out
+}
+
+/// Writes pair `(a, b)` of `w`-wide frames as 6 normalised channels (CHW) into `out`, mirrored
+/// left–right with `flip`.
+#[allow(clippy::too_many_arguments)]
+fn push_pair_ex(
+    out: &mut Vec<f32>,
+    a: &[u8],
+    b: &[u8],
+    hw: usize,
+    w: usize,
+    gain: f32,
+    offset: f32,
+    flip: bool,
+) {
+    for img in [a, b] {
+        for (c, mean) in FLOWNET_MEAN.iter().enumerate() {
+            out.extend((0..hw).map(|p| {
+                let src = if flip { p - p % w + (w - 1 - p % w) } else { p };
+                ((img[src * 3 + c] as f32 / 255.0) * gain + offset).clamp(0.0, 1.0) - mean
+            }));
+        }
+    }
+}
+
+fn push_pair(out: &mut Vec<f32>, a: &[u8], b: &[u8], hw: usize, gain: f32, offset: f32) {
+    push_pair_ex(out, a, b, hw, 1, gain, offset, false)
+}
+
+/// The stacked pairs `[Σ len, 6, H, W]` of clips and their targets `[B, L, 6]` (zeros where a
+/// pair has none).
+pub fn clip_batch(
+    streams: &[Stream],
+    clips: &[Clip],
+    cfg: &MdnConfig,
+    device: &Device,
+) -> (Tensor<4>, Tensor<3>) {
+    let [w, h] = cfg.model.input;
+    let hw = (w * h) as usize;
+    let l = clips.iter().map(|c| c.len).max().unwrap_or(1);
+    let mut px = Vec::with_capacity(clips.len() * l * 6 * hw);
+    let mut y = Vec::with_capacity(clips.len() * l * 6);
+    for c in clips {
+        let s = &streams[c.stream];
+        for i in c.start..c.start + c.len {
+            push_pair_ex(
+                &mut px,
+                &s.pixels[i],
+                &s.pixels[i + 1],
+                hw,
+                w as usize,
+                c.gain,
+                c.offset,
+                c.flip,
+            );
+            let t = s.targets[i].unwrap_or([0.0; 6]);
+            y.extend(if c.flip { mirror_motion(t) } else { t });
+        }
+    }
+    let n = clips.len() * l;
+    (
+        Tensor::from_data(TensorData::new(px, [n, 6, h as usize, w as usize]), device),
+        Tensor::from_data(TensorData::new(y, [clips.len(), l, 6]), device),
+    )
+}
+
+/// The stacked pairs `[len, 6, H, W]` of pairs `start..start + len` of one stream.
+pub fn stream_pairs(
+    stream: &Stream,
+    start: usize,
+    len: usize,
+    cfg: &MdnConfig,
+    device: &Device,
+) -> Tensor<4> {
+    let [w, h] = cfg.model.input;
+    let hw = (w * h) as usize;
+    let mut px = Vec::with_capacity(len * 6 * hw);
+    for i in start..start + len {
+        push_pair(
+            &mut px,
+            &stream.pixels[i],
+            &stream.pixels[i + 1],
+            hw,
+            1.0,
+            0.0,
+        );
+    }
+    Tensor::from_data(
+        TensorData::new(px, [len, 6, h as usize, w as usize]),
+        device,
+    )
+}
+
+/// Stacks two RGB frames of the network's input size as one pair `[1, 6, H, W]`.
+pub fn pair_tensor(a: &[u8], b: &[u8], cfg: &MdnConfig, device: &Device) -> Tensor<4> {
+    let [w, h] = cfg.model.input;
+    let hw = (w * h) as usize;
+    let mut px = Vec::with_capacity(6 * hw);
+    push_pair(&mut px, a, b, hw, 1.0, 0.0);
+    Tensor::from_data(TensorData::new(px, [1, 6, h as usize, w as usize]), device)
+}

@@ -1,0 +1,17 @@
+//! MDN-VO: per-camera visual odometry from images with uncertainty (the paper's front end).
+//!
+//! [`config`] (TOML), [`model`] (FlowNetS encoder, LSTM, mixture head, the NLL), [`data`] (frame
+//! pairs of a dataset directory's frame indexes with their ground-truth motion), [`train`]
+//! (resumable training), [`predict`] (Measurements per camera stream), [`import`] (a PyTorch
+//! FlowNetS checkpoint into the encoder).
+
+pub mod config;
+pub mod data;
+pub mod import;
+pub mod model;
+pub mod predict;
+pub mod reference;
+pub mod train;
+
+pub use config::MdnConfig;
+pub use model::MdnVo;

@@ -1,0 +1,283 @@
+//! MDN-VO (the paper's Section III-A): FlowNetS-style encoder on two stacked frames → pooled
+//! feature → stacked LSTM → Mixture Density Network over the camera's 6-DoF relative motion.
+//!
+//! Shapes: a batch of `B` clips of `L` frame pairs enters as `[B·L, 6, H, W]` (the earlier
+//! frame's RGB, then the later one's, each `rgb/255 − FLOWNET_MEAN`); the mixture comes out as
+//! log-weights `[B, L, X]`, means and sigmas `[B, L, X, 6]`, standardised (`y = (v − mean) / std`
+//! with the training targets' statistics, which the model carries as constants).
+
+use super::config::{FLOWNETS_LAYERS, MdnConfig};
+use crate::model::xavier;
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{
+    BatchNorm, BatchNormConfig, Dropout, DropoutConfig, Linear, LinearConfig, Lstm, LstmConfig,
+    LstmState, PaddingConfig2d,
+};
+use burn::tensor::activation::{leaky_relu, log_softmax, softplus};
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// Per-channel mean subtracted from `rgb / 255` (FlowNetS's input normalisation, R, G, B).
+pub const FLOWNET_MEAN: [f32; 3] = [0.45, 0.432, 0.411];
+
+/// One convolution of FlowNetS: conv (padding (k−1)/2), optional batch norm, LeakyReLU(0.1).
+#[derive(Module, Debug)]
+pub struct ConvBlock {
+    /// The convolution (PyTorch key `convX.0`).
+    pub conv: Conv2d,
+    /// Batch norm (PyTorch key `convX.1`), FlowNetS-BN only.
+    pub bn: Option<BatchNorm>,
+}
+
+impl ConvBlock {
+    fn new(cin: usize, cout: usize, k: usize, s: usize, bn: bool, device: &Device) -> Self {
+        let p = (k - 1) / 2;
+        ConvBlock {
+            conv: Conv2dConfig::new([cin, cout], [k, k])
+                .with_stride([s, s])
+                .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+                .with_bias(!bn)
+                .with_initializer(xavier())
+                .init(device),
+            bn: bn.then(|| BatchNormConfig::new(cout).init(device)),
+        }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let mut y = self.conv.forward(x);
+        if let Some(bn) = &self.bn {
+            y = bn.forward(y);
+        }
+        leaky_relu(y, 0.1)
+    }
+}
+
+/// FlowNetS's contracting part (conv1 … conv6_1), field names as PyTorch's keys.
+#[derive(Module, Debug)]
+#[allow(missing_docs)]
+pub struct FlowNetS {
+    pub conv1: ConvBlock,
+    pub conv2: ConvBlock,
+    pub conv3: ConvBlock,
+    pub conv3_1: ConvBlock,
+    pub conv4: ConvBlock,
+    pub conv4_1: ConvBlock,
+    pub conv5: ConvBlock,
+    pub conv5_1: ConvBlock,
+    pub conv6: ConvBlock,
+    pub conv6_1: ConvBlock,
+}
+
+impl FlowNetS {
+    /// The encoder at the configuration's width.
+    pub fn new(cfg: &MdnConfig, device: &Device) -> Self {
+        let bn = cfg.model.batch_norm;
+        let mut blocks = FLOWNETS_LAYERS.iter().map(|&(_, cin, cout, k, s)| {
+            ConvBlock::new(cfg.channels(cin), cfg.channels(cout), k, s, bn, device)
+        });
+        let mut next = || blocks.next().expect("ten layers");
+        FlowNetS {
+            conv1: next(),
+            conv2: next(),
+            conv3: next(),
+            conv3_1: next(),
+            conv4: next(),
+            conv4_1: next(),
+            conv5: next(),
+            conv5_1: next(),
+            conv6: next(),
+            conv6_1: next(),
+        }
+    }
+
+    /// conv6_1's map `[N, C, H/64, W/64]` (rounded up).
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let x = self.conv2.forward(self.conv1.forward(x));
+        let x = self.conv3_1.forward(self.conv3.forward(x));
+        let x = self.conv4_1.forward(self.conv4.forward(x));
+        let x = self.conv5_1.forward(self.conv5.forward(x));
+        self.conv6_1.forward(self.conv6.forward(x))
+    }
+}
+
+/// A mixture per frame pair, standardised.
+#[derive(Debug, Clone)]
+pub struct MixtureOut {
+    /// Log mixture weights `[B, L, X]` (log-softmax).
+    pub log_w: Tensor<3>,
+    /// Means `[B, L, X, 6]`.
+    pub mu: Tensor<4>,
+    /// Standard deviations `[B, L, X, 6]` (`softplus + floor`).
+    pub sigma: Tensor<4>,
+}
+
+/// The MDN-VO network.
+#[derive(Module, Debug)]
+pub struct MdnVo {
+    /// FlowNetS encoder.
+    pub encoder: FlowNetS,
+    /// 1×1 convolution reducing conv6_1's channels before flattening (`model.reduce`).
+    pub reduce: Option<Conv2d>,
+    /// Stacked LSTM layers.
+    pub lstm: Vec<Lstm>,
+    /// Mixture head: hidden → X·(1 + 6 + 6).
+    pub head: Linear,
+    /// Dropout on the feature and between LSTM layers.
+    pub dropout: Dropout,
+    /// Mean of the training targets (a constant).
+    pub target_mean: Tensor<1>,
+    /// Std of the training targets (a constant).
+    pub target_std: Tensor<1>,
+    #[module(skip)]
+    components: usize,
+    #[module(skip)]
+    sigma_floor: f64,
+}
+
+/// The LSTM states of every layer (carried along a camera's stream).
+pub type LstmStates = Vec<LstmState<2>>;
+
+impl MdnVo {
+    /// A freshly initialised network (Xavier).
+    pub fn new(cfg: &MdnConfig, device: &Device) -> Self {
+        let m = &cfg.model;
+        let lstm = (0..m.lstm_layers)
+            .map(|i| {
+                let d_in = if i == 0 {
+                    cfg.feature_dim()
+                } else {
+                    m.lstm_hidden
+                };
+                LstmConfig::new(d_in, m.lstm_hidden, true)
+                    .with_initializer(xavier())
+                    .init(device)
+            })
+            .collect();
+        MdnVo {
+            encoder: FlowNetS::new(cfg, device),
+            reduce: (m.reduce > 0).then(|| {
+                Conv2dConfig::new([cfg.channels(1024), m.reduce], [1, 1])
+                    .with_initializer(xavier())
+                    .init(device)
+            }),
+            lstm,
+            head: LinearConfig::new(m.lstm_hidden, m.components * 13)
+                .with_initializer(xavier())
+                .init(device),
+            dropout: DropoutConfig::new(m.dropout).init(),
+            target_mean: Tensor::zeros([6], device),
+            target_std: Tensor::ones([6], device),
+            components: m.components,
+            sigma_floor: m.sigma_floor,
+        }
+    }
+
+    /// Sets the target standardisation (from the training split).
+    pub fn with_target_norm(mut self, mean: &[f32], std: &[f32]) -> Self {
+        let device = self.head.weight.device();
+        self.target_mean = Tensor::from_data(TensorData::new(mean.to_vec(), [6]), &device);
+        self.target_std = Tensor::from_data(TensorData::new(std.to_vec(), [6]), &device);
+        self
+    }
+
+    /// Mixture components X.
+    pub fn components(&self) -> usize {
+        self.components
+    }
+
+    /// The CNN feature `[N, F]` of stacked pairs `[N, 6, H, W]`: conv6_1's map reduced by the
+    /// 1×1 convolution and flattened (channel-major), or pooled.
+    pub fn features(&self, pairs: Tensor<4>) -> Tensor<2> {
+        let map = self.encoder.forward(pairs);
+        match &self.reduce {
+            Some(conv) => {
+                let r = leaky_relu(conv.forward(map), 0.1);
+                let [n, c, h, w] = r.dims();
+                r.reshape([n, c * h * w])
+            }
+            None => {
+                let [n, c, _, _] = map.dims();
+                map.mean_dim(3).mean_dim(2).reshape([n, c])
+            }
+        }
+    }
+
+    /// The mixtures of `[B, L, F]` features, from `state` (zeros if None); returns the new
+    /// state too.
+    pub fn recurrent(
+        &self,
+        features: Tensor<3>,
+        state: Option<LstmStates>,
+    ) -> (MixtureOut, LstmStates) {
+        let mut x = self.dropout.forward(features);
+        let mut states = state.map(|s| s.into_iter());
+        let mut out_states = Vec::with_capacity(self.lstm.len());
+        for (i, layer) in self.lstm.iter().enumerate() {
+            if i > 0 {
+                x = self.dropout.forward(x);
+            }
+            let s0 = states.as_mut().and_then(|s| s.next());
+            let (y, s) = layer.forward(x, s0);
+            out_states.push(s);
+            x = y;
+        }
+        (self.mixture(x), out_states)
+    }
+
+    /// The head on hidden states `[B, L, H]`.
+    fn mixture(&self, h: Tensor<3>) -> MixtureOut {
+        let [b, l, _] = h.dims();
+        let x = self.components;
+        let out = self.head.forward(h);
+        let logits = out.clone().slice([0..b, 0..l, 0..x]);
+        let mu = out
+            .clone()
+            .slice([0..b, 0..l, x..7 * x])
+            .reshape([b, l, x, 6]);
+        let s = out.slice([0..b, 0..l, 7 * x..13 * x]).reshape([b, l, x, 6]);
+        MixtureOut {
+            log_w: log_softmax(logits, 2),
+            mu,
+            sigma: softplus(s, 1.0).add_scalar(self.sigma_floor),
+        }
+    }
+
+    /// Clips `[B·L, 6, H, W]` → mixtures `[B, L, …]` from zero states (training).
+    pub fn forward(&self, pairs: Tensor<4>, b: usize, l: usize) -> MixtureOut {
+        let f = self.features(pairs);
+        let [_, d] = f.dims();
+        self.recurrent(f.reshape([b, l, d]), None).0
+    }
+
+    /// Standardises physical targets `[B, L, 6]`.
+    pub fn standardise(&self, y: Tensor<3>) -> Tensor<3> {
+        let mean = self.target_mean.clone().reshape([1, 1, 6]);
+        let std = self.target_std.clone().reshape([1, 1, 6]);
+        (y - mean) / std
+    }
+}
+
+/// `ln Σ_k exp(a_k)` over dimension 2 of `[B, L, X]`, stable for any magnitude: the largest
+/// term is taken out (burn 0.22 has no logsumexp).
+pub fn logsumexp3(a: Tensor<3>) -> Tensor<2> {
+    let [b, l, _] = a.dims();
+    let m = a.clone().max_dim(2).detach();
+    let s = (a - m.clone()).exp().sum_dim(2).log();
+    (m + s).reshape([b, l])
+}
+
+/// Per-pair negative log-likelihood `[B, L]` of standardised targets `y` `[B, L, 6]` under the
+/// mixture (diagonal Gaussians).
+pub fn nll(mix: &MixtureOut, y: Tensor<3>) -> Tensor<2> {
+    let [b, l, x, _] = mix.mu.dims();
+    let z = (y.reshape([b, l, 1, 6]) - mix.mu.clone()) / mix.sigma.clone();
+    let quad = z
+        .powf_scalar(2.0)
+        .sum_dim(3)
+        .reshape([b, l, x])
+        .mul_scalar(-0.5);
+    let log_det = mix.sigma.clone().log().sum_dim(3).reshape([b, l, x]);
+    let half_log_2pi_6 = 3.0 * (2.0 * std::f64::consts::PI).ln();
+    let log_comp = (quad - log_det).sub_scalar(half_log_2pi_6);
+    logsumexp3(mix.log_w.clone() + log_comp).neg()
+}

@@ -1,0 +1,147 @@
+//! MDN-VO with fixed weights, fixed inputs and burn's outputs, for
+//! `scripts/mdn_torch_crosscheck.py` (`aftvo export-reference --mdn`): the same network in
+//! PyTorch must give the same mixtures and NLL.
+
+use super::config::MdnConfig;
+use super::model::{MdnVo, nll};
+use crate::RunDir;
+use crate::error::{NnError, Result};
+use burn::tensor::{Device, Tensor, TensorData};
+use std::path::Path;
+
+fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
+    t.into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))
+}
+
+/// Writes `out/weights.safetensors` and `out/reference.json`: 2 clips of 3 pairs at
+/// `cfg.model.input`, random targets, a non-trivial target standardisation, and burn's
+/// features, mixtures (log-weights, means, sigmas) and per-pair NLL (no dropout).
+pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
+    let dev = Device::flex();
+    dev.seed(seed);
+    let mean = [0.02f32, -0.01, 0.8, 0.001, -0.002, 0.0005];
+    let std = [0.05f32, 0.03, 0.3, 0.002, 0.01, 0.003];
+    let model = MdnVo::new(cfg, &dev).with_target_norm(&mean, &std);
+    let (b, l) = (2usize, 3usize);
+    let [w, h] = cfg.model.input;
+    let (w, h) = (w as usize, h as usize);
+    let mut rng = aftvo_core::rng::Rng::new(seed);
+    let px: Vec<f32> = (0..b * l * 6 * h * w)
+        .map(|_| rng.uniform() as f32 - 0.45)
+        .collect();
+    let y: Vec<f32> = (0..b * l)
+        .flat_map(|_| {
+            (0..6)
+                .map(|d| mean[d] + std[d] * rng.normal() as f32)
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let pairs = Tensor::from_data(TensorData::new(px.clone(), [b * l, 6, h, w]), &dev);
+    let targets = Tensor::from_data(TensorData::new(y.clone(), [b, l, 6]), &dev);
+    let features = model.features(pairs.clone());
+    let mix = model.forward(pairs, b, l);
+    let nlls = nll(&mix, model.standardise(targets));
+    std::fs::create_dir_all(out).map_err(|e| aftvo_core::Error::io(out, e))?;
+    RunDir::save_safetensors(&model, &out.join("weights.safetensors"))?;
+    let doc = serde_json::json!({
+        "model": cfg.model,
+        "channels": super::config::FLOWNETS_LAYERS.iter().map(|&(n, i, o, k, s)| {
+            serde_json::json!({"name": n, "in": cfg.channels(i), "out": cfg.channels(o), "k": k, "s": s})
+        }).collect::<Vec<_>>(),
+        "target_mean": mean,
+        "target_std": std,
+        "shape": {"batch": b, "len": l, "height": h, "width": w},
+        "pairs": px,
+        "targets": y,
+        "features": floats(features)?,
+        "log_w": floats(mix.log_w)?,
+        "mu": floats(mix.mu)?,
+        "sigma": floats(mix.sigma)?,
+        "nll": floats(nlls)?,
+    });
+    let path = out.join("reference.json");
+    let text = serde_json::to_string(&doc).map_err(|e| aftvo_core::Error::Serialise {
+        path: path.clone(),
+        reason: e.to_string(),
+    })?;
+    std::fs::write(&path, text).map_err(|e| aftvo_core::Error::io(&path, e))?;
+    Ok(())
+}
+
+/// Throughput of MDN-VO on random frames of the configuration's input size.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Throughput {
+    /// Training: frame pairs per second (batch of `batch_size` clips × `clip_len` pairs, Adam).
+    pub train_pairs_per_s: f64,
+    /// Prediction: frame pairs per second (encoder in chunks of 32, LSTM over the stream).
+    pub predict_pairs_per_s: f64,
+    /// Training steps timed.
+    pub train_steps: usize,
+    /// Pairs predicted.
+    pub predict_pairs: usize,
+}
+
+/// Times `steps` training steps (after one warm-up) and the prediction of `pairs` pairs.
+pub fn throughput(
+    cfg: &MdnConfig,
+    steps: usize,
+    pairs: usize,
+    device: &Device,
+) -> Result<Throughput> {
+    use burn::module::Module;
+    use burn::optim::{AdamConfig, GradientsParams};
+    let ad = device.clone().autodiff();
+    ad.seed(1);
+    let mut model = MdnVo::new(cfg, &ad);
+    let mut optim = AdamConfig::new().init();
+    let (b, l) = (cfg.train.batch_size, cfg.train.clip_len);
+    let [w, h] = cfg.model.input;
+    let (w, h) = (w as usize, h as usize);
+    let mut rng = aftvo_core::rng::Rng::new(3);
+    let mut random =
+        |n: usize| -> Vec<f32> { (0..n).map(|_| rng.uniform() as f32 - 0.45).collect() };
+    let x = random(b * l * 6 * h * w);
+    let y = random(b * l * 6);
+    let mut step = |model: MdnVo| {
+        let px = Tensor::from_data(TensorData::new(x.clone(), [b * l, 6, h, w]), &ad);
+        let t = Tensor::from_data(TensorData::new(y.clone(), [b, l, 6]), &ad);
+        let mix = model.forward(px, b, l);
+        let loss = nll(&mix, t).mean();
+        let _ = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        optim.step(cfg.train.lr, model, grads)
+    };
+    model = step(model);
+    let t0 = std::time::Instant::now();
+    for _ in 0..steps {
+        model = step(model);
+    }
+    let train = (steps * b * l) as f64 / t0.elapsed().as_secs_f64();
+    let inf = model.valid();
+    let frames = random(6 * h * w * super::predict::CHUNK);
+    let t0 = std::time::Instant::now();
+    let mut done = 0;
+    let mut feats = Vec::new();
+    while done < pairs {
+        let n = super::predict::CHUNK.min(pairs - done);
+        let px = Tensor::from_data(
+            TensorData::new(frames[..n * 6 * h * w].to_vec(), [n, 6, h, w]),
+            device,
+        );
+        feats.push(inf.features(px));
+        done += n;
+    }
+    let f = Tensor::cat(feats, 0);
+    let [n, d] = f.dims();
+    let (mix, _) = inf.recurrent(f.reshape([1, n, d]), None);
+    let _ = floats(mix.log_w)?;
+    let predict = pairs as f64 / t0.elapsed().as_secs_f64();
+    Ok(Throughput {
+        train_pairs_per_s: train,
+        predict_pairs_per_s: predict,
+        train_steps: steps,
+        predict_pairs: pairs,
+    })
+}

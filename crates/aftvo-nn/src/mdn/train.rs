@@ -1,0 +1,380 @@
+//! MDN-VO training: random clips of the train split's camera streams, Adam, the NLL; the
+//! validation split's streams are predicted as at inference (state carried along each stream)
+//! after every epoch; checkpoints as the AFT's, so `--resume` loses at most one epoch.
+//!
+//! ```text
+//! RUN/mdn.toml            the MdnConfig
+//! RUN/mdn.json            cameras, target standardisation, mean motion per camera, history
+//! RUN/best.safetensors    the weights with the lowest validation NLL
+//! RUN/last-EEEE.bpk, RUN/optimizer-EEEE.bpk   the resumable checkpoint
+//! RUN/metrics.csv         epoch, train_nll, val_nll, seconds, pairs_per_s
+//! ```
+
+use super::config::MdnConfig;
+use super::data::{Stream, clip_batch, clip_starts, load_streams, random_clips, target_norm};
+use super::model::{MdnVo, nll};
+use super::predict::predict_stream;
+use crate::error::{NnError, Result};
+use crate::run::RunDir;
+use aftvo_core::dataset::{Dataset, Split};
+use aftvo_core::formats::write_atomic;
+use aftvo_core::rng::Rng;
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// One epoch's figures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MdnEpoch {
+    /// 1-based epoch.
+    pub epoch: usize,
+    /// Mean training NLL per pair (standardised units).
+    pub train_nll: f64,
+    /// Mean validation NLL per pair, streams predicted as at inference.
+    pub val_nll: f64,
+    /// Wall time of the epoch's training, s.
+    pub seconds: f64,
+    /// Training frame pairs per second.
+    pub pairs_per_s: f64,
+}
+
+/// `RUN/mdn.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MdnState {
+    /// Cameras trained on.
+    pub cameras: Vec<String>,
+    /// Mean of the training targets.
+    pub target_mean: [f32; 6],
+    /// Std of the training targets.
+    pub target_std: [f32; 6],
+    /// Each camera's mean training motion (the mean-motion baseline).
+    pub mean_motion: Vec<(String, [f64; 6])>,
+    /// Dataset trained on.
+    pub data: String,
+    /// Weights the encoder started from (`--init`), if any.
+    pub init: Option<String>,
+    /// Finished epochs.
+    pub history: Vec<MdnEpoch>,
+    /// Best validation NLL so far.
+    pub best_val: f64,
+}
+
+/// An MDN-VO run directory.
+#[derive(Debug, Clone)]
+pub struct MdnRun {
+    /// Paths shared with the AFT's runs (checkpoints, best weights).
+    pub run: RunDir,
+}
+
+impl MdnRun {
+    /// A run directory (not created).
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        MdnRun {
+            run: RunDir::new(dir),
+        }
+    }
+
+    /// `mdn.toml`.
+    pub fn config_path(&self) -> PathBuf {
+        self.run.dir.join("mdn.toml")
+    }
+
+    fn state_path(&self) -> PathBuf {
+        self.run.dir.join("mdn.json")
+    }
+
+    /// Reads `mdn.toml`.
+    pub fn config(&self) -> Result<MdnConfig> {
+        let p = self.config_path();
+        let text = std::fs::read_to_string(&p).map_err(|e| aftvo_core::Error::io(&p, e))?;
+        MdnConfig::from_toml(&text).map_err(|reason| NnError::Config {
+            path: Some(p.clone()),
+            reason,
+        })
+    }
+
+    /// Reads `mdn.json` (None before setup).
+    pub fn state(&self) -> Result<Option<MdnState>> {
+        let p = self.state_path();
+        if !p.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&p).map_err(|e| aftvo_core::Error::io(&p, e))?;
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| NnError::RunState {
+                path: p.clone(),
+                reason: e.to_string(),
+            })
+    }
+
+    fn write(&self, cfg: &MdnConfig, state: &MdnState) -> Result<()> {
+        let dir = &self.run.dir;
+        std::fs::create_dir_all(dir).map_err(|e| aftvo_core::Error::io(dir, e))?;
+        write_atomic(&self.config_path(), cfg.to_toml().as_bytes())?;
+        let json = serde_json::to_string_pretty(state).map_err(|e| NnError::RunState {
+            path: self.state_path(),
+            reason: e.to_string(),
+        })?;
+        write_atomic(&self.state_path(), json.as_bytes())?;
+        let mut csv = String::from("epoch,train_nll,val_nll,seconds,pairs_per_s\n");
+        for r in &state.history {
+            csv.push_str(&format!(
+                "{},{},{},{:.3},{:.2}\n",
+                r.epoch, r.train_nll, r.val_nll, r.seconds, r.pairs_per_s
+            ));
+        }
+        Ok(write_atomic(&self.run.metrics_path(), csv.as_bytes())?)
+    }
+
+    /// The best model, ready for inference.
+    pub fn load_best(&self, device: &Device) -> Result<(MdnVo, MdnConfig, MdnState)> {
+        let cfg = self.config()?;
+        let state = self.state()?.ok_or_else(|| NnError::Unfinished {
+            dir: self.run.dir.clone(),
+        })?;
+        let model =
+            MdnVo::new(&cfg, device).with_target_norm(&state.target_mean, &state.target_std);
+        let model = RunDir::load_safetensors(model, &self.run.best_path())?;
+        Ok((model, cfg, state))
+    }
+}
+
+/// What training reports while it runs.
+pub enum MdnProgress<'a> {
+    /// Frames are being read (streams so far, of all).
+    Loading {
+        /// The split.
+        split: Split,
+        /// Streams.
+        streams: usize,
+        /// Frames.
+        frames: usize,
+    },
+    /// An epoch starts with this many batches.
+    EpochStart {
+        /// 1-based epoch.
+        epoch: usize,
+        /// Batches.
+        batches: usize,
+    },
+    /// A batch finished.
+    Batch {
+        /// Its NLL.
+        nll: f64,
+        /// Pairs per second so far in the epoch.
+        pairs_per_s: f64,
+    },
+    /// An epoch finished (checkpoints written).
+    EpochEnd(&'a MdnEpoch),
+}
+
+/// Mean NLL per pair of the streams, predicted as at inference.
+pub fn stream_nll(
+    model: &MdnVo,
+    streams: &[Stream],
+    cfg: &MdnConfig,
+    device: &Device,
+) -> Result<f64> {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for s in streams {
+        for p in predict_stream(model, s, cfg, device)? {
+            if let Some(v) = p.nll {
+                sum += v;
+                n += 1;
+            }
+        }
+    }
+    Ok(if n > 0 { sum / n as f64 } else { f64::NAN })
+}
+
+fn mean_motion(streams: &[Stream]) -> Vec<(String, [f64; 6])> {
+    let mut out: Vec<(String, [f64; 6], usize)> = Vec::new();
+    for s in streams {
+        let i = match out.iter().position(|(c, _, _)| c == &s.camera) {
+            Some(i) => i,
+            None => {
+                out.push((s.camera.clone(), [0.0; 6], 0));
+                out.len() - 1
+            }
+        };
+        for t in s.targets.iter().flatten() {
+            for (acc, v) in out[i].1.iter_mut().zip(t) {
+                *acc += *v as f64;
+            }
+            out[i].2 += 1;
+        }
+    }
+    out.into_iter()
+        .map(|(c, s, n)| (c, s.map(|v| v / n.max(1) as f64)))
+        .collect()
+}
+
+/// Trains (or resumes) MDN-VO on the dataset at `data`; `init` loads a PyTorch FlowNetS
+/// checkpoint into the encoder of a new run.
+pub fn train_mdn(
+    data: &Path,
+    cfg: &MdnConfig,
+    run: &MdnRun,
+    resume: bool,
+    init: Option<&Path>,
+    device: &Device,
+    progress: &mut dyn FnMut(MdnProgress<'_>),
+) -> Result<MdnState> {
+    cfg.validate()
+        .map_err(|reason| NnError::Config { path: None, reason })?;
+    let ds = Dataset::open(data)?;
+    let existing = run.state()?;
+    let cfg = match (resume, &existing) {
+        (true, Some(_)) => {
+            let mut c = run.config()?;
+            c.train.epochs = cfg.train.epochs;
+            c
+        }
+        (true, None) => {
+            return Err(NnError::NothingToResume {
+                dir: run.run.dir.clone(),
+            });
+        }
+        (false, Some(_)) => {
+            return Err(NnError::RunExists {
+                dir: run.run.dir.clone(),
+            });
+        }
+        (false, None) => cfg.clone(),
+    };
+    let cameras = existing
+        .as_ref()
+        .map(|s| s.cameras.clone())
+        .unwrap_or_else(|| cfg.train.cameras.clone());
+    let train = load_streams(&ds, Some(Split::Train), &cameras, &cfg, true)?;
+    progress(MdnProgress::Loading {
+        split: Split::Train,
+        streams: train.len(),
+        frames: train.iter().map(|s| s.t_us.len()).sum(),
+    });
+    let val = load_streams(&ds, Some(Split::Val), &cameras, &cfg, true)?;
+    progress(MdnProgress::Loading {
+        split: Split::Val,
+        streams: val.len(),
+        frames: val.iter().map(|s| s.t_us.len()).sum(),
+    });
+    let starts = clip_starts(&train, cfg.train.clip_len);
+    if starts.is_empty() {
+        return Err(NnError::Config {
+            path: None,
+            reason: format!(
+                "train.clip_len = {}: no clip of that many consecutive frame pairs with ground truth in the train split of {} (are there frame indexes and a ground truth?)",
+                cfg.train.clip_len,
+                data.display()
+            ),
+        });
+    }
+    let mut state = match existing {
+        Some(s) => s,
+        None => {
+            let (mean, std) = target_norm(&train);
+            let mut names: Vec<String> = train.iter().map(|s| s.camera.clone()).collect();
+            names.dedup();
+            let mut seen = Vec::new();
+            for n in names {
+                if !seen.contains(&n) {
+                    seen.push(n);
+                }
+            }
+            MdnState {
+                cameras: seen,
+                target_mean: mean,
+                target_std: std,
+                mean_motion: mean_motion(&train),
+                data: data.display().to_string(),
+                init: init.map(|p| p.display().to_string()),
+                history: Vec::new(),
+                best_val: f64::INFINITY,
+            }
+        }
+    };
+    let val_streams = if val.is_empty() { &train } else { &val };
+    let train_device = device.clone().autodiff();
+    train_device.seed(cfg.train.seed);
+    let mut model =
+        MdnVo::new(&cfg, &train_device).with_target_norm(&state.target_mean, &state.target_std);
+    if state.history.is_empty()
+        && let Some(p) = init
+    {
+        model.encoder = super::import::load_flownets(model.encoder, p)?;
+    }
+    let mut optim: ModuleOptimizer = AdamConfig::new()
+        .with_beta_1(cfg.train.beta1 as f32)
+        .with_beta_2(cfg.train.beta2 as f32)
+        .init();
+    if !state.history.is_empty() {
+        (model, optim) = run.run.load_last(model, optim, state.history.len())?;
+    }
+    run.write(&cfg, &state)?;
+    let l = cfg.train.clip_len;
+    for epoch in state.history.len() + 1..=cfg.train.epochs {
+        train_device.seed(
+            cfg.train
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(epoch as u64),
+        );
+        let mut rng = Rng::derive(cfg.train.seed, epoch as u64);
+        let clips = random_clips(
+            &starts,
+            cfg.train.clips_per_epoch,
+            l,
+            cfg.train.photometric,
+            cfg.train.flip,
+            &mut rng,
+        );
+        let batches: Vec<_> = clips.chunks(cfg.train.batch_size).collect();
+        progress(MdnProgress::EpochStart {
+            epoch,
+            batches: batches.len(),
+        });
+        let t0 = Instant::now();
+        let (mut sum, mut pairs) = (0.0, 0usize);
+        for chunk in batches {
+            let (x, y) = clip_batch(&train, chunk, &cfg, &train_device);
+            let mix = model.forward(x, chunk.len(), l);
+            let loss = nll(&mix, model.standardise(y)).mean();
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            if !value.is_finite() {
+                return Err(NnError::Diverged { epoch, loss: value });
+            }
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(cfg.train.lr, model, grads);
+            sum += value * (chunk.len() * l) as f64;
+            pairs += chunk.len() * l;
+            progress(MdnProgress::Batch {
+                nll: value,
+                pairs_per_s: pairs as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+            });
+        }
+        let seconds = t0.elapsed().as_secs_f64();
+        let valid = model.valid();
+        let val_nll = stream_nll(&valid, val_streams, &cfg, device)?;
+        let row = MdnEpoch {
+            epoch,
+            train_nll: sum / pairs.max(1) as f64,
+            val_nll,
+            seconds,
+            pairs_per_s: pairs as f64 / seconds.max(1e-9),
+        };
+        if val_nll < state.best_val || !state.best_val.is_finite() {
+            state.best_val = val_nll;
+            RunDir::save_safetensors(&valid, &run.run.best_path())?;
+        }
+        run.run.save_last(&model, &optim, epoch)?;
+        state.history.push(row);
+        run.write(&cfg, &state)?;
+        run.run.prune_checkpoints(epoch)?;
+        progress(MdnProgress::EpochEnd(state.history.last().expect("pushed")));
+    }
+    Ok(state)
+}

@@ -1,0 +1,350 @@
+//! MDN-VO: the PyTorch FlowNetS import (against the encoder's output in PyTorch), the NLL
+//! (stable log-sum-exp, the closed form of one Gaussian), inference (streaming = batch, context
+//! windows = carried state where they coincide), and training end to end on rendered images
+//! (runs, resumes to the same losses, writes Measurements a fusion can read).
+
+use aftvo_core::dataset::{Dataset, Split};
+use aftvo_nn::mdn::MdnConfig;
+use aftvo_nn::mdn::data::load_streams;
+use aftvo_nn::mdn::import::load_flownets;
+use aftvo_nn::mdn::model::{FlowNetS, MdnVo, MixtureOut, logsumexp3, nll};
+use aftvo_nn::mdn::predict::{MdnStream, predict_stream, spearman};
+use aftvo_nn::mdn::train::{MdnRun, train_mdn};
+use aftvo_sim::render::ImageOptions;
+use aftvo_sim::synth::{Preset, SynthOptions, generate};
+use burn::tensor::{Device, Tensor, TensorData};
+use std::path::{Path, PathBuf};
+
+static RNG_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn lock() -> std::sync::MutexGuard<'static, ()> {
+    RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn data_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data")
+}
+
+fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap()
+}
+
+fn fixture_cfg(bn: bool) -> MdnConfig {
+    let mut c = MdnConfig::small();
+    c.model.width = 1.0 / 32.0;
+    c.model.batch_norm = bn;
+    c
+}
+
+/// The fixed input of `scripts/flownets_fixture.py`.
+fn fixture_input(dev: &Device) -> Tensor<4> {
+    let (h, w) = (40usize, 56usize);
+    let v: Vec<f32> = (0..6 * h * w)
+        .map(|i| ((i as f32) * 0.37).sin() * 0.5)
+        .collect();
+    Tensor::from_data(TensorData::new(v, [1, 6, h, w]), dev)
+}
+
+#[test]
+fn pytorch_flownets_checkpoints_load_and_match_pytorch_outputs() {
+    let doc: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(data_dir().join("flownets_tiny.json")).unwrap(),
+    )
+    .unwrap();
+    let dev = Device::flex();
+    for (name, bn) in [
+        ("flownets_tiny.pth.tar", false),
+        ("flownets_bn_tiny.pth.tar", true),
+    ] {
+        let cfg = fixture_cfg(bn);
+        let enc = load_flownets(FlowNetS::new(&cfg, &dev), &data_dir().join(name))
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let out = floats(enc.forward(fixture_input(&dev)));
+        let expected: Vec<f32> = doc[name]["output"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap() as f32)
+            .collect();
+        assert_eq!(out.len(), expected.len(), "{name}");
+        let worst = out
+            .iter()
+            .zip(&expected)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst <= 1e-4, "{name}: max |burn − torch| = {worst}");
+        // A random encoder is far from it: the comparison can fail.
+        let fresh = floats(FlowNetS::new(&cfg, &dev).forward(fixture_input(&dev)));
+        assert!(
+            fresh
+                .iter()
+                .zip(&expected)
+                .any(|(a, b)| (a - b).abs() > 1e-3)
+        );
+    }
+}
+
+#[test]
+fn a_mismatched_checkpoint_is_an_error_that_names_the_key() {
+    let dev = Device::flex();
+    // Width ×1/16 against a ×1/32 checkpoint: shapes differ.
+    let mut wide = fixture_cfg(false);
+    wide.model.width = 1.0 / 16.0;
+    let e = load_flownets(
+        FlowNetS::new(&wide, &dev),
+        &data_dir().join("flownets_tiny.pth.tar"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("conv") && e.contains("flownets_tiny.pth.tar"),
+        "{e}"
+    );
+    // A batch-norm encoder from a checkpoint without batch norm: its keys are missing.
+    let e = load_flownets(
+        FlowNetS::new(&fixture_cfg(true), &dev),
+        &data_dir().join("flownets_tiny.pth.tar"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("missing conv") && e.contains(".1."), "{e}");
+    let e = load_flownets(
+        FlowNetS::new(&fixture_cfg(false), &dev),
+        Path::new("/nonexistent.pth"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("no such file"), "{e}");
+}
+
+#[test]
+fn logsumexp_is_stable_and_nll_is_the_gaussian_closed_form() {
+    let dev = Device::flex();
+    let a = Tensor::<3>::from_data(
+        TensorData::new(vec![1000.0f32, 999.0, -1000.0], [1, 1, 3]),
+        &dev,
+    );
+    let v = floats(logsumexp3(a))[0];
+    let expected = 1000.0 + (1.0f64 + (-1.0f64).exp()).ln();
+    assert!((v as f64 - expected).abs() < 1e-3, "{v} vs {expected}");
+    let a = Tensor::<3>::from_data(TensorData::new(vec![-1e4f32, -1e4 - 2.0], [1, 1, 2]), &dev);
+    let v = floats(logsumexp3(a))[0] as f64;
+    assert!(
+        (v - (-1e4 + (1.0f64 + (-2.0f64).exp()).ln())).abs() < 1e-2,
+        "{v}"
+    );
+
+    // One component: NLL = Σ ln σ + ½ Σ z² + 3 ln 2π.
+    let mu = [0.1f32, -0.2, 0.3, 0.0, 0.5, -1.0];
+    let sigma = [0.5f32, 1.0, 2.0, 0.1, 0.3, 1.5];
+    let y = [0.0f32, 0.1, -0.4, 0.05, 0.2, -1.2];
+    let mix = MixtureOut {
+        log_w: Tensor::zeros([1, 1, 1], &dev),
+        mu: Tensor::from_data(TensorData::new(mu.to_vec(), [1, 1, 1, 6]), &dev),
+        sigma: Tensor::from_data(TensorData::new(sigma.to_vec(), [1, 1, 1, 6]), &dev),
+    };
+    let got = floats(nll(
+        &mix,
+        Tensor::from_data(TensorData::new(y.to_vec(), [1, 1, 6]), &dev),
+    ))[0] as f64;
+    let want: f64 = (0..6)
+        .map(|d| {
+            let z = (y[d] - mu[d]) as f64 / sigma[d] as f64;
+            (sigma[d] as f64).ln() + 0.5 * z * z
+        })
+        .sum::<f64>()
+        + 3.0 * (2.0 * std::f64::consts::PI).ln();
+    assert!((got - want).abs() < 1e-4, "{got} vs {want}");
+    // Two identical components with weights ½: the same likelihood.
+    let two = MixtureOut {
+        log_w: Tensor::from_data(TensorData::new(vec![0.5f32.ln(); 2], [1, 1, 2]), &dev),
+        mu: Tensor::from_data(TensorData::new([mu, mu].concat(), [1, 1, 2, 6]), &dev),
+        sigma: Tensor::from_data(TensorData::new([sigma, sigma].concat(), [1, 1, 2, 6]), &dev),
+    };
+    let got2 = floats(nll(
+        &two,
+        Tensor::from_data(TensorData::new(y.to_vec(), [1, 1, 6]), &dev),
+    ))[0] as f64;
+    assert!((got2 - want).abs() < 1e-4, "{got2} vs {want}");
+    // Far outliers stay finite (the log-sum-exp takes the largest term out).
+    let far = floats(nll(
+        &mix,
+        Tensor::from_data(TensorData::new(vec![1e3f32; 6], [1, 1, 6]), &dev),
+    ))[0];
+    assert!(far.is_finite() && far > 1e5, "{far}");
+}
+
+#[test]
+fn spearman_ranks() {
+    assert!((spearman(&[1.0, 2.0, 3.0, 4.0], &[10.0, 20.0, 25.0, 100.0]) - 1.0).abs() < 1e-12);
+    assert!((spearman(&[1.0, 2.0, 3.0], &[3.0, 2.0, 1.0]) + 1.0).abs() < 1e-12);
+    assert!(spearman(&[1.0, 2.0], &[1.0, 2.0]).is_nan());
+}
+
+/// A rendered dataset of 3 sequences × 3 s at 64 × 36 (train, val, test).
+fn rendered(dir: &Path) {
+    let mut o = SynthOptions::new(Preset::Nuscenes, 3, 3.0, 5);
+    o.split = [0.34, 0.33, 0.33];
+    o.images = Some(ImageOptions {
+        width: 64,
+        height: 36,
+    });
+    generate(&o, dir, &|| ()).unwrap();
+}
+
+fn tiny_cfg() -> MdnConfig {
+    let mut c = MdnConfig::small();
+    c.model.width = 1.0 / 16.0;
+    c.model.input = [64, 36];
+    c.model.lstm_hidden = 16;
+    c.model.components = 2;
+    c.model.dropout = 0.0;
+    c.train.epochs = 2;
+    c.train.batch_size = 4;
+    c.train.clip_len = 3;
+    c.train.clips_per_epoch = 8;
+    c.train.cameras = vec!["CAM_FRONT".into(), "CAM_BACK".into()];
+    c
+}
+
+#[test]
+fn training_runs_resumes_identically_and_predicts_measurements() {
+    let _g = lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    rendered(&data);
+    let dev = Device::flex();
+    let cfg = tiny_cfg();
+    let full = MdnRun::new(tmp.path().join("full"));
+    let a = train_mdn(&data, &cfg, &full, false, None, &dev, &mut |_| ()).unwrap();
+    assert_eq!(a.history.len(), 2);
+    assert!(
+        a.history
+            .iter()
+            .all(|r| r.train_nll.is_finite() && r.val_nll.is_finite())
+    );
+    assert_eq!(a.cameras, vec!["CAM_FRONT".to_string(), "CAM_BACK".into()]);
+    // A second run in the same folder is refused; one epoch then --resume gives the same losses.
+    assert!(train_mdn(&data, &cfg, &full, false, None, &dev, &mut |_| ()).is_err());
+    let part = MdnRun::new(tmp.path().join("part"));
+    let mut one = cfg.clone();
+    one.train.epochs = 1;
+    train_mdn(&data, &one, &part, false, None, &dev, &mut |_| ()).unwrap();
+    let b = train_mdn(&data, &cfg, &part, true, None, &dev, &mut |_| ()).unwrap();
+    for (x, y) in a.history.iter().zip(&b.history) {
+        let rel = |p: f64, q: f64| (p - q).abs() / p.abs().max(1e-9);
+        assert!(rel(x.train_nll, y.train_nll) < 1e-5, "{x:?} vs {y:?}");
+        assert!(rel(x.val_nll, y.val_nll) < 1e-5, "{x:?} vs {y:?}");
+    }
+
+    // Prediction: every valid pair of each stream, Measurements that pass the format's checks.
+    let (model, cfg, state) = full.load_best(&dev).unwrap();
+    let ds = Dataset::open(&data).unwrap();
+    let streams = load_streams(&ds, Some(Split::Test), &state.cameras, &cfg, true).unwrap();
+    assert_eq!(streams.len(), 2);
+    for s in &streams {
+        let preds = predict_stream(&model, s, &cfg, &dev).unwrap();
+        assert_eq!(preds.len(), s.pairs());
+        for p in &preds {
+            let m = &p.measurement;
+            assert_eq!(m.camera, s.camera);
+            assert!(m.truth.is_none());
+            let text = aftvo_core::measurement::format_measurements(std::slice::from_ref(m));
+            let back = aftvo_core::measurement::parse_measurements(&text, Path::new("x")).unwrap();
+            assert_eq!(back.len(), 1);
+            assert!(p.nll.unwrap().is_finite());
+        }
+        // Streaming, one frame at a time, gives the batch's measurements.
+        let mut st = MdnStream::new(&model, &cfg, &s.camera, &dev);
+        let mut streamed = Vec::new();
+        for (t, px) in s.t_us.iter().zip(&s.pixels) {
+            streamed.extend(st.push(*t, px.clone()).unwrap());
+        }
+        assert_eq!(streamed.len(), preds.len());
+        for (x, p) in streamed.iter().zip(&preds) {
+            assert_eq!((x.t_prev, x.t), (p.measurement.t_prev, p.measurement.t));
+            for (c, d) in x.mixture.iter().zip(&p.measurement.mixture) {
+                for k in 0..6 {
+                    assert!((c.mu[k] - d.mu[k]).abs() <= 1e-4 * (1.0 + d.mu[k].abs()));
+                    assert!((c.sigma[k] - d.sigma[k]).abs() <= 1e-4 * (1.0 + d.sigma[k]));
+                }
+            }
+        }
+        // A context window as long as the stream is the carried state; a shorter one differs
+        // after its length and agrees before.
+        let mut ctx = cfg.clone();
+        ctx.model.context = 4;
+        let windowed = predict_stream(&model, s, &ctx, &dev).unwrap();
+        let mut st = MdnStream::new(&model, &ctx, &s.camera, &dev);
+        let mut streamed = Vec::new();
+        for (t, px) in s.t_us.iter().zip(&s.pixels) {
+            streamed.extend(st.push(*t, px.clone()).unwrap());
+        }
+        for (i, (w, p)) in windowed.iter().zip(&preds).enumerate() {
+            let same =
+                (w.measurement.mixture[0].mu[2] - p.measurement.mixture[0].mu[2]).abs() < 1e-5;
+            if i < 4 {
+                assert!(same, "pair {i}");
+            }
+            let x = &streamed[i];
+            assert!((x.mixture[0].mu[2] - w.measurement.mixture[0].mu[2]).abs() < 1e-4);
+        }
+        assert!(windowed.iter().zip(&preds).skip(4).any(|(w, p)| {
+            (w.measurement.mixture[0].mu[2] - p.measurement.mixture[0].mu[2]).abs() > 1e-6
+        }));
+    }
+}
+
+#[test]
+fn the_model_fits_the_motion_of_its_training_frames() {
+    // On one camera's rendered frames a tiny MDN-VO must beat one Gaussian with the training
+    // targets' spread on its own training data: the pixels carry the motion.
+    let _g = lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    rendered(&data);
+    let dev = Device::flex();
+    let mut cfg = tiny_cfg();
+    cfg.train.cameras = vec!["CAM_FRONT".into()];
+    cfg.train.epochs = 12;
+    cfg.train.clips_per_epoch = 16;
+    cfg.train.lr = 2e-3;
+    cfg.train.photometric = 0.0;
+    cfg.train.flip = 0.0;
+    let run = MdnRun::new(tmp.path().join("run"));
+    let s = train_mdn(&data, &cfg, &run, false, None, &dev, &mut |_| ()).unwrap();
+    let gaussian = 3.0 + 3.0 * (2.0 * std::f64::consts::PI).ln();
+    let last = s.history.last().unwrap().train_nll;
+    assert!(
+        last < gaussian - 1.0,
+        "training NLL {last:.3} vs one Gaussian's {gaussian:.3}: {:?}",
+        s.history
+    );
+    let _ = MdnVo::new(&cfg, &dev);
+}
+
+#[test]
+fn mirrored_motion_is_the_reflected_pose() {
+    use aftvo_core::geometry::Pose;
+    use nalgebra::{Matrix3, Vector3, Vector6};
+    let m = Pose::new(
+        Matrix3::from_diagonal(&Vector3::new(-1.0, 1.0, 1.0)),
+        Vector3::zeros(),
+    );
+    let mut rng = aftvo_core::rng::Rng::new(4);
+    for _ in 0..50 {
+        let v: [f32; 6] =
+            std::array::from_fn(|k| (if k < 3 { 1.0 } else { 0.2 }) * rng.normal() as f32);
+        let p = Pose::from_vec6(&Vector6::from_iterator(v.iter().map(|&x| x as f64)));
+        // M·P·M (M is its own inverse; the product of two reflections is a rotation).
+        let q = m.compose(&p).compose(&m);
+        let want = q.to_vec6();
+        let got = aftvo_nn::mdn::data::mirror_motion(v);
+        for k in 0..6 {
+            assert!(
+                (want[k] - got[k] as f64).abs() < 1e-5,
+                "{v:?}: {want:?} vs {got:?}"
+            );
+        }
+    }
+}

@@ -1,0 +1,160 @@
+//! `aftvo train mdn`, `aftvo predict mdn`.
+
+use crate::args::{BenchMdnArgs, PredictMdnArgs, TrainMdnArgs};
+use aftvo_core::dataset::Dataset;
+use aftvo_core::measurement::format_measurements;
+use aftvo_data::image::decode_rgb;
+use aftvo_nn::mdn::MdnConfig;
+use aftvo_nn::mdn::predict::MdnStream;
+use aftvo_nn::mdn::train::MdnRun;
+use anyhow::{Context, Result, bail};
+use std::io::Write;
+
+/// The named MDN-VO configuration or a TOML file (missing keys take the small values).
+pub fn named_config(name: &str) -> Result<MdnConfig> {
+    Ok(match name {
+        "small" => MdnConfig::small(),
+        "paper" => MdnConfig::paper(),
+        path => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("{path}: not `small`, `paper` or a readable TOML file"))?;
+            MdnConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{path}: {e}"))?
+        }
+    })
+}
+
+/// `aftvo train mdn`.
+pub fn train(a: &TrainMdnArgs) -> Result<()> {
+    let mut cfg = named_config(&a.config)?;
+    if let Some(e) = a.epochs {
+        cfg.train.epochs = e;
+    }
+    if let Some(s) = a.seed {
+        cfg.train.seed = s;
+    }
+    if !a.cameras.is_empty() {
+        cfg.train.cameras = a.cameras.clone();
+    }
+    cfg.validate().map_err(|e| anyhow::anyhow!(e))?;
+    if a.print_config {
+        print!("{}", cfg.to_toml());
+        return Ok(());
+    }
+    let (Some(out), Some(data)) = (&a.out, &a.data) else {
+        bail!("--data and --out are required")
+    };
+    let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
+    let run = MdnRun::new(out);
+    let state = aftvo_experiment::mdn::train_mdn_with_progress(
+        data,
+        &cfg,
+        &run,
+        a.resume,
+        a.init.as_deref(),
+        &dev,
+    )?;
+    eprintln!(
+        "best validation NLL {:.4}; run in {} (best.safetensors, metrics.csv); next: aftvo predict mdn --run {} --data {} --out DIR",
+        state.best_val,
+        out.display(),
+        out.display(),
+        data.display()
+    );
+    Ok(())
+}
+
+/// `aftvo predict mdn`.
+pub fn predict(a: &PredictMdnArgs) -> Result<()> {
+    let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
+    let run = MdnRun::new(&a.run);
+    if let Some(seq) = &a.stream {
+        return stream(a, &run, seq, &dev);
+    }
+    let s = aftvo_experiment::mdn::predict_dataset(&run, &a.data, a.split, &a.out, &dev)
+        .with_context(|| format!("predicting {} with {}", a.data.display(), a.run.display()))?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+        return Ok(());
+    }
+    println!(
+        "{} sequences, {} measurements → {} ({:.1} frame pairs/s)",
+        s.sequences,
+        s.measurements,
+        s.out.display(),
+        s.pairs_per_s
+    );
+    if let Some(e) = &s.eval {
+        println!(
+            "\nMDN-VO on the {} split:\n\n{}",
+            s.eval_split.name(),
+            e.markdown()
+        );
+        println!(
+            "(errors: RMSE of the per-pair relative-motion error, camera frame; NLL in standardised units; written to {}/mdn_eval.json)",
+            s.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// `--stream SEQUENCE`: every camera's frames merged in time order through one MdnStream per
+/// camera, each Measurement written (and flushed) as it is made.
+fn stream(a: &PredictMdnArgs, run: &MdnRun, seq: &str, dev: &aftvo_nn::Device) -> Result<()> {
+    let (model, cfg, state) = run.load_best(dev)?;
+    let ds = Dataset::open(&a.data)?;
+    let root = ds.image_root();
+    let mut frames = Vec::new();
+    for cam in &state.cameras {
+        for (i, f) in ds.frames(seq, cam)?.into_iter().enumerate() {
+            frames.push((f.t, cam.clone(), i, f.image));
+        }
+    }
+    frames.sort_by(|x, y| (x.0, &x.1).cmp(&(y.0, &y.1)));
+    let mut streams: Vec<(String, MdnStream)> = state
+        .cameras
+        .iter()
+        .map(|c| (c.clone(), MdnStream::new(&model, &cfg, c, dev)))
+        .collect();
+    let mut out: Box<dyn Write> = if a.out.as_os_str() == "-" {
+        Box::new(std::io::stdout().lock())
+    } else {
+        Box::new(std::io::BufWriter::new(
+            std::fs::File::create(&a.out).with_context(|| a.out.display().to_string())?,
+        ))
+    };
+    let [w, h] = cfg.model.input;
+    for (t, cam, i, image) in frames {
+        let img = decode_rgb(&root.join(&image), &format!("{seq} {cam} frame {i}"))?;
+        let s = &mut streams
+            .iter_mut()
+            .find(|(c, _)| c == &cam)
+            .expect("camera of the run")
+            .1;
+        if let Some(m) = s.push(t, img.resize(w, h).rgb)? {
+            out.write_all(format_measurements(&[m]).as_bytes())?;
+            out.flush()?;
+        }
+    }
+    Ok(())
+}
+
+/// `aftvo bench mdn`.
+pub fn bench(a: &BenchMdnArgs) -> Result<()> {
+    let cfg = named_config(&a.config)?;
+    let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
+    let t = aftvo_nn::mdn::reference::throughput(&cfg, a.steps.max(1), a.pairs.max(1), &dev)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&t)?);
+    } else {
+        let [w, h] = cfg.model.input;
+        println!(
+            "MDN-VO {w}×{h}, width ×{}, batch {} × {} pairs: training {:.1} pairs/s, prediction {:.1} pairs/s",
+            cfg.model.width,
+            cfg.train.batch_size,
+            cfg.train.clip_len,
+            t.train_pairs_per_s,
+            t.predict_pairs_per_s
+        );
+    }
+    Ok(())
+}

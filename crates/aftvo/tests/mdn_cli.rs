@@ -1,0 +1,286 @@
+//! MDN-VO through the CLI: `train mdn` on rendered images, `predict mdn` into a dataset that
+//! `baseline single` and `baseline ekf` read unchanged, `--stream`, `--resume`, errors for bad
+//! input, and the same on the nuScenes fixture's JPEG frames (`../shared`).
+
+mod common;
+
+use common::{aftvo, fails, ok, s, shared_data};
+use std::path::Path;
+
+/// A tiny configuration (64×36 frames, width ×1/16) that trains in seconds.
+const TINY: &str = r#"
+[model]
+width = 0.0625
+input = [64, 36]
+lstm_hidden = 16
+components = 2
+dropout = 0.0
+
+[train]
+epochs = 1
+batch_size = 4
+clip_len = 3
+clips_per_epoch = 8
+"#;
+
+fn rendered(out: &Path) {
+    ok(&aftvo(&[
+        "synth",
+        "--sequences",
+        "3",
+        "--seconds",
+        "3",
+        "--seed",
+        "3",
+        "--split",
+        "train=0.34,val=0.33,test=0.33",
+        "--conditions",
+        "daylight=1",
+        "--images",
+        "--image-size",
+        "64x36",
+        "--out",
+        s(out),
+    ]));
+}
+
+#[test]
+fn train_predict_fuse_and_stream_from_rendered_images() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("img");
+    rendered(&data);
+    let cfg = tmp.path().join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let run = tmp.path().join("run");
+    let r = aftvo(&[
+        "train",
+        "mdn",
+        "--data",
+        s(&data),
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&run),
+        "--cameras",
+        "CAM_FRONT,CAM_BACK",
+    ]);
+    ok(&r);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains("epoch   1") && err.contains("pairs/s"),
+        "{err}"
+    );
+    for f in [
+        "mdn.toml",
+        "mdn.json",
+        "best.safetensors",
+        "metrics.csv",
+        "last-0001.bpk",
+    ] {
+        assert!(run.join(f).exists(), "{f}");
+    }
+    // Resume to two epochs; a new run in the same folder is refused.
+    ok(&aftvo(&[
+        "train",
+        "mdn",
+        "--data",
+        s(&data),
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&run),
+        "--resume",
+        "--epochs",
+        "2",
+    ]));
+    assert_eq!(
+        std::fs::read_to_string(run.join("metrics.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        3
+    );
+    let e = fails(&aftvo(&[
+        "train",
+        "mdn",
+        "--data",
+        s(&data),
+        "--out",
+        s(&run),
+    ]));
+    assert!(e.contains("--resume"), "{e}");
+
+    // Predict every sequence: a dataset directory with MDN-VO's measurements.
+    let pred = tmp.path().join("pred");
+    let out = ok(&aftvo(&[
+        "predict",
+        "mdn",
+        "--run",
+        s(&run),
+        "--data",
+        s(&data),
+        "--out",
+        s(&pred),
+        "--json",
+    ]));
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary["sequences"], 3);
+    assert_eq!(summary["eval_split"], "test");
+    let eval = &summary["eval"];
+    assert_eq!(eval["cameras"].as_array().unwrap().len(), 2);
+    for row in eval["cameras"].as_array().unwrap() {
+        for k in ["mdn_t", "zero_t", "mean_t", "mdn_r"] {
+            assert!(row[k].as_f64().unwrap().is_finite(), "{k}: {row}");
+        }
+    }
+    let info: serde_json::Value =
+        serde_json::from_str(&ok(&aftvo(&["dataset", "info", s(&pred), "--json"]))).unwrap();
+    for seq in info.as_array().unwrap() {
+        let n = seq["measurements"].as_u64().unwrap();
+        assert!(n > 40, "{seq}");
+    }
+    let ms = std::fs::read_to_string(pred.join("seq_0000/measurements.jsonl")).unwrap();
+    assert!(!ms.contains("truth"));
+    assert!(ms.contains("CAM_FRONT") && ms.contains("CAM_BACK") && !ms.contains("CAM_FRONT_LEFT"));
+    // The fusion baselines read it unchanged.
+    let fused = tmp.path().join("fused");
+    ok(&aftvo(&[
+        "baseline",
+        "single",
+        "--data",
+        s(&pred),
+        "--camera",
+        "CAM_FRONT",
+        "--out",
+        s(&fused),
+    ]));
+    ok(&aftvo(&[
+        "baseline",
+        "ekf",
+        "--data",
+        s(&pred),
+        "--out",
+        s(&fused),
+    ]));
+
+    // Streaming one sequence gives the batch's measurements (same times, same means).
+    let streamed = ok(&aftvo(&[
+        "predict",
+        "mdn",
+        "--run",
+        s(&run),
+        "--data",
+        s(&data),
+        "--stream",
+        "seq_0000",
+        "--out",
+        "-",
+    ]));
+    let parse = |t: &str| aftvo_core::measurement::parse_measurements(t, Path::new("x")).unwrap();
+    let (mut a, mut b) = (parse(&streamed), parse(&ms));
+    aftvo_core::measurement::sort_measurements(&mut a);
+    aftvo_core::measurement::sort_measurements(&mut b);
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!((x.t_prev, x.t, &x.camera), (y.t_prev, y.t, &y.camera));
+        assert!((x.mean()[2] - y.mean()[2]).abs() < 1e-4 * (1.0 + y.mean()[2].abs()));
+    }
+
+    // Bad input: a camera without frames, a missing image, a bad configuration.
+    let e = fails(&aftvo(&[
+        "train",
+        "mdn",
+        "--data",
+        s(&data),
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&tmp.path().join("r2")),
+        "--cameras",
+        "CAM_NOPE",
+    ]));
+    assert!(e.contains("CAM_NOPE") && e.contains("frame index"), "{e}");
+    std::fs::write(tmp.path().join("bad.toml"), "[model]\ncomponents = 0\n").unwrap();
+    let e = fails(&aftvo(&[
+        "train",
+        "mdn",
+        "--data",
+        s(&data),
+        "--config",
+        s(&tmp.path().join("bad.toml")),
+        "--out",
+        s(&tmp.path().join("r3")),
+    ]));
+    assert!(e.contains("model.components"), "{e}");
+    let img = data.join("seq_0001/images/CAM_FRONT/000002.png");
+    std::fs::write(&img, b"not an image").unwrap();
+    let e = fails(&aftvo(&[
+        "predict",
+        "mdn",
+        "--run",
+        s(&run),
+        "--data",
+        s(&data),
+        "--out",
+        s(&tmp.path().join("p2")),
+    ]));
+    assert!(
+        e.contains("000002.png") && e.contains("CAM_FRONT") && e.contains("not a PNG or JPEG"),
+        "{e}"
+    );
+}
+
+#[test]
+fn nuscenes_fixture_jpeg_frames_train_and_predict() {
+    let Some(root) = shared_data("nuscenes-mini-fixture") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let nusc = tmp.path().join("nusc");
+    ok(&aftvo(&[
+        "dataset",
+        "import",
+        "nuscenes",
+        "--root",
+        s(&root),
+        "--version",
+        "v1.0-mini",
+        "--out",
+        s(&nusc),
+    ]));
+    let cfg = tmp.path().join("tiny.toml");
+    // The fixture's frames are 160×90 JPEGs, resized to the network's 64×36.
+    std::fs::write(&cfg, TINY).unwrap();
+    let run = tmp.path().join("run");
+    ok(&aftvo(&[
+        "train",
+        "mdn",
+        "--data",
+        s(&nusc),
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&run),
+    ]));
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("mdn.json")).unwrap()).unwrap();
+    assert_eq!(state["cameras"].as_array().unwrap().len(), 6, "{state}");
+    let pred = tmp.path().join("pred");
+    let out = ok(&aftvo(&[
+        "predict",
+        "mdn",
+        "--run",
+        s(&run),
+        "--data",
+        s(&nusc),
+        "--split",
+        "train",
+        "--out",
+        s(&pred),
+        "--json",
+    ]));
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    // 2 scenes × 6 cameras × (49 frames − 1) pairs.
+    assert_eq!(summary["measurements"], 2 * 6 * 48, "{summary}");
+    assert!(summary["eval"]["nll"].as_f64().unwrap().is_finite());
+}
