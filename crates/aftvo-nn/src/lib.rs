@@ -3,7 +3,8 @@
 //! The Asynchronous Fusion Transformer (AFT-VO, Kaygusuz et al.) in burn 0.22: token features and
 //! the Discretiser ([`features`]), the batcher that pads and masks ([`batch`]), the model
 //! ([`model`]), training with resumable checkpoints ([`train`], [`run`]) and causal sliding-window
-//! inference with streaming ([`fuse`]), the PyTorch cross-check's reference ([`reference`]).
+//! inference with streaming ([`fuse`]), the PyTorch cross-check's reference ([`reference`]);
+//! and MDN-VO, the per-camera front end on images ([`mdn`]).
 //! The CPU backend is burn's pure-Rust `flex`; CUDA is the `cuda` feature. Other crates reach
 //! burn only through this one ([`Device`] and [`DeviceKind`] are re-exported).
 

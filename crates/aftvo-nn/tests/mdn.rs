@@ -7,7 +7,7 @@ use aftvo_core::dataset::{Dataset, Split};
 use aftvo_nn::mdn::MdnConfig;
 use aftvo_nn::mdn::data::load_streams;
 use aftvo_nn::mdn::import::load_flownets;
-use aftvo_nn::mdn::model::{FlowNetS, MdnVo, MixtureOut, logsumexp3, nll};
+use aftvo_nn::mdn::model::{FlowNetS, MixtureOut, logsumexp3, nll};
 use aftvo_nn::mdn::predict::{MdnStream, predict_stream, spearman};
 use aftvo_nn::mdn::train::{MdnRun, train_mdn};
 use aftvo_sim::render::ImageOptions;
@@ -320,7 +320,6 @@ fn the_model_fits_the_motion_of_its_training_frames() {
         "training NLL {last:.3} vs one Gaussian's {gaussian:.3}: {:?}",
         s.history
     );
-    let _ = MdnVo::new(&cfg, &dev);
 }
 
 #[test]

@@ -67,7 +67,7 @@ pub enum Command {
     ///
     /// Example: aftvo fuse --run runs/small --data data/nusc --split test --out fused/
     Fuse(FuseArgs),
-    /// Generate a benchmark, train the AFT, run the baselines, write a report (≈ 7 min on 2 cores).
+    /// Generate a benchmark, train the AFT, run the baselines, write a report (7–14 min on 2 cores).
     ///
     /// Writes demo-out/REPORT.md (the paper's Table III analogue: single camera, EKF, RTS
     /// smoother, interpolation and AFT-VO per condition, at equal look-ahead, with APE, RPE over

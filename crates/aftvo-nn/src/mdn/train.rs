@@ -277,12 +277,11 @@ pub fn train_mdn(
         Some(s) => s,
         None => {
             let (mean, std) = target_norm(&train);
-            let mut names: Vec<String> = train.iter().map(|s| s.camera.clone()).collect();
-            names.dedup();
-            let mut seen = Vec::new();
-            for n in names {
-                if !seen.contains(&n) {
-                    seen.push(n);
+            // The cameras in the order their streams come (the rig's, per sequence).
+            let mut seen: Vec<String> = Vec::new();
+            for s in &train {
+                if !seen.contains(&s.camera) {
+                    seen.push(s.camera.clone());
                 }
             }
             MdnState {
