@@ -384,13 +384,9 @@ pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::
     report.push_str(&format!(
         "\n## MDN-VO from the rendered images\n\nEvery fusion method above read the Measurements of MDN-VO (`{}`), trained on the train split's frames. Its own figures on the test split (held out from its training; per-pair relative-motion error in each camera's frame, RMSE; the zero-motion and the training set's mean-motion baselines beside it; σ against error per condition; NLL in standardised units against one Gaussian with the training targets' spread):\n\n{}",
         run.run.dir.display(),
-        eval_markdown(&eval)
+        eval.markdown()
     ));
     std::fs::write(&outcome.report, report)
         .map_err(|e| aftvo_core::Error::io(&outcome.report, e))?;
     Ok((outcome, eval))
-}
-
-fn eval_markdown(e: &aftvo_nn::mdn::predict::MdnEval) -> String {
-    e.markdown()
 }

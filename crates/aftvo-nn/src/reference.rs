@@ -10,7 +10,8 @@ use crate::features::Window;
 use burn::tensor::{Bool, Device, Int, Tensor};
 use std::path::Path;
 
-fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
+/// A tensor's values on the host.
+pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
     t.into_data()
         .try_to_vec::<f32>()
         .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))
@@ -107,8 +108,13 @@ pub fn export_reference(cfg: &AftConfig, seed: u64, out: &Path) -> Result<()> {
         "forward": forward,
         "decode": decode,
     });
+    write_reference(out, &doc)
+}
+
+/// Writes `out/reference.json`.
+pub(crate) fn write_reference(out: &Path, doc: &serde_json::Value) -> Result<()> {
     let path = out.join("reference.json");
-    let text = serde_json::to_string(&doc).map_err(|e| aftvo_core::Error::Serialise {
+    let text = serde_json::to_string(doc).map_err(|e| aftvo_core::Error::Serialise {
         path: path.clone(),
         reason: e.to_string(),
     })?;

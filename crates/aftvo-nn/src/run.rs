@@ -66,6 +66,29 @@ pub struct RunState {
     pub best_val: f64,
 }
 
+/// Reads a run's JSON state file (None if it does not exist yet).
+pub(crate) fn read_state<T: serde::de::DeserializeOwned>(p: &Path) -> Result<Option<T>> {
+    if !p.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(p).map_err(|e| aftvo_core::Error::io(p, e))?;
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| NnError::RunState {
+            path: p.to_path_buf(),
+            reason: e.to_string(),
+        })
+}
+
+/// Writes a run's JSON state file atomically.
+pub(crate) fn write_state<T: Serialize>(p: &Path, state: &T) -> Result<()> {
+    let json = serde_json::to_string_pretty(state).map_err(|e| NnError::RunState {
+        path: p.to_path_buf(),
+        reason: e.to_string(),
+    })?;
+    Ok(write_atomic(p, json.as_bytes())?)
+}
+
 /// Paths of a run directory.
 #[derive(Debug, Clone)]
 pub struct RunDir {
@@ -119,26 +142,12 @@ impl RunDir {
 
     /// Reads `run.json` (None if the run has not finished an epoch or been set up).
     pub fn state(&self) -> Result<Option<RunState>> {
-        let p = self.dir.join("run.json");
-        if !p.exists() {
-            return Ok(None);
-        }
-        let text = std::fs::read_to_string(&p).map_err(|e| aftvo_core::Error::io(&p, e))?;
-        serde_json::from_str(&text)
-            .map(Some)
-            .map_err(|e| NnError::RunState {
-                path: p.clone(),
-                reason: e.to_string(),
-            })
+        read_state(&self.dir.join("run.json"))
     }
 
     /// Writes `run.json` and `metrics.csv` (atomically, after the checkpoints).
     pub fn write_state(&self, state: &RunState) -> Result<()> {
-        let json = serde_json::to_string_pretty(state).map_err(|e| NnError::RunState {
-            path: self.dir.join("run.json"),
-            reason: e.to_string(),
-        })?;
-        write_atomic(&self.dir.join("run.json"), json.as_bytes())?;
+        write_state(&self.dir.join("run.json"), state)?;
         let mut csv = String::from("epoch,train_loss,val_loss,seconds,windows_per_s\n");
         for r in &state.history {
             csv.push_str(&format!(

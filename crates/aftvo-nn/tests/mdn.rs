@@ -255,7 +255,7 @@ fn training_runs_resumes_identically_and_predicts_measurements() {
             assert!(p.nll.unwrap().is_finite());
         }
         // Streaming, one frame at a time, gives the batch's measurements.
-        let mut st = MdnStream::new(&model, &cfg, &s.camera, &dev);
+        let mut st = MdnStream::new(&model, &cfg, &s.camera, &dev).unwrap();
         let mut streamed = Vec::new();
         for (t, px) in s.t_us.iter().zip(&s.pixels) {
             streamed.extend(st.push(*t, px.clone()).unwrap());
@@ -275,7 +275,7 @@ fn training_runs_resumes_identically_and_predicts_measurements() {
         let mut ctx = cfg.clone();
         ctx.model.context = 4;
         let windowed = predict_stream(&model, s, &ctx, &dev).unwrap();
-        let mut st = MdnStream::new(&model, &ctx, &s.camera, &dev);
+        let mut st = MdnStream::new(&model, &ctx, &s.camera, &dev).unwrap();
         let mut streamed = Vec::new();
         for (t, px) in s.t_us.iter().zip(&s.pixels) {
             streamed.extend(st.push(*t, px.clone()).unwrap());

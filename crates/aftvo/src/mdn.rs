@@ -113,8 +113,8 @@ fn stream(a: &PredictMdnArgs, run: &MdnRun, seq: &str, dev: &aftvo_nn::Device) -
     let mut streams: Vec<(String, MdnStream)> = state
         .cameras
         .iter()
-        .map(|c| (c.clone(), MdnStream::new(&model, &cfg, c, dev)))
-        .collect();
+        .map(|c| Ok((c.clone(), MdnStream::new(&model, &cfg, c, dev)?)))
+        .collect::<aftvo_nn::Result<_>>()?;
     let mut out: Box<dyn Write> = if a.out.as_os_str() == "-" {
         Box::new(std::io::stdout().lock())
     } else {

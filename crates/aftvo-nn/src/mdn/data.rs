@@ -256,19 +256,10 @@ pub fn tiling_clips(streams: &[Stream], len: usize) -> Vec<Clip> {
     out
 }
 
-/// Writes pair `(a, b)` of `w`-wide frames as 6 normalised channels (CHW) into `out`, mirrored
-/// left–right with `flip`.
-#[allow(clippy::too_many_arguments)]
-fn push_pair_ex(
-    out: &mut Vec<f32>,
-    a: &[u8],
-    b: &[u8],
-    hw: usize,
-    w: usize,
-    gain: f32,
-    offset: f32,
-    flip: bool,
-) {
+/// Writes pair `(a, b)` of `w`-wide frames of `hw` pixels as 6 normalised channels (CHW) into
+/// `out`, with the clip's photometric gain and offset, mirrored left–right with `flip`.
+fn push_pair(out: &mut Vec<f32>, a: &[u8], b: &[u8], hw: usize, w: usize, clip: &Clip) {
+    let (gain, offset, flip) = (clip.gain, clip.offset, clip.flip);
     for img in [a, b] {
         for (c, mean) in FLOWNET_MEAN.iter().enumerate() {
             out.extend((0..hw).map(|p| {
@@ -277,10 +268,6 @@ fn push_pair_ex(
             }));
         }
     }
-}
-
-fn push_pair(out: &mut Vec<f32>, a: &[u8], b: &[u8], hw: usize, gain: f32, offset: f32) {
-    push_pair_ex(out, a, b, hw, 1, gain, offset, false)
 }
 
 /// The stacked pairs `[Σ len, 6, H, W]` of clips and their targets `[B, L, 6]` (zeros where a
@@ -299,16 +286,7 @@ pub fn clip_batch(
     for c in clips {
         let s = &streams[c.stream];
         for i in c.start..c.start + c.len {
-            push_pair_ex(
-                &mut px,
-                &s.pixels[i],
-                &s.pixels[i + 1],
-                hw,
-                w as usize,
-                c.gain,
-                c.offset,
-                c.flip,
-            );
+            push_pair(&mut px, &s.pixels[i], &s.pixels[i + 1], hw, w as usize, c);
             let t = s.targets[i].unwrap_or([0.0; 6]);
             y.extend(if c.flip { mirror_motion(t) } else { t });
         }
@@ -320,6 +298,32 @@ pub fn clip_batch(
     )
 }
 
+/// No augmentation: the pairs as inference sees them.
+const PLAIN: Clip = Clip {
+    stream: 0,
+    start: 0,
+    len: 0,
+    gain: 1.0,
+    offset: 0.0,
+    flip: false,
+};
+
+/// Stacks frame pairs of the network's input size as `[N, 6, H, W]`.
+fn pairs_tensor<'a>(
+    pairs: impl ExactSizeIterator<Item = (&'a [u8], &'a [u8])>,
+    cfg: &MdnConfig,
+    device: &Device,
+) -> Tensor<4> {
+    let [w, h] = cfg.model.input;
+    let hw = (w * h) as usize;
+    let n = pairs.len();
+    let mut px = Vec::with_capacity(n * 6 * hw);
+    for (a, b) in pairs {
+        push_pair(&mut px, a, b, hw, w as usize, &PLAIN);
+    }
+    Tensor::from_data(TensorData::new(px, [n, 6, h as usize, w as usize]), device)
+}
+
 /// The stacked pairs `[len, 6, H, W]` of pairs `start..start + len` of one stream.
 pub fn stream_pairs(
     stream: &Stream,
@@ -328,30 +332,15 @@ pub fn stream_pairs(
     cfg: &MdnConfig,
     device: &Device,
 ) -> Tensor<4> {
-    let [w, h] = cfg.model.input;
-    let hw = (w * h) as usize;
-    let mut px = Vec::with_capacity(len * 6 * hw);
-    for i in start..start + len {
-        push_pair(
-            &mut px,
-            &stream.pixels[i],
-            &stream.pixels[i + 1],
-            hw,
-            1.0,
-            0.0,
-        );
-    }
-    Tensor::from_data(
-        TensorData::new(px, [len, 6, h as usize, w as usize]),
+    let p = &stream.pixels;
+    pairs_tensor(
+        (start..start + len).map(|i| (p[i].as_slice(), p[i + 1].as_slice())),
+        cfg,
         device,
     )
 }
 
 /// Stacks two RGB frames of the network's input size as one pair `[1, 6, H, W]`.
 pub fn pair_tensor(a: &[u8], b: &[u8], cfg: &MdnConfig, device: &Device) -> Tensor<4> {
-    let [w, h] = cfg.model.input;
-    let hw = (w * h) as usize;
-    let mut px = Vec::with_capacity(6 * hw);
-    push_pair(&mut px, a, b, hw, 1.0, 0.0);
-    Tensor::from_data(TensorData::new(px, [1, 6, h as usize, w as usize]), device)
+    pairs_tensor(std::iter::once((a, b)), cfg, device)
 }

@@ -7,21 +7,17 @@ use super::config::MdnConfig;
 use super::data::{Stream, pair_tensor, stream_pairs};
 use super::model::{LstmStates, MdnVo, MixtureOut, nll};
 use crate::error::{NnError, Result};
+use crate::reference::floats;
 use aftvo_core::dataset::Condition;
 use aftvo_core::geometry::Pose;
 use aftvo_core::measurement::{Component, Measurement};
 use burn::tensor::{Device, Tensor, TensorData};
 use nalgebra::Vector6;
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
 /// Frame pairs per encoder batch at inference.
 pub const CHUNK: usize = 32;
-
-fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
-    t.into_data()
-        .try_to_vec::<f32>()
-        .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))
-}
 
 /// One predicted pair.
 #[derive(Debug, Clone)]
@@ -34,16 +30,24 @@ pub struct PairPrediction {
     pub nll: Option<f64>,
 }
 
-/// Mixtures `[1, L, …]` → Measurements in physical units.
+/// The model's target standardisation on the host (mean, std).
+fn target_norm(model: &MdnVo) -> Result<(Vec<f32>, Vec<f32>)> {
+    Ok((
+        floats(model.target_mean.clone())?,
+        floats(model.target_std.clone())?,
+    ))
+}
+
+/// Mixtures `[1, L, …]` → Measurements in physical units (`norm`: [`target_norm`]).
 fn to_measurements(
     model: &MdnVo,
+    norm: &(Vec<f32>, Vec<f32>),
     mix: &MixtureOut,
     camera: &str,
     times: &[(i64, i64)],
 ) -> Result<Vec<Measurement>> {
     let x = model.components();
-    let mean = floats(model.target_mean.clone())?;
-    let std = floats(model.target_std.clone())?;
+    let (mean, std) = norm;
     let lw = floats(mix.log_w.clone())?;
     let mu = floats(mix.mu.clone())?;
     let sg = floats(mix.sigma.clone())?;
@@ -86,9 +90,8 @@ fn to_measurements(
 /// outputs for the first `context` pairs, then a batch of sliding windows.
 fn recurrent_with_context(model: &MdnVo, f: Tensor<2>, context: usize) -> MixtureOut {
     let [l, d] = f.dims();
-    let (carried, _) = model.recurrent(f.clone().reshape([1, l, d]), None);
     if context == 0 || l <= context {
-        return carried;
+        return model.recurrent(f.reshape([1, l, d]), None).0;
     }
     let k = context;
     let n = l - k + 1;
@@ -97,20 +100,24 @@ fn recurrent_with_context(model: &MdnVo, f: Tensor<2>, context: usize) -> Mixtur
         .collect();
     let (win, _) = model.recurrent(Tensor::cat(windows, 0), None);
     let x = model.components();
-    let last3 = |t: Tensor<3>| {
-        let [b, _, c] = t.dims();
-        t.slice([0..b, k - 1..k, 0..c]).reshape([1, b, c])
+    let last = MixtureOut {
+        log_w: win.log_w.slice([0..n, k - 1..k, 0..x]).reshape([1, n, x]),
+        mu: win.mu.slice([0..n, k - 1..k, 0..x, 0..6]).swap_dims(0, 1),
+        sigma: win
+            .sigma
+            .slice([0..n, k - 1..k, 0..x, 0..6])
+            .swap_dims(0, 1),
     };
-    let last4 = |t: Tensor<4>| {
-        let [b, _, c, e] = t.dims();
-        t.slice([0..b, k - 1..k, 0..c, 0..e]).reshape([1, b, c, e])
-    };
-    let head3 = |t: Tensor<3>| t.slice([0..1, 0..k - 1, 0..x]);
-    let head4 = |t: Tensor<4>| t.slice([0..1, 0..k - 1, 0..x, 0..6]);
+    if k == 1 {
+        return last;
+    }
+    // The first k − 1 pairs have fewer than k before them: their windows start at the segment's
+    // start, which is the carried state over just those pairs.
+    let (head, _) = model.recurrent(f.slice([0..k - 1, 0..d]).reshape([1, k - 1, d]), None);
     MixtureOut {
-        log_w: Tensor::cat(vec![head3(carried.log_w), last3(win.log_w)], 1),
-        mu: Tensor::cat(vec![head4(carried.mu), last4(win.mu)], 1),
-        sigma: Tensor::cat(vec![head4(carried.sigma), last4(win.sigma)], 1),
+        log_w: Tensor::cat(vec![head.log_w, last.log_w], 1),
+        mu: Tensor::cat(vec![head.mu, last.mu], 1),
+        sigma: Tensor::cat(vec![head.sigma, last.sigma], 1),
     }
 }
 
@@ -123,6 +130,7 @@ pub fn predict_stream(
     device: &Device,
 ) -> Result<Vec<PairPrediction>> {
     let mut out = Vec::new();
+    let norm = target_norm(model)?;
     let n = stream.pairs();
     let mut i = 0;
     while i < n {
@@ -148,7 +156,7 @@ pub fn predict_stream(
         let times: Vec<(i64, i64)> = (i..end)
             .map(|p| (stream.t_us[p], stream.t_us[p + 1]))
             .collect();
-        let ms = to_measurements(model, &mix, &stream.camera, &times)?;
+        let ms = to_measurements(model, &norm, &mix, &stream.camera, &times)?;
         let nlls: Vec<Option<f64>> = if stream.targets[i..end].iter().any(|t| t.is_some()) {
             let y: Vec<f32> = stream.targets[i..end]
                 .iter()
@@ -182,23 +190,30 @@ pub struct MdnStream<'a> {
     cfg: &'a MdnConfig,
     device: Device,
     camera: String,
+    norm: (Vec<f32>, Vec<f32>),
     prev: Option<(i64, Vec<u8>)>,
     state: Option<LstmStates>,
-    recent: Vec<Tensor<2>>,
+    recent: VecDeque<Tensor<2>>,
 }
 
 impl<'a> MdnStream<'a> {
     /// A stream of `camera`'s frames.
-    pub fn new(model: &'a MdnVo, cfg: &'a MdnConfig, camera: &str, device: &Device) -> Self {
-        MdnStream {
+    pub fn new(
+        model: &'a MdnVo,
+        cfg: &'a MdnConfig,
+        camera: &str,
+        device: &Device,
+    ) -> Result<Self> {
+        Ok(MdnStream {
             model,
             cfg,
             device: device.clone(),
             camera: camera.to_string(),
+            norm: target_norm(model)?,
             prev: None,
             state: None,
-            recent: Vec::new(),
-        }
+            recent: VecDeque::new(),
+        })
     }
 
     /// The next frame (`rgb` at the input size); the Measurement from the previous frame to
@@ -228,14 +243,15 @@ impl<'a> MdnStream<'a> {
                     self.state = Some(state);
                     mix
                 } else {
-                    self.recent.push(f);
+                    self.recent.push_back(f);
                     if self.recent.len() > k {
-                        self.recent.remove(0);
+                        self.recent.pop_front();
                     }
                     let l = self.recent.len();
-                    let (mix, _) = self
-                        .model
-                        .recurrent(Tensor::cat(self.recent.clone(), 0).reshape([1, l, d]), None);
+                    let (mix, _) = self.model.recurrent(
+                        Tensor::cat(self.recent.iter().cloned().collect(), 0).reshape([1, l, d]),
+                        None,
+                    );
                     let x = self.model.components();
                     MixtureOut {
                         log_w: mix.log_w.slice([0..1, l - 1..l, 0..x]),
@@ -243,7 +259,7 @@ impl<'a> MdnStream<'a> {
                         sigma: mix.sigma.slice([0..1, l - 1..l, 0..x, 0..6]),
                     }
                 };
-                to_measurements(self.model, &mix, &self.camera, &[(t0, t_us)])?.pop()
+                to_measurements(self.model, &self.norm, &mix, &self.camera, &[(t0, t_us)])?.pop()
             }
             _ => {
                 self.state = None;

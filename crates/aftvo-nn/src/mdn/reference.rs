@@ -5,15 +5,10 @@
 use super::config::MdnConfig;
 use super::model::{MdnVo, nll};
 use crate::RunDir;
-use crate::error::{NnError, Result};
+use crate::error::Result;
+use crate::reference::{floats, write_reference};
 use burn::tensor::{Device, Tensor, TensorData};
 use std::path::Path;
-
-fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
-    t.into_data()
-        .try_to_vec::<f32>()
-        .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))
-}
 
 /// Writes `out/weights.safetensors` and `out/reference.json`: 2 clips of 3 pairs at
 /// `cfg.model.input`, random targets, a non-trivial target standardisation, and burn's
@@ -61,13 +56,7 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
         "sigma": floats(mix.sigma)?,
         "nll": floats(nlls)?,
     });
-    let path = out.join("reference.json");
-    let text = serde_json::to_string(&doc).map_err(|e| aftvo_core::Error::Serialise {
-        path: path.clone(),
-        reason: e.to_string(),
-    })?;
-    std::fs::write(&path, text).map_err(|e| aftvo_core::Error::io(&path, e))?;
-    Ok(())
+    write_reference(out, &doc)
 }
 
 /// Throughput of MDN-VO on random frames of the configuration's input size.

@@ -98,28 +98,14 @@ impl MdnRun {
 
     /// Reads `mdn.json` (None before setup).
     pub fn state(&self) -> Result<Option<MdnState>> {
-        let p = self.state_path();
-        if !p.exists() {
-            return Ok(None);
-        }
-        let text = std::fs::read_to_string(&p).map_err(|e| aftvo_core::Error::io(&p, e))?;
-        serde_json::from_str(&text)
-            .map(Some)
-            .map_err(|e| NnError::RunState {
-                path: p.clone(),
-                reason: e.to_string(),
-            })
+        crate::run::read_state(&self.state_path())
     }
 
     fn write(&self, cfg: &MdnConfig, state: &MdnState) -> Result<()> {
         let dir = &self.run.dir;
         std::fs::create_dir_all(dir).map_err(|e| aftvo_core::Error::io(dir, e))?;
         write_atomic(&self.config_path(), cfg.to_toml().as_bytes())?;
-        let json = serde_json::to_string_pretty(state).map_err(|e| NnError::RunState {
-            path: self.state_path(),
-            reason: e.to_string(),
-        })?;
-        write_atomic(&self.state_path(), json.as_bytes())?;
+        crate::run::write_state(&self.state_path(), state)?;
         let mut csv = String::from("epoch,train_nll,val_nll,seconds,pairs_per_s\n");
         for r in &state.history {
             csv.push_str(&format!(
