@@ -2,7 +2,8 @@
 """Numerics cross-check of aftvo's MDN-VO (burn) against the same network in PyTorch.
 
 FlowNetS's contracting part (`nn.Conv2d`, padding (k−1)/2, LeakyReLU 0.1, optional
-`nn.BatchNorm2d` in eval mode), the 1×1 reduction of conv6_1 flattened (or global average pooling), a stacked `nn.LSTM` (burn's four gate
+`nn.BatchNorm2d` in eval mode), the 1×1 reduction of conv6_1 flattened (or global average pooling), the camera code (one-hot
+of the clip's camera slot and a mirrored bit) appended to that feature, a stacked `nn.LSTM` (burn's four gate
 controllers packed into PyTorch's `weight_ih_l{k}` = [W_i; W_f; W_g; W_o] and the two biases),
 the mixture head (log-softmax weights, means, `softplus + floor` sigmas) and the mixture NLL with
 `torch.logsumexp` are built with the exported burn weights (burn stores a Linear's weight as
@@ -63,9 +64,19 @@ def main(folder):
         feats = x.mean(dim=(2, 3))
     worst = {"features": (feats.flatten() - torch.tensor(ref["features"])).abs().max().item()}
 
+    # The camera code: one-hot of the clip's camera slot, then the mirrored bit.
+    seq = feats.reshape(b, l, -1)
+    slots = m.get("camera_code", 0)
+    if slots > 0:
+        code = torch.zeros(b, l, slots + 1)
+        for i, c in enumerate(ref["codes"]):
+            code[i, :, c["slot"]] = 1.0
+            code[i, :, slots] = 1.0 if c["mirrored"] else 0.0
+        seq = torch.cat([seq, code], dim=2)
+
     # LSTM.
     hdim, layers = m["lstm_hidden"], m["lstm_layers"]
-    lstm = torch.nn.LSTM(feats.shape[1], hdim, layers, batch_first=True)
+    lstm = torch.nn.LSTM(seq.shape[2], hdim, layers, batch_first=True)
     for i in range(layers):
         gates = ["input_gate", "forget_gate", "cell_gate", "output_gate"]  # PyTorch's order i, f, g, o
         wi = torch.cat([w[f"lstm.{i}.{g}.input_transform.weight"].T for g in gates], 0)
@@ -77,14 +88,18 @@ def main(folder):
         getattr(lstm, f"bias_ih_l{i}").data = bi
         getattr(lstm, f"bias_hh_l{i}").data = bh
     with torch.no_grad():
-        hs, _ = lstm(feats.reshape(b, l, -1))
+        hs, _ = lstm(seq)
         out = hs @ w["head.weight"] + w["head.bias"]
     xc = m["components"]
     log_w = F.log_softmax(out[..., :xc], dim=-1)
     mu = out[..., xc:7 * xc].reshape(b, l, xc, 6)
     sigma = F.softplus(out[..., 7 * xc:13 * xc].reshape(b, l, xc, 6)) + m["sigma_floor"]
-    mean = torch.tensor(ref["target_mean"])
-    std = torch.tensor(ref["target_std"])
+    # Standardisation: a row per camera slot (one row for a camera-agnostic network).
+    means = torch.tensor(ref["target_mean"]).reshape(-1, 6)
+    stds = torch.tensor(ref["target_std"]).reshape(-1, 6)
+    rows = [c["slot"] if means.shape[0] > 1 else 0 for c in ref["codes"]]
+    mean = means[rows].unsqueeze(1)
+    std = stds[rows].unsqueeze(1)
     y = (torch.tensor(ref["targets"]).reshape(b, l, 6) - mean) / std
     z = (y.unsqueeze(2) - mu) / sigma
     log_comp = -0.5 * (z ** 2).sum(-1) - sigma.log().sum(-1) - 3.0 * math.log(2 * math.pi)

@@ -165,15 +165,16 @@ pub fn predict_dataset(
     }
     bar.finish_and_clear();
     Dataset::write_index(out, &index)?;
-    let eval = (!all_streams.is_empty()).then(|| {
-        evaluate(
+    let eval = if all_streams.is_empty() {
+        None
+    } else {
+        Some(evaluate(
             &all_streams,
             &all_preds,
             &state.mean_motion,
-            &state.target_mean,
-            &state.target_std,
-        )
-    });
+            &model,
+        )?)
+    };
     if let Some(e) = &eval {
         write_json(&out.join("mdn_eval.json"), e)?;
     }

@@ -242,6 +242,19 @@ fn training_runs_resumes_identically_and_predicts_measurements() {
     let ds = Dataset::open(&data).unwrap();
     let streams = load_streams(&ds, Some(Split::Test), &state.cameras, &cfg, true).unwrap();
     assert_eq!(streams.len(), 2);
+    // A camera the run did not train on is refused by name.
+    let other = load_streams(
+        &ds,
+        Some(Split::Test),
+        &["CAM_FRONT_LEFT".into()],
+        &cfg,
+        true,
+    )
+    .unwrap();
+    let e = predict_stream(&model, &other[0], &cfg, &dev)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("CAM_FRONT_LEFT"), "{e}");
     for s in &streams {
         let preds = predict_stream(&model, s, &cfg, &dev).unwrap();
         assert_eq!(preds.len(), s.pairs());
@@ -320,6 +333,63 @@ fn the_model_fits_the_motion_of_its_training_frames() {
         "training NLL {last:.3} vs one Gaussian's {gaussian:.3}: {:?}",
         s.history
     );
+}
+
+#[test]
+fn the_camera_code_tells_cameras_apart_and_unknown_cameras_are_named() {
+    use aftvo_nn::mdn::model::{CameraCode, MdnVo};
+    let dev = Device::flex();
+    dev.seed(3);
+    let mut cfg = tiny_cfg();
+    cfg.model.input = [64, 64];
+    let cams = vec!["CAM_FRONT".to_string(), "CAM_BACK".to_string()];
+    let model = MdnVo::new(&cfg, &dev).with_cameras(&cams).unwrap();
+    let pairs = || {
+        let v: Vec<f32> = (0..2 * 6 * 64 * 64)
+            .map(|i| ((i as f32) * 0.11).sin() * 0.4)
+            .collect();
+        Tensor::from_data(TensorData::new(v, [2, 6, 64, 64]), &dev)
+    };
+    let code = |c: &str, m: bool| model.camera_code(c, m).unwrap();
+    assert_eq!(
+        code("CAM_BACK", true),
+        CameraCode {
+            slot: 1,
+            mirrored: true
+        }
+    );
+    // The same pixels from two cameras (or mirrored) give different mixtures.
+    let mu = |codes: &[CameraCode]| floats(model.forward(pairs(), codes, 1).mu);
+    let front = mu(&[code("CAM_FRONT", false), code("CAM_FRONT", false)]);
+    let mixed = mu(&[code("CAM_FRONT", false), code("CAM_BACK", false)]);
+    let mirrored = mu(&[code("CAM_FRONT", false), code("CAM_FRONT", true)]);
+    let half = front.len() / 2;
+    assert_eq!(front[..half], mixed[..half]);
+    assert!(
+        front[half..]
+            .iter()
+            .zip(&mixed[half..])
+            .any(|(a, b)| (a - b).abs() > 1e-4)
+    );
+    assert!(
+        front[half..]
+            .iter()
+            .zip(&mirrored[half..])
+            .any(|(a, b)| (a - b).abs() > 1e-4)
+    );
+    // A camera the network was not trained on is an error naming the ones it knows.
+    let e = model.camera_code("CAM_FRONT_LEFT", false).unwrap_err();
+    assert!(
+        e.contains("CAM_FRONT_LEFT") && e.contains("CAM_FRONT, CAM_BACK"),
+        "{e}"
+    );
+    // More cameras than slots is refused; a camera-agnostic network takes any camera.
+    cfg.model.camera_code = 1;
+    let e = MdnVo::new(&cfg, &dev).with_cameras(&cams).unwrap_err();
+    assert!(e.contains("model.camera_code"), "{e}");
+    cfg.model.camera_code = 0;
+    let agnostic = MdnVo::new(&cfg, &dev);
+    assert!(agnostic.camera_code("ANY", false).is_ok());
 }
 
 #[test]

@@ -18,6 +18,12 @@ pub struct MdnModelConfig {
     /// motion expands, a turn shifts); 0 is global average pooling (translation-invariant: it
     /// cannot tell the left half's flow from the right half's).
     pub reduce: usize,
+    /// Slots of the camera code: the LSTM reads, beside the CNN feature, a one-hot of the
+    /// stream's camera (its place in the run's camera list) and a bit set for mirrored training
+    /// clips, so one network shared by every camera knows which way it looks (each camera's
+    /// motion is in its own frame: forward is +z for the front camera, −z for the back one).
+    /// 0: camera-agnostic. A run can train at most this many cameras.
+    pub camera_code: usize,
     /// Hidden units of each LSTM layer.
     pub lstm_hidden: usize,
     /// LSTM layers (stacked; dropout between them).
@@ -40,6 +46,7 @@ impl Default for MdnModelConfig {
             batch_norm: true,
             input: [160, 90],
             reduce: 64,
+            camera_code: 8,
             lstm_hidden: 128,
             lstm_layers: 2,
             dropout: 0.1,
@@ -137,6 +144,7 @@ impl MdnConfig {
                 batch_norm: true,
                 input: [640, 192],
                 reduce: 64,
+                camera_code: 8,
                 lstm_hidden: 1000,
                 lstm_layers: 2,
                 dropout: 0.5,
@@ -184,6 +192,14 @@ impl MdnConfig {
         }
     }
 
+    /// Size of the camera code (slots + the mirrored bit; 0 without one).
+    pub fn code_dim(&self) -> usize {
+        match self.model.camera_code {
+            0 => 0,
+            n => n + 1,
+        }
+    }
+
     /// Parses and validates TOML.
     pub fn from_toml(text: &str) -> Result<Self, String> {
         let cfg: MdnConfig = toml::from_str(text).map_err(|e| e.to_string())?;
@@ -208,6 +224,7 @@ impl MdnConfig {
         count("model.input[0] (width)", m.input[0] as usize, 16, 4096)?;
         count("model.input[1] (height)", m.input[1] as usize, 16, 4096)?;
         count("model.reduce", m.reduce, 0, 4096)?;
+        count("model.camera_code", m.camera_code, 0, 4096)?;
         count("model.lstm_hidden", m.lstm_hidden, 1, 8192)?;
         count("model.lstm_layers", m.lstm_layers, 1, 8)?;
         in_range("model.dropout", m.dropout, 0.0, 0.95)?;
@@ -245,6 +262,18 @@ mod tests {
         let mut pooled = MdnConfig::small();
         pooled.model.reduce = 0;
         assert_eq!(pooled.feature_dim(), 256);
+    }
+
+    #[test]
+    fn the_config_files_are_the_presets() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/");
+        for (file, preset) in [
+            ("mdn-small.toml", MdnConfig::small()),
+            ("mdn-paper.toml", MdnConfig::paper()),
+        ] {
+            let text = std::fs::read_to_string(format!("{dir}{file}")).unwrap();
+            assert_eq!(MdnConfig::from_toml(&text).unwrap(), preset, "{file}");
+        }
     }
 
     #[test]

@@ -141,26 +141,40 @@ pub fn load_streams(
         .collect()
 }
 
-/// Per-dimension mean and std of every target of `streams` (std ≥ 1e-6).
-pub fn target_norm(streams: &[Stream]) -> ([f32; 6], [f32; 6]) {
-    let mut sum = [0f64; 6];
-    let mut sq = [0f64; 6];
-    let mut n = 0f64;
+/// Per-dimension mean and std of the targets of `streams` (std ≥ 1e-6): one row per camera of
+/// `cameras` (in that order), or one row over every stream when `cameras` is empty.
+pub fn target_norm(streams: &[Stream], cameras: &[String]) -> (Vec<[f32; 6]>, Vec<[f32; 6]>) {
+    let rows = cameras.len().max(1);
+    let mut sum = vec![[0f64; 6]; rows];
+    let mut sq = vec![[0f64; 6]; rows];
+    let mut n = vec![0f64; rows];
     for s in streams {
+        let r = if cameras.is_empty() {
+            0
+        } else {
+            match cameras.iter().position(|c| c == &s.camera) {
+                Some(r) => r,
+                None => continue,
+            }
+        };
         for t in s.targets.iter().flatten() {
             for k in 0..6 {
-                sum[k] += t[k] as f64;
-                sq[k] += (t[k] as f64).powi(2);
+                sum[r][k] += t[k] as f64;
+                sq[r][k] += (t[k] as f64).powi(2);
             }
-            n += 1.0;
+            n[r] += 1.0;
         }
     }
-    let n = n.max(1.0);
-    let mean: [f32; 6] = std::array::from_fn(|k| (sum[k] / n) as f32);
-    let std: [f32; 6] = std::array::from_fn(|k| {
-        ((sq[k] / n - (sum[k] / n).powi(2)).max(0.0).sqrt() as f32).max(1e-6)
-    });
-    (mean, std)
+    let mut means = Vec::with_capacity(rows);
+    let mut stds = Vec::with_capacity(rows);
+    for r in 0..rows {
+        let n = n[r].max(1.0);
+        means.push(std::array::from_fn(|k| (sum[r][k] / n) as f32));
+        stds.push(std::array::from_fn(|k| {
+            ((sq[r][k] / n - (sum[r][k] / n).powi(2)).max(0.0).sqrt() as f32).max(1e-6)
+        }));
+    }
+    (means, stds)
 }
 
 /// A clip: `len` consecutive pairs of one stream from `start`.

@@ -111,6 +111,15 @@ pub struct MixtureOut {
     pub sigma: Tensor<4>,
 }
 
+/// Which camera a clip or stream comes from, as the camera code sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CameraCode {
+    /// The camera's place in the network's camera list.
+    pub slot: usize,
+    /// A left–right mirrored training clip (the motion is the mirrored world's).
+    pub mirrored: bool,
+}
+
 /// The MDN-VO network.
 #[derive(Module, Debug)]
 pub struct MdnVo {
@@ -124,14 +133,22 @@ pub struct MdnVo {
     pub head: Linear,
     /// Dropout on the feature and between LSTM layers.
     pub dropout: Dropout,
-    /// Mean of the training targets (a constant).
-    pub target_mean: Tensor<1>,
-    /// Std of the training targets (a constant).
-    pub target_std: Tensor<1>,
+    /// Mean of the training targets `[K, 6]` (a constant): a row per camera of the camera code
+    /// (each camera's own mean motion, so the network's zero output is that camera's training
+    /// mean), one row for a camera-agnostic network.
+    pub target_mean: Tensor<2>,
+    /// Std of the training targets `[K, 6]` (a constant), rows as `target_mean`'s.
+    pub target_std: Tensor<2>,
     #[module(skip)]
     components: usize,
     #[module(skip)]
     sigma_floor: f64,
+    /// Slots of the camera code (0: camera-agnostic).
+    #[module(skip)]
+    code_slots: usize,
+    /// The cameras the code's slots stand for (from the run's state).
+    #[module(skip)]
+    cameras: Vec<String>,
 }
 
 /// The LSTM states of every layer (carried along a camera's stream).
@@ -144,7 +161,7 @@ impl MdnVo {
         let lstm = (0..m.lstm_layers)
             .map(|i| {
                 let d_in = if i == 0 {
-                    cfg.feature_dim()
+                    cfg.feature_dim() + cfg.code_dim()
                 } else {
                     m.lstm_hidden
                 };
@@ -165,19 +182,100 @@ impl MdnVo {
                 .with_initializer(xavier())
                 .init(device),
             dropout: DropoutConfig::new(m.dropout).init(),
-            target_mean: Tensor::zeros([6], device),
-            target_std: Tensor::ones([6], device),
+            target_mean: Tensor::zeros([1, 6], device),
+            target_std: Tensor::ones([1, 6], device),
             components: m.components,
             sigma_floor: m.sigma_floor,
+            code_slots: m.camera_code,
+            cameras: Vec::new(),
         }
     }
 
-    /// Sets the target standardisation (from the training split).
-    pub fn with_target_norm(mut self, mean: &[f32], std: &[f32]) -> Self {
+    /// Sets the cameras the camera code's slots stand for (the run's camera list, in order).
+    pub fn with_cameras(mut self, cameras: &[String]) -> Result<Self, String> {
+        if self.code_slots > 0 && cameras.len() > self.code_slots {
+            return Err(format!(
+                "model.camera_code = {} slots, but {} cameras ({}): raise model.camera_code or train on fewer cameras (--cameras)",
+                self.code_slots,
+                cameras.len(),
+                cameras.join(", ")
+            ));
+        }
+        self.cameras = cameras.to_vec();
+        Ok(self)
+    }
+
+    /// The cameras of the camera code.
+    pub fn cameras(&self) -> &[String] {
+        &self.cameras
+    }
+
+    /// The code of `camera` (any camera when the network is camera-agnostic; otherwise one of
+    /// its cameras).
+    pub fn camera_code(&self, camera: &str, mirrored: bool) -> Result<CameraCode, String> {
+        if self.code_slots == 0 {
+            return Ok(CameraCode { slot: 0, mirrored });
+        }
+        match self.cameras.iter().position(|c| c == camera) {
+            Some(slot) => Ok(CameraCode { slot, mirrored }),
+            None => Err(format!(
+                "camera {camera}: this MDN-VO network was trained on {} and knows no other camera (its camera code has a slot per training camera; train with model.camera_code = 0 for a camera-agnostic network)",
+                if self.cameras.is_empty() {
+                    "no camera list".to_string()
+                } else {
+                    self.cameras.join(", ")
+                }
+            )),
+        }
+    }
+
+    /// The camera code `[B, L, slots + 1]` of `codes` (one per batch row), None without one.
+    fn code_tensor(&self, codes: &[CameraCode], l: usize, device: &Device) -> Option<Tensor<3>> {
+        if self.code_slots == 0 {
+            return None;
+        }
+        let d = self.code_slots + 1;
+        let mut v = vec![0f32; codes.len() * l * d];
+        for (b, c) in codes.iter().enumerate() {
+            assert!(
+                c.slot < self.code_slots,
+                "camera slot {} ≥ {}",
+                c.slot,
+                self.code_slots
+            );
+            for t in 0..l {
+                let o = (b * l + t) * d;
+                v[o + c.slot] = 1.0;
+                if c.mirrored {
+                    v[o + self.code_slots] = 1.0;
+                }
+            }
+        }
+        Some(Tensor::from_data(
+            TensorData::new(v, [codes.len(), l, d]),
+            device,
+        ))
+    }
+
+    /// Sets the target standardisation (from the training split): one row per camera of the
+    /// camera list (in its order) or a single row shared by every camera.
+    pub fn with_target_norm(mut self, mean: &[[f32; 6]], std: &[[f32; 6]]) -> Self {
         let device = self.head.weight.device();
-        self.target_mean = Tensor::from_data(TensorData::new(mean.to_vec(), [6]), &device);
-        self.target_std = Tensor::from_data(TensorData::new(std.to_vec(), [6]), &device);
+        let k = mean.len();
+        assert!(
+            k > 0 && std.len() == k,
+            "one mean and one std row per camera"
+        );
+        let flat = |v: &[[f32; 6]]| v.iter().flatten().copied().collect::<Vec<f32>>();
+        self.target_mean = Tensor::from_data(TensorData::new(flat(mean), [k, 6]), &device);
+        self.target_std = Tensor::from_data(TensorData::new(flat(std), [k, 6]), &device);
         self
+    }
+
+    /// The row of the target standardisation a camera uses.
+    pub fn norm_row(&self, code: CameraCode) -> usize {
+        let [k, _] = self.target_mean.dims();
+        if k == 1 { 0 } else { code.slot.min(k - 1) }
     }
 
     /// Mixture components X.
@@ -202,14 +300,20 @@ impl MdnVo {
         }
     }
 
-    /// The mixtures of `[B, L, F]` features, from `state` (zeros if None); returns the new
-    /// state too.
+    /// The mixtures of `[B, L, F]` features of the cameras `codes` (one per batch row), from
+    /// `state` (zeros if None); returns the new state too.
     pub fn recurrent(
         &self,
         features: Tensor<3>,
+        codes: &[CameraCode],
         state: Option<LstmStates>,
     ) -> (MixtureOut, LstmStates) {
+        let [b, l, _] = features.dims();
+        assert_eq!(codes.len(), b, "one camera code per batch row");
         let mut x = self.dropout.forward(features);
+        if let Some(code) = self.code_tensor(codes, l, &x.device()) {
+            x = Tensor::cat(vec![x, code], 2);
+        }
         let mut states = state.map(|s| s.into_iter());
         let mut out_states = Vec::with_capacity(self.lstm.len());
         for (i, layer) in self.lstm.iter().enumerate() {
@@ -242,17 +346,29 @@ impl MdnVo {
         }
     }
 
-    /// Clips `[B·L, 6, H, W]` → mixtures `[B, L, …]` from zero states (training).
-    pub fn forward(&self, pairs: Tensor<4>, b: usize, l: usize) -> MixtureOut {
+    /// Clips `[B·L, 6, H, W]` of the cameras `codes` (one per clip) → mixtures `[B, L, …]`
+    /// from zero states (training).
+    pub fn forward(&self, pairs: Tensor<4>, codes: &[CameraCode], l: usize) -> MixtureOut {
         let f = self.features(pairs);
         let [_, d] = f.dims();
-        self.recurrent(f.reshape([b, l, d]), None).0
+        self.recurrent(f.reshape([codes.len(), l, d]), codes, None)
+            .0
     }
 
-    /// Standardises physical targets `[B, L, 6]`.
-    pub fn standardise(&self, y: Tensor<3>) -> Tensor<3> {
-        let mean = self.target_mean.clone().reshape([1, 1, 6]);
-        let std = self.target_std.clone().reshape([1, 1, 6]);
+    /// Standardises physical targets `[B, L, 6]` of the cameras `codes` (one per batch row).
+    pub fn standardise(&self, y: Tensor<3>, codes: &[CameraCode]) -> Tensor<3> {
+        let b = codes.len();
+        let rows: Vec<i64> = codes.iter().map(|&c| self.norm_row(c) as i64).collect();
+        let idx = Tensor::<1, burn::tensor::Int>::from_data(
+            TensorData::new(rows, [b]),
+            &self.target_mean.device(),
+        );
+        let mean = self
+            .target_mean
+            .clone()
+            .select(0, idx.clone())
+            .reshape([b, 1, 6]);
+        let std = self.target_std.clone().select(0, idx).reshape([b, 1, 6]);
         (y - mean) / std
     }
 }

@@ -5,7 +5,7 @@
 
 use super::config::MdnConfig;
 use super::data::{Stream, pair_tensor, stream_pairs};
-use super::model::{LstmStates, MdnVo, MixtureOut, nll};
+use super::model::{CameraCode, LstmStates, MdnVo, MixtureOut, nll};
 use crate::error::{NnError, Result};
 use crate::reference::floats;
 use aftvo_core::dataset::Condition;
@@ -38,16 +38,19 @@ fn target_norm(model: &MdnVo) -> Result<(Vec<f32>, Vec<f32>)> {
     ))
 }
 
-/// Mixtures `[1, L, …]` → Measurements in physical units (`norm`: [`target_norm`]).
+/// Mixtures `[1, L, …]` of the camera `code` → Measurements in physical units (`norm`:
+/// [`target_norm`]).
 fn to_measurements(
     model: &MdnVo,
     norm: &(Vec<f32>, Vec<f32>),
     mix: &MixtureOut,
     camera: &str,
+    code: CameraCode,
     times: &[(i64, i64)],
 ) -> Result<Vec<Measurement>> {
     let x = model.components();
-    let (mean, std) = norm;
+    let r = model.norm_row(code) * 6;
+    let (mean, std) = (&norm.0[r..r + 6], &norm.1[r..r + 6]);
     let lw = floats(mix.log_w.clone())?;
     let mu = floats(mix.mu.clone())?;
     let sg = floats(mix.sigma.clone())?;
@@ -88,17 +91,22 @@ fn to_measurements(
 /// The mixtures `[1, L, …]` of a segment's features `[L, F]`: the LSTM carried along (context
 /// 0), or each pair from a zero state over its last `context` pairs — exactly the carried
 /// outputs for the first `context` pairs, then a batch of sliding windows.
-fn recurrent_with_context(model: &MdnVo, f: Tensor<2>, context: usize) -> MixtureOut {
+fn recurrent_with_context(
+    model: &MdnVo,
+    f: Tensor<2>,
+    code: CameraCode,
+    context: usize,
+) -> MixtureOut {
     let [l, d] = f.dims();
     if context == 0 || l <= context {
-        return model.recurrent(f.reshape([1, l, d]), None).0;
+        return model.recurrent(f.reshape([1, l, d]), &[code], None).0;
     }
     let k = context;
     let n = l - k + 1;
     let windows: Vec<Tensor<3>> = (0..n)
         .map(|s| f.clone().slice([s..s + k, 0..d]).reshape([1, k, d]))
         .collect();
-    let (win, _) = model.recurrent(Tensor::cat(windows, 0), None);
+    let (win, _) = model.recurrent(Tensor::cat(windows, 0), &vec![code; n], None);
     let x = model.components();
     let last = MixtureOut {
         log_w: win.log_w.slice([0..n, k - 1..k, 0..x]).reshape([1, n, x]),
@@ -113,7 +121,11 @@ fn recurrent_with_context(model: &MdnVo, f: Tensor<2>, context: usize) -> Mixtur
     }
     // The first k − 1 pairs have fewer than k before them: their windows start at the segment's
     // start, which is the carried state over just those pairs.
-    let (head, _) = model.recurrent(f.slice([0..k - 1, 0..d]).reshape([1, k - 1, d]), None);
+    let (head, _) = model.recurrent(
+        f.slice([0..k - 1, 0..d]).reshape([1, k - 1, d]),
+        &[code],
+        None,
+    );
     MixtureOut {
         log_w: Tensor::cat(vec![head.log_w, last.log_w], 1),
         mu: Tensor::cat(vec![head.mu, last.mu], 1),
@@ -131,6 +143,9 @@ pub fn predict_stream(
 ) -> Result<Vec<PairPrediction>> {
     let mut out = Vec::new();
     let norm = target_norm(model)?;
+    let code = model
+        .camera_code(&stream.camera, false)
+        .map_err(|reason| NnError::Config { path: None, reason })?;
     let n = stream.pairs();
     let mut i = 0;
     while i < n {
@@ -151,19 +166,19 @@ pub fn predict_stream(
             s += len;
         }
         let f = Tensor::cat(feats, 0);
-        let mix = recurrent_with_context(model, f, cfg.model.context);
+        let mix = recurrent_with_context(model, f, code, cfg.model.context);
         let l = end - i;
         let times: Vec<(i64, i64)> = (i..end)
             .map(|p| (stream.t_us[p], stream.t_us[p + 1]))
             .collect();
-        let ms = to_measurements(model, &norm, &mix, &stream.camera, &times)?;
+        let ms = to_measurements(model, &norm, &mix, &stream.camera, code, &times)?;
         let nlls: Vec<Option<f64>> = if stream.targets[i..end].iter().any(|t| t.is_some()) {
             let y: Vec<f32> = stream.targets[i..end]
                 .iter()
                 .flat_map(|t| t.unwrap_or([0.0; 6]))
                 .collect();
             let y = Tensor::from_data(TensorData::new(y, [1, l, 6]), device);
-            let v = floats(nll(&mix, model.standardise(y)))?;
+            let v = floats(nll(&mix, model.standardise(y, &[code])))?;
             (i..end)
                 .zip(v)
                 .map(|(p, v)| stream.targets[p].map(|_| v as f64))
@@ -190,6 +205,7 @@ pub struct MdnStream<'a> {
     cfg: &'a MdnConfig,
     device: Device,
     camera: String,
+    code: CameraCode,
     norm: (Vec<f32>, Vec<f32>),
     prev: Option<(i64, Vec<u8>)>,
     state: Option<LstmStates>,
@@ -209,6 +225,9 @@ impl<'a> MdnStream<'a> {
             cfg,
             device: device.clone(),
             camera: camera.to_string(),
+            code: model
+                .camera_code(camera, false)
+                .map_err(|reason| NnError::Config { path: None, reason })?,
             norm: target_norm(model)?,
             prev: None,
             state: None,
@@ -237,9 +256,9 @@ impl<'a> MdnStream<'a> {
                 let [_, d] = f.dims();
                 let k = self.cfg.model.context;
                 let mix = if k == 0 {
-                    let (mix, state) = self
-                        .model
-                        .recurrent(f.reshape([1, 1, d]), self.state.take());
+                    let (mix, state) =
+                        self.model
+                            .recurrent(f.reshape([1, 1, d]), &[self.code], self.state.take());
                     self.state = Some(state);
                     mix
                 } else {
@@ -250,6 +269,7 @@ impl<'a> MdnStream<'a> {
                     let l = self.recent.len();
                     let (mix, _) = self.model.recurrent(
                         Tensor::cat(self.recent.iter().cloned().collect(), 0).reshape([1, l, d]),
+                        &[self.code],
                         None,
                     );
                     let x = self.model.components();
@@ -259,7 +279,15 @@ impl<'a> MdnStream<'a> {
                         sigma: mix.sigma.slice([0..1, l - 1..l, 0..x, 0..6]),
                     }
                 };
-                to_measurements(self.model, &self.norm, &mix, &self.camera, &[(t0, t_us)])?.pop()
+                to_measurements(
+                    self.model,
+                    &self.norm,
+                    &mix,
+                    &self.camera,
+                    self.code,
+                    &[(t0, t_us)],
+                )?
+                .pop()
             }
             _ => {
                 self.state = None;
@@ -372,14 +400,16 @@ pub struct MdnEval {
 }
 
 /// Evaluates predictions against the streams' targets; `mean_motion` is the training mean
-/// motion per camera (name → 6-vector).
+/// motion per camera (name → 6-vector); the single Gaussian of the NLL baseline is the model's
+/// target standardisation of each camera (its row of `target_mean`/`target_std`: per camera
+/// with a camera code, as the network's own NLL).
 pub fn evaluate(
     streams: &[Stream],
     predictions: &[Vec<PairPrediction>],
     mean_motion: &[(String, [f64; 6])],
-    target_mean: &[f32; 6],
-    target_std: &[f32; 6],
-) -> MdnEval {
+    model: &MdnVo,
+) -> Result<MdnEval> {
+    let (norm_mean, norm_std) = target_norm(model)?;
     struct Acc {
         n: usize,
         sq: [f64; 6],
@@ -409,6 +439,11 @@ pub fn evaluate(
                 conds.len() - 1
             }
         };
+        let r = match model.camera_code(&s.camera, false) {
+            Ok(code) => model.norm_row(code) * 6,
+            Err(reason) => return Err(NnError::Config { path: None, reason }),
+        };
+        let (target_mean, target_std) = (&norm_mean[r..r + 6], &norm_std[r..r + 6]);
         for p in preds {
             let Some(truth) = s.targets[p.pair] else {
                 continue;
@@ -464,7 +499,7 @@ pub fn evaluate(
         .collect();
     conditions.sort_by_key(|r| r.condition);
     let (_, _, sp, nl, ng) = summary(&all);
-    MdnEval {
+    Ok(MdnEval {
         cameras: cams
             .into_iter()
             .map(|(camera, a)| ErrorRow {
@@ -482,7 +517,7 @@ pub fn evaluate(
         nll: nl,
         nll_gaussian: ng,
         spearman_t: sp,
-    }
+    })
 }
 
 impl MdnEval {

@@ -3,7 +3,7 @@
 //! PyTorch must give the same mixtures and NLL.
 
 use super::config::MdnConfig;
-use super::model::{MdnVo, nll};
+use super::model::{CameraCode, MdnVo, nll};
 use crate::RunDir;
 use crate::error::Result;
 use crate::reference::{floats, write_reference};
@@ -16,9 +16,29 @@ use std::path::Path;
 pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
     let dev = Device::flex();
     dev.seed(seed);
-    let mean = [0.02f32, -0.01, 0.8, 0.001, -0.002, 0.0005];
-    let std = [0.05f32, 0.03, 0.3, 0.002, 0.01, 0.003];
-    let model = MdnVo::new(cfg, &dev).with_target_norm(&mean, &std);
+    // Per-camera standardisation rows (camera-agnostic networks have one).
+    let mut mean = vec![[0.02f32, -0.01, 0.8, 0.001, -0.002, 0.0005]];
+    let mut std = vec![[0.05f32, 0.03, 0.3, 0.002, 0.01, 0.003]];
+    if cfg.model.camera_code > 0 {
+        mean.push([-0.5, 0.01, 0.3, -0.001, 0.004, 0.0002]);
+        std.push([0.3, 0.02, 0.2, 0.003, 0.02, 0.002]);
+    }
+    let cameras = ["CAM_A".to_string(), "CAM_B".to_string()];
+    let model = MdnVo::new(cfg, &dev)
+        .with_target_norm(&mean, &std)
+        .with_cameras(&cameras)
+        .map_err(|reason| crate::error::NnError::Config { path: None, reason })?;
+    // Clip 0 from the second camera, clip 1 from the first, mirrored: every part of the code.
+    let codes = [
+        CameraCode {
+            slot: 1,
+            mirrored: false,
+        },
+        CameraCode {
+            slot: 0,
+            mirrored: true,
+        },
+    ];
     let (b, l) = (2usize, 3usize);
     let [w, h] = cfg.model.input;
     let (w, h) = (w as usize, h as usize);
@@ -29,15 +49,15 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
     let y: Vec<f32> = (0..b * l)
         .flat_map(|_| {
             (0..6)
-                .map(|d| mean[d] + std[d] * rng.normal() as f32)
+                .map(|d| mean[0][d] + std[0][d] * rng.normal() as f32)
                 .collect::<Vec<_>>()
         })
         .collect();
     let pairs = Tensor::from_data(TensorData::new(px.clone(), [b * l, 6, h, w]), &dev);
     let targets = Tensor::from_data(TensorData::new(y.clone(), [b, l, 6]), &dev);
     let features = model.features(pairs.clone());
-    let mix = model.forward(pairs, b, l);
-    let nlls = nll(&mix, model.standardise(targets));
+    let mix = model.forward(pairs, &codes, l);
+    let nlls = nll(&mix, model.standardise(targets, &codes));
     std::fs::create_dir_all(out).map_err(|e| aftvo_core::Error::io(out, e))?;
     RunDir::save_safetensors(&model, &out.join("weights.safetensors"))?;
     let doc = serde_json::json!({
@@ -47,6 +67,7 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
         }).collect::<Vec<_>>(),
         "target_mean": mean,
         "target_std": std,
+        "codes": codes.iter().map(|c| serde_json::json!({"slot": c.slot, "mirrored": c.mirrored})).collect::<Vec<_>>(),
         "shape": {"batch": b, "len": l, "height": h, "width": w},
         "pairs": px,
         "targets": y,
@@ -96,7 +117,7 @@ pub fn throughput(
     let mut step = |model: MdnVo| {
         let px = Tensor::from_data(TensorData::new(x.clone(), [b * l, 6, h, w]), &ad);
         let t = Tensor::from_data(TensorData::new(y.clone(), [b, l, 6]), &ad);
-        let mix = model.forward(px, b, l);
+        let mix = model.forward(px, &vec![CameraCode::default(); b], l);
         let loss = nll(&mix, t).mean();
         let _ = loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &model);
@@ -124,7 +145,7 @@ pub fn throughput(
     }
     let f = Tensor::cat(feats, 0);
     let [n, d] = f.dims();
-    let (mix, _) = inf.recurrent(f.reshape([1, n, d]), None);
+    let (mix, _) = inf.recurrent(f.reshape([1, n, d]), &[CameraCode::default()], None);
     let _ = floats(mix.log_w)?;
     let predict = pairs as f64 / t0.elapsed().as_secs_f64();
     Ok(Throughput {

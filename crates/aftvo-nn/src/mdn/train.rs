@@ -46,10 +46,11 @@ pub struct MdnEpoch {
 pub struct MdnState {
     /// Cameras trained on.
     pub cameras: Vec<String>,
-    /// Mean of the training targets.
-    pub target_mean: [f32; 6],
-    /// Std of the training targets.
-    pub target_std: [f32; 6],
+    /// Mean of the training targets: a row per camera of `cameras` (with a camera code), one
+    /// row over every camera (camera-agnostic).
+    pub target_mean: Vec<[f32; 6]>,
+    /// Std of the training targets, rows as `target_mean`'s.
+    pub target_std: Vec<[f32; 6]>,
     /// Each camera's mean training motion (the mean-motion baseline).
     pub mean_motion: Vec<(String, [f64; 6])>,
     /// Dataset trained on.
@@ -122,8 +123,13 @@ impl MdnRun {
         let state = self.state()?.ok_or_else(|| NnError::Unfinished {
             dir: self.run.dir.clone(),
         })?;
-        let model =
-            MdnVo::new(&cfg, device).with_target_norm(&state.target_mean, &state.target_std);
+        let model = MdnVo::new(&cfg, device)
+            .with_target_norm(&state.target_mean, &state.target_std)
+            .with_cameras(&state.cameras)
+            .map_err(|reason| NnError::Config {
+                path: Some(self.state_path()),
+                reason,
+            })?;
         let model = RunDir::load_safetensors(model, &self.run.best_path())?;
         Ok((model, cfg, state))
     }
@@ -262,7 +268,6 @@ pub fn train_mdn(
     let mut state = match existing {
         Some(s) => s,
         None => {
-            let (mean, std) = target_norm(&train);
             // The cameras in the order their streams come (the rig's, per sequence).
             let mut seen: Vec<String> = Vec::new();
             for s in &train {
@@ -270,6 +275,12 @@ pub fn train_mdn(
                     seen.push(s.camera.clone());
                 }
             }
+            let per_camera: &[String] = if cfg.model.camera_code > 0 {
+                &seen
+            } else {
+                &[]
+            };
+            let (mean, std) = target_norm(&train, per_camera);
             MdnState {
                 cameras: seen,
                 target_mean: mean,
@@ -285,8 +296,10 @@ pub fn train_mdn(
     let val_streams = if val.is_empty() { &train } else { &val };
     let train_device = device.clone().autodiff();
     train_device.seed(cfg.train.seed);
-    let mut model =
-        MdnVo::new(&cfg, &train_device).with_target_norm(&state.target_mean, &state.target_std);
+    let mut model = MdnVo::new(&cfg, &train_device)
+        .with_target_norm(&state.target_mean, &state.target_std)
+        .with_cameras(&state.cameras)
+        .map_err(|reason| NnError::Config { path: None, reason })?;
     if state.history.is_empty()
         && let Some(p) = init
     {
@@ -326,8 +339,13 @@ pub fn train_mdn(
         let (mut sum, mut pairs) = (0.0, 0usize);
         for chunk in batches {
             let (x, y) = clip_batch(&train, chunk, &cfg, &train_device);
-            let mix = model.forward(x, chunk.len(), l);
-            let loss = nll(&mix, model.standardise(y)).mean();
+            let codes = chunk
+                .iter()
+                .map(|c| model.camera_code(&train[c.stream].camera, c.flip))
+                .collect::<std::result::Result<Vec<_>, _>>()
+                .map_err(|reason| NnError::Config { path: None, reason })?;
+            let mix = model.forward(x, &codes, l);
+            let loss = nll(&mix, model.standardise(y, &codes)).mean();
             let value = loss.clone().into_scalar::<f32>() as f64;
             if !value.is_finite() {
                 return Err(NnError::Diverged { epoch, loss: value });
