@@ -378,14 +378,20 @@ fn the_camera_code_tells_cameras_apart_and_unknown_cameras_are_named() {
             .any(|(a, b)| (a - b).abs() > 1e-4)
     );
     // A camera the network was not trained on is an error naming the ones it knows.
-    let e = model.camera_code("CAM_FRONT_LEFT", false).unwrap_err();
+    let e = model
+        .camera_code("CAM_FRONT_LEFT", false)
+        .unwrap_err()
+        .to_string();
     assert!(
         e.contains("CAM_FRONT_LEFT") && e.contains("CAM_FRONT, CAM_BACK"),
         "{e}"
     );
     // More cameras than slots is refused; a camera-agnostic network takes any camera.
     cfg.model.camera_code = 1;
-    let e = MdnVo::new(&cfg, &dev).with_cameras(&cams).unwrap_err();
+    let e = MdnVo::new(&cfg, &dev)
+        .with_cameras(&cams)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("model.camera_code"), "{e}");
     cfg.model.camera_code = 0;
     let agnostic = MdnVo::new(&cfg, &dev);

@@ -7,6 +7,7 @@
 //! with the training targets' statistics, which the model carries as constants).
 
 use super::config::{FLOWNETS_LAYERS, MdnConfig};
+use crate::error::{NnError, Result};
 use crate::model::xavier;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -111,6 +112,10 @@ pub struct MixtureOut {
     pub sigma: Tensor<4>,
 }
 
+fn config_error(reason: String) -> NnError {
+    NnError::Config { path: None, reason }
+}
+
 /// Which camera a clip or stream comes from, as the camera code sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct CameraCode {
@@ -192,40 +197,35 @@ impl MdnVo {
     }
 
     /// Sets the cameras the camera code's slots stand for (the run's camera list, in order).
-    pub fn with_cameras(mut self, cameras: &[String]) -> Result<Self, String> {
+    pub fn with_cameras(mut self, cameras: &[String]) -> Result<Self> {
         if self.code_slots > 0 && cameras.len() > self.code_slots {
-            return Err(format!(
+            return Err(config_error(format!(
                 "model.camera_code = {} slots, but {} cameras ({}): raise model.camera_code or train on fewer cameras (--cameras)",
                 self.code_slots,
                 cameras.len(),
                 cameras.join(", ")
-            ));
+            )));
         }
         self.cameras = cameras.to_vec();
         Ok(self)
     }
 
-    /// The cameras of the camera code.
-    pub fn cameras(&self) -> &[String] {
-        &self.cameras
-    }
-
     /// The code of `camera` (any camera when the network is camera-agnostic; otherwise one of
     /// its cameras).
-    pub fn camera_code(&self, camera: &str, mirrored: bool) -> Result<CameraCode, String> {
+    pub fn camera_code(&self, camera: &str, mirrored: bool) -> Result<CameraCode> {
         if self.code_slots == 0 {
             return Ok(CameraCode { slot: 0, mirrored });
         }
         match self.cameras.iter().position(|c| c == camera) {
             Some(slot) => Ok(CameraCode { slot, mirrored }),
-            None => Err(format!(
+            None => Err(config_error(format!(
                 "camera {camera}: this MDN-VO network was trained on {} and knows no other camera (its camera code has a slot per training camera; train with model.camera_code = 0 for a camera-agnostic network)",
                 if self.cameras.is_empty() {
                     "no camera list".to_string()
                 } else {
                     self.cameras.join(", ")
                 }
-            )),
+            ))),
         }
     }
 
@@ -275,7 +275,7 @@ impl MdnVo {
     /// The row of the target standardisation a camera uses.
     pub fn norm_row(&self, code: CameraCode) -> usize {
         let [k, _] = self.target_mean.dims();
-        if k == 1 { 0 } else { code.slot.min(k - 1) }
+        if k == 1 { 0 } else { code.slot }
     }
 
     /// Mixture components X.

@@ -30,27 +30,37 @@ pub struct PairPrediction {
     pub nll: Option<f64>,
 }
 
-/// The model's target standardisation on the host (mean, std).
-fn target_norm(model: &MdnVo) -> Result<(Vec<f32>, Vec<f32>)> {
-    Ok((
+/// One camera's target standardisation on the host (mean, std).
+type Norm = ([f32; 6], [f32; 6]);
+
+/// Every row of the model's target standardisation on the host (index: [`MdnVo::norm_row`]).
+fn host_norms(model: &MdnVo) -> Result<Vec<Norm>> {
+    let (mean, std) = (
         floats(model.target_mean.clone())?,
         floats(model.target_std.clone())?,
-    ))
+    );
+    let row = |v: &[f32], r: usize| std::array::from_fn(|d| v[r * 6 + d]);
+    Ok((0..mean.len() / 6)
+        .map(|r| (row(&mean, r), row(&std, r)))
+        .collect())
 }
 
-/// Mixtures `[1, L, …]` of the camera `code` → Measurements in physical units (`norm`:
-/// [`target_norm`]).
+/// The standardisation of the camera `code` on the host.
+fn camera_norm(model: &MdnVo, code: CameraCode) -> Result<Norm> {
+    Ok(host_norms(model)?[model.norm_row(code)])
+}
+
+/// Mixtures `[1, L, …]` → Measurements in physical units (`norm`: the camera's
+/// standardisation).
 fn to_measurements(
     model: &MdnVo,
-    norm: &(Vec<f32>, Vec<f32>),
+    norm: &Norm,
     mix: &MixtureOut,
     camera: &str,
-    code: CameraCode,
     times: &[(i64, i64)],
 ) -> Result<Vec<Measurement>> {
     let x = model.components();
-    let r = model.norm_row(code) * 6;
-    let (mean, std) = (&norm.0[r..r + 6], &norm.1[r..r + 6]);
+    let (mean, std) = norm;
     let lw = floats(mix.log_w.clone())?;
     let mu = floats(mix.mu.clone())?;
     let sg = floats(mix.sigma.clone())?;
@@ -142,10 +152,8 @@ pub fn predict_stream(
     device: &Device,
 ) -> Result<Vec<PairPrediction>> {
     let mut out = Vec::new();
-    let norm = target_norm(model)?;
-    let code = model
-        .camera_code(&stream.camera, false)
-        .map_err(|reason| NnError::Config { path: None, reason })?;
+    let code = model.camera_code(&stream.camera, false)?;
+    let norm = camera_norm(model, code)?;
     let n = stream.pairs();
     let mut i = 0;
     while i < n {
@@ -171,7 +179,7 @@ pub fn predict_stream(
         let times: Vec<(i64, i64)> = (i..end)
             .map(|p| (stream.t_us[p], stream.t_us[p + 1]))
             .collect();
-        let ms = to_measurements(model, &norm, &mix, &stream.camera, code, &times)?;
+        let ms = to_measurements(model, &norm, &mix, &stream.camera, &times)?;
         let nlls: Vec<Option<f64>> = if stream.targets[i..end].iter().any(|t| t.is_some()) {
             let y: Vec<f32> = stream.targets[i..end]
                 .iter()
@@ -206,7 +214,7 @@ pub struct MdnStream<'a> {
     device: Device,
     camera: String,
     code: CameraCode,
-    norm: (Vec<f32>, Vec<f32>),
+    norm: Norm,
     prev: Option<(i64, Vec<u8>)>,
     state: Option<LstmStates>,
     recent: VecDeque<Tensor<2>>,
@@ -220,15 +228,14 @@ impl<'a> MdnStream<'a> {
         camera: &str,
         device: &Device,
     ) -> Result<Self> {
+        let code = model.camera_code(camera, false)?;
         Ok(MdnStream {
             model,
             cfg,
             device: device.clone(),
             camera: camera.to_string(),
-            code: model
-                .camera_code(camera, false)
-                .map_err(|reason| NnError::Config { path: None, reason })?,
-            norm: target_norm(model)?,
+            code,
+            norm: camera_norm(model, code)?,
             prev: None,
             state: None,
             recent: VecDeque::new(),
@@ -279,15 +286,7 @@ impl<'a> MdnStream<'a> {
                         sigma: mix.sigma.slice([0..1, l - 1..l, 0..x, 0..6]),
                     }
                 };
-                to_measurements(
-                    self.model,
-                    &self.norm,
-                    &mix,
-                    &self.camera,
-                    self.code,
-                    &[(t0, t_us)],
-                )?
-                .pop()
+                to_measurements(self.model, &self.norm, &mix, &self.camera, &[(t0, t_us)])?.pop()
             }
             _ => {
                 self.state = None;
@@ -409,7 +408,7 @@ pub fn evaluate(
     mean_motion: &[(String, [f64; 6])],
     model: &MdnVo,
 ) -> Result<MdnEval> {
-    let (norm_mean, norm_std) = target_norm(model)?;
+    let norms = host_norms(model)?;
     struct Acc {
         n: usize,
         sq: [f64; 6],
@@ -439,11 +438,7 @@ pub fn evaluate(
                 conds.len() - 1
             }
         };
-        let r = match model.camera_code(&s.camera, false) {
-            Ok(code) => model.norm_row(code) * 6,
-            Err(reason) => return Err(NnError::Config { path: None, reason }),
-        };
-        let (target_mean, target_std) = (&norm_mean[r..r + 6], &norm_std[r..r + 6]);
+        let (target_mean, target_std) = norms[model.norm_row(model.camera_code(&s.camera, false)?)];
         for p in preds {
             let Some(truth) = s.targets[p.pair] else {
                 continue;

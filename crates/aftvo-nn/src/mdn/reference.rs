@@ -26,8 +26,7 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
     let cameras = ["CAM_A".to_string(), "CAM_B".to_string()];
     let model = MdnVo::new(cfg, &dev)
         .with_target_norm(&mean, &std)
-        .with_cameras(&cameras)
-        .map_err(|reason| crate::error::NnError::Config { path: None, reason })?;
+        .with_cameras(&cameras)?;
     // Clip 0 from the second camera, clip 1 from the first, mirrored: every part of the code.
     let codes = [
         CameraCode {

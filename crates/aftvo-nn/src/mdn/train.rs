@@ -125,11 +125,7 @@ impl MdnRun {
         })?;
         let model = MdnVo::new(&cfg, device)
             .with_target_norm(&state.target_mean, &state.target_std)
-            .with_cameras(&state.cameras)
-            .map_err(|reason| NnError::Config {
-                path: Some(self.state_path()),
-                reason,
-            })?;
+            .with_cameras(&state.cameras)?;
         let model = RunDir::load_safetensors(model, &self.run.best_path())?;
         Ok((model, cfg, state))
     }
@@ -298,8 +294,7 @@ pub fn train_mdn(
     train_device.seed(cfg.train.seed);
     let mut model = MdnVo::new(&cfg, &train_device)
         .with_target_norm(&state.target_mean, &state.target_std)
-        .with_cameras(&state.cameras)
-        .map_err(|reason| NnError::Config { path: None, reason })?;
+        .with_cameras(&state.cameras)?;
     if state.history.is_empty()
         && let Some(p) = init
     {
@@ -342,8 +337,7 @@ pub fn train_mdn(
             let codes = chunk
                 .iter()
                 .map(|c| model.camera_code(&train[c.stream].camera, c.flip))
-                .collect::<std::result::Result<Vec<_>, _>>()
-                .map_err(|reason| NnError::Config { path: None, reason })?;
+                .collect::<Result<Vec<_>>>()?;
             let mix = model.forward(x, &codes, l);
             let loss = nll(&mix, model.standardise(y, &codes)).mean();
             let value = loss.clone().into_scalar::<f32>() as f64;
