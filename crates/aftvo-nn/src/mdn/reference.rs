@@ -7,13 +7,21 @@ use super::model::{CameraCode, MdnVo, nll};
 use crate::RunDir;
 use crate::error::Result;
 use crate::reference::{floats, write_reference};
+use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use std::path::Path;
 
 /// Writes `out/weights.safetensors` and `out/reference.json`: 2 clips of 3 pairs at
 /// `cfg.model.input`, random targets, a non-trivial target standardisation, and burn's
-/// features, mixtures (log-weights, means, sigmas) and per-pair NLL (no dropout).
+/// features, mixtures (log-weights, means, sigmas) and per-pair NLL (no dropout); and
+/// `out/gradients.safetensors`: the gradient of the mean NLL with respect to every parameter
+/// (same keys as the weights) in training mode (batch norm on the batch's statistics), so the
+/// backward pass is checked as well as the forward one.
 pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
+    let mut cfg = cfg.clone();
+    // Dropout is on in training mode; the gradient check needs it off.
+    cfg.model.dropout = 0.0;
+    let cfg = &cfg;
     let dev = Device::flex();
     dev.seed(seed);
     // Per-camera standardisation rows (camera-agnostic networks have one).
@@ -59,6 +67,27 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
     let nlls = nll(&mix, model.standardise(targets, &codes));
     std::fs::create_dir_all(out).map_err(|e| aftvo_core::Error::io(out, e))?;
     RunDir::save_safetensors(&model, &out.join("weights.safetensors"))?;
+    // The backward pass: the same weights on the autodiff device, training mode.
+    let ad = dev.clone().autodiff();
+    let trained = RunDir::load_safetensors(
+        MdnVo::new(cfg, &ad)
+            .with_target_norm(&mean, &std)
+            .with_cameras(&cameras)?,
+        &out.join("weights.safetensors"),
+    )?;
+    let mix_ad = trained.forward(pairs_ad(&px, [b * l, 6, h, w], &ad), &codes, l);
+    let loss = nll(
+        &mix_ad,
+        trained.standardise(
+            Tensor::from_data(TensorData::new(y.clone(), [b, l, 6]), &ad),
+            &codes,
+        ),
+    )
+    .mean();
+    let train_nll = loss.clone().into_scalar::<f32>();
+    let grads = loss.backward();
+    let gradients = trained.map(&mut GradOf { grads: &grads }).valid();
+    RunDir::save_safetensors(&gradients, &out.join("gradients.safetensors"))?;
     let doc = serde_json::json!({
         "model": cfg.model,
         "channels": super::config::FLOWNETS_LAYERS.iter().map(|&(n, i, o, k, s)| {
@@ -75,8 +104,29 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
         "mu": floats(mix.mu)?,
         "sigma": floats(mix.sigma)?,
         "nll": floats(nlls)?,
+        "train_nll": train_nll,
     });
     write_reference(out, &doc)
+}
+
+fn pairs_ad(px: &[f32], shape: [usize; 4], device: &Device) -> Tensor<4> {
+    Tensor::from_data(TensorData::new(px.to_vec(), shape), device)
+}
+
+/// Replaces every float parameter by its gradient (zeros for those without one: batch norm's
+/// running statistics, the fixed standardisation).
+struct GradOf<'a> {
+    grads: &'a burn::tensor::Gradients,
+}
+
+impl burn::module::ModuleMapper for GradOf<'_> {
+    fn map_float<const D: usize>(
+        &mut self,
+        param: burn::module::Param<Tensor<D>>,
+    ) -> burn::module::Param<Tensor<D>> {
+        let grads = self.grads;
+        param.map(|t| t.grad(grads).unwrap_or_else(|| t.zeros_like()))
+    }
 }
 
 /// Throughput of MDN-VO on random frames of the configuration's input size.
@@ -99,7 +149,6 @@ pub fn throughput(
     pairs: usize,
     device: &Device,
 ) -> Result<Throughput> {
-    use burn::module::Module;
     use burn::optim::{AdamConfig, GradientsParams};
     let ad = device.clone().autodiff();
     ad.seed(1);
