@@ -7,7 +7,7 @@ use aftvo_core::dataset::{Dataset, Split};
 use aftvo_nn::mdn::MdnConfig;
 use aftvo_nn::mdn::data::load_streams;
 use aftvo_nn::mdn::import::load_flownets;
-use aftvo_nn::mdn::model::{FlowNetS, MixtureOut, logsumexp3, nll};
+use aftvo_nn::mdn::model::{FlowNetS, MixtureOut, logsumexp3, mean_sq_error, mixture_mean, nll};
 use aftvo_nn::mdn::predict::{MdnStream, predict_stream, spearman};
 use aftvo_nn::mdn::train::{MdnRun, train_mdn};
 use aftvo_sim::render::ImageOptions;
@@ -172,6 +172,44 @@ fn logsumexp_is_stable_and_nll_is_the_gaussian_closed_form() {
         Tensor::from_data(TensorData::new(vec![1e3f32; 6], [1, 1, 6]), &dev),
     ))[0];
     assert!(far.is_finite() && far > 1e5, "{far}");
+}
+
+#[test]
+fn the_mixture_mean_and_its_squared_error() {
+    let dev = Device::flex();
+    // Two components with weights 0.25 and 0.75, two pairs.
+    let a = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0];
+    let b = [-1.0f32, 0.0, 1.0, 0.0, -2.0, 2.0];
+    let mix = MixtureOut {
+        log_w: Tensor::from_data(
+            TensorData::new(
+                vec![0.25f32.ln(), 0.75f32.ln(), 0.75f32.ln(), 0.25f32.ln()],
+                [1, 2, 2],
+            ),
+            &dev,
+        ),
+        mu: Tensor::from_data(TensorData::new([a, b, a, b].concat(), [1, 2, 2, 6]), &dev),
+        sigma: Tensor::ones([1, 2, 2, 6], &dev),
+    };
+    let m = floats(mixture_mean(&mix));
+    for d in 0..6 {
+        assert!((m[d] - (0.25 * a[d] + 0.75 * b[d])).abs() < 1e-5, "{m:?}");
+        assert!(
+            (m[6 + d] - (0.75 * a[d] + 0.25 * b[d])).abs() < 1e-5,
+            "{m:?}"
+        );
+    }
+    let y = [
+        0.5f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+    ];
+    let e = floats(mean_sq_error(
+        &mix,
+        Tensor::from_data(TensorData::new(y.to_vec(), [1, 2, 6]), &dev),
+    ));
+    for p in 0..2 {
+        let want: f32 = (0..6).map(|d| (m[6 * p + d] - y[6 * p + d]).powi(2)).sum();
+        assert!((e[p] - want).abs() < 1e-4 * (1.0 + want), "{e:?} vs {want}");
+    }
 }
 
 #[test]

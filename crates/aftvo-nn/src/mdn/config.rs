@@ -83,6 +83,12 @@ pub struct MdnTrainConfig {
     pub photometric: f64,
     /// Probability that a clip is mirrored left–right (with its motion mirrored accordingly).
     pub flip: f64,
+    /// Weight λ of a squared error of the mixture's mean added to the NLL (standardised units,
+    /// summed over the 6 dimensions): `loss = NLL + λ ‖E[y] − y‖²`. The NLL alone weights each
+    /// dimension's error by 1/σ², so the dimensions the network can model with a small σ soon
+    /// drive the shared encoder and the motion the pixels carry is not learnt (measured; README
+    /// "MDN-VO"). 0: the NLL alone, as the paper; default 5.
+    pub mean_weight: f64,
 }
 
 impl Default for MdnTrainConfig {
@@ -99,6 +105,7 @@ impl Default for MdnTrainConfig {
             cameras: Vec::new(),
             photometric: 0.2,
             flip: 0.5,
+            mean_weight: 5.0,
         }
     }
 }
@@ -133,6 +140,17 @@ impl MdnConfig {
     /// 3 components.
     pub fn small() -> Self {
         MdnConfig::default()
+    }
+
+    /// One camera's network (`train mdn --per-camera`) on a CPU: the small network at 80 × 45
+    /// (2.9× the training pairs per second of 160 × 90), 15 epochs at lr 3e-4 (steady where
+    /// 1e-3 oscillates), the mean's squared error beside the NLL.
+    pub fn per_camera() -> Self {
+        let mut c = MdnConfig::small();
+        c.model.input = [80, 45];
+        c.train.epochs = 15;
+        c.train.lr = 3e-4;
+        c
     }
 
     /// Full-width FlowNetS on DeepVO-size input (608 × 184 … here 640 × 192), 2 × 1000 LSTM,
@@ -241,6 +259,7 @@ impl MdnConfig {
         in_range("train.beta2", t.beta2, 0.0, 0.999_999_999)?;
         in_range("train.photometric", t.photometric, 0.0, 0.9)?;
         in_range("train.flip", t.flip, 0.0, 1.0)?;
+        in_range("train.mean_weight", t.mean_weight, 0.0, 1e6)?;
         Ok(())
     }
 }
@@ -270,6 +289,7 @@ mod tests {
         for (file, preset) in [
             ("mdn-small.toml", MdnConfig::small()),
             ("mdn-paper.toml", MdnConfig::paper()),
+            ("mdn-camera.toml", MdnConfig::per_camera()),
         ] {
             let text = std::fs::read_to_string(format!("{dir}{file}")).unwrap();
             assert_eq!(MdnConfig::from_toml(&text).unwrap(), preset, "{file}");

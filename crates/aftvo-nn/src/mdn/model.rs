@@ -397,3 +397,21 @@ pub fn nll(mix: &MixtureOut, y: Tensor<3>) -> Tensor<2> {
     let log_comp = (quad - log_det).sub_scalar(half_log_2pi_6);
     logsumexp3(mix.log_w.clone() + log_comp).neg()
 }
+
+/// The mixture's mean `Σ_i w_i μ_i` `[B, L, 6]` (standardised units).
+pub fn mixture_mean(mix: &MixtureOut) -> Tensor<3> {
+    let [b, l, x, _] = mix.mu.dims();
+    (mix.log_w.clone().exp().reshape([b, l, x, 1]) * mix.mu.clone())
+        .sum_dim(2)
+        .reshape([b, l, 6])
+}
+
+/// Squared error of the mixture's mean per pair `[B, L]`, summed over the 6 dimensions
+/// (standardised units).
+pub fn mean_sq_error(mix: &MixtureOut, y: Tensor<3>) -> Tensor<2> {
+    let [b, l, _] = y.dims();
+    (mixture_mean(mix) - y)
+        .powf_scalar(2.0)
+        .sum_dim(2)
+        .reshape([b, l])
+}

@@ -12,7 +12,7 @@
 
 use super::config::MdnConfig;
 use super::data::{Stream, clip_batch, clip_starts, load_streams, random_clips, target_norm};
-use super::model::{MdnVo, nll};
+use super::model::{MdnVo, mean_sq_error, nll};
 use super::predict::predict_stream;
 use crate::error::{NnError, Result};
 use crate::run::RunDir;
@@ -339,8 +339,17 @@ pub fn train_mdn(
                 .map(|c| model.camera_code(&train[c.stream].camera, c.flip))
                 .collect::<Result<Vec<_>>>()?;
             let mix = model.forward(x, &codes, l);
-            let loss = nll(&mix, model.standardise(y, &codes)).mean();
-            let value = loss.clone().into_scalar::<f32>() as f64;
+            let y = model.standardise(y, &codes);
+            let nll_mean = nll(&mix, y.clone()).mean();
+            let value = nll_mean.clone().into_scalar::<f32>() as f64;
+            let loss = if cfg.train.mean_weight > 0.0 {
+                nll_mean
+                    + mean_sq_error(&mix, y)
+                        .mean()
+                        .mul_scalar(cfg.train.mean_weight)
+            } else {
+                nll_mean
+            };
             if !value.is_finite() {
                 return Err(NnError::Diverged { epoch, loss: value });
             }
