@@ -9,7 +9,8 @@ use aftvo_core::measurement::{Measurement, sort_measurements, write_measurements
 use aftvo_nn::Device;
 use aftvo_nn::mdn::MdnConfig;
 use aftvo_nn::mdn::data::{Stream, load_streams};
-use aftvo_nn::mdn::predict::{MdnEval, PairPrediction, evaluate, predict_stream};
+use aftvo_nn::mdn::model::MdnVo;
+use aftvo_nn::mdn::predict::{MdnEval, PairPrediction, evaluate, predict_stream, stream_norm};
 use aftvo_nn::mdn::train::{MdnProgress, MdnRun, MdnState, train_mdn};
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
@@ -59,6 +60,32 @@ pub fn train_mdn_with_progress(
     Ok(state)
 }
 
+/// The cameras with a frame index in the train split of the dataset at `data` (the rig's
+/// order, as the first sequence lists them).
+pub fn train_cameras(data: &Path) -> Result<Vec<String>> {
+    let ds = Dataset::open(data)?;
+    let mut out: Vec<String> = Vec::new();
+    for entry in ds.entries(Some(Split::Train)) {
+        let meta = ds.meta(&entry.name)?;
+        let channels = ds.frame_channels(&entry.name)?;
+        for cam in &meta.cameras {
+            if channels.contains(&cam.name) && !out.contains(&cam.name) {
+                out.push(cam.name.clone());
+            }
+        }
+    }
+    if out.is_empty() {
+        return Err(crate::ExperimentError::InvalidOption {
+            name: "per_camera",
+            reason: format!(
+                "no camera of the train split of {} has a frame index (frames/<CAMERA>.jsonl)",
+                data.display()
+            ),
+        });
+    }
+    Ok(out)
+}
+
 /// What [`predict_dataset`] did.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct PredictSummary {
@@ -93,19 +120,110 @@ fn copy_dir(from: &Path, to: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Predicts every camera stream of `data` (the `split`, or all) with the run's best model and
-/// writes a dataset directory at `out`: the same index (its `root` pointing at the original
-/// images), metadata, ground truth and frame indexes, and MDN-VO's `measurements.jsonl` per
-/// sequence (no `truth`). The sequences of `split` (default: test) with ground truth are
-/// evaluated (held out from training when they are val or test).
+/// One trained MDN-VO network: its run directory, the model, its configuration and state.
+pub struct MdnNetwork {
+    /// The run directory.
+    pub dir: PathBuf,
+    /// The best model, ready for inference.
+    pub model: MdnVo,
+    /// Its configuration (input size, context).
+    pub cfg: MdnConfig,
+    /// Its state (cameras, standardisation, mean motion).
+    pub state: MdnState,
+}
+
+/// The networks that predict a rig: one shared by every camera, or one per camera (`train mdn
+/// --per-camera`), each serving the cameras it was trained on.
+pub struct MdnNetworks {
+    /// The networks, in the order given.
+    pub nets: Vec<MdnNetwork>,
+}
+
+impl MdnNetworks {
+    /// Loads the runs at `dirs`; a directory without `mdn.json` that holds runs in its
+    /// sub-directories (`train mdn --per-camera`) stands for all of them. A camera served by
+    /// two runs is an error naming both.
+    pub fn load(dirs: &[PathBuf], dev: &Device) -> Result<Self> {
+        let mut runs = Vec::new();
+        for d in dirs {
+            if d.join("mdn.json").exists() || !d.is_dir() {
+                runs.push(d.clone());
+                continue;
+            }
+            let mut subs: Vec<PathBuf> = std::fs::read_dir(d)
+                .map_err(|e| aftvo_core::Error::io(d, e))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.join("mdn.json").exists())
+                .collect();
+            subs.sort();
+            if subs.is_empty() {
+                // The single run's own error (no mdn.json / unfinished) says what is missing.
+                runs.push(d.clone());
+            }
+            runs.extend(subs);
+        }
+        let mut nets: Vec<MdnNetwork> = Vec::new();
+        for dir in runs {
+            let (model, cfg, state) = MdnRun::new(&dir).load_best(dev)?;
+            for cam in &state.cameras {
+                if let Some(other) = nets.iter().find(|n| n.state.cameras.contains(cam)) {
+                    return Err(crate::ExperimentError::InvalidOption {
+                        name: "run",
+                        reason: format!(
+                            "camera {cam} is served by two runs, {} and {}: give each camera one network",
+                            other.dir.display(),
+                            dir.display()
+                        ),
+                    });
+                }
+            }
+            nets.push(MdnNetwork {
+                dir,
+                model,
+                cfg,
+                state,
+            });
+        }
+        Ok(MdnNetworks { nets })
+    }
+
+    /// The network serving `camera`.
+    pub fn for_camera(&self, camera: &str) -> Option<&MdnNetwork> {
+        self.nets
+            .iter()
+            .find(|n| n.state.cameras.iter().any(|c| c == camera))
+    }
+
+    /// Every camera served, in the runs' order.
+    pub fn cameras(&self) -> Vec<String> {
+        self.nets
+            .iter()
+            .flat_map(|n| n.state.cameras.iter().cloned())
+            .collect()
+    }
+
+    /// Each camera's mean training motion (the mean-motion baseline), from its network's run.
+    pub fn mean_motion(&self) -> Vec<(String, [f64; 6])> {
+        self.nets
+            .iter()
+            .flat_map(|n| n.state.mean_motion.iter().cloned())
+            .collect()
+    }
+}
+
+/// Predicts every camera stream of `data` (the `split`, or all) with the networks' best models
+/// (each camera by the network trained on it) and writes a dataset directory at `out`: the
+/// same index (its `root` pointing at the original images), metadata, ground truth and frame
+/// indexes, and MDN-VO's `measurements.jsonl` per sequence (no `truth`). The sequences of
+/// `split` (default: test) with ground truth are evaluated (held out from training when they
+/// are val or test).
 pub fn predict_dataset(
-    run: &MdnRun,
+    nets: &MdnNetworks,
     data: &Path,
     split: Option<Split>,
     out: &Path,
     dev: &Device,
 ) -> Result<PredictSummary> {
-    let (model, cfg, state) = run.load_best(dev)?;
     let ds = Dataset::open(data)?;
     if out.exists() && out.join("dataset.json").exists() {
         let same = std::fs::canonicalize(out).ok() == std::fs::canonicalize(data).ok();
@@ -127,6 +245,7 @@ pub fn predict_dataset(
     std::fs::create_dir_all(out).map_err(|e| aftvo_core::Error::io(out, e))?;
     let mut all_streams: Vec<Stream> = Vec::new();
     let mut all_preds: Vec<Vec<PairPrediction>> = Vec::new();
+    let mut all_norms = Vec::new();
     let mut n_meas = 0;
     let bar = bar(index.sequences.len(), "predicting");
     let mut pairs = 0usize;
@@ -141,13 +260,19 @@ pub fn predict_dataset(
         };
         let has_gt = ds.dir.join(&entry.name).join("gt.tum").exists()
             || ds.dir.join(&entry.name).join("gt.kitti").exists();
-        let streams = load_streams(&one, None, &state.cameras, &cfg, has_gt)?;
-        let t0 = Instant::now();
-        let preds = streams
-            .iter()
-            .map(|s| predict_stream(&model, s, &cfg, dev))
-            .collect::<aftvo_nn::Result<Vec<_>>>()?;
-        seconds += t0.elapsed().as_secs_f64();
+        let mut streams = Vec::new();
+        let mut preds = Vec::new();
+        let mut norms = Vec::new();
+        for net in &nets.nets {
+            let these = load_streams(&one, None, &net.state.cameras, &net.cfg, has_gt)?;
+            let t0 = Instant::now();
+            for s in &these {
+                preds.push(predict_stream(&net.model, s, &net.cfg, dev)?);
+                norms.push(stream_norm(&net.model, &s.camera)?);
+            }
+            seconds += t0.elapsed().as_secs_f64();
+            streams.extend(these);
+        }
         pairs += preds.iter().map(|p| p.len()).sum::<usize>();
         let mut ms: Vec<Measurement> = preds
             .iter()
@@ -160,6 +285,7 @@ pub fn predict_dataset(
         if has_gt && entry.split == eval_split {
             all_streams.extend(streams);
             all_preds.extend(preds);
+            all_norms.extend(norms);
         }
         bar.inc(1);
     }
@@ -171,8 +297,8 @@ pub fn predict_dataset(
         Some(evaluate(
             &all_streams,
             &all_preds,
-            &state.mean_motion,
-            &model,
+            &nets.mean_motion(),
+            &all_norms,
         )?)
     };
     if let Some(e) = &eval {

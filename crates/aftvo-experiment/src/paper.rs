@@ -324,7 +324,7 @@ pub struct ImageDemo {
 /// Measurements the fusion methods read), then runs the demo's Table III on those
 /// Measurements; MDN-VO's evaluation on the test split goes into the report.
 pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::predict::MdnEval)> {
-    use crate::mdn::{predict_dataset, train_mdn_with_progress};
+    use crate::mdn::{MdnNetworks, predict_dataset, train_mdn_with_progress};
     use aftvo_nn::mdn::train::MdnRun;
     let images = d.out.join("images");
     if !images.join("dataset.json").exists() {
@@ -370,7 +370,8 @@ pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::
             "· predicting every camera with MDN-VO into {}",
             data.display()
         );
-        let s = predict_dataset(&run, &images, None, &data, &dev)?;
+        let nets = MdnNetworks::load(std::slice::from_ref(&run.run.dir), &dev)?;
+        let s = predict_dataset(&nets, &images, None, &data, &dev)?;
         s.eval
             .ok_or_else(|| crate::ExperimentError::InvalidOption {
                 name: "images",

@@ -1088,7 +1088,8 @@ pub struct TrainMdnArgs {
     /// Dataset directory with frame indexes and images (trains on train, validates on val).
     #[arg(long, value_name = "DIR", required_unless_present = "print_config")]
     pub data: Option<PathBuf>,
-    /// `small` (FlowNetS ×0.25 on 160×90, 2 × 128 LSTM: minutes on 2 cores), `paper`
+    /// `small` (FlowNetS ×0.25 on 160×90, 2 × 128 LSTM: minutes on 2 cores), `camera` (the
+    /// small network at 80×45 for one camera's network, with --per-camera), `paper`
     /// (full-width FlowNetS-BN on 640×192, 2 × 1000 LSTM: for a GPU), or a TOML file (see
     /// --print-config; missing keys take the small configuration's values).
     #[arg(long, default_value = "small")]
@@ -1109,6 +1110,11 @@ pub struct TrainMdnArgs {
     /// Camera subset, comma-separated; default every camera with frames.
     #[arg(long, value_delimiter = ',')]
     pub cameras: Vec<String>,
+    /// One network per camera (each in RUN/<CAMERA>/, trained on that camera's streams only)
+    /// instead of one shared by every camera; `predict mdn --run RUN` uses them all. With
+    /// --resume, finished cameras are skipped.
+    #[arg(long)]
+    pub per_camera: bool,
     /// Epochs (in total, with --resume), default the configuration's.
     #[arg(long)]
     pub epochs: Option<usize>,
@@ -1123,9 +1129,11 @@ pub struct TrainMdnArgs {
 /// `aftvo predict mdn`.
 #[derive(Args, Debug)]
 pub struct PredictMdnArgs {
-    /// Trained MDN-VO run.
-    #[arg(long, value_name = "RUN")]
-    pub run: PathBuf,
+    /// Trained MDN-VO run; repeat it for networks of different cameras (`--run front --run
+    /// back`), or give the folder of `train mdn --per-camera`. Each camera is predicted by the
+    /// network trained on it; a camera in two runs is an error.
+    #[arg(long, value_name = "RUN", required = true)]
+    pub run: Vec<PathBuf>,
     /// Dataset directory with frame indexes and images.
     #[arg(long, value_name = "DIR")]
     pub data: PathBuf,

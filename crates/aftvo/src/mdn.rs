@@ -4,6 +4,7 @@ use crate::args::{BenchMdnArgs, PredictMdnArgs, TrainMdnArgs};
 use aftvo_core::dataset::Dataset;
 use aftvo_core::measurement::format_measurements;
 use aftvo_data::image::decode_rgb;
+use aftvo_experiment::mdn::MdnNetworks;
 use aftvo_nn::mdn::MdnConfig;
 use aftvo_nn::mdn::predict::MdnStream;
 use aftvo_nn::mdn::train::MdnRun;
@@ -15,9 +16,11 @@ pub fn named_config(name: &str) -> Result<MdnConfig> {
     Ok(match name {
         "small" => MdnConfig::small(),
         "paper" => MdnConfig::paper(),
+        "camera" => MdnConfig::per_camera(),
         path => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("{path}: not `small`, `paper` or a readable TOML file"))?;
+            let text = std::fs::read_to_string(path).with_context(|| {
+                format!("{path}: not `small`, `paper`, `camera` or a readable TOML file")
+            })?;
             MdnConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{path}: {e}"))?
         }
     })
@@ -44,6 +47,45 @@ pub fn train(a: &TrainMdnArgs) -> Result<()> {
         bail!("--data and --out are required")
     };
     let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
+    if a.per_camera {
+        let cameras = if cfg.train.cameras.is_empty() {
+            aftvo_experiment::mdn::train_cameras(data)?
+        } else {
+            cfg.train.cameras.clone()
+        };
+        for (i, cam) in cameras.iter().enumerate() {
+            let mut one = cfg.clone();
+            one.train.cameras = vec![cam.clone()];
+            let run = MdnRun::new(out.join(cam));
+            let done = run.state()?.map_or(0, |s| s.history.len());
+            if a.resume && done >= one.train.epochs {
+                eprintln!("{cam}: finished ({done} epochs)");
+                continue;
+            }
+            eprintln!(
+                "network {}/{} (camera {cam}) in {}",
+                i + 1,
+                cameras.len(),
+                run.run.dir.display()
+            );
+            aftvo_experiment::mdn::train_mdn_with_progress(
+                data,
+                &one,
+                &run,
+                a.resume && done > 0,
+                a.init.as_deref(),
+                &dev,
+            )?;
+        }
+        eprintln!(
+            "{} networks in {}; next: aftvo predict mdn --run {} --data {} --out DIR",
+            cameras.len(),
+            out.display(),
+            out.display(),
+            data.display()
+        );
+        return Ok(());
+    }
     let run = MdnRun::new(out);
     let state = aftvo_experiment::mdn::train_mdn_with_progress(
         data,
@@ -66,12 +108,13 @@ pub fn train(a: &TrainMdnArgs) -> Result<()> {
 /// `aftvo predict mdn`.
 pub fn predict(a: &PredictMdnArgs) -> Result<()> {
     let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
-    let run = MdnRun::new(&a.run);
+    let nets = MdnNetworks::load(&a.run, &dev)?;
     if let Some(seq) = &a.stream {
-        return stream(a, &run, seq, &dev);
+        return stream(a, &nets, seq, &dev);
     }
-    let s = aftvo_experiment::mdn::predict_dataset(&run, &a.data, a.split, &a.out, &dev)
-        .with_context(|| format!("predicting {} with {}", a.data.display(), a.run.display()))?;
+    let runs: Vec<String> = a.run.iter().map(|r| r.display().to_string()).collect();
+    let s = aftvo_experiment::mdn::predict_dataset(&nets, &a.data, a.split, &a.out, &dev)
+        .with_context(|| format!("predicting {} with {}", a.data.display(), runs.join(", ")))?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
         return Ok(());
@@ -99,22 +142,27 @@ pub fn predict(a: &PredictMdnArgs) -> Result<()> {
 
 /// `--stream SEQUENCE`: every camera's frames merged in time order through one MdnStream per
 /// camera, each Measurement written (and flushed) as it is made.
-fn stream(a: &PredictMdnArgs, run: &MdnRun, seq: &str, dev: &aftvo_nn::Device) -> Result<()> {
-    let (model, cfg, state) = run.load_best(dev)?;
+fn stream(a: &PredictMdnArgs, nets: &MdnNetworks, seq: &str, dev: &aftvo_nn::Device) -> Result<()> {
     let ds = Dataset::open(&a.data)?;
     let root = ds.image_root();
+    let cameras = nets.cameras();
     let mut frames = Vec::new();
-    for cam in &state.cameras {
+    for cam in &cameras {
         for (i, f) in ds.frames(seq, cam)?.into_iter().enumerate() {
             frames.push((f.t, cam.clone(), i, f.image));
         }
     }
     frames.sort_by(|x, y| (x.0, &x.1).cmp(&(y.0, &y.1)));
-    let mut streams: Vec<(String, MdnStream)> = state
-        .cameras
-        .iter()
-        .map(|c| Ok((c.clone(), MdnStream::new(&model, &cfg, c, dev)?)))
-        .collect::<aftvo_nn::Result<_>>()?;
+    // Each camera's stream, its network and that network's input size.
+    let mut streams: Vec<(String, MdnStream, [u32; 2])> = Vec::new();
+    for c in &cameras {
+        let net = nets.for_camera(c).expect("a camera of the networks");
+        streams.push((
+            c.clone(),
+            MdnStream::new(&net.model, &net.cfg, c, dev)?,
+            net.cfg.model.input,
+        ));
+    }
     let mut out: Box<dyn Write> = if a.out.as_os_str() == "-" {
         Box::new(std::io::stdout().lock())
     } else {
@@ -122,15 +170,13 @@ fn stream(a: &PredictMdnArgs, run: &MdnRun, seq: &str, dev: &aftvo_nn::Device) -
             std::fs::File::create(&a.out).with_context(|| a.out.display().to_string())?,
         ))
     };
-    let [w, h] = cfg.model.input;
     for (t, cam, i, image) in frames {
         let img = decode_rgb(&root.join(&image), &format!("{seq} {cam} frame {i}"))?;
-        let s = &mut streams
+        let (_, s, [w, h]) = streams
             .iter_mut()
-            .find(|(c, _)| c == &cam)
-            .expect("camera of the run")
-            .1;
-        if let Some(m) = s.push(t, img.resize(w, h).rgb)? {
+            .find(|(c, _, _)| c == &cam)
+            .expect("camera of the run");
+        if let Some(m) = s.push(t, img.resize(*w, *h).rgb)? {
             out.write_all(format_measurements(&[m]).as_bytes())?;
             out.flush()?;
         }

@@ -231,6 +231,149 @@ fn train_predict_fuse_and_stream_from_rendered_images() {
 }
 
 #[test]
+fn per_camera_networks_train_and_predict_together() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("img");
+    rendered(&data);
+    let cfg = tmp.path().join("tiny.toml");
+    std::fs::write(&cfg, format!("{TINY}mean_weight = 5.0\n")).unwrap();
+    let run = tmp.path().join("run");
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "mdn",
+            "--data",
+            s(&data),
+            "--config",
+            s(&cfg),
+            "--out",
+            s(&run),
+            "--per-camera",
+            "--cameras",
+            "CAM_FRONT,CAM_BACK",
+        ];
+        args.extend_from_slice(extra);
+        aftvo(&args)
+    };
+    let r = train(&[]);
+    ok(&r);
+    for cam in ["CAM_FRONT", "CAM_BACK"] {
+        let state: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join(cam).join("mdn.json")).unwrap())
+                .unwrap();
+        assert_eq!(state["cameras"], serde_json::json!([cam]), "{state}");
+    }
+    assert!(!run.join("CAM_FRONT_LEFT").exists());
+    // Resuming skips the finished networks.
+    let r = train(&["--resume"]);
+    ok(&r);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains("CAM_FRONT: finished") && err.contains("CAM_BACK: finished"),
+        "{err}"
+    );
+
+    // The folder stands for both networks; each camera is predicted by its own.
+    let pred = tmp.path().join("pred");
+    let out = ok(&aftvo(&[
+        "predict",
+        "mdn",
+        "--run",
+        s(&run),
+        "--data",
+        s(&data),
+        "--out",
+        s(&pred),
+        "--json",
+    ]));
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let cams: Vec<&str> = summary["eval"]["cameras"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["camera"].as_str().unwrap())
+        .collect();
+    assert_eq!(cams, ["CAM_BACK", "CAM_FRONT"], "{summary}");
+    let ms = std::fs::read_to_string(pred.join("seq_0000/measurements.jsonl")).unwrap();
+    // The same as naming the two runs, and as predicting each camera with its run alone.
+    let pred2 = tmp.path().join("pred2");
+    ok(&aftvo(&[
+        "predict",
+        "mdn",
+        "--run",
+        s(&run.join("CAM_FRONT")),
+        "--run",
+        s(&run.join("CAM_BACK")),
+        "--data",
+        s(&data),
+        "--out",
+        s(&pred2),
+    ]));
+    let parse = |t: &str| {
+        let mut m = aftvo_core::measurement::parse_measurements(t, Path::new("x")).unwrap();
+        aftvo_core::measurement::sort_measurements(&mut m);
+        m
+    };
+    let both = parse(&ms);
+    assert_eq!(
+        both,
+        parse(&std::fs::read_to_string(pred2.join("seq_0000/measurements.jsonl")).unwrap())
+    );
+    let front_only = tmp.path().join("pred3");
+    ok(&aftvo(&[
+        "predict",
+        "mdn",
+        "--run",
+        s(&run.join("CAM_FRONT")),
+        "--data",
+        s(&data),
+        "--out",
+        s(&front_only),
+    ]));
+    let front =
+        parse(&std::fs::read_to_string(front_only.join("seq_0000/measurements.jsonl")).unwrap());
+    let front_of_both: Vec<_> = both
+        .iter()
+        .filter(|m| m.camera == "CAM_FRONT")
+        .cloned()
+        .collect();
+    assert!(!front.is_empty());
+    assert_eq!(front, front_of_both);
+    // Streaming uses each camera's network too.
+    let streamed = parse(&ok(&aftvo(&[
+        "predict",
+        "mdn",
+        "--run",
+        s(&run),
+        "--data",
+        s(&data),
+        "--stream",
+        "seq_0000",
+        "--out",
+        "-",
+    ])));
+    assert_eq!(streamed.len(), both.len());
+    for (x, y) in streamed.iter().zip(&both) {
+        assert_eq!((x.t, &x.camera), (y.t, &y.camera));
+        assert!((x.mean()[2] - y.mean()[2]).abs() < 1e-4 * (1.0 + y.mean()[2].abs()));
+    }
+    // A camera served by two runs is refused, naming both.
+    let e = fails(&aftvo(&[
+        "predict",
+        "mdn",
+        "--run",
+        s(&run),
+        "--run",
+        s(&run.join("CAM_FRONT")),
+        "--data",
+        s(&data),
+        "--out",
+        s(&tmp.path().join("p4")),
+    ]));
+    assert!(e.contains("CAM_FRONT") && e.contains("two runs"), "{e}");
+}
+
+#[test]
 fn nuscenes_fixture_jpeg_frames_train_and_predict() {
     let Some(root) = shared_data("nuscenes-mini-fixture") else {
         return;

@@ -31,7 +31,8 @@ pub struct PairPrediction {
 }
 
 /// One camera's target standardisation on the host (mean, std).
-type Norm = ([f32; 6], [f32; 6]);
+/// A camera's target standardisation `(mean, std)` on the host.
+pub type Norm = ([f32; 6], [f32; 6]);
 
 /// Every row of the model's target standardisation on the host (index: [`MdnVo::norm_row`]).
 fn host_norms(model: &MdnVo) -> Result<Vec<Norm>> {
@@ -48,6 +49,12 @@ fn host_norms(model: &MdnVo) -> Result<Vec<Norm>> {
 /// The standardisation of the camera `code` on the host.
 fn camera_norm(model: &MdnVo, code: CameraCode) -> Result<Norm> {
     Ok(host_norms(model)?[model.norm_row(code)])
+}
+
+/// The standardisation `model` applies to `camera`'s targets (an error naming the trained
+/// cameras if it was not trained on it).
+pub fn stream_norm(model: &MdnVo, camera: &str) -> Result<Norm> {
+    camera_norm(model, model.camera_code(camera, false)?)
 }
 
 /// Mixtures `[1, L, …]` → Measurements in physical units (`norm`: the camera's
@@ -399,16 +406,25 @@ pub struct MdnEval {
 }
 
 /// Evaluates predictions against the streams' targets; `mean_motion` is the training mean
-/// motion per camera (name → 6-vector); the single Gaussian of the NLL baseline is the model's
-/// target standardisation of each camera (its row of `target_mean`/`target_std`: per camera
-/// with a camera code, as the network's own NLL).
+/// motion per camera (name → 6-vector); `norms` has one entry per stream: the standardisation
+/// of the network that predicted it ([`stream_norm`]), which is also the single Gaussian of the
+/// NLL baseline (per camera with a camera code, as the network's own NLL).
 pub fn evaluate(
     streams: &[Stream],
     predictions: &[Vec<PairPrediction>],
     mean_motion: &[(String, [f64; 6])],
-    model: &MdnVo,
+    norms: &[Norm],
 ) -> Result<MdnEval> {
-    let norms = host_norms(model)?;
+    if norms.len() != streams.len() {
+        return Err(NnError::Config {
+            path: None,
+            reason: format!(
+                "evaluate: {} standardisations for {} streams",
+                norms.len(),
+                streams.len()
+            ),
+        });
+    }
     struct Acc {
         n: usize,
         sq: [f64; 6],
@@ -418,7 +434,7 @@ pub fn evaluate(
     type PairRow = (f64, f64, f64, f64);
     let mut conds: Vec<(Condition, Vec<PairRow>)> = Vec::new();
     let mut all = Vec::new();
-    for (s, preds) in streams.iter().zip(predictions) {
+    for ((s, preds), &(target_mean, target_std)) in streams.iter().zip(predictions).zip(norms) {
         let mean6 = mean_motion
             .iter()
             .find(|(c, _)| c == &s.camera)
@@ -438,7 +454,6 @@ pub fn evaluate(
                 conds.len() - 1
             }
         };
-        let (target_mean, target_std) = norms[model.norm_row(model.camera_code(&s.camera, false)?)];
         for p in preds {
             let Some(truth) = s.targets[p.pair] else {
                 continue;
