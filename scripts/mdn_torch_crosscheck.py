@@ -8,6 +8,9 @@ controllers packed into PyTorch's `weight_ih_l{k}` = [W_i; W_f; W_g; W_o] and th
 the mixture head (log-softmax weights, means, `softplus + floor` sigmas) and the mixture NLL with
 `torch.logsumexp` are built with the exported burn weights (burn stores a Linear's weight as
 [in, out], PyTorch as [out, in]) and compared with burn's outputs on the exported inputs (≤ 1e-4).
+Then the backward pass: in training mode (batch norm on the batch's statistics, no dropout) the
+gradient of the mean NLL with respect to every parameter, PyTorch's autograd against burn's
+(`gradients.safetensors`), relative to each parameter's largest gradient (≤ 1e-3).
 
     cargo run --release -p aftvo -- export-reference --mdn --config small --out /tmp/mdn-ref
     python3 scripts/mdn_torch_crosscheck.py /tmp/mdn-ref     # needs: pip install torch safetensors

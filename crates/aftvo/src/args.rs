@@ -1028,7 +1028,7 @@ pub struct DemoArgs {
     /// Rendered frame size with --images.
     #[arg(long, default_value = "160x90")]
     pub image_size: aftvo_sim::render::ImageOptions,
-    /// MDN-VO configuration with --images: `small`, `paper` or a TOML file.
+    /// MDN-VO configuration with --images: `small`, `camera`, `paper` or a TOML file.
     #[arg(long, default_value = "small")]
     pub mdn_config: String,
     /// MDN-VO training epochs with --images, default the configuration's.
