@@ -62,7 +62,7 @@ pub fn train_mdn_with_progress(
 
 /// The cameras with a frame index in the train split of the dataset at `data` (the rig's
 /// order, as the first sequence lists them).
-pub fn train_cameras(data: &Path) -> Result<Vec<String>> {
+fn train_cameras(data: &Path) -> Result<Vec<String>> {
     let ds = Dataset::open(data)?;
     let mut out: Vec<String> = Vec::new();
     for entry in ds.entries(Some(Split::Train)) {
@@ -84,6 +84,42 @@ pub fn train_cameras(data: &Path) -> Result<Vec<String>> {
         });
     }
     Ok(out)
+}
+
+/// Trains one network per camera (`cfg.train.cameras`, or every camera with frames in the
+/// train split), each in `out/<CAMERA>/` on that camera's streams only; with `resume`,
+/// finished networks are skipped and unfinished ones continue. Returns the cameras.
+pub fn train_per_camera(
+    data: &Path,
+    cfg: &MdnConfig,
+    out: &Path,
+    resume: bool,
+    init: Option<&Path>,
+    dev: &Device,
+) -> Result<Vec<String>> {
+    let cameras = if cfg.train.cameras.is_empty() {
+        train_cameras(data)?
+    } else {
+        cfg.train.cameras.clone()
+    };
+    for (i, cam) in cameras.iter().enumerate() {
+        let mut one = cfg.clone();
+        one.train.cameras = vec![cam.clone()];
+        let run = MdnRun::new(out.join(cam));
+        let done = run.state()?.map_or(0, |s| s.history.len());
+        if resume && done >= one.train.epochs {
+            eprintln!("{cam}: finished ({done} epochs)");
+            continue;
+        }
+        eprintln!(
+            "network {}/{} (camera {cam}) in {}",
+            i + 1,
+            cameras.len(),
+            run.run.dir.display()
+        );
+        train_mdn_with_progress(data, &one, &run, resume && done > 0, init, dev)?;
+    }
+    Ok(cameras)
 }
 
 /// What [`predict_dataset`] did.

@@ -48,35 +48,14 @@ pub fn train(a: &TrainMdnArgs) -> Result<()> {
     };
     let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
     if a.per_camera {
-        let cameras = if cfg.train.cameras.is_empty() {
-            aftvo_experiment::mdn::train_cameras(data)?
-        } else {
-            cfg.train.cameras.clone()
-        };
-        for (i, cam) in cameras.iter().enumerate() {
-            let mut one = cfg.clone();
-            one.train.cameras = vec![cam.clone()];
-            let run = MdnRun::new(out.join(cam));
-            let done = run.state()?.map_or(0, |s| s.history.len());
-            if a.resume && done >= one.train.epochs {
-                eprintln!("{cam}: finished ({done} epochs)");
-                continue;
-            }
-            eprintln!(
-                "network {}/{} (camera {cam}) in {}",
-                i + 1,
-                cameras.len(),
-                run.run.dir.display()
-            );
-            aftvo_experiment::mdn::train_mdn_with_progress(
-                data,
-                &one,
-                &run,
-                a.resume && done > 0,
-                a.init.as_deref(),
-                &dev,
-            )?;
-        }
+        let cameras = aftvo_experiment::mdn::train_per_camera(
+            data,
+            &cfg,
+            out,
+            a.resume,
+            a.init.as_deref(),
+            &dev,
+        )?;
         eprintln!(
             "{} networks in {}; next: aftvo predict mdn --run {} --data {} --out DIR",
             cameras.len(),

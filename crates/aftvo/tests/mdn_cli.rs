@@ -230,6 +230,29 @@ fn train_predict_fuse_and_stream_from_rendered_images() {
     );
 }
 
+/// `predict mdn` with these runs (each `--run`) of `data` into `out`; its stdout.
+fn predict(runs: &[&Path], data: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec!["predict", "mdn"];
+    for r in runs {
+        args.extend(["--run", s(r)]);
+    }
+    args.extend(["--data", s(data), "--out", s(out)]);
+    args.extend_from_slice(extra);
+    aftvo(&args)
+}
+
+/// Measurements text, parsed and in time order.
+fn sorted_measurements(text: &str) -> Vec<aftvo_core::measurement::Measurement> {
+    let mut m = aftvo_core::measurement::parse_measurements(text, Path::new("x")).unwrap();
+    aftvo_core::measurement::sort_measurements(&mut m);
+    m
+}
+
+/// The first sequence's measurements of a predicted dataset, in time order.
+fn first_sequence(pred: &Path) -> Vec<aftvo_core::measurement::Measurement> {
+    sorted_measurements(&std::fs::read_to_string(pred.join("seq_0000/measurements.jsonl")).unwrap())
+}
+
 #[test]
 fn per_camera_networks_train_and_predict_together() {
     let tmp = tempfile::tempdir().unwrap();
@@ -274,18 +297,9 @@ fn per_camera_networks_train_and_predict_together() {
     );
 
     // The folder stands for both networks; each camera is predicted by its own.
+    let (front_run, back_run) = (run.join("CAM_FRONT"), run.join("CAM_BACK"));
     let pred = tmp.path().join("pred");
-    let out = ok(&aftvo(&[
-        "predict",
-        "mdn",
-        "--run",
-        s(&run),
-        "--data",
-        s(&data),
-        "--out",
-        s(&pred),
-        "--json",
-    ]));
+    let out = ok(&predict(&[&run], &data, &pred, &["--json"]));
     let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
     let cams: Vec<&str> = summary["eval"]["cameras"]
         .as_array()
@@ -294,44 +308,14 @@ fn per_camera_networks_train_and_predict_together() {
         .map(|r| r["camera"].as_str().unwrap())
         .collect();
     assert_eq!(cams, ["CAM_BACK", "CAM_FRONT"], "{summary}");
-    let ms = std::fs::read_to_string(pred.join("seq_0000/measurements.jsonl")).unwrap();
     // The same as naming the two runs, and as predicting each camera with its run alone.
+    let both = first_sequence(&pred);
     let pred2 = tmp.path().join("pred2");
-    ok(&aftvo(&[
-        "predict",
-        "mdn",
-        "--run",
-        s(&run.join("CAM_FRONT")),
-        "--run",
-        s(&run.join("CAM_BACK")),
-        "--data",
-        s(&data),
-        "--out",
-        s(&pred2),
-    ]));
-    let parse = |t: &str| {
-        let mut m = aftvo_core::measurement::parse_measurements(t, Path::new("x")).unwrap();
-        aftvo_core::measurement::sort_measurements(&mut m);
-        m
-    };
-    let both = parse(&ms);
-    assert_eq!(
-        both,
-        parse(&std::fs::read_to_string(pred2.join("seq_0000/measurements.jsonl")).unwrap())
-    );
+    ok(&predict(&[&front_run, &back_run], &data, &pred2, &[]));
+    assert_eq!(both, first_sequence(&pred2));
     let front_only = tmp.path().join("pred3");
-    ok(&aftvo(&[
-        "predict",
-        "mdn",
-        "--run",
-        s(&run.join("CAM_FRONT")),
-        "--data",
-        s(&data),
-        "--out",
-        s(&front_only),
-    ]));
-    let front =
-        parse(&std::fs::read_to_string(front_only.join("seq_0000/measurements.jsonl")).unwrap());
+    ok(&predict(&[&front_run], &data, &front_only, &[]));
+    let front = first_sequence(&front_only);
     let front_of_both: Vec<_> = both
         .iter()
         .filter(|m| m.camera == "CAM_FRONT")
@@ -340,36 +324,24 @@ fn per_camera_networks_train_and_predict_together() {
     assert!(!front.is_empty());
     assert_eq!(front, front_of_both);
     // Streaming uses each camera's network too.
-    let streamed = parse(&ok(&aftvo(&[
-        "predict",
-        "mdn",
-        "--run",
-        s(&run),
-        "--data",
-        s(&data),
-        "--stream",
-        "seq_0000",
-        "--out",
-        "-",
-    ])));
+    let streamed = sorted_measurements(&ok(&predict(
+        &[&run],
+        &data,
+        Path::new("-"),
+        &["--stream", "seq_0000"],
+    )));
     assert_eq!(streamed.len(), both.len());
     for (x, y) in streamed.iter().zip(&both) {
         assert_eq!((x.t, &x.camera), (y.t, &y.camera));
         assert!((x.mean()[2] - y.mean()[2]).abs() < 1e-4 * (1.0 + y.mean()[2].abs()));
     }
     // A camera served by two runs is refused, naming both.
-    let e = fails(&aftvo(&[
-        "predict",
-        "mdn",
-        "--run",
-        s(&run),
-        "--run",
-        s(&run.join("CAM_FRONT")),
-        "--data",
-        s(&data),
-        "--out",
-        s(&tmp.path().join("p4")),
-    ]));
+    let e = fails(&predict(
+        &[&run, &front_run],
+        &data,
+        &tmp.path().join("p4"),
+        &[],
+    ));
     assert!(e.contains("CAM_FRONT") && e.contains("two runs"), "{e}");
 }
 

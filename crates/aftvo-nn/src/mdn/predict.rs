@@ -30,7 +30,6 @@ pub struct PairPrediction {
     pub nll: Option<f64>,
 }
 
-/// One camera's target standardisation on the host (mean, std).
 /// A camera's target standardisation `(mean, std)` on the host.
 pub type Norm = ([f32; 6], [f32; 6]);
 

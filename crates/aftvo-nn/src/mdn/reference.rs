@@ -75,7 +75,8 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
             .with_cameras(&cameras)?,
         &out.join("weights.safetensors"),
     )?;
-    let mix_ad = trained.forward(pairs_ad(&px, [b * l, 6, h, w], &ad), &codes, l);
+    let pairs_ad = Tensor::from_data(TensorData::new(px.clone(), [b * l, 6, h, w]), &ad);
+    let mix_ad = trained.forward(pairs_ad, &codes, l);
     let loss = nll(
         &mix_ad,
         trained.standardise(
@@ -107,10 +108,6 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
         "train_nll": train_nll,
     });
     write_reference(out, &doc)
-}
-
-fn pairs_ad(px: &[f32], shape: [usize; 4], device: &Device) -> Tensor<4> {
-    Tensor::from_data(TensorData::new(px.to_vec(), shape), device)
 }
 
 /// Replaces every float parameter by its gradient (zeros for those without one: batch norm's
