@@ -397,7 +397,7 @@ fn the_camera_code_tells_cameras_apart_and_unknown_cameras_are_named() {
         }
     );
     // The same pixels from two cameras (or mirrored) give different mixtures.
-    let mu = |codes: &[CameraCode]| floats(model.forward(pairs(), codes, 1).mu);
+    let mu = |codes: &[CameraCode]| floats(model.forward(pairs(), codes, 1, None).mu);
     let front = mu(&[code("CAM_FRONT", false), code("CAM_FRONT", false)]);
     let mixed = mu(&[code("CAM_FRONT", false), code("CAM_BACK", false)]);
     let mirrored = mu(&[code("CAM_FRONT", false), code("CAM_FRONT", true)]);

@@ -9,6 +9,7 @@
 use super::config::{FLOWNETS_LAYERS, MdnConfig};
 use crate::error::{NnError, Result};
 use crate::model::xavier;
+use aftvo_core::rng::Rng;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{
@@ -301,16 +302,48 @@ impl MdnVo {
     }
 
     /// The mixtures of `[B, L, F]` features of the cameras `codes` (one per batch row), from
-    /// `state` (zeros if None); returns the new state too.
+    /// `state` (zeros if None); returns the new state too. No dropout (inference).
     pub fn recurrent(
         &self,
         features: Tensor<3>,
         codes: &[CameraCode],
         state: Option<LstmStates>,
     ) -> (MixtureOut, LstmStates) {
+        self.recurrent_dropout(features, codes, state, None)
+    }
+
+    /// Inverted dropout with masks drawn from `rng` (training: on the autodiff device, with
+    /// `model.dropout > 0`; otherwise `x` as it is). Not burn's `Dropout::forward`, whose masks
+    /// come from the backend's one global generator: trainings on several threads at once
+    /// (`train mdn --per-camera --jobs N`) would interleave their draws and depend on timing.
+    fn drop<const D: usize>(&self, x: Tensor<D>, rng: Option<&mut Rng>) -> Tensor<D> {
+        let p = self.dropout.prob;
+        let Some(rng) = rng else { return x };
+        if p <= 0.0 || !x.device().is_autodiff() {
+            return x;
+        }
+        let keep = 1.0 - p;
+        let scale = (1.0 / keep) as f32;
+        let shape = x.shape();
+        let mask: Vec<f32> = (0..shape.num_elements())
+            .map(|_| if rng.uniform() < keep { scale } else { 0.0 })
+            .collect();
+        let device = x.device();
+        x * Tensor::from_data(TensorData::new(mask, shape), &device)
+    }
+
+    /// [`recurrent`](Self::recurrent) with dropout on the feature and between the LSTM layers,
+    /// its masks drawn from `rng` (None: no dropout).
+    pub fn recurrent_dropout(
+        &self,
+        features: Tensor<3>,
+        codes: &[CameraCode],
+        state: Option<LstmStates>,
+        mut rng: Option<&mut Rng>,
+    ) -> (MixtureOut, LstmStates) {
         let [b, l, _] = features.dims();
         assert_eq!(codes.len(), b, "one camera code per batch row");
-        let mut x = self.dropout.forward(features);
+        let mut x = self.drop(features, rng.as_deref_mut());
         if let Some(code) = self.code_tensor(codes, l, &x.device()) {
             x = Tensor::cat(vec![x, code], 2);
         }
@@ -318,7 +351,7 @@ impl MdnVo {
         let mut out_states = Vec::with_capacity(self.lstm.len());
         for (i, layer) in self.lstm.iter().enumerate() {
             if i > 0 {
-                x = self.dropout.forward(x);
+                x = self.drop(x, rng.as_deref_mut());
             }
             let s0 = states.as_mut().and_then(|s| s.next());
             let (y, s) = layer.forward(x, s0);
@@ -347,11 +380,17 @@ impl MdnVo {
     }
 
     /// Clips `[B·L, 6, H, W]` of the cameras `codes` (one per clip) → mixtures `[B, L, …]`
-    /// from zero states (training).
-    pub fn forward(&self, pairs: Tensor<4>, codes: &[CameraCode], l: usize) -> MixtureOut {
+    /// from zero states (training), with dropout masks from `dropout` (None: no dropout).
+    pub fn forward(
+        &self,
+        pairs: Tensor<4>,
+        codes: &[CameraCode],
+        l: usize,
+        dropout: Option<&mut Rng>,
+    ) -> MixtureOut {
         let f = self.features(pairs);
         let [_, d] = f.dims();
-        self.recurrent(f.reshape([codes.len(), l, d]), codes, None)
+        self.recurrent_dropout(f.reshape([codes.len(), l, d]), codes, None, dropout)
             .0
     }
 

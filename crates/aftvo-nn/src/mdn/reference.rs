@@ -63,7 +63,7 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
     let pairs = Tensor::from_data(TensorData::new(px.clone(), [b * l, 6, h, w]), &dev);
     let targets = Tensor::from_data(TensorData::new(y.clone(), [b, l, 6]), &dev);
     let features = model.features(pairs.clone());
-    let mix = model.forward(pairs, &codes, l);
+    let mix = model.forward(pairs, &codes, l, None);
     let nlls = nll(&mix, model.standardise(targets, &codes));
     std::fs::create_dir_all(out).map_err(|e| aftvo_core::Error::io(out, e))?;
     RunDir::save_safetensors(&model, &out.join("weights.safetensors"))?;
@@ -76,7 +76,7 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
         &out.join("weights.safetensors"),
     )?;
     let pairs_ad = Tensor::from_data(TensorData::new(px.clone(), [b * l, 6, h, w]), &ad);
-    let mix_ad = trained.forward(pairs_ad, &codes, l);
+    let mix_ad = trained.forward(pairs_ad, &codes, l, None);
     let loss = nll(
         &mix_ad,
         trained.standardise(
@@ -159,10 +159,11 @@ pub fn throughput(
         |n: usize| -> Vec<f32> { (0..n).map(|_| rng.uniform() as f32 - 0.45).collect() };
     let x = random(b * l * 6 * h * w);
     let y = random(b * l * 6);
+    let mut drop_rng = aftvo_core::rng::Rng::new(4);
     let mut step = |model: MdnVo| {
         let px = Tensor::from_data(TensorData::new(x.clone(), [b * l, 6, h, w]), &ad);
         let t = Tensor::from_data(TensorData::new(y.clone(), [b, l, 6]), &ad);
-        let mix = model.forward(px, &vec![CameraCode::default(); b], l);
+        let mix = model.forward(px, &vec![CameraCode::default(); b], l, Some(&mut drop_rng));
         let loss = nll(&mix, t).mean();
         let _ = loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &model);

@@ -160,6 +160,19 @@ pub enum MdnProgress<'a> {
     EpochEnd(&'a MdnEpoch),
 }
 
+/// Initialises every lazy parameter of a module (burn draws a parameter's initial value at its
+/// first use).
+struct Materialise;
+
+impl burn::module::ModuleVisitor for Materialise {
+    fn visit_float<const D: usize>(
+        &mut self,
+        param: &burn::module::Param<burn::tensor::Tensor<D>>,
+    ) {
+        let _ = param.val();
+    }
+}
+
 /// Mean NLL per pair of the streams, predicted as at inference.
 pub fn stream_nll(
     model: &MdnVo,
@@ -291,10 +304,19 @@ pub fn train_mdn(
     };
     let val_streams = if val.is_empty() { &train } else { &val };
     let train_device = device.clone().autodiff();
-    train_device.seed(cfg.train.seed);
-    let mut model = MdnVo::new(&cfg, &train_device)
-        .with_target_norm(&state.target_mean, &state.target_std)
-        .with_cameras(&state.cameras)?;
+    let mut model = {
+        // The backend's random generator is one for the process: seeding it and drawing the
+        // initial weights (burn draws them lazily, at a parameter's first use: all of them
+        // here) is one step, whatever other training runs beside this one.
+        static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        let _one = INIT.lock().unwrap_or_else(|p| p.into_inner());
+        train_device.seed(cfg.train.seed);
+        let model = MdnVo::new(&cfg, &train_device);
+        model.visit(&mut Materialise);
+        model
+    }
+    .with_target_norm(&state.target_mean, &state.target_std)
+    .with_cameras(&state.cameras)?;
     if state.history.is_empty()
         && let Some(p) = init
     {
@@ -310,13 +332,8 @@ pub fn train_mdn(
     run.write(&cfg, &state)?;
     let l = cfg.train.clip_len;
     for epoch in state.history.len() + 1..=cfg.train.epochs {
-        train_device.seed(
-            cfg.train
-                .seed
-                .wrapping_mul(1_000_003)
-                .wrapping_add(epoch as u64),
-        );
         let mut rng = Rng::derive(cfg.train.seed, epoch as u64);
+        let mut dropout = Rng::derive(cfg.train.seed.wrapping_mul(1_000_003), epoch as u64);
         let clips = random_clips(
             &starts,
             cfg.train.clips_per_epoch,
@@ -338,7 +355,7 @@ pub fn train_mdn(
                 .iter()
                 .map(|c| model.camera_code(&train[c.stream].camera, c.flip))
                 .collect::<Result<Vec<_>>>()?;
-            let mix = model.forward(x, &codes, l);
+            let mix = model.forward(x, &codes, l, Some(&mut dropout));
             let y = model.standardise(y, &codes);
             let nll_mean = nll(&mix, y.clone()).mean();
             let value = nll_mean.clone().into_scalar::<f32>() as f64;
