@@ -12,8 +12,9 @@ use aftvo_nn::mdn::data::{Stream, load_streams};
 use aftvo_nn::mdn::model::MdnVo;
 use aftvo_nn::mdn::predict::{MdnEval, PairPrediction, evaluate, predict_stream, stream_norm};
 use aftvo_nn::mdn::train::{MdnProgress, MdnRun, MdnState, train_mdn};
-use indicatif::ProgressBar;
+use indicatif::{MultiProgress, ProgressBar};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 /// Trains MDN-VO with progress bars and a line per epoch on stderr.
@@ -25,6 +26,53 @@ pub fn train_mdn_with_progress(
     init: Option<&Path>,
     dev: &Device,
 ) -> Result<MdnState> {
+    train_with_lines(data, cfg, run, resume, init, dev, &Lines::new(""))
+}
+
+/// Where a training's lines and bars go: stderr, or above the bars of several trainings at
+/// once (each line and bar labelled with its camera).
+struct Lines {
+    multi: MultiProgress,
+    label: String,
+}
+
+impl Lines {
+    fn new(label: &str) -> Self {
+        Lines {
+            multi: MultiProgress::new(),
+            label: label.to_string(),
+        }
+    }
+
+    fn labelled(&self, label: &str) -> Self {
+        Lines {
+            multi: self.multi.clone(),
+            label: format!("{label}: "),
+        }
+    }
+
+    /// A line above the bars (plain stderr where the bars are hidden, e.g. in a log file).
+    fn line(&self, text: &str) {
+        let text = format!("{}{text}", self.label);
+        if self.multi.is_hidden() || self.multi.println(&text).is_err() {
+            eprintln!("{text}");
+        }
+    }
+
+    fn bar(&self, len: usize, what: &str) -> ProgressBar {
+        self.multi.add(bar(len, &format!("{}{what}", self.label)))
+    }
+}
+
+fn train_with_lines(
+    data: &Path,
+    cfg: &MdnConfig,
+    run: &MdnRun,
+    resume: bool,
+    init: Option<&Path>,
+    dev: &Device,
+    lines: &Lines,
+) -> Result<MdnState> {
     let mut current: Option<ProgressBar> = None;
     let epochs = cfg.train.epochs;
     let state = train_mdn(data, cfg, run, resume, init, dev, &mut |p| match p {
@@ -32,12 +80,12 @@ pub fn train_mdn_with_progress(
             split,
             streams,
             frames,
-        } => eprintln!(
+        } => lines.line(&format!(
             "{}: {streams} camera streams, {frames} frames read",
             split.name()
-        ),
+        )),
         MdnProgress::EpochStart { epoch, batches } => {
-            current = Some(bar(batches, &format!("epoch {epoch}/{epochs}")));
+            current = Some(lines.bar(batches, &format!("epoch {epoch}/{epochs}")));
         }
         MdnProgress::Batch { nll, pairs_per_s } => {
             if let Some(b) = &current {
@@ -50,11 +98,12 @@ pub fn train_mdn_with_progress(
         MdnProgress::EpochEnd(row) => {
             if let Some(b) = current.take() {
                 b.finish_and_clear();
+                lines.multi.remove(&b);
             }
-            eprintln!(
+            lines.line(&format!(
                 "epoch {:>3}: train NLL {:.4}  val NLL {:.4}  {:.1} s  {:.1} pairs/s",
                 row.epoch, row.train_nll, row.val_nll, row.seconds, row.pairs_per_s
-            );
+            ));
         }
     })?;
     Ok(state)
@@ -86,9 +135,17 @@ fn train_cameras(data: &Path) -> Result<Vec<String>> {
     Ok(out)
 }
 
+/// The default number of per-camera trainings at once: the machine's cores.
+pub fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(1, usize::from)
+}
+
 /// Trains one network per camera (`cfg.train.cameras`, or every camera with frames in the
-/// train split), each in `out/<CAMERA>/` on that camera's streams only; with `resume`,
-/// finished networks are skipped and unfinished ones continue. Returns the cameras.
+/// train split), each in `out/<CAMERA>/` on that camera's streams only, `jobs` of them at once
+/// (each on its own thread; burn's CPU kernels use one core for much of a small network's step,
+/// so two trainings side by side make ~1.6× the pairs per second of one on two cores). With
+/// `resume`, finished networks are skipped and unfinished ones continue. The networks do not
+/// depend on `jobs`. Returns the cameras; the first error, after the other trainings end.
 pub fn train_per_camera(
     data: &Path,
     cfg: &MdnConfig,
@@ -96,29 +153,71 @@ pub fn train_per_camera(
     resume: bool,
     init: Option<&Path>,
     dev: &Device,
+    jobs: usize,
 ) -> Result<Vec<String>> {
     let cameras = if cfg.train.cameras.is_empty() {
         train_cameras(data)?
     } else {
         cfg.train.cameras.clone()
     };
-    for (i, cam) in cameras.iter().enumerate() {
-        let mut one = cfg.clone();
-        one.train.cameras = vec![cam.clone()];
+    let mut todo = Vec::new();
+    for cam in &cameras {
         let run = MdnRun::new(out.join(cam));
         let done = run.state()?.map_or(0, |s| s.history.len());
-        if resume && done >= one.train.epochs {
+        if resume && done >= cfg.train.epochs {
             eprintln!("{cam}: finished ({done} epochs)");
-            continue;
+        } else {
+            todo.push((cam.clone(), run, resume && done > 0));
         }
-        eprintln!(
-            "network {}/{} (camera {cam}) in {}",
-            i + 1,
-            cameras.len(),
-            run.run.dir.display()
-        );
-        train_mdn_with_progress(data, &one, &run, resume && done > 0, init, dev)?;
     }
+    let jobs = jobs.clamp(1, todo.len().max(1));
+    if !todo.is_empty() {
+        eprintln!(
+            "{} networks to train in {}, {jobs} at a time: {}",
+            todo.len(),
+            out.display(),
+            todo.iter()
+                .map(|(c, ..)| c.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let next = AtomicUsize::new(0);
+    let lines = Lines::new("");
+    let results: Vec<Result<()>> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..jobs)
+            .map(|_| {
+                scope.spawn(|| -> Result<()> {
+                    let mut first_error = Ok(());
+                    loop {
+                        let i = next.fetch_add(1, Ordering::SeqCst);
+                        let Some((cam, run, resume)) = todo.get(i) else {
+                            return first_error;
+                        };
+                        let mut one = cfg.clone();
+                        one.train.cameras = vec![cam.clone()];
+                        let lines = lines.labelled(cam);
+                        lines.line(&format!("training in {}", run.run.dir.display()));
+                        let r = train_with_lines(data, &one, run, *resume, init, dev, &lines);
+                        match r {
+                            Ok(s) => lines.line(&format!("best validation NLL {:.4}", s.best_val)),
+                            Err(e) => {
+                                lines.line(&format!("failed: {e}"));
+                                if first_error.is_ok() {
+                                    first_error = Err(e);
+                                }
+                            }
+                        }
+                    }
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            .collect()
+    });
+    results.into_iter().collect::<Result<Vec<()>>>()?;
     Ok(cameras)
 }
 

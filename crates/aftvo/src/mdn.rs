@@ -55,6 +55,8 @@ pub fn train(a: &TrainMdnArgs) -> Result<()> {
             a.resume,
             a.init.as_deref(),
             &dev,
+            a.jobs
+                .map_or_else(aftvo_experiment::mdn::default_jobs, usize::from),
         )?;
         eprintln!(
             "{} networks in {}; next: aftvo predict mdn --run {} --data {} --out DIR",

@@ -259,9 +259,11 @@ fn per_camera_networks_train_and_predict_together() {
     let data = tmp.path().join("img");
     rendered(&data);
     let cfg = tmp.path().join("tiny.toml");
-    std::fs::write(&cfg, format!("{TINY}mean_weight = 5.0\n")).unwrap();
+    // Dropout on, so that the networks' random draws are part of the comparison below.
+    let tiny = TINY.replace("dropout = 0.0", "dropout = 0.2");
+    std::fs::write(&cfg, format!("{tiny}mean_weight = 5.0\n")).unwrap();
     let run = tmp.path().join("run");
-    let train = |extra: &[&str]| {
+    let train_in = |run: &Path, extra: &[&str]| {
         let mut args = vec![
             "train",
             "mdn",
@@ -270,7 +272,7 @@ fn per_camera_networks_train_and_predict_together() {
             "--config",
             s(&cfg),
             "--out",
-            s(&run),
+            s(run),
             "--per-camera",
             "--cameras",
             "CAM_FRONT,CAM_BACK",
@@ -278,7 +280,9 @@ fn per_camera_networks_train_and_predict_together() {
         args.extend_from_slice(extra);
         aftvo(&args)
     };
-    let r = train(&[]);
+    let train = |extra: &[&str]| train_in(&run, extra);
+    // Two networks at once, each on its own thread.
+    let r = train(&["--jobs", "2"]);
     ok(&r);
     for cam in ["CAM_FRONT", "CAM_BACK"] {
         let state: serde_json::Value =
@@ -335,6 +339,13 @@ fn per_camera_networks_train_and_predict_together() {
         assert_eq!((x.t, &x.camera), (y.t, &y.camera));
         assert!((x.mean()[2] - y.mean()[2]).abs() < 1e-4 * (1.0 + y.mean()[2].abs()));
     }
+    // Trained one after the other, the networks are the same (the random draws of one
+    // training do not depend on another running beside it).
+    let run1 = tmp.path().join("run1");
+    ok(&train_in(&run1, &["--jobs", "1"]));
+    let pred1 = tmp.path().join("pred-jobs1");
+    ok(&predict(&[&run1], &data, &pred1, &[]));
+    assert_eq!(both, first_sequence(&pred1));
     // A camera served by two runs is refused, naming both.
     let e = fails(&predict(
         &[&run, &front_run],
