@@ -71,6 +71,9 @@ pub struct MdnTrainConfig {
     pub clips_per_epoch: usize,
     /// Adam's learning rate.
     pub lr: f64,
+    /// The learning rate at the last step as a fraction of `lr`, reached along a cosine over
+    /// all the epochs' steps (1: constant).
+    pub lr_decay: f64,
     /// Adam β₁.
     pub beta1: f64,
     /// Adam β₂.
@@ -99,6 +102,7 @@ impl Default for MdnTrainConfig {
             clip_len: 6,
             clips_per_epoch: 320,
             lr: 1e-3,
+            lr_decay: 1.0,
             beta1: 0.9,
             beta2: 0.999,
             seed: 1,
@@ -144,12 +148,15 @@ impl MdnConfig {
 
     /// One camera's network (`train mdn --per-camera`) on a CPU: the small network at 80 × 45
     /// (2.9× the training pairs per second of 160 × 90), 15 epochs at lr 3e-4 (steady where
-    /// 1e-3 oscillates), the mean's squared error beside the NLL.
+    /// 1e-3 oscillates) decayed along a cosine to 2 % of it (at 6 epochs: translation 0.261 /
+    /// 0.290 m on two test cameras against 0.362 / 0.294 at a constant rate), the mean's
+    /// squared error beside the NLL.
     pub fn per_camera() -> Self {
         let mut c = MdnConfig::small();
         c.model.input = [80, 45];
         c.train.epochs = 15;
         c.train.lr = 3e-4;
+        c.train.lr_decay = 0.02;
         c
     }
 
@@ -255,6 +262,7 @@ impl MdnConfig {
         count("train.clip_len", t.clip_len, 1, 1000)?;
         count("train.clips_per_epoch", t.clips_per_epoch, 1, 10_000_000)?;
         positive("train.lr", t.lr, 1.0)?;
+        in_range("train.lr_decay", t.lr_decay, 0.0, 1.0)?;
         in_range("train.beta1", t.beta1, 0.0, 0.999_999)?;
         in_range("train.beta2", t.beta2, 0.0, 0.999_999_999)?;
         in_range("train.photometric", t.photometric, 0.0, 0.9)?;
@@ -294,6 +302,26 @@ mod tests {
             let text = std::fs::read_to_string(format!("{dir}{file}")).unwrap();
             assert_eq!(MdnConfig::from_toml(&text).unwrap(), preset, "{file}");
         }
+    }
+
+    #[test]
+    fn the_learning_rate_decays_along_a_cosine_to_its_final_fraction() {
+        use crate::mdn::train::scheduled_lr;
+        let mut t = MdnTrainConfig {
+            lr: 1e-3,
+            lr_decay: 0.1,
+            ..MdnTrainConfig::default()
+        };
+        let lrs: Vec<f64> = (0..101).map(|s| scheduled_lr(&t, s, 101)).collect();
+        assert!((lrs[0] - 1e-3).abs() < 1e-15);
+        assert!((lrs[100] - 1e-4).abs() < 1e-15);
+        // Half-way: the mean of the two ends.
+        assert!((lrs[50] - 5.5e-4).abs() < 1e-12, "{}", lrs[50]);
+        assert!(lrs.windows(2).all(|w| w[1] < w[0]));
+        // Beyond the planned steps: the final rate.
+        assert!((scheduled_lr(&t, 500, 101) - 1e-4).abs() < 1e-15);
+        t.lr_decay = 1.0;
+        assert!((0..101).all(|s| scheduled_lr(&t, s, 101) == 1e-3));
     }
 
     #[test]

@@ -160,6 +160,18 @@ pub enum MdnProgress<'a> {
     EpochEnd(&'a MdnEpoch),
 }
 
+/// The learning rate of step `step` (0-based) of `steps`: `lr` decayed along a cosine to
+/// `lr × lr_decay` at the last step (constant when `lr_decay` is 1).
+pub fn scheduled_lr(t: &super::config::MdnTrainConfig, step: usize, steps: usize) -> f64 {
+    let progress = if steps > 1 {
+        (step.min(steps - 1)) as f64 / (steps - 1) as f64
+    } else {
+        0.0
+    };
+    let cosine = 0.5 * (1.0 + (std::f64::consts::PI * progress).cos());
+    t.lr * (t.lr_decay + (1.0 - t.lr_decay) * cosine)
+}
+
 /// Initialises every lazy parameter of a module (burn draws a parameter's initial value at its
 /// first use).
 struct Materialise;
@@ -349,7 +361,8 @@ pub fn train_mdn(
         });
         let t0 = Instant::now();
         let (mut sum, mut pairs) = (0.0, 0usize);
-        for chunk in batches {
+        let per_epoch = batches.len();
+        for (i, chunk) in batches.into_iter().enumerate() {
             let (x, y) = clip_batch(&train, chunk, &cfg, &train_device);
             let codes = chunk
                 .iter()
@@ -371,7 +384,9 @@ pub fn train_mdn(
                 return Err(NnError::Diverged { epoch, loss: value });
             }
             let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = optim.step(cfg.train.lr, model, grads);
+            let step = (epoch - 1) * per_epoch + i;
+            let lr = scheduled_lr(&cfg.train, step, cfg.train.epochs * per_epoch);
+            model = optim.step(lr, model, grads);
             sum += value * (chunk.len() * l) as f64;
             pairs += chunk.len() * l;
             progress(MdnProgress::Batch {
