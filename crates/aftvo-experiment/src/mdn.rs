@@ -143,7 +143,7 @@ pub fn default_jobs() -> usize {
 /// Trains one network per camera (`cfg.train.cameras`, or every camera with frames in the
 /// train split), each in `out/<CAMERA>/` on that camera's streams only, `jobs` of them at once
 /// (each on its own thread; burn's CPU kernels use one core for much of a small network's step,
-/// so two trainings side by side make ~1.6× the pairs per second of one on two cores). With
+/// so two trainings side by side make 1.4–1.8× the pairs per second of one on two cores). With
 /// `resume`, finished networks are skipped and unfinished ones continue. The networks do not
 /// depend on `jobs`. Returns the cameras; the first error, after the other trainings end.
 pub fn train_per_camera(

@@ -315,6 +315,10 @@ pub fn demo(d: &Demo) -> Result<Outcome> {
 pub struct ImageDemo {
     /// MDN-VO's configuration.
     pub mdn: aftvo_nn::mdn::MdnConfig,
+    /// One network per camera (`train mdn --per-camera`), else one shared by every camera.
+    pub per_camera: bool,
+    /// Per-camera networks trained at once.
+    pub jobs: usize,
     /// Rendered frame size.
     pub images: aftvo_sim::render::ImageOptions,
 }
@@ -324,7 +328,7 @@ pub struct ImageDemo {
 /// Measurements the fusion methods read), then runs the demo's Table III on those
 /// Measurements; MDN-VO's evaluation on the test split goes into the report.
 pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::predict::MdnEval)> {
-    use crate::mdn::{MdnNetworks, predict_dataset, train_mdn_with_progress};
+    use crate::mdn::{MdnNetworks, predict_dataset, train_mdn_with_progress, train_per_camera};
     use aftvo_nn::mdn::train::MdnRun;
     let images = d.out.join("images");
     if !images.join("dataset.json").exists() {
@@ -345,16 +349,26 @@ pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::
     }
     let dev = aftvo_nn::DeviceKind::Cpu.device()?;
     let run = MdnRun::new(d.out.join("runs").join("mdn"));
-    let done = run.state()?.map_or(0, |s| s.history.len());
-    if done < im.mdn.train.epochs {
+    let what = format!(
+        "{} epochs × {} clips of {} pairs",
+        im.mdn.train.epochs, im.mdn.train.clips_per_epoch, im.mdn.train.clip_len
+    );
+    if im.per_camera {
+        // Finished networks are skipped, unfinished ones resumed.
         eprintln!(
-            "· training MDN-VO ({} epochs × {} clips of {} pairs) in {}",
-            im.mdn.train.epochs,
-            im.mdn.train.clips_per_epoch,
-            im.mdn.train.clip_len,
+            "· training one MDN-VO network per camera ({what} each) in {}",
             run.run.dir.display()
         );
-        train_mdn_with_progress(&images, &im.mdn, &run, done > 0, None, &dev)?;
+        train_per_camera(&images, &im.mdn, &run.run.dir, true, None, &dev, im.jobs)?;
+    } else {
+        let done = run.state()?.map_or(0, |s| s.history.len());
+        if done < im.mdn.train.epochs {
+            eprintln!(
+                "· training MDN-VO, one network for every camera ({what}) in {}",
+                run.run.dir.display()
+            );
+            train_mdn_with_progress(&images, &im.mdn, &run, done > 0, None, &dev)?;
+        }
     }
     let data = d.out.join("data");
     let eval_path = data.join("mdn_eval.json");
@@ -375,7 +389,11 @@ pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::
         s.eval
             .ok_or_else(|| crate::ExperimentError::InvalidOption {
                 name: "images",
-                reason: "the rendered sequences have no ground truth".into(),
+                reason: format!(
+                    "no test sequence with ground truth to evaluate MDN-VO on ({} sequences \
+                     rendered, split per condition: render more, e.g. --sequences 10)",
+                    d.sequences
+                ),
             })?
     };
     let outcome = demo(d)?;

@@ -1015,25 +1015,30 @@ pub struct DemoArgs {
     /// Output folder (data/, runs/, REPORT.md, plots).
     #[arg(long, default_value = "demo-out")]
     pub out: PathBuf,
-    /// Sequences to generate (nuScenes preset); default 100, or 12 with --images.
+    /// Sequences to generate (nuScenes preset); default 100, or 36 with --images.
     #[arg(long)]
     pub sequences: Option<usize>,
     /// Length of each sequence, s; default 30, or 10 with --images.
     #[arg(long)]
     pub seconds: Option<f64>,
-    /// The paper's whole pipeline from pixels: render every camera's images, train MDN-VO on
-    /// them, predict every camera's Measurements with it, then fuse those (≈ 20 min on 2 cores).
+    /// The paper's whole pipeline from pixels: render every camera's images, train one MDN-VO
+    /// network per camera on them, predict every camera's Measurements, then fuse those
+    /// (20–25 min on 2 cores).
     #[arg(long)]
     pub images: bool,
-    /// Rendered frame size with --images.
-    #[arg(long, default_value = "160x90")]
+    /// Rendered frame size with --images (the MDN-VO network's input).
+    #[arg(long, default_value = "80x45")]
     pub image_size: aftvo_sim::render::ImageOptions,
-    /// MDN-VO configuration with --images: `small`, `camera`, `paper` or a TOML file.
-    #[arg(long, default_value = "small")]
+    /// MDN-VO configuration with --images: `camera`, `small`, `paper` or a TOML file.
+    #[arg(long, default_value = "camera")]
     pub mdn_config: String,
-    /// MDN-VO training epochs with --images, default the configuration's.
+    /// MDN-VO training epochs with --images (per network), default 6.
     #[arg(long)]
     pub mdn_epochs: Option<usize>,
+    /// With --images: one MDN-VO network shared by every camera instead of one per camera
+    /// (which learns less at a CPU budget; see README "MDN-VO").
+    #[arg(long, requires = "images")]
+    pub mdn_shared: bool,
     /// AFT configuration: `small`, `paper` or a TOML file.
     #[arg(long, default_value = "small")]
     pub config: String,
@@ -1116,7 +1121,7 @@ pub struct TrainMdnArgs {
     #[arg(long)]
     pub per_camera: bool,
     /// With --per-camera: networks trained at once, each on its own thread (default: the
-    /// number of cores; on 2 cores two at once make ~1.6× the pairs per second of one). The
+    /// number of cores; on 2 cores two at once make 1.4–1.8× the pairs per second of one). The
     /// networks are the same whatever the number.
     #[arg(long, value_name = "N", requires = "per_camera", value_parser = clap::value_parser!(u16).range(1..))]
     pub jobs: Option<u16>,

@@ -29,11 +29,18 @@ pub fn paper(a: &PaperArgs) -> Result<()> {
     Ok(())
 }
 
+/// `demo --images`'s default number of rendered sequences (× 10 s).
+const IMAGE_DEMO_SEQUENCES: usize = 36;
+/// `demo --images`'s default MDN-VO epochs per network.
+const IMAGE_DEMO_EPOCHS: usize = 6;
+
 /// `aftvo demo`: generate, train, fuse, compare, report.
 pub fn demo(a: &DemoArgs) -> Result<()> {
     let d = Demo {
         out: a.out.clone(),
-        sequences: a.sequences.unwrap_or(if a.images { 12 } else { 100 }),
+        sequences: a
+            .sequences
+            .unwrap_or(if a.images { IMAGE_DEMO_SEQUENCES } else { 100 }),
         seconds: a.seconds.unwrap_or(if a.images { 10.0 } else { 30.0 }),
         config: a.config.clone(),
         epochs: a.epochs,
@@ -43,15 +50,15 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
     };
     if a.images {
         let mut mdn = crate::mdn::named_config(&a.mdn_config)?;
-        if let Some(e) = a.mdn_epochs {
-            mdn.train.epochs = e;
-        }
+        mdn.train.epochs = a.mdn_epochs.unwrap_or(IMAGE_DEMO_EPOCHS);
         mdn.model.input = [a.image_size.width, a.image_size.height];
         mdn.validate().map_err(|e| anyhow::anyhow!(e))?;
         let (o, eval) = paper::demo_images(
             &d,
             &paper::ImageDemo {
                 mdn,
+                per_camera: !a.mdn_shared,
+                jobs: aftvo_experiment::mdn::default_jobs(),
                 images: a.image_size,
             },
         )?;

@@ -5,8 +5,6 @@ mod common;
 use common::*;
 use std::path::Path;
 
-const TINY: &str = "[model]\nd_model = 16\nd_ff = 32\nn_heads = 2\nencoder_layers = 1\ndecoder_layers = 1\n[train]\nepochs = 2\nwindows_per_epoch = 16\nbatch_size = 8\n";
-
 fn synth(dir: &Path, sequences: &str, seconds: &str) -> std::path::PathBuf {
     let data = dir.join("data");
     ok(&aftvo(&[
@@ -169,7 +167,7 @@ fn experiment_paper_writes_every_table_and_reuses_its_runs() {
     let dir = tempfile::tempdir().unwrap();
     let data = synth(dir.path(), "10", "6");
     let cfg = dir.path().join("tiny.toml");
-    std::fs::write(&cfg, TINY).unwrap();
+    std::fs::write(&cfg, TINY_AFT).unwrap();
     let rep = dir.path().join("report");
     let args = [
         "experiment",
@@ -265,7 +263,7 @@ fn experiment_paper_writes_every_table_and_reuses_its_runs() {
 fn demo_runs_end_to_end() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("tiny.toml");
-    std::fs::write(&cfg, TINY).unwrap();
+    std::fs::write(&cfg, TINY_AFT).unwrap();
     let out_dir = dir.path().join("demo-out");
     let out = aftvo(&[
         "demo",

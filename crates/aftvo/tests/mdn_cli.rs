@@ -410,3 +410,67 @@ fn nuscenes_fixture_jpeg_frames_train_and_predict() {
     assert_eq!(summary["measurements"], 2 * 6 * 48, "{summary}");
     assert!(summary["eval"]["nll"].as_f64().unwrap().is_finite());
 }
+
+#[test]
+fn the_image_demo_trains_a_network_per_camera_and_fuses_their_outputs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (mdn, aft) = (tmp.path().join("mdn.toml"), tmp.path().join("aft.toml"));
+    std::fs::write(&mdn, TINY).unwrap();
+    std::fs::write(&aft, common::TINY_AFT).unwrap();
+    let out = tmp.path().join("demo");
+    let r = aftvo(&[
+        "demo",
+        "--images",
+        "--out",
+        s(&out),
+        "--sequences",
+        "10",
+        "--seconds",
+        "3",
+        "--image-size",
+        "64x36",
+        "--mdn-config",
+        s(&mdn),
+        "--mdn-epochs",
+        "1",
+        "--config",
+        s(&aft),
+        "--epochs",
+        "1",
+        "--windows-per-epoch",
+        "16",
+    ]);
+    ok(&r);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("one MDN-VO network per camera"), "{err}");
+    // One network per camera of the rig, each trained on its own camera only.
+    let cameras = [
+        "CAM_FRONT",
+        "CAM_FRONT_RIGHT",
+        "CAM_BACK_RIGHT",
+        "CAM_BACK",
+        "CAM_BACK_LEFT",
+        "CAM_FRONT_LEFT",
+    ];
+    for cam in cameras {
+        let state: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("runs/mdn").join(cam).join("mdn.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(state["cameras"], serde_json::json!([cam]), "{state}");
+    }
+    // Every camera's Measurements come from its network, and the report has MDN-VO's own
+    // figures beside the fusion's.
+    let first = sorted_measurements(
+        &std::fs::read_to_string(out.join("data/seq_0000/measurements.jsonl")).unwrap(),
+    );
+    for cam in cameras {
+        assert!(first.iter().any(|m| m.camera == cam), "no {cam}");
+    }
+    assert!(first.iter().all(|m| m.truth.is_none()));
+    let md = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
+    assert!(md.contains("## MDN-VO from the rendered images"), "{md}");
+    for needle in ["## Table III", "EKF", "CAM_BACK_LEFT"] {
+        assert!(md.contains(needle), "missing {needle}");
+    }
+}

@@ -7,8 +7,6 @@ use std::io::Write;
 use std::path::Path;
 use std::process::{Command, Stdio};
 
-const TINY: &str = "[model]\nd_model = 16\nd_ff = 32\nn_heads = 2\nencoder_layers = 1\ndecoder_layers = 1\n[train]\nepochs = 2\nwindows_per_epoch = 16\nbatch_size = 8\n";
-
 #[test]
 fn train_fuse_stream_and_single_camera_end_to_end() {
     let dir = tempfile::tempdir().unwrap();
@@ -29,7 +27,7 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
         s(&data),
     ]));
     let cfg = dir.path().join("tiny.toml");
-    std::fs::write(&cfg, TINY).unwrap();
+    std::fs::write(&cfg, TINY_AFT).unwrap();
     let run = dir.path().join("run");
     let out = aftvo(&[
         "train",

@@ -4,6 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// A tiny AFT configuration (d 16, one layer each side) that trains in seconds.
+pub const TINY_AFT: &str = "[model]\nd_model = 16\nd_ff = 32\nn_heads = 2\nencoder_layers = 1\ndecoder_layers = 1\n[train]\nepochs = 2\nwindows_per_epoch = 16\nbatch_size = 8\n";
+
 /// Runs the binary.
 pub fn aftvo(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_aftvo"))
