@@ -444,14 +444,7 @@ fn the_image_demo_trains_a_network_per_camera_and_fuses_their_outputs() {
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(err.contains("one MDN-VO network per camera"), "{err}");
     // One network per camera of the rig, each trained on its own camera only.
-    let cameras = [
-        "CAM_FRONT",
-        "CAM_FRONT_RIGHT",
-        "CAM_BACK_RIGHT",
-        "CAM_BACK",
-        "CAM_BACK_LEFT",
-        "CAM_FRONT_LEFT",
-    ];
+    let cameras = aftvo_data::nuscenes::CAMERAS;
     for cam in cameras {
         let state: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(out.join("runs/mdn").join(cam).join("mdn.json")).unwrap(),
