@@ -10,11 +10,15 @@ PyTorch's (below 1: aftvo is faster).
 
     cargo build --release -p aftvo
     ~/.cache/aftvo/torch-venv/bin/python bench/mdn_torch_reference.py --aftvo target/release/aftvo --threads 2
+
+`--device torch` times an aftvo built with `--features tch` on LibTorch's CPU kernels (README
+"Performance"); its LibTorch gets the same thread count through OMP_NUM_THREADS.
 """
 
 import argparse
 import json
 import math
+import os
 import subprocess
 import time
 import tomllib
@@ -118,6 +122,7 @@ def main():
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--pairs", type=int, default=256)
+    ap.add_argument("--device", default="cpu", help="aftvo's --device: cpu (burn's flex) or torch (LibTorch)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     text = subprocess.run([a.aftvo, "train", "mdn", "--print-config", "--config", a.config], check=True,
@@ -126,13 +131,15 @@ def main():
     rows = []
     for r in range(a.rounds):
         out = subprocess.run([a.aftvo, "bench", "mdn", "--json", "--config", a.config, "--steps", str(a.steps),
-                              "--pairs", str(a.pairs)], check=True, capture_output=True, text=True).stdout
+                              "--pairs", str(a.pairs), "--device", a.device], check=True, capture_output=True,
+                             text=True, env={**os.environ, "OMP_NUM_THREADS": str(a.threads)}).stdout
         ours = json.loads(out)
         tt, tp = torch_side(cfg, a.steps, a.pairs)
         rows.append((ours["train_pairs_per_s"], tt, ours["predict_pairs_per_s"], tp))
         print(f"round {r + 1}: training aftvo {rows[-1][0]:.1f} / torch {tt:.1f} pairs/s; "
               f"prediction aftvo {rows[-1][2]:.1f} / torch {tp:.1f} pairs/s")
     med = lambda i: sorted(x[i] for x in rows)[len(rows) // 2]
+    print(f"aftvo on --device {a.device}, {a.rounds} rounds")
     print(f"median: training aftvo {med(0):.1f}, PyTorch {torch.__version__} {med(1):.1f} pairs/s "
           f"→ aftvo time / PyTorch time = {med(1) / med(0):.2f}")
     print(f"median: prediction aftvo {med(2):.1f}, PyTorch {med(3):.1f} pairs/s "

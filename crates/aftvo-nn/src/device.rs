@@ -11,6 +11,9 @@ pub enum DeviceKind {
     Cpu,
     /// An NVIDIA GPU (the `cuda` feature).
     Cuda,
+    /// LibTorch on the CPU through burn's `tch` backend (the `tch` feature): PyTorch's own
+    /// kernels, from an installed PyTorch (`LIBTORCH_USE_PYTORCH=1` at build time).
+    Torch,
 }
 
 impl DeviceKind {
@@ -23,6 +26,13 @@ impl DeviceKind {
             #[cfg(not(feature = "cuda"))]
             DeviceKind::Cuda => Err(NnError::Device(
                 "this aftvo was built without CUDA; rebuild with `cargo build --release --features cuda`"
+                    .into(),
+            )),
+            #[cfg(feature = "tch")]
+            DeviceKind::Torch => Ok(Device::libtorch()),
+            #[cfg(not(feature = "tch"))]
+            DeviceKind::Torch => Err(NnError::Device(
+                "this aftvo was built without LibTorch; rebuild with `LIBTORCH_USE_PYTORCH=1 cargo build --release --features tch` in a Python environment with PyTorch 2.9.0 (README \"Performance\")"
                     .into(),
             )),
         }

@@ -853,6 +853,8 @@ value_enum! {
         Cpu => Cpu,
         /// NVIDIA GPU (build with --features cuda)
         Cuda => Cuda,
+        /// LibTorch's CPU kernels through burn's tch backend (build with --features tch)
+        Torch => Torch,
     }
 }
 

@@ -467,3 +467,34 @@ fn the_image_demo_trains_a_network_per_camera_and_fuses_their_outputs() {
         assert!(md.contains(needle), "missing {needle}");
     }
 }
+
+#[test]
+fn bench_mdn_prints_throughput_and_names_a_backend_this_build_lacks() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let base = [
+        "bench",
+        "mdn",
+        "--config",
+        s(&cfg),
+        "--steps",
+        "1",
+        "--pairs",
+        "4",
+    ];
+    // The keys bench/mdn_torch_reference.py reads.
+    let out = ok(&aftvo(&[&base[..], &["--json"]].concat()));
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    for key in ["train_pairs_per_s", "predict_pairs_per_s"] {
+        let x = v[key].as_f64().unwrap_or_else(|| panic!("{key} in {out}"));
+        assert!(x.is_finite() && x > 0.0, "{key} = {x}");
+    }
+    // LibTorch is an opt-in feature: without it the error says how to build it.
+    if cfg!(not(feature = "tch")) {
+        let r = aftvo(&[&base[..], &["--device", "torch"]].concat());
+        assert!(!r.status.success());
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(err.contains("--features tch"), "{err}");
+    }
+}
