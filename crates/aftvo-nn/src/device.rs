@@ -32,7 +32,7 @@ impl DeviceKind {
             DeviceKind::Torch => Ok(Device::libtorch()),
             #[cfg(not(feature = "tch"))]
             DeviceKind::Torch => Err(NnError::Device(
-                "this aftvo was built without LibTorch; rebuild with `LIBTORCH_USE_PYTORCH=1 cargo build --release --features tch` in a Python environment with PyTorch 2.9.0 (README \"Performance\")"
+                "this aftvo was built without LibTorch; rebuild with `LIBTORCH_USE_PYTORCH=1 cargo build --release --features tch` in a Python environment with PyTorch 2.9.0 (docs/performance.md)"
                     .into(),
             )),
         }
