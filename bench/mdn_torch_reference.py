@@ -11,7 +11,7 @@ PyTorch's (below 1: aftvo is faster).
     cargo build --release -p aftvo
     ~/.cache/aftvo/torch-venv/bin/python bench/mdn_torch_reference.py --aftvo target/release/aftvo --threads 2
 
-`--device torch` times an aftvo built with `--features tch` on LibTorch's CPU kernels 
+`--device torch` times an aftvo built with `--features tch` on LibTorch's CPU kernels
 (docs/performance.md); its LibTorch gets the same thread count through OMP_NUM_THREADS.
 """
 
