@@ -154,6 +154,12 @@ pub struct TrainConfig {
     /// fusion (`aftvo fuse --lag 0`) does; otherwise its end falls anywhere up to a query period
     /// after it.
     pub causal_windows: f64,
+    /// Each batch is split into this many micro-batches whose forward and backward passes run in
+    /// parallel (on rayon's pool), gradients summed (weighted as the whole batch's mean) before
+    /// Adam's step: burn's CPU backend runs the many small operations of a step on one core.
+    /// Each micro-batch's dropout has its own seed, so a run is reproducible for a given value
+    /// (whatever the thread count); 1 is the whole batch at once.
+    pub micro_batches: usize,
 }
 
 impl Default for TrainConfig {
@@ -174,6 +180,7 @@ impl Default for TrainConfig {
             calibrate: true,
             source_dropout: 0.0,
             causal_windows: 0.5,
+            micro_batches: 2,
         }
     }
 }
@@ -290,6 +297,7 @@ impl AftConfig {
             }
         }
         count("train.batch_size", t.batch_size, 1, 65536)?;
+        count("train.micro_batches", t.micro_batches, 1, 64)?;
         positive("train.lr", t.lr, 1.0)?;
         below("train.beta1", f64::from(t.beta1), 0.0, 1.0)?;
         below("train.beta2", f64::from(t.beta2), 0.0, 1.0)?;
@@ -319,5 +327,24 @@ impl AftConfig {
     /// Features of one input token.
     pub fn feature_dim(&self) -> usize {
         13 * self.model.components
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_config_files_are_the_presets() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/");
+        for (file, preset) in [
+            ("aft-small.toml", AftConfig::small()),
+            ("aft-paper.toml", AftConfig::paper()),
+        ] {
+            let text = std::fs::read_to_string(format!("{dir}{file}")).unwrap();
+            let (cfg, defaults) = AftConfig::from_toml_with_defaults(&text).unwrap();
+            assert!(defaults.is_empty(), "{file} does not set {defaults:?}");
+            assert_eq!(cfg, preset, "{file}");
+        }
     }
 }

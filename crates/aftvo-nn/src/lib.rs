@@ -11,9 +11,11 @@
 #![warn(missing_docs)]
 
 pub mod batch;
+pub mod bench;
 pub mod config;
 pub mod data;
 pub mod device;
+pub mod dropout;
 pub mod error;
 pub mod features;
 pub mod fuse;

@@ -7,6 +7,8 @@
 
 use crate::batch::Batch;
 use crate::config::{AftConfig, Feedback, Prior, TimeEncoding};
+use crate::dropout;
+use aftvo_core::rng::Rng;
 use burn::module::Module;
 use burn::nn::activation::ActivationConfig;
 use burn::nn::attention::generate_autoregressive_mask;
@@ -185,8 +187,9 @@ impl Aft {
         Some(rows.reshape([b, l, d]))
     }
 
-    /// The encoder's memory `[B, N, d]` for a batch.
-    pub fn encode(&self, batch: &Batch) -> Tensor<3> {
+    /// The tokens' embedding `[B, N, d]` before dropout: Linear + time encoding + source
+    /// encoding.
+    fn token_embedding(&self, batch: &Batch) -> Tensor<3> {
         let mut x = self.input.forward(batch.features.clone());
         if let Some(pe) = self.positional(batch.token_pos.clone()) {
             x = x + pe;
@@ -194,14 +197,19 @@ impl Aft {
         if self.source_encoding {
             x = x + self.source.forward(batch.token_camera.clone());
         }
-        let x = self.dropout.forward(x);
+        x
+    }
+
+    /// The encoder's memory `[B, N, d]` for a batch.
+    pub fn encode(&self, batch: &Batch) -> Tensor<3> {
+        let x = self.dropout.forward(self.token_embedding(batch));
         self.encoder
             .forward(TransformerEncoderInput::new(x).mask_pad(batch.token_pad.clone()))
     }
 
     /// Embeds decoder inputs `[B, U, 6]` with their steps' priors `[B, U, 12]` at query
-    /// positions `[B, U]`.
-    fn embed_targets(
+    /// positions `[B, U]` (before dropout).
+    fn target_embedding(
         &self,
         decoder_in: Tensor<3>,
         prior: Tensor<3>,
@@ -220,7 +228,39 @@ impl Aft {
         if let Some(pe) = self.positional(query_pos) {
             y = y + pe;
         }
-        self.dropout.forward(y)
+        y
+    }
+
+    fn embed_targets(
+        &self,
+        decoder_in: Tensor<3>,
+        prior: Tensor<3>,
+        query_pos: Tensor<2, Int>,
+    ) -> Tensor<3> {
+        self.dropout
+            .forward(self.target_embedding(decoder_in, prior, query_pos))
+    }
+
+    /// The teacher-forced forward pass of training: [`Aft::forward`] with every dropout drawn
+    /// from `rng` by [`crate::dropout`] (fast, and reproducible whichever thread runs it).
+    pub fn forward_train(&self, batch: &Batch, rng: &mut Rng) -> Tensor<3> {
+        let p = self.dropout.prob;
+        let x = dropout::dropout(self.token_embedding(batch), p, rng);
+        let memory = dropout::encoder(&self.encoder, x, batch.token_pad.clone(), rng);
+        let y = self.target_embedding(
+            batch.decoder_in.clone(),
+            batch.prior.clone(),
+            batch.query_pos.clone(),
+        );
+        let y = dropout::dropout(y, p, rng);
+        let [b, u, _] = y.dims();
+        let masks = dropout::DecoderMasks {
+            target_pad: batch.query_pad.clone(),
+            target_attn: generate_autoregressive_mask(b, u, &y.device()),
+            memory_pad: batch.token_pad.clone(),
+        };
+        let h = dropout::decoder(&self.decoder, y, memory, &masks, rng);
+        self.head(h, batch.prior.clone())
     }
 
     /// Teacher-forced forward pass: the relative poses `[B, U, 6]` of every query step.

@@ -9,15 +9,20 @@ use crate::data::{
 };
 use crate::error::{NnError, Result};
 use crate::features::{Calibration, CameraSet, FeatureNorm, Window};
+use crate::mdn::train::Materialise;
 use crate::model::Aft;
 use crate::run::{EpochRow, RunDir, RunState};
 use aftvo_core::dataset::{Dataset, Split};
 use aftvo_core::rng::Rng;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
+use rayon::prelude::*;
 use std::path::Path;
 use std::time::Instant;
+
+/// Tag of the dropout masks' random stream (derived from the seed and the epoch).
+const DROPOUT_STREAM: u64 = 0x0d20_9000_0000_0000;
 
 /// What training reports while it runs.
 pub enum Progress<'a> {
@@ -39,12 +44,82 @@ pub enum Progress<'a> {
     EpochEnd(&'a EpochRow),
 }
 
-fn adam(cfg: &AftConfig) -> ModuleOptimizer {
+/// Adam with the configuration's betas and epsilon.
+pub fn adam(cfg: &AftConfig) -> ModuleOptimizer {
     AdamConfig::new()
         .with_beta_1(cfg.train.beta1)
         .with_beta_2(cfg.train.beta2)
         .with_epsilon(cfg.train.epsilon)
         .init()
+}
+
+/// One optimisation step on the windows `chunk`: the paper's loss (+ the drift term), backward,
+/// Adam, with dropout drawn from `rng` ([`Aft::forward_train`]). With `train.micro_batches` > 1
+/// the batch is split and each micro-batch's forward and backward pass runs as a task of rayon's pool
+/// (with its own seed, drawn from `rng` in order: the same result for any scheduling), each loss
+/// weighted by its share of the batch's steps (windows for the drift term) so that the summed
+/// gradients are the whole batch's. Returns the updated model and the batch's loss.
+#[allow(clippy::too_many_arguments)]
+pub fn step(
+    model: Aft,
+    optim: &mut ModuleOptimizer,
+    chunk: &[Window],
+    cfg: &AftConfig,
+    n_cameras: usize,
+    device: &Device,
+    rng: &mut Rng,
+) -> (Aft, f64) {
+    let parts = cfg.train.micro_batches.clamp(1, chunk.len().max(1));
+    let total_steps: usize = chunk.iter().map(Window::steps).sum();
+    let per = chunk.len().div_ceil(parts);
+    // One micro-batch: its share-weighted objective, its gradients, its loss.
+    let run = |m: &Aft, part: &[Window], seed: u64| -> (GradientsParams, f64) {
+        let mut rng = Rng::new(seed);
+        let b = batch(part, cfg, n_cameras, device);
+        let pred = m.forward_train(&b, &mut rng);
+        let steps: usize = b.steps.iter().sum();
+        let mut loss = m
+            .loss(pred.clone(), &b, cfg.train.omega)
+            .mul_scalar(steps as f64 / total_steps.max(1) as f64);
+        if cfg.train.drift_weight > 0.0 {
+            loss = loss
+                + m.drift_loss(pred, &b, cfg.train.omega).mul_scalar(
+                    cfg.train.drift_weight * part.len() as f64 / chunk.len().max(1) as f64,
+                );
+        }
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        (GradientsParams::from_grads(loss.backward(), m), value)
+    };
+    let work: Vec<(&[Window], u64)> = chunk
+        .chunks(per.max(1))
+        .map(|p| (p, rng.next_u64()))
+        .collect();
+    let (grads, value) = if work.len() == 1 {
+        run(&model, work[0].0, work[0].1)
+    } else {
+        // Each micro-batch works on its own fork of the parameters (fresh autodiff leaves with
+        // the same parameter ids), so the passes build and walk separate graphs. burn initialises
+        // parameters lazily and a fork of an uninitialised one draws its own values: make them
+        // real first.
+        model.visit(&mut Materialise);
+        let forks: Vec<Aft> = work.iter().map(|_| model.clone().fork(device)).collect();
+        // On rayon's pool (the one burn's kernels use): nested parallel kernels are stolen by
+        // the idle worker instead of oversubscribing the cores (measured: 67–81 windows/s
+        // against 40–60 with a thread per micro-batch, small configuration on 2 cores).
+        let results: Vec<(GradientsParams, f64)> = work
+            .par_iter()
+            .zip(forks.into_par_iter())
+            .map(|(&(part, seed), m)| run(&m, part, seed))
+            .collect();
+        let mut acc = GradientsAccumulator::<Aft>::new();
+        let mut value = 0.0;
+        for (g, v) in results {
+            acc.accumulate(&model, g);
+            value += v;
+        }
+        (acc.grads(), value)
+    };
+    (optim.step(cfg.train.lr, model, grads), value)
 }
 
 /// Mean training objective (the paper's loss + the drift term) over `windows`, without
@@ -193,6 +268,7 @@ pub fn train(
                 .wrapping_add(epoch as u64),
         );
         let mut rng = Rng::derive(cfg.train.seed, epoch as u64);
+        let mut drop_rng = Rng::derive(cfg.train.seed ^ DROPOUT_STREAM, epoch as u64);
         let windows = random_windows(
             &train_seqs,
             cfg.train.windows_per_epoch,
@@ -219,21 +295,19 @@ pub fn train(
         let mut loss_sum = 0.0;
         let mut done = 0usize;
         for chunk in &batches {
-            let b = batch(chunk, &cfg, n_cameras, &train_device);
-            let pred = model.forward(&b);
-            let mut loss = model.loss(pred.clone(), &b, cfg.train.omega);
-            if cfg.train.drift_weight > 0.0 {
-                loss = loss
-                    + model
-                        .drift_loss(pred, &b, cfg.train.omega)
-                        .mul_scalar(cfg.train.drift_weight);
-            }
-            let value = loss.clone().into_scalar::<f32>() as f64;
+            let value;
+            (model, value) = step(
+                model,
+                &mut optim,
+                chunk,
+                &cfg,
+                n_cameras,
+                &train_device,
+                &mut drop_rng,
+            );
             if !value.is_finite() {
                 return Err(NnError::Diverged { epoch, loss: value });
             }
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = optim.step(cfg.train.lr, model, grads);
             loss_sum += value * chunk.len() as f64;
             done += chunk.len();
             progress(Progress::Batch {

@@ -229,6 +229,8 @@ fn resume_after_an_interruption_reproduces_the_uninterrupted_run() {
     cfg.train.windows_per_epoch = 24;
     cfg.train.batch_size = 8;
     cfg.train.epochs = 3;
+    // Micro-batches on two threads, with dropout: reproducible whatever the scheduling.
+    cfg.train.micro_batches = 2;
     let device = Device::flex();
     let full = tempfile::tempdir().unwrap();
     let whole = train(
@@ -526,4 +528,104 @@ fn the_drift_term_sees_a_constant_bias_that_the_per_step_loss_barely_sees() {
         .drift_loss(targets + alt, &b, 100.0)
         .into_scalar::<f32>();
     assert!(drift < 1e-4 / steps + 1e-9, "{drift}");
+}
+
+/// The outputs of every valid step of every window of a batch.
+fn valid_outputs(out: Tensor<3>, steps: &[usize]) -> Vec<f32> {
+    let [_, _, d] = out.dims();
+    steps
+        .iter()
+        .enumerate()
+        .flat_map(|(i, &s)| values(out.clone().slice([i..i + 1, 0..s, 0..d])))
+        .collect()
+}
+
+#[test]
+fn the_training_forward_is_burns_forward_with_its_own_dropout() {
+    let _guard = lock();
+    let device = Device::flex();
+    device.seed(4);
+    let windows = [window(9, 6, 1), window(15, 12, 2), window(4, 3, 3)];
+    let steps: Vec<usize> = windows.iter().map(Window::steps).collect();
+    let mut rng = aftvo_core::rng::Rng::new(9);
+    // The paper's decoder and the smoother prior's (the correction's last layer re-drawn, so
+    // that the transformer's output reaches the head), without dropout: burn's passes exactly.
+    for prior in [
+        aftvo_nn::config::Prior::None,
+        aftvo_nn::config::Prior::Smoother,
+    ] {
+        let mut cfg = tiny();
+        cfg.model.prior = prior;
+        let mut model = cfg.init(3, &device);
+        model.output = burn::nn::LinearConfig::new(cfg.model.d_model, 6).init(&device);
+        let b = batch(&windows, &cfg, 3, &device);
+        let ours = valid_outputs(model.forward_train(&b, &mut rng), &steps);
+        let burns = valid_outputs(model.forward(&b), &steps);
+        assert!(
+            max_diff(&ours, &burns) < 1e-5,
+            "{prior:?}: training forward differs from burn's by {}",
+            max_diff(&ours, &burns)
+        );
+    }
+    // With dropout (on an autodiff device, as in training): the seed decides the masks.
+    let ad = device.clone().autodiff();
+    let mut cfg = tiny();
+    cfg.model.dropout = 0.2;
+    let model = cfg.init(3, &ad);
+    let b = batch(&windows, &cfg, 3, &ad);
+    let run = |seed| {
+        valid_outputs(
+            model.forward_train(&b, &mut aftvo_core::rng::Rng::new(seed)),
+            &steps,
+        )
+    };
+    let plain = valid_outputs(model.forward(&b), &steps);
+    assert_eq!(run(5), run(5));
+    assert!(max_diff(&run(5), &run(6)) > 1e-3);
+    assert!(max_diff(&run(5), &plain) > 1e-3);
+}
+
+#[test]
+fn micro_batches_on_threads_step_as_the_whole_batch() {
+    let _guard = lock();
+    let ad = Device::flex().autodiff();
+    let mut cfg = tiny();
+    // The weighting of both terms: windows of unequal step counts, the drift term on.
+    cfg.train.drift_weight = 0.5;
+    let windows: Vec<Window> = (0..7)
+        .map(|i| window(5 + 3 * i, 3 + i, 10 + i as u64))
+        .collect();
+    let probe = batch(&windows, &cfg, 3, &ad);
+    let steps: Vec<usize> = windows.iter().map(Window::steps).collect();
+    let stepped = |parts: usize| {
+        ad.seed(2);
+        let mut cfg = cfg.clone();
+        cfg.train.micro_batches = parts;
+        let model = cfg.init(3, &ad);
+        // burn initialises parameters lazily, in the order of first use: use them all once
+        // in the same order in both runs.
+        let _ = model.forward(&probe);
+        let mut optim = aftvo_nn::train::adam(&cfg);
+        let mut rng = aftvo_core::rng::Rng::new(1);
+        let (mut model, mut losses) = (model, Vec::new());
+        for _ in 0..2 {
+            let (m, loss) =
+                aftvo_nn::train::step(model, &mut optim, &windows, &cfg, 3, &ad, &mut rng);
+            model = m;
+            losses.push(loss);
+        }
+        (valid_outputs(model.forward(&probe), &steps), losses)
+    };
+    let (whole, whole_loss) = stepped(1);
+    for parts in [2, 3, 7, 20] {
+        let (split, loss) = stepped(parts);
+        assert!(
+            max_diff(&whole, &split) < 1e-5,
+            "{parts} micro-batches: the stepped model differs by {}",
+            max_diff(&whole, &split)
+        );
+        for (a, b) in whole_loss.iter().zip(&loss) {
+            assert!((a - b).abs() < 1e-5 * a.abs(), "{parts}: loss {a} vs {b}");
+        }
+    }
 }

@@ -174,7 +174,7 @@ pub fn scheduled_lr(t: &super::config::MdnTrainConfig, step: usize, steps: usize
 
 /// Initialises every lazy parameter of a module (burn draws a parameter's initial value at its
 /// first use).
-struct Materialise;
+pub(crate) struct Materialise;
 
 impl burn::module::ModuleVisitor for Materialise {
     fn visit_float<const D: usize>(

@@ -1,0 +1,299 @@
+//! The AFT's workloads timed (`aftvo bench aft`, `bench/aft_torch_reference.py`): a training
+//! step, fusing one window, and streaming latency per arriving measurement.
+//!
+//! The window shape is the performance issue's: 138 tokens (six cameras at ~12 Hz over 2 s) and
+//! 20 decoder steps (queries at 10 Hz), random values of the configuration's feature width; the
+//! PyTorch reference builds the same shapes.
+
+use crate::batch::batch;
+use crate::config::{AftConfig, Feedback};
+use crate::error::Result;
+use crate::features::{Calibration, CameraSet, FeatureNorm, Window};
+use crate::fuse::{Fusion, Queries, StreamFuser};
+use crate::reference::floats;
+use aftvo_core::dataset::{Dataset, Split};
+use aftvo_core::measurement::Measurement;
+use burn::tensor::Device;
+use std::time::Instant;
+
+/// Tokens per benchmark window.
+pub const TOKENS: usize = 138;
+/// Decoder steps per benchmark window.
+pub const STEPS: usize = 20;
+/// Cameras of the benchmark windows.
+pub const CAMERAS: usize = 6;
+
+/// `n` random windows of [`TOKENS`] tokens and [`STEPS`] steps, with targets and priors.
+pub fn random_windows(cfg: &AftConfig, n: usize, seed: u64) -> Vec<Window> {
+    let mut rng = aftvo_core::rng::Rng::new(seed);
+    let dim = cfg.feature_dim();
+    (0..n)
+        .map(|_| Window {
+            features: (0..TOKENS)
+                .map(|_| (0..dim).map(|_| rng.normal() as f32).collect())
+                .collect(),
+            // Six cameras at ~12 Hz over 2 s, staggered: a token every ~14.5 ms.
+            token_t_us: (0..TOKENS)
+                .map(|i| 1_000_000 + i as i64 * 14_500 + (rng.uniform() * 5_000.0) as i64)
+                .collect(),
+            token_camera: (0..TOKENS).map(|i| i % CAMERAS).collect(),
+            query_t_us: (0..=STEPS)
+                .map(|i| 1_000_000 + i as i64 * 100_000)
+                .collect(),
+            targets: Some(
+                (0..STEPS)
+                    .map(|_| std::array::from_fn(|_| 0.2 * rng.normal() as f32))
+                    .collect(),
+            ),
+            prior: (0..STEPS)
+                .map(|_| std::array::from_fn(|_| 0.2 * rng.normal() as f32))
+                .collect(),
+        })
+        .collect()
+}
+
+/// Training throughput: windows per second over `steps` steps at the configuration's batch
+/// size (after one warm-up step): [`crate::train::step`] — batching, teacher-forced forward with
+/// dropout, the paper's loss, backward (on `train.micro_batches` threads) and Adam.
+pub fn train_windows_per_s(cfg: &AftConfig, steps: usize, device: &Device) -> Result<f64> {
+    let ad = device.clone().autodiff();
+    ad.seed(1);
+    let b = cfg.train.batch_size.max(1);
+    let windows = random_windows(cfg, b, 2);
+    let mut model = cfg.init(CAMERAS, &ad);
+    let mut optim = crate::train::adam(cfg);
+    let mut rng = aftvo_core::rng::Rng::new(3);
+    let mut step = |model: crate::Aft| {
+        let (model, loss) =
+            crate::train::step(model, &mut optim, &windows, cfg, CAMERAS, &ad, &mut rng);
+        debug_assert!(loss.is_finite());
+        model
+    };
+    model = step(model);
+    let t0 = Instant::now();
+    for _ in 0..steps.max(1) {
+        model = step(model);
+    }
+    Ok((steps.max(1) * b) as f64 / t0.elapsed().as_secs_f64())
+}
+
+/// Median time (ms) to fuse one window at batch 1 — batching, encoder, decoding of every step,
+/// reading the poses back — over `reps` repetitions (after a warm-up), with the configuration's
+/// decoder (`feedback = "none"`: one pass) or, with `feedback` given, another one; `cached`
+/// selects burn's key/value cache for the autoregressive decoder.
+pub fn fuse_window_ms(
+    cfg: &AftConfig,
+    feedback: Option<Feedback>,
+    cached: bool,
+    reps: usize,
+    device: &Device,
+) -> Result<f64> {
+    let mut cfg = cfg.clone();
+    if let Some(f) = feedback {
+        cfg.model.feedback = f;
+    }
+    device.seed(1);
+    let model = cfg.init(CAMERAS, device);
+    let w = random_windows(&cfg, 1, 5);
+    let once = || -> Result<f64> {
+        let t0 = Instant::now();
+        let b = batch(&w, &cfg, CAMERAS, device);
+        let out = floats(model.decode(&b, cached))?;
+        debug_assert_eq!(out.len(), STEPS * 6);
+        Ok(t0.elapsed().as_secs_f64() * 1e3)
+    };
+    once()?;
+    let mut times = (0..reps.max(1))
+        .map(|_| once())
+        .collect::<Result<Vec<_>>>()?;
+    Ok(percentile(&mut times, 0.5))
+}
+
+/// Latency of each arriving measurement of a stream, ms.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Latency {
+    /// Median over every push.
+    pub p50_ms: f64,
+    /// 99th percentile over every push.
+    pub p99_ms: f64,
+    /// The longest push.
+    pub max_ms: f64,
+    /// Median over the pushes that decided poses (those that ran a window).
+    pub deciding_p50_ms: f64,
+    /// Measurements pushed.
+    pub pushes: usize,
+    /// Pushes that decided at least one pose.
+    pub deciding: usize,
+}
+
+/// Streams the first training sequence of `ds` measurement by measurement through an
+/// untrained model of `cfg` (identity normalisations: the cost does not depend on the weights),
+/// queries at 10 Hz, windows of `window_s`, and times every push. `lag_s`: `Some(0)` is causal
+/// fusion (a window per query as soon as it is covered), `None` windows every half window.
+pub fn stream_latency(
+    ds: &Dataset,
+    cfg: &AftConfig,
+    window_s: f64,
+    lag_s: Option<f64>,
+    device: &Device,
+) -> Result<Latency> {
+    let cameras = CameraSet::of(ds, &[])?;
+    let n = cameras.cameras.len();
+    let seq = ds
+        .load_split(Split::Train, &[])?
+        .into_iter()
+        .next()
+        .ok_or_else(|| aftvo_core::Error::EmptySplit {
+            dir: ds.dir.clone(),
+            split: Split::Train,
+        })?;
+    device.seed(1);
+    let fusion = Fusion {
+        model: cfg.init(n, device),
+        cfg: cfg.clone(),
+        cameras,
+        norm: FeatureNorm::identity(cfg.feature_dim()),
+        calibration: Calibration::identity(n),
+        device: device.clone(),
+    };
+    let mut fuser = StreamFuser::new(&fusion, window_s, Queries::Rate(10.0))?;
+    if let Some(lag) = lag_s {
+        fuser = fuser.with_lag(lag);
+    }
+    let ms: Vec<Measurement> = seq.measurements;
+    let mut all = Vec::with_capacity(ms.len());
+    let mut deciding = Vec::new();
+    for m in ms {
+        let t0 = Instant::now();
+        let poses = fuser.push(m)?;
+        let dt = t0.elapsed().as_secs_f64() * 1e3;
+        all.push(dt);
+        if !poses.is_empty() {
+            deciding.push(dt);
+        }
+    }
+    let pushes = all.len();
+    let n_deciding = deciding.len();
+    Ok(Latency {
+        p50_ms: percentile(&mut all, 0.5),
+        p99_ms: percentile(&mut all, 0.99),
+        max_ms: all.iter().copied().fold(0.0, f64::max),
+        deciding_p50_ms: percentile(&mut deciding, 0.5),
+        pushes,
+        deciding: n_deciding,
+    })
+}
+
+/// The `q` quantile (nearest rank) of `v` (sorted in place); NaN when empty.
+pub fn percentile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    v[i]
+}
+
+/// Everything `aftvo bench aft` measures for one configuration.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct AftBench {
+    /// d_model of the configuration.
+    pub d_model: usize,
+    /// Encoder and decoder layers.
+    pub layers: [usize; 2],
+    /// Training batch size.
+    pub batch_size: usize,
+    /// Micro-batches per training step (`train.micro_batches`).
+    pub micro_batches: usize,
+    /// Token feature width.
+    pub features: usize,
+    /// Tokens per window.
+    pub tokens: usize,
+    /// Decoder steps per window.
+    pub steps: usize,
+    /// Training steps timed.
+    pub train_steps: usize,
+    /// Training throughput, windows per second.
+    pub train_windows_per_s: f64,
+    /// Fusing one window with the configuration's decoder, ms (median).
+    pub fuse_ms: f64,
+    /// Fusing one window with the paper's autoregressive decoder (`feedback = "outputs"`) and
+    /// burn's key/value cache, ms.
+    pub fuse_autoregressive_cached_ms: f64,
+    /// The same without the cache (the decoder re-run over the prefix at every step), ms.
+    pub fuse_autoregressive_uncached_ms: f64,
+    /// Repetitions of each fusing figure.
+    pub fuse_reps: usize,
+}
+
+/// Times the training step and the fusing of one window for `cfg`.
+pub fn bench_aft(
+    cfg: &AftConfig,
+    train_steps: usize,
+    fuse_reps: usize,
+    device: &Device,
+) -> Result<AftBench> {
+    let m = &cfg.model;
+    Ok(AftBench {
+        d_model: m.d_model,
+        layers: [m.encoder_layers, m.decoder_layers],
+        batch_size: cfg.train.batch_size,
+        micro_batches: cfg.train.micro_batches,
+        features: cfg.feature_dim(),
+        tokens: TOKENS,
+        steps: STEPS,
+        train_steps,
+        train_windows_per_s: train_windows_per_s(cfg, train_steps, device)?,
+        fuse_ms: fuse_window_ms(cfg, None, true, fuse_reps, device)?,
+        fuse_autoregressive_cached_ms: fuse_window_ms(
+            cfg,
+            Some(Feedback::Outputs),
+            true,
+            fuse_reps,
+            device,
+        )?,
+        fuse_autoregressive_uncached_ms: fuse_window_ms(
+            cfg,
+            Some(Feedback::Outputs),
+            false,
+            fuse_reps,
+            device,
+        )?,
+        fuse_reps,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_are_nearest_rank() {
+        let mut v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(percentile(&mut v, 0.5), 50.0);
+        assert_eq!(percentile(&mut v, 0.99), 99.0);
+        assert_eq!(percentile(&mut v, 1.0), 100.0);
+        assert_eq!(percentile(&mut [3.0, 1.0, 2.0], 0.5), 2.0);
+        assert!(percentile(&mut [], 0.5).is_nan());
+    }
+
+    #[test]
+    fn benchmark_windows_have_the_issue_shape_and_decode() {
+        let mut cfg = AftConfig::small();
+        cfg.model.d_model = 16;
+        cfg.model.d_ff = 32;
+        cfg.model.n_heads = 2;
+        cfg.model.encoder_layers = 1;
+        cfg.model.decoder_layers = 1;
+        let w = random_windows(&cfg, 2, 1);
+        assert_eq!(w.len(), 2);
+        assert_eq!(w[0].features.len(), TOKENS);
+        assert_eq!(w[0].steps(), STEPS);
+        assert!(w[0].features.iter().all(|r| r.len() == cfg.feature_dim()));
+        let dev = Device::flex();
+        let ms = fuse_window_ms(&cfg, Some(Feedback::Outputs), true, 1, &dev).unwrap();
+        assert!(ms.is_finite() && ms > 0.0);
+        let wps = train_windows_per_s(&cfg, 1, &dev).unwrap();
+        assert!(wps.is_finite() && wps > 0.0);
+    }
+}
