@@ -37,7 +37,10 @@ def sinusoid_table(positions, d):
 
 
 class TorchAft(torch.nn.Module):
-    def __init__(self, m, feature_dim, n_cameras, target_mean, target_std, residual_mean, residual_std):
+    def __init__(self, m, feature_dim, n_cameras, target_mean, target_std, residual_mean, residual_std,
+                 dropout=0.0):
+        # dropout: the configuration's rate for training (bench/aft_torch_reference.py); the
+        # cross-check runs in eval mode, where it does nothing.
         super().__init__()
         self.register_buffer("target_mean", torch.tensor(target_mean, dtype=torch.float32))
         self.register_buffer("target_std", torch.tensor(target_std, dtype=torch.float32))
@@ -53,9 +56,10 @@ class TorchAft(torch.nn.Module):
         self.target_embed = torch.nn.Linear(6, d)
         self.prior_embed = torch.nn.Linear(12, d) if self.with_prior else None
         self.output = torch.nn.Linear(d, 6)
-        enc_layer = torch.nn.TransformerEncoderLayer(d, m["n_heads"], m["d_ff"], dropout=0.0, activation="relu",
+        self.drop = torch.nn.Dropout(dropout)  # after the embeddings, as burn's model
+        enc_layer = torch.nn.TransformerEncoderLayer(d, m["n_heads"], m["d_ff"], dropout=dropout, activation="relu",
                                                      layer_norm_eps=1e-5, batch_first=True, norm_first=False)
-        dec_layer = torch.nn.TransformerDecoderLayer(d, m["n_heads"], m["d_ff"], dropout=0.0, activation="relu",
+        dec_layer = torch.nn.TransformerDecoderLayer(d, m["n_heads"], m["d_ff"], dropout=dropout, activation="relu",
                                                      layer_norm_eps=1e-5, batch_first=True, norm_first=False)
         self.encoder = torch.nn.TransformerEncoder(enc_layer, m["encoder_layers"], enable_nested_tensor=False)
         self.decoder = torch.nn.TransformerDecoder(dec_layer, m["decoder_layers"])
@@ -70,7 +74,7 @@ class TorchAft(torch.nn.Module):
         x = self.input(features) + self.pos(token_pos)
         if self.source_encoding:
             x = x + self.source(token_camera)
-        return self.encoder(x, src_key_padding_mask=token_pad)
+        return self.encoder(self.drop(x), src_key_padding_mask=token_pad)
 
     def decode_step(self, memory, decoder_in, prior, query_pos, token_pad, query_pad=None):
         # Poses are modelled standardised: fed back as (y - mean) / std, read out as mean + std * out.
@@ -83,6 +87,7 @@ class TorchAft(torch.nn.Module):
             # output is the prior's mean plus a standardised correction.
             p = torch.cat([(prior[..., :6] - self.target_mean) / self.target_std, prior[..., 6:]], dim=-1)
             y = y + self.prior_embed(p)
+        y = self.drop(y)
         u = y.shape[1]
         causal = torch.triu(torch.ones(u, u, dtype=torch.bool), diagonal=1)
         h = self.decoder(y, memory, tgt_mask=causal, tgt_key_padding_mask=query_pad,

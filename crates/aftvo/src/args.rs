@@ -1172,6 +1172,41 @@ pub enum BenchCommand {
     /// MDN-VO training and prediction, frame pairs per second, on random frames of the
     /// configuration's input size (no dataset needed).
     Mdn(BenchMdnArgs),
+    /// The AFT's workloads on random windows of 138 tokens × 20 steps (no dataset needed): a
+    /// training step, fusing one window (the configuration's decoder, and the paper's
+    /// autoregressive one with and without burn's cache), streaming latency per arriving
+    /// measurement on a simulated 6-camera drive, and peak memory. The same workloads in
+    /// PyTorch: `bench/aft_torch_reference.py`.
+    Aft(BenchAftArgs),
+}
+
+/// `aftvo bench aft`.
+#[derive(Args, Debug)]
+pub struct BenchAftArgs {
+    /// `small`, `paper` or a TOML file.
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Training steps to time (after one warm-up step), at the configuration's batch size.
+    #[arg(long, default_value_t = 5)]
+    pub steps: usize,
+    /// Repetitions of each one-window fusion (the median is printed).
+    #[arg(long, default_value_t = 10)]
+    pub reps: usize,
+    /// Seconds of the simulated drive streamed for the latency figures (0: skip them).
+    #[arg(long, default_value_t = 30.0)]
+    pub stream_seconds: f64,
+    /// Micro-batches of a training step (overrides the configuration's `train.micro_batches`).
+    #[arg(long)]
+    pub micro_batches: Option<usize>,
+    /// One training step, two repetitions and 5 s of stream: a smoke test of the bench.
+    #[arg(long)]
+    pub quick: bool,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Device.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub device: DeviceArg,
 }
 
 /// `aftvo bench mdn`.

@@ -187,3 +187,98 @@ pub fn export_reference(a: &ExportArgs) -> Result<()> {
     );
     Ok(())
 }
+
+/// The process's peak resident memory, MiB (Linux: `VmHWM`), if known.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// `aftvo bench aft`.
+pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
+    use aftvo_nn::bench::{bench_aft, stream_latency};
+    let mut cfg = aftvo_experiment::runs::named_config(&a.config)?;
+    if let Some(n) = a.micro_batches {
+        cfg.train.micro_batches = n;
+    }
+    cfg.validate()
+        .map_err(|reason| aftvo_nn::NnError::Config { path: None, reason })?;
+    let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
+    let (steps, reps, seconds) = if a.quick {
+        (1, 2, a.stream_seconds.min(5.0))
+    } else {
+        (a.steps.max(1), a.reps.max(1), a.stream_seconds)
+    };
+    if !(seconds == 0.0 || (seconds > 2.0 * cfg.train.window_s && seconds <= 3600.0)) {
+        bail!(
+            "--stream-seconds {seconds}: expected 0 (no stream) or more than two windows ({} s) and at most 3600",
+            2.0 * cfg.train.window_s
+        );
+    }
+    let figures = bench_aft(&cfg, steps, reps, &dev)?;
+    let stream = if seconds > 0.0 {
+        // A simulated drive of the nuScenes rig, written to a scratch folder and streamed.
+        let dir = std::env::temp_dir().join(format!("aftvo-bench-{}", std::process::id()));
+        let mut opts =
+            aftvo_sim::synth::SynthOptions::new(aftvo_sim::synth::Preset::Nuscenes, 1, seconds, 1);
+        opts.split = [1.0, 0.0, 0.0];
+        let result = (|| -> Result<_> {
+            aftvo_sim::synth::generate(&opts, &dir, &|| {})?;
+            let ds = Dataset::open(&dir)?;
+            let w = cfg.train.window_s;
+            let causal = stream_latency(&ds, &cfg, w, Some(0.0), &dev)?;
+            let strided = stream_latency(&ds, &cfg, w, None, &dev)?;
+            Ok((causal, strided))
+        })();
+        let _ = std::fs::remove_dir_all(&dir);
+        Some(result?)
+    } else {
+        None
+    };
+    let peak = peak_rss_mib();
+    if a.json {
+        let mut v = serde_json::to_value(&figures)?;
+        if let Some((causal, strided)) = &stream {
+            v["stream_causal"] = serde_json::to_value(causal)?;
+            v["stream_strided"] = serde_json::to_value(strided)?;
+            v["stream_seconds"] = seconds.into();
+        }
+        v["peak_rss_mib"] = peak.into();
+        println!("{v}");
+        return Ok(());
+    }
+    let f = &figures;
+    println!(
+        "AFT d_model {}, {} + {} layers, windows of {} tokens × {} steps, {} features",
+        f.d_model, f.layers[0], f.layers[1], f.tokens, f.steps, f.features
+    );
+    println!(
+        "training (batch {} in {} micro-batches, {} steps): {:.1} windows/s ({:.1} ms per step)",
+        f.batch_size,
+        f.micro_batches,
+        f.train_steps,
+        f.train_windows_per_s,
+        1e3 * f.batch_size as f64 / f.train_windows_per_s
+    );
+    println!(
+        "fusing one window (median of {}): {:.2} ms with the configuration's decoder; the paper's autoregressive decoder {:.2} ms cached, {:.2} ms uncached",
+        f.fuse_reps, f.fuse_ms, f.fuse_autoregressive_cached_ms, f.fuse_autoregressive_uncached_ms
+    );
+    if let Some((causal, strided)) = &stream {
+        for (name, l) in [
+            ("causal (a window per query)", causal),
+            ("windows every half window", strided),
+        ] {
+            println!(
+                "streaming {seconds} s, {name}: per measurement p50 {:.3} ms, p99 {:.2} ms, max {:.2} ms; {} of {} measurements decided poses (median {:.2} ms)",
+                l.p50_ms, l.p99_ms, l.max_ms, l.deciding, l.pushes, l.deciding_p50_ms
+            );
+        }
+    }
+    if let Some(p) = peak {
+        println!("peak resident memory {p:.0} MiB");
+    }
+    Ok(())
+}

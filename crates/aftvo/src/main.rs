@@ -42,6 +42,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Demo(a) => experiment::demo(&a),
         Command::Experiment(ExperimentCommand::Paper(a)) => experiment::paper(&a),
         Command::Bench(BenchCommand::Mdn(a)) => mdn::bench(&a),
+        Command::Bench(BenchCommand::Aft(a)) => fusion::bench(&a),
         Command::ExportReference(a) => fusion::export_reference(&a),
     }
 }

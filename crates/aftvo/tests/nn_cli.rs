@@ -254,3 +254,69 @@ fn single_camera_baseline(dir: &Path, data: &Path, name: &str) {
     ]);
     assert!(String::from_utf8_lossy(&bad.stderr).contains("no camera"));
 }
+
+#[test]
+fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("tiny.toml");
+    std::fs::write(&cfg, TINY_AFT).unwrap();
+    // The keys bench/aft_torch_reference.py reads, and the streaming figures.
+    let out = ok(&aftvo(&[
+        "bench",
+        "aft",
+        "--config",
+        s(&cfg),
+        "--quick",
+        "--json",
+    ]));
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    for key in [
+        "train_windows_per_s",
+        "fuse_ms",
+        "fuse_autoregressive_cached_ms",
+        "fuse_autoregressive_uncached_ms",
+    ] {
+        let x = v[key].as_f64().unwrap_or_else(|| panic!("{key} in {out}"));
+        assert!(x.is_finite() && x > 0.0, "{key} = {x}");
+    }
+    assert_eq!(v["features"], 39, "{out}");
+    assert_eq!(
+        (v["tokens"].as_u64(), v["steps"].as_u64()),
+        (Some(138), Some(20))
+    );
+    for mode in ["stream_causal", "stream_strided"] {
+        let l = &v[mode];
+        let pushes = l["pushes"]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{mode} in {out}"));
+        let deciding = l["deciding"].as_u64().unwrap();
+        // Five seconds of six cameras at ~12 Hz; some pushes run windows, most do not.
+        assert!((300..=420).contains(&pushes), "{mode}: {pushes} pushes");
+        assert!(
+            deciding > 0 && deciding < pushes,
+            "{mode}: {deciding} of {pushes}"
+        );
+        let (p50, p99, max) = (
+            l["p50_ms"].as_f64().unwrap(),
+            l["p99_ms"].as_f64().unwrap(),
+            l["max_ms"].as_f64().unwrap(),
+        );
+        assert!(p50 <= p99 && p99 <= max && max > 0.0, "{mode}: {l}");
+    }
+    // Causal fusion decides a query (10 Hz) at a time; half-window strides decide several.
+    assert!(
+        v["stream_causal"]["deciding"].as_u64() > v["stream_strided"]["deciding"].as_u64(),
+        "{out}"
+    );
+    let text = ok(&aftvo(&["bench", "aft", "--config", s(&cfg), "--quick"]));
+    assert!(text.contains("windows/s") && text.contains("p99"), "{text}");
+    let err = fails(&aftvo(&[
+        "bench",
+        "aft",
+        "--config",
+        s(&cfg),
+        "--stream-seconds",
+        "3",
+    ]));
+    assert!(err.contains("--stream-seconds 3"), "{err}");
+}
