@@ -1044,11 +1044,11 @@ pub struct DemoArgs {
     /// AFT configuration: `small`, `paper` or a TOML file.
     #[arg(long, default_value = "small")]
     pub config: String,
-    /// Training epochs.
-    #[arg(long, default_value_t = 8)]
-    pub epochs: usize,
-    /// Training windows per epoch (8 × 1280 ≈ 2.7 min on 2 cores; the example report's
-    /// 20 × 1280 halves the AFT's error).
+    /// AFT training epochs; default 16 (× 1280 windows: about 6 minutes on 2 cores), or 8 with
+    /// --images (whose measured figures in the README are at 8).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Training windows per epoch (the example report trains 20 × 1280).
     #[arg(long, default_value_t = 1280)]
     pub windows_per_epoch: usize,
     /// Seed of the data and the training.

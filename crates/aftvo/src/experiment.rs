@@ -31,6 +31,8 @@ pub fn paper(a: &PaperArgs) -> Result<()> {
 
 /// `demo --images`'s default number of rendered sequences (× 10 s).
 const IMAGE_DEMO_SEQUENCES: usize = 36;
+/// `demo --images`'s default AFT epochs.
+const IMAGE_DEMO_AFT_EPOCHS: usize = 8;
 /// `demo --images`'s default MDN-VO epochs per network.
 const IMAGE_DEMO_EPOCHS: usize = 6;
 
@@ -43,7 +45,9 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
             .unwrap_or(if a.images { IMAGE_DEMO_SEQUENCES } else { 100 }),
         seconds: a.seconds.unwrap_or(if a.images { 10.0 } else { 30.0 }),
         config: a.config.clone(),
-        epochs: a.epochs,
+        epochs: a
+            .epochs
+            .unwrap_or(if a.images { IMAGE_DEMO_AFT_EPOCHS } else { 16 }),
         windows_per_epoch: a.windows_per_epoch,
         seed: a.seed,
         command: command_line(),
