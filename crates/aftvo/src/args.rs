@@ -1044,7 +1044,7 @@ pub struct DemoArgs {
     /// AFT configuration: `small`, `paper` or a TOML file.
     #[arg(long, default_value = "small")]
     pub config: String,
-    /// AFT training epochs; default 16 (× 1280 windows: about 6 minutes on 2 cores), or 8 with
+    /// AFT training epochs; default 16 (× 1280 windows: 4 to 5 minutes on 2 cores), or 8 with
     /// --images (whose measured figures in the README are at 8).
     #[arg(long)]
     pub epochs: Option<usize>,
