@@ -10,7 +10,7 @@ use crate::config::{AftConfig, Feedback};
 use crate::error::Result;
 use crate::features::{Calibration, CameraSet, FeatureNorm, Window};
 use crate::fuse::{Fusion, Queries, StreamFuser};
-use crate::reference::floats;
+use crate::reference::{floats, random_window};
 use aftvo_core::dataset::{Dataset, Split};
 use aftvo_core::measurement::Measurement;
 use burn::tensor::Device;
@@ -23,31 +23,20 @@ pub const STEPS: usize = 20;
 /// Cameras of the benchmark windows.
 pub const CAMERAS: usize = 6;
 
-/// `n` random windows of [`TOKENS`] tokens and [`STEPS`] steps, with targets and priors.
+/// `n` random windows of [`TOKENS`] tokens and [`STEPS`] steps, with targets and priors: six
+/// cameras at ~12 Hz over 2 s, staggered (a token every ~14.5 ms).
 pub fn random_windows(cfg: &AftConfig, n: usize, seed: u64) -> Vec<Window> {
     let mut rng = aftvo_core::rng::Rng::new(seed);
-    let dim = cfg.feature_dim();
     (0..n)
-        .map(|_| Window {
-            features: (0..TOKENS)
-                .map(|_| (0..dim).map(|_| rng.normal() as f32).collect())
-                .collect(),
-            // Six cameras at ~12 Hz over 2 s, staggered: a token every ~14.5 ms.
-            token_t_us: (0..TOKENS)
-                .map(|i| 1_000_000 + i as i64 * 14_500 + (rng.uniform() * 5_000.0) as i64)
-                .collect(),
-            token_camera: (0..TOKENS).map(|i| i % CAMERAS).collect(),
-            query_t_us: (0..=STEPS)
-                .map(|i| 1_000_000 + i as i64 * 100_000)
-                .collect(),
-            targets: Some(
-                (0..STEPS)
-                    .map(|_| std::array::from_fn(|_| 0.2 * rng.normal() as f32))
-                    .collect(),
-            ),
-            prior: (0..STEPS)
-                .map(|_| std::array::from_fn(|_| 0.2 * rng.normal() as f32))
-                .collect(),
+        .map(|_| {
+            let size = (TOKENS, STEPS + 1);
+            random_window(
+                cfg.feature_dim(),
+                size,
+                (14_500, 5_000.0),
+                CAMERAS,
+                &mut rng,
+            )
         })
         .collect()
 }

@@ -30,29 +30,51 @@ fn bools(t: Tensor<2, Bool>) -> Result<Vec<bool>> {
         .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))
 }
 
+/// A window of `tokens` random tokens of `dim` features (a token every `spacing_us` plus up to
+/// `jitter_us`, cameras in turn) and `queries` query times 0.1 s apart, with random targets and
+/// priors (`0.2 · N(0, 1)`).
+pub(crate) fn random_window(
+    dim: usize,
+    (tokens, queries): (usize, usize),
+    (spacing_us, jitter_us): (i64, f64),
+    n_cameras: usize,
+    rng: &mut aftvo_core::rng::Rng,
+) -> Window {
+    Window {
+        features: (0..tokens)
+            .map(|_| (0..dim).map(|_| rng.normal() as f32).collect())
+            .collect(),
+        token_t_us: (0..tokens)
+            .map(|i| 1_000_000 + i as i64 * spacing_us + (rng.uniform() * jitter_us) as i64)
+            .collect(),
+        token_camera: (0..tokens).map(|i| i % n_cameras).collect(),
+        query_t_us: (0..queries)
+            .map(|i| 1_000_000 + i as i64 * 100_000)
+            .collect(),
+        targets: Some(
+            (1..queries)
+                .map(|_| std::array::from_fn(|_| 0.2 * rng.normal() as f32))
+                .collect(),
+        ),
+        prior: (1..queries)
+            .map(|_| std::array::from_fn(|_| 0.2 * rng.normal() as f32))
+            .collect(),
+    }
+}
+
 /// Two windows of random tokens and queries (40 × 18 and 25 × 12) for `n_cameras` cameras.
 fn random_windows(cfg: &AftConfig, n_cameras: usize, seed: u64) -> Vec<Window> {
     let mut rng = aftvo_core::rng::Rng::new(seed);
-    let dim = cfg.feature_dim();
     [(40usize, 18usize), (25, 12)]
-        .iter()
-        .map(|&(n, q)| Window {
-            features: (0..n)
-                .map(|_| (0..dim).map(|_| rng.normal() as f32).collect())
-                .collect(),
-            token_t_us: (0..n)
-                .map(|i| 1_000_000 + i as i64 * 45_000 + (rng.uniform() * 20_000.0) as i64)
-                .collect(),
-            token_camera: (0..n).map(|i| i % n_cameras).collect(),
-            query_t_us: (0..q).map(|i| 1_000_000 + i as i64 * 100_000).collect(),
-            targets: Some(
-                (1..q)
-                    .map(|_| std::array::from_fn(|_| 0.2 * rng.normal() as f32))
-                    .collect(),
-            ),
-            prior: (1..q)
-                .map(|_| std::array::from_fn(|_| 0.2 * rng.normal() as f32))
-                .collect(),
+        .into_iter()
+        .map(|size| {
+            random_window(
+                cfg.feature_dim(),
+                size,
+                (45_000, 20_000.0),
+                n_cameras,
+                &mut rng,
+            )
         })
         .collect()
 }
