@@ -11,7 +11,7 @@ use aftvo_filter::interp::interpolation_fusion;
 use aftvo_filter::single::single_camera;
 use aftvo_filter::smoother::fixed_lag_smoother;
 use aftvo_filter::tune::{Grid, GridPoint, TuneSequence, grid_search};
-use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence_lagged, fuse_sequence_strided};
+use aftvo_nn::fuse::{Fusion, PoseOutput, Queries, fuse_sequence_lagged, fuse_sequence_strided};
 use serde::{Serialize, Serializer};
 use std::path::Path;
 
@@ -26,8 +26,12 @@ pub enum Method {
     Interpolation,
     /// The AFT as `aftvo fuse` runs it (2 s windows every 1 s: up to 1 s of look-ahead).
     Aft,
-    /// The AFT deciding every query from the measurements arrived by its time (look-ahead 0).
+    /// The AFT deciding every query from the measurements arrived by its time (look-ahead 0),
+    /// its poses the steps corrected towards the latest estimate (`aftvo fuse --lag 0`).
     AftCausal,
+    /// The same windows, each step's motion as decided composed without correction
+    /// (`aftvo fuse --lag 0 --poses steps`).
+    AftCausalSteps,
     /// The AFT deciding every query 1 s after its time (a window ending there).
     AftLag,
     /// The fixed-lag RTS smoother with the EKF's model, look-ahead 0.
@@ -45,6 +49,7 @@ impl Method {
             Method::Interpolation => "Interpolation",
             Method::Aft => "AFT-VO",
             Method::AftCausal => "AFT-VO, causal",
+            Method::AftCausalSteps => "AFT-VO, causal steps",
             Method::AftLag => "AFT-VO, 1 s lag",
             Method::SmootherCausal => "RTS smoother, causal",
             Method::Smoother => "RTS smoother, 1 s lag",
@@ -56,7 +61,11 @@ impl Method {
     /// of the lagged ones; interpolation needs the next frame of every camera (about 0.1 s).
     pub fn look_ahead_s(self) -> f64 {
         match self {
-            Method::SingleCamera | Method::Ekf | Method::AftCausal | Method::SmootherCausal => 0.0,
+            Method::SingleCamera
+            | Method::Ekf
+            | Method::AftCausal
+            | Method::AftCausalSteps
+            | Method::SmootherCausal => 0.0,
             Method::Interpolation => 0.1,
             Method::Aft | Method::AftLag | Method::Smoother => 1.0,
         }
@@ -91,6 +100,8 @@ pub enum Estimator<'a> {
         window_s: f64,
         /// Look-ahead, s.
         lag_s: f64,
+        /// What its poses are (`None`: the run's choice).
+        output: Option<PoseOutput>,
     },
     /// The AFT with sliding windows of `window_s` ending every `stride_s`.
     Aft {
@@ -155,6 +166,7 @@ impl Estimator<'_> {
                 fusion,
                 window_s,
                 lag_s,
+                output,
             } => Some(
                 fuse_sequence_lagged(
                     fusion,
@@ -162,6 +174,7 @@ impl Estimator<'_> {
                     Queries::Times(queries),
                     window_s,
                     lag_s,
+                    output,
                 )
                 .within(what)?,
             ),

@@ -230,6 +230,7 @@ pub fn demo_summary(o: &Outcome, out: &Path) -> String {
         Method::AftLag,
         Method::Smoother,
         Method::AftCausal,
+        Method::AftCausalSteps,
         Method::Ekf,
         Method::SingleCamera,
     ] {
@@ -247,19 +248,20 @@ pub fn demo_summary(o: &Outcome, out: &Path) -> String {
         }
     }
     let get = |m| o.rmse(Table::III, m);
+    let ape = |m| find(&o.rows, Table::III, m, None).map_or(f64::NAN, |r| r.ape_m);
     format!(
         "done in {:.0} s. Test split, per step (the paper's RPE, translation RMSE per 0.1 s) and whole trajectories \
          (means over sequences):\n{table}\
-         what it shows: at equal look-ahead the AFT's per-step error is {:.2}× the EKF's (causal) and {:.2}× the \
-         1 s-lag smoother's; its APE is {:.2}× the EKF's (below 1× is better; REPORT.md has it per condition, \
-         and the AFT here had a short CPU training).\n\
+         what it shows, at equal look-ahead (below 1× is better): causal, the AFT's per-step error is {:.2}× the \
+         EKF's and its APE {:.2}× the EKF's; with 1 s of look-ahead, {:.2}× and {:.2}× the 1 s-lag smoother's \
+         (REPORT.md has them per condition; the AFT here had a short CPU training).\n\
          report: {}  ·  plots: {}/traj_<condition>.png  ·  numbers: results.csv, results.json  ·  trajectories: {}/traj/\n\
          next: `aftvo experiment paper --data {} --out report` runs all three tables (about 10 trainings).",
         o.seconds,
         get(Method::AftCausal) / get(Method::Ekf),
+        ape(Method::AftCausal) / ape(Method::Ekf),
         get(Method::AftLag) / get(Method::Smoother),
-        find(&o.rows, Table::III, Method::Aft, None).map_or(f64::NAN, |r| r.ape_m)
-            / find(&o.rows, Table::III, Method::Ekf, None).map_or(f64::NAN, |r| r.ape_m),
+        ape(Method::AftLag) / ape(Method::Smoother),
         o.report.display(),
         out.display(),
         out.display(),

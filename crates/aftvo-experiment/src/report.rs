@@ -163,8 +163,12 @@ pub fn table3(t: &Table3) -> String {
          stamps, up to half a frame after it); interpolation needs every camera's next frame; the RTS smoother \
          with a 1 s lag and AFT-VO as `aftvo fuse` runs it (2 s windows every 1 s) up to 1 s after it. \
          `AFT-VO, causal` and `AFT-VO, 1 s lag` are the same model with a window ending at (1 s after) every \
-         query, so they compare with the EKF and the smoothers at exactly equal look-ahead.\n\n",
-        t.single_camera
+         query, so they compare with the EKF and the smoothers at exactly equal look-ahead. Each window \
+         estimates every step it holds: `AFT-VO, causal steps` composes each step as its deciding window \
+         estimated it (never corrected, like dead reckoning); `AFT-VO, causal` reads them as the run chose on \
+         its validation split — the same steps, or the steps corrected towards the latest estimate of the pose \
+         (`aftvo fuse --poses`), as the EKF's state carries its corrections of the recent past. Here: {}.\n\n",
+        t.single_camera, t.causal_poses
     );
     let mut head = String::from("| Method |");
     let mut rule = String::from("|---|");
@@ -247,9 +251,29 @@ pub fn table3(t: &Table3) -> String {
     ) {
         let _ = writeln!(
             md,
-            "\nWhole trajectories, AFT-VO against the EKF: APE {:.3} vs {:.3} m — {}; heading drift {:.2}° vs \
-             {:.2}° — {}; path-length error {:.2} % vs {:.2} % — {}. Per step at equal look-ahead: causal AFT-VO \
-             {:.4} m vs the EKF {:.4} m — {}; AFT-VO with a 1 s lag {:.4} m vs the 1 s-lag smoother {:.4} m — {}.",
+            "\nAt equal look-ahead. Causal — AFT-VO against the EKF: per step {:.4} vs {:.4} m — {}; APE {:.3} vs \
+             {:.3} m — {}; heading drift {:.2}° vs {:.2}° — {}; path-length error {:.2} % vs {:.2} % — {}. \
+             1 s — AFT-VO with a 1 s lag against the 1 s-lag smoother: per step {:.4} vs {:.4} m — {}; APE {:.3} vs \
+             {:.3} m — {}. The default fusion (up to 1 s of look-ahead) against the EKF: APE {:.3} vs {:.3} m — {}; \
+             heading drift {:.2}° vs {:.2}° — {}; path-length error {:.2} % vs {:.2} % — {}.",
+            ac.rmse,
+            e.rmse,
+            holds(ac.rmse < e.rmse),
+            ac.ape_m,
+            e.ape_m,
+            holds(ac.ape_m < e.ape_m),
+            ac.heading_deg,
+            e.heading_deg,
+            holds(ac.heading_deg <= e.heading_deg),
+            ac.path_err_pct,
+            e.path_err_pct,
+            holds(ac.path_err_pct <= e.path_err_pct),
+            al.rmse,
+            sm.rmse,
+            holds(al.rmse < sm.rmse),
+            al.ape_m,
+            sm.ape_m,
+            holds(al.ape_m < sm.ape_m),
             a.ape_m,
             e.ape_m,
             holds(a.ape_m < e.ape_m),
@@ -259,12 +283,6 @@ pub fn table3(t: &Table3) -> String {
             a.path_err_pct,
             e.path_err_pct,
             holds(a.path_err_pct <= e.path_err_pct),
-            ac.rmse,
-            e.rmse,
-            holds(ac.rmse < e.rmse),
-            al.rmse,
-            sm.rmse,
-            holds(al.rmse < sm.rmse),
         );
     }
     let _ = writeln!(

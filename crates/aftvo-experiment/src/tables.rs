@@ -15,6 +15,7 @@ use aftvo_filter::tune::{Grid, GridPoint};
 use aftvo_nn::Device;
 use aftvo_nn::config::{AftConfig, TimeEncoding};
 use aftvo_nn::fuse::Fusion;
+use aftvo_nn::fuse::PoseOutput;
 use aftvo_nn::run::RunDir;
 use std::path::{Path, PathBuf};
 
@@ -125,12 +126,14 @@ impl Experiment {
         seqs: &[SequenceData],
         method: &str,
         lag_s: f64,
+        output: Option<PoseOutput>,
     ) -> Result<Vec<Trajectory>> {
         let fusion = Fusion::load(run, &self.dev)?;
         Estimator::AftLagged {
             fusion: &fusion,
             window_s: self.window_s,
             lag_s,
+            output,
         }
         .run_all(
             seqs,
@@ -284,13 +287,16 @@ pub struct Table3 {
     pub conditions: Vec<(Condition, usize)>,
     /// The trajectory plots: (title, file name in the report folder).
     pub plots: Vec<(String, String)>,
+    /// How the full model's causal fusion reads its windows, and why (`run.json: causal_poses`).
+    pub causal_poses: String,
 }
 
 /// Table III's methods, in order: the causal ones (look-ahead 0), then those that look ahead.
-pub const TABLE3: [Method; 8] = [
+pub const TABLE3: [Method; 9] = [
     Method::SingleCamera,
     Method::Ekf,
     Method::SmootherCausal,
+    Method::AftCausalSteps,
     Method::AftCausal,
     Method::Interpolation,
     Method::Smoother,
@@ -322,17 +328,26 @@ pub fn table3(x: &mut Experiment, sh: &Shared) -> Result<Table3> {
         &sh.test,
         "smoother",
     )?;
-    let aft_causal = x.fuse_lagged(&sh.full_run, &sh.test, "aft-causal", 0.0)?;
+    let aft_steps = x.fuse_lagged(
+        &sh.full_run,
+        &sh.test,
+        "aft-causal-steps",
+        0.0,
+        Some(PoseOutput::Steps),
+    )?;
+    let aft_causal = x.fuse_lagged(&sh.full_run, &sh.test, "aft-causal", 0.0, None)?;
     let aft_lag = x.fuse_lagged(
         &sh.full_run,
         &sh.test,
         "aft-lag",
         Method::AftLag.look_ahead_s(),
+        None,
     )?;
     let errors = [
         RpeErrors::of(&sh.test, &single)?,
         sh.e_ekf.clone(),
         RpeErrors::of(&sh.test, &smoother0)?,
+        RpeErrors::of(&sh.test, &aft_steps)?,
         RpeErrors::of(&sh.test, &aft_causal)?,
         RpeErrors::of(&sh.test, &interp)?,
         RpeErrors::of(&sh.test, &smoother)?,
@@ -352,11 +367,16 @@ pub fn table3(x: &mut Experiment, sh: &Shared) -> Result<Table3> {
         rows.push(e.row(Table::III, method.name(), *method, "", None));
     }
     let plots = trajectory_plots(x, sh, &single_camera, &single)?;
+    let causal_poses = match sh.full_run.state()?.and_then(|s| s.causal_poses) {
+        Some(c) => c.describe(),
+        None => "causal poses: steps (the run made no choice)".into(),
+    };
     Ok(Table3 {
         rows,
         single_camera,
         conditions,
         plots,
+        causal_poses,
     })
 }
 

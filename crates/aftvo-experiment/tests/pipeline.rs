@@ -64,14 +64,14 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
     let mut plan = Plan::new(&data, &out, cfg.to_str().unwrap()).unwrap();
     plan.parts = Parts::tables(&[3], true, false).unwrap();
     let o = paper::run(&plan).unwrap();
-    // Table III: 8 methods × (conditions + all); degradation: AFT and EKF per camera count.
+    // Table III: 9 methods × (conditions + all); degradation: AFT and EKF per camera count.
     let t3: Vec<_> = o.rows.iter().filter(|r| r.table == Table::III).collect();
     let ds = Dataset::open(&data).unwrap();
     let test = ds.load_split(Split::Test, &[]).unwrap();
     let mut conditions: Vec<_> = test.iter().map(|s| s.entry.condition).collect();
     conditions.sort();
     conditions.dedup();
-    assert_eq!(t3.len(), 8 * (conditions.len() + 1));
+    assert_eq!(t3.len(), 9 * (conditions.len() + 1));
     // Whole trajectories beside the per-step metric, and no drift: the AFT (a correction on top
     // of the smoother, here barely trained) keeps heading and path length within bounds of the
     // EKF's, and the causal AFT too.
@@ -82,7 +82,12 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
             .unwrap()
     };
     let ekf_row = all(Method::Ekf);
-    for m in [Method::Aft, Method::AftCausal, Method::AftLag] {
+    for m in [
+        Method::Aft,
+        Method::AftCausal,
+        Method::AftCausalSteps,
+        Method::AftLag,
+    ] {
         let r = all(m);
         assert!(r.ape_m.is_finite() && r.heading_deg.is_finite(), "{r:?}");
         assert!(
@@ -121,11 +126,12 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
     assert!(((sse / n as f64).sqrt() - ekf).abs() < 1e-9, "{ekf}");
     let figure = |m: Method| o.rmse(Table::III, m);
     eprintln!(
-        "regression figures: EKF {:.6}, smoother {:.6}, AFT {:.6}, AFT causal {:.6}, AFT lag {:.6}, AFT APE {:.6}",
+        "regression figures: EKF {:.6}, smoother {:.6}, AFT {:.6}, AFT causal {:.6}, AFT causal steps {:.6}, AFT lag {:.6}, AFT APE {:.6}",
         figure(Method::Ekf),
         figure(Method::Smoother),
         figure(Method::Aft),
         figure(Method::AftCausal),
+        figure(Method::AftCausalSteps),
         figure(Method::AftLag),
         all(Method::Aft).ape_m
     );
@@ -138,7 +144,7 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
         (Method::Ekf, 0.031744, 1e-4),
         (Method::Smoother, 0.024011, 1e-4),
         (Method::Aft, 0.036682, 0.03),
-        (Method::AftCausal, 0.048783, 0.03),
+        (Method::AftCausalSteps, 0.048783, 0.03),
         (Method::AftLag, 0.031130, 0.03),
     ] {
         let got = figure(m);
@@ -148,6 +154,16 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
             tol * 100.0
         );
     }
+    // The causal row reads the windows as the run chose on its validation split (here the
+    // steps corrected with τ 0.25–2 s; 0.051784 when set): a discrete choice that rounding could
+    // flip between close candidates, so either that figure or the steps'.
+    let causal = figure(Method::AftCausal);
+    assert!(
+        [0.051784, 0.048783]
+            .iter()
+            .any(|e| (causal / e - 1.0).abs() <= 0.03),
+        "AFT causal: RPE {causal:.6}"
+    );
     for f in [
         "REPORT.md",
         "results.csv",

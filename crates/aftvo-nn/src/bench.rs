@@ -143,6 +143,7 @@ pub fn stream_latency(
         cameras,
         norm: FeatureNorm::identity(cfg.feature_dim()),
         calibration: Calibration::identity(n),
+        poses: crate::fuse::PoseOutput::Steps,
         device: device.clone(),
     };
     let mut fuser = StreamFuser::new(&fusion, window_s, Queries::Rate(10.0))?;

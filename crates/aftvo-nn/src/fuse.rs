@@ -104,6 +104,9 @@ pub struct Fusion {
     pub norm: FeatureNorm,
     /// Its per-camera variance factors.
     pub calibration: Calibration,
+    /// What its poses are where a decided step can still be revised (less than half a window
+    /// of look-ahead, as causal fusion): the run's choice ([`choose_causal_output`]).
+    pub poses: PoseOutput,
     /// Where it runs.
     pub device: Device,
 }
@@ -118,6 +121,10 @@ impl Fusion {
             cameras: state.cameras,
             norm: state.norm,
             calibration: state.calibration,
+            poses: state
+                .causal_poses
+                .as_ref()
+                .map_or(PoseOutput::Steps, OutputChoice::output),
             device: device.clone(),
         })
     }
@@ -247,6 +254,211 @@ impl Coverage {
     }
 }
 
+/// What a fused pose is. Each window estimates the motion over every step (query to query) it
+/// holds; a query is decided by one window, but later windows still hold its recent steps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PoseOutput {
+    /// Each step's motion as the deciding window estimated it, composed: what an odometry
+    /// consumer integrating increments sees. A step's error is never corrected, so with little
+    /// look-ahead (`--lag 0`) the trajectory drifts as a dead-reckoned one.
+    Steps,
+    /// The latest estimate of the pose at each query, as a filter's state: the steps that have
+    /// settled (half a window before a window's end, so seen with half a window of look-ahead,
+    /// as by the default fusion), composed, and the deciding window's estimate of the steps
+    /// since. The whole trajectory is that of the settled steps; consecutive poses carry each
+    /// window's corrections of the recent past, so per step it is noisier.
+    Latest,
+    /// The steps, corrected towards [`PoseOutput::Latest`] with this time constant (s): at each
+    /// step the pose moves the fraction `1 − exp(−dt/τ)` of the way (on SE(3)) from the
+    /// composed step to the latest estimate — a complementary filter, the steps' smoothness with
+    /// the settled steps' trajectory. Where every decided step has settled (a look-ahead of half
+    /// a window or more, the default stride), all three are the same trajectory.
+    Corrected(f64),
+}
+
+/// Default time constant of `aftvo fuse --poses corrected`, s.
+pub const DEFAULT_CORRECTION_S: f64 = 0.5;
+
+/// Time constants a run tries for [`PoseOutput::Corrected`] on its validation split
+/// ([`choose_causal_output`]), s.
+pub const CORRECTION_CANDIDATES_S: [f64; 4] = [0.25, 0.5, 1.0, 2.0];
+
+impl PoseOutput {
+    /// Its name in tables and messages.
+    pub fn name(self) -> String {
+        match self {
+            PoseOutput::Steps => "steps".into(),
+            PoseOutput::Latest => "latest".into(),
+            PoseOutput::Corrected(tau) => format!("corrected (τ {tau} s)"),
+        }
+    }
+}
+
+/// A run's choice of causal output (`run.json: causal_poses`): the candidate with the lowest
+/// per-step error of causal fusion on the validation split.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct OutputChoice {
+    /// The chosen time constant of [`PoseOutput::Corrected`], s; `None`: [`PoseOutput::Steps`].
+    pub correction_s: Option<f64>,
+    /// Every candidate's pooled per-step translation RPE on the validation split, m.
+    pub candidates: Vec<(String, f64)>,
+    /// Validation sequences it was measured on.
+    pub sequences: usize,
+}
+
+impl OutputChoice {
+    /// The chosen output.
+    pub fn output(&self) -> PoseOutput {
+        self.correction_s
+            .map_or(PoseOutput::Steps, PoseOutput::Corrected)
+    }
+
+    /// One sentence: the choice and every candidate's figure.
+    pub fn describe(&self) -> String {
+        let all: Vec<String> = self
+            .candidates
+            .iter()
+            .map(|(name, rpe)| format!("{name} {rpe:.4} m"))
+            .collect();
+        format!(
+            "causal poses: {} (per-step RPE of causal fusion on {} validation sequences: {})",
+            self.output().name(),
+            self.sequences,
+            all.join(", ")
+        )
+    }
+}
+
+/// Chooses a run's causal output: fuses every sequence causally (`--lag 0`, windows of
+/// `window_s`) once, reading the windows' estimates through every candidate — the composed
+/// steps and [`PoseOutput::Corrected`] with each of [`CORRECTION_CANDIDATES_S`] — and keeps the
+/// one with the lowest pooled per-step translation RPE against the ground truth (evo's, one
+/// query apart). `None` without sequences.
+pub fn choose_causal_output(
+    fusion: &Fusion,
+    seqs: &[aftvo_core::dataset::SequenceData],
+    window_s: f64,
+) -> crate::Result<Option<OutputChoice>> {
+    let mut candidates = vec![PoseOutput::Steps];
+    candidates.extend(CORRECTION_CANDIDATES_S.map(PoseOutput::Corrected));
+    let mut sse = vec![0.0; candidates.len()];
+    let mut n = 0usize;
+    let mut used = 0usize;
+    for s in seqs {
+        let queries = s.queries_us();
+        if queries.len() < 2 {
+            continue;
+        }
+        let fuser = StreamFuser::new(fusion, window_s, Queries::Times(queries))?
+            .causal()
+            .with_output(candidates[0])
+            .with_shadows(&candidates[1..]);
+        let trajs = fuse_recorded_all(fuser, &s.measurements)?;
+        for (k, t) in trajs.iter().enumerate() {
+            let (_, r) = aftvo_core::eval::evaluate_rpe(
+                &s.gt,
+                t,
+                &aftvo_core::eval::EvalOptions::default(),
+                &aftvo_core::metrics::RpeOptions::default(),
+            )?;
+            sse[k] += r.stats.sse;
+            if k == 0 {
+                n += r.stats.n;
+            }
+        }
+        used += 1;
+    }
+    if n == 0 {
+        return Ok(None);
+    }
+    let rpe: Vec<f64> = sse.iter().map(|e| (e / n as f64).sqrt()).collect();
+    let best = (0..rpe.len())
+        .min_by(|&a, &b| rpe[a].total_cmp(&rpe[b]))
+        .unwrap_or(0);
+    Ok(Some(OutputChoice {
+        correction_s: match candidates[best] {
+            PoseOutput::Corrected(tau) => Some(tau),
+            _ => None,
+        },
+        candidates: candidates
+            .iter()
+            .zip(&rpe)
+            .map(|(c, r)| (c.name(), *r))
+            .collect(),
+        sequences: used,
+    }))
+}
+
+/// The poses of a fuser's decided queries ([`PoseOutput`]): the latest estimate of every step
+/// still in the query list, the pose at the list's first query, and the last emitted pose.
+#[derive(Debug, Clone)]
+struct PoseTrack {
+    output: PoseOutput,
+    /// `steps[i]`: the latest estimate of the motion from query `i − 1` to `i` of the list
+    /// (index 0 unused); `None` until a window has held it.
+    steps: Vec<Option<Pose>>,
+    /// The pose at the list's first query (settled steps composed).
+    anchor: Pose,
+    /// The last emitted pose.
+    current: Pose,
+}
+
+impl PoseTrack {
+    fn new(output: PoseOutput) -> Self {
+        PoseTrack {
+            output,
+            steps: Vec::new(),
+            anchor: Pose::identity(),
+            current: Pose::identity(),
+        }
+    }
+
+    /// A window's estimate of the motion into query `idx` (at `t_us`): kept for an undecided
+    /// query (`idx ≥ decided`), and for a decided one whose step has not settled (`t_us >
+    /// settle_us`) unless the output is [`PoseOutput::Steps`].
+    fn record(&mut self, idx: usize, t_us: i64, step: Pose, decided: usize, settle_us: i64) {
+        if self.steps.len() <= idx {
+            self.steps.resize(idx + 1, None);
+        }
+        let revise = self.output != PoseOutput::Steps && t_us > settle_us;
+        if idx >= decided || revise || self.steps[idx].is_none() {
+            self.steps[idx] = Some(step);
+        }
+    }
+
+    /// The pose of query `idx` (decided now; `dt_s` after the previous one).
+    fn decide(&mut self, idx: usize, dt_s: f64) -> Pose {
+        let step = |i: usize| {
+            self.steps
+                .get(i)
+                .copied()
+                .flatten()
+                .unwrap_or_else(Pose::identity)
+        };
+        let stepped = self.current.compose(&step(idx));
+        let latest = || (1..=idx).fold(self.anchor, |p, i| p.compose(&step(i)));
+        self.current = match self.output {
+            PoseOutput::Steps => stepped,
+            PoseOutput::Latest => latest(),
+            PoseOutput::Corrected(tau_s) => {
+                let alpha = 1.0 - (-dt_s.max(0.0) / tau_s.max(1e-9)).exp();
+                let towards = aftvo_core::geometry::se3_log(&stepped.relative_to(&latest()));
+                stepped.compose(&aftvo_core::geometry::se3_exp(&(towards * alpha)))
+            }
+        };
+        self.current
+    }
+
+    /// The list's first `n` queries leave it: their steps are final.
+    fn drain(&mut self, n: usize) {
+        let n = n.min(self.steps.len());
+        for s in self.steps.iter().take(n + 1).skip(1).flatten() {
+            self.anchor = self.anchor.compose(s);
+        }
+        self.steps.drain(..n);
+    }
+}
+
 /// Streaming fusion with a trained model.
 ///
 /// Memory stays bounded over any stream length: measurements older than every window that can
@@ -259,9 +471,12 @@ pub struct StreamFuser<'a> {
     measurements: Vec<Measurement>,
     /// End of the next window to run.
     next_end_us: Option<i64>,
-    /// Queries already decided (index into the query list) and the running pose.
+    /// Queries already decided (index into the query list) and their poses.
     decided: usize,
-    current: Pose,
+    track: PoseTrack,
+    /// Other outputs of the same windows, with the poses they decided
+    /// ([`StreamFuser::with_shadows`]).
+    shadows: Vec<(PoseTrack, Vec<FusedPose>)>,
     query_list: Vec<i64>,
     started: bool,
     /// Windows end at each query time + this lag (µs) instead of every stride.
@@ -292,7 +507,8 @@ impl<'a> StreamFuser<'a> {
             measurements: Vec::new(),
             next_end_us: None,
             decided: 0,
-            current: Pose::identity(),
+            track: PoseTrack::new(fusion.poses),
+            shadows: Vec::new(),
             query_list,
             started: false,
             lag_us: None,
@@ -322,6 +538,22 @@ impl<'a> StreamFuser<'a> {
             0.0
         };
         self.lag_us = Some((lag * 1e6).round() as i64);
+        self
+    }
+
+    /// What each fused pose is (default: the run's choice, [`Fusion::poses`]).
+    pub fn with_output(mut self, output: PoseOutput) -> Self {
+        self.track = PoseTrack::new(output);
+        self
+    }
+
+    /// Reads the same windows through these outputs as well; their poses come from
+    /// [`fuse_recorded_all`] (one inference for several outputs).
+    pub fn with_shadows(mut self, outputs: &[PoseOutput]) -> Self {
+        self.shadows = outputs
+            .iter()
+            .map(|&o| (PoseTrack::new(o), Vec::new()))
+            .collect();
         self
     }
 
@@ -462,8 +694,14 @@ impl<'a> StreamFuser<'a> {
         {
             out.push(FusedPose {
                 t_us: q0,
-                pose: self.current,
+                pose: self.track.current,
             });
+            for (track, poses) in &mut self.shadows {
+                poses.push(FusedPose {
+                    t_us: q0,
+                    pose: track.current,
+                });
+            }
             self.started = true;
             self.decided = 1;
         }
@@ -525,28 +763,43 @@ impl<'a> StreamFuser<'a> {
             }
             .into());
         }
-        // Step s of the window goes from queries[s] to queries[s + 1].
+        // Step s of the window goes from queries[s] to queries[s + 1]; a step settles half a
+        // window before the window's end.
+        let settle = end - self.window_us / 2;
         for (s, r) in rel.iter().enumerate() {
             let idx = base + s + 1;
-            if idx < self.decided {
-                continue;
-            }
-            if self.query_list[idx] > decide_to {
-                break;
-            }
             let v = Vector6::from_iterator(r.iter().map(|x| *x as f64));
-            self.current = self.current.compose(&Pose::from_vec6(&v));
+            let (t, step) = (self.query_list[idx], Pose::from_vec6(&v));
+            self.track.record(idx, t, step, self.decided, settle);
+            for (track, _) in &mut self.shadows {
+                track.record(idx, t, step, self.decided, settle);
+            }
+        }
+        while self.decided < hi && self.query_list[self.decided] <= decide_to {
+            let idx = self.decided;
+            let t_us = self.query_list[idx];
+            let dt = (t_us - self.query_list[idx - 1]) as f64 / 1e6;
             out.push(FusedPose {
-                t_us: self.query_list[idx],
-                pose: self.current,
+                t_us,
+                pose: self.track.decide(idx, dt),
             });
+            for (track, poses) in &mut self.shadows {
+                poses.push(FusedPose {
+                    t_us,
+                    pose: track.decide(idx, dt),
+                });
+            }
             self.decided = idx + 1;
         }
         // Decided queries before this window's start are never read again (later windows start
-        // later; only the last decided one starts the next relative pose).
+        // later; only the last decided one starts the next relative pose): their steps are final.
         let done = first_in_window.min(self.decided - 1);
         if done > 0 {
             self.query_list.drain(..done);
+            self.track.drain(done);
+            for (track, _) in &mut self.shadows {
+                track.drain(done);
+            }
             self.decided -= done;
         }
         Ok(out)
@@ -584,9 +837,19 @@ pub fn fuse_sequence_strided(
 /// outside the measurements' span (beyond the fuser's extrapolation limit) are an error
 /// ([`crate::NnError::Uncovered`]); measurements of cameras the run does not know are skipped.
 pub fn fuse_recorded(
-    mut f: StreamFuser<'_>,
+    f: StreamFuser<'_>,
     measurements: &[Measurement],
 ) -> crate::Result<Trajectory> {
+    let mut all = fuse_recorded_all(f, measurements)?;
+    Ok(all.swap_remove(0))
+}
+
+/// [`fuse_recorded`] with every output of the fuser: its own trajectory first, then its
+/// shadows' ([`StreamFuser::with_shadows`]).
+pub fn fuse_recorded_all(
+    mut f: StreamFuser<'_>,
+    measurements: &[Measurement],
+) -> crate::Result<Vec<Trajectory>> {
     let mut poses = Vec::new();
     for m in measurements.iter().filter(|m| f.fusion.knows(&m.camera)) {
         poses.extend(f.push(m.clone())?);
@@ -596,24 +859,35 @@ pub fn fuse_recorded(
     if !coverage.complete() {
         return Err(coverage.error("the queries"));
     }
-    Ok(Trajectory::from_stamped(
-        "aft",
-        poses.iter().map(|p| p.t_us as f64 / 1e6).collect(),
-        poses.iter().map(|p| p.pose).collect(),
-    ))
+    let traj = |poses: &[FusedPose]| {
+        Trajectory::from_stamped(
+            "aft",
+            poses.iter().map(|p| p.t_us as f64 / 1e6).collect(),
+            poses.iter().map(|p| p.pose).collect(),
+        )
+    };
+    let mut out = vec![traj(&poses)];
+    out.extend(f.shadows.iter().map(|(_, p)| traj(p)));
+    Ok(out)
 }
 
 /// Fuses a whole recorded sequence with a window ending `lag_s` after every query
-/// ([`StreamFuser::with_lag`]; 0 is causal).
+/// ([`StreamFuser::with_lag`]; 0 is causal), its poses as `output` says (`None`: the run's
+/// choice, [`Fusion::poses`]).
 pub fn fuse_sequence_lagged(
     fusion: &Fusion,
     measurements: &[Measurement],
     queries: Queries,
     window_s: f64,
     lag_s: f64,
+    output: Option<PoseOutput>,
 ) -> crate::Result<Trajectory> {
+    let f = StreamFuser::new(fusion, window_s, queries)?.with_lag(lag_s);
     fuse_recorded(
-        StreamFuser::new(fusion, window_s, queries)?.with_lag(lag_s),
+        match output {
+            Some(o) => f.with_output(o),
+            None => f,
+        },
         measurements,
     )
 }
@@ -626,6 +900,8 @@ pub struct StreamOptions {
     /// A window this long after every query (see [`StreamFuser::with_lag`]); `None`: windows
     /// every half window.
     pub lag_s: Option<f64>,
+    /// What each pose is ([`PoseOutput`]; `None`: the run's choice).
+    pub poses: Option<PoseOutput>,
     /// Reordering bound, s ([`aftvo_core::measurement::Reorder`]): measurements up to this much
     /// out of order are placed correctly; the output is this much later.
     pub reorder_s: f64,
@@ -638,6 +914,7 @@ impl Default for StreamOptions {
         StreamOptions {
             window_s: 2.0,
             lag_s: None,
+            poses: None,
             reorder_s: 0.2,
             extrapolate_s: DEFAULT_EXTRAPOLATE_S,
         }
@@ -713,6 +990,9 @@ pub fn stream_jsonl(
     }
     let mut f =
         StreamFuser::new(fusion, opts.window_s, queries)?.with_extrapolate(opts.extrapolate_s);
+    if let Some(o) = opts.poses {
+        f = f.with_output(o);
+    }
     if let Some(lag) = opts.lag_s {
         f = f.with_lag(lag);
     }
@@ -794,4 +1074,109 @@ pub fn stream_jsonl(
     write(out, poses, &mut report)?;
     report.coverage = f.coverage();
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Drives a [`PoseTrack`] as [`StreamFuser`] does with windows of 2 s ending `lag_us` after
+    /// every query (10 Hz): each window records its estimate `est(step, look-ahead)` of every
+    /// step it holds, decides its query, and drops the queries before its start. Returns the
+    /// decided poses.
+    fn drive(
+        output: PoseOutput,
+        lag_us: i64,
+        n: usize,
+        est: impl Fn(usize, i64) -> Pose,
+    ) -> Vec<Pose> {
+        let (window, dt) = (2_000_000i64, 100_000i64);
+        let mut track = PoseTrack::new(output);
+        let mut poses = vec![Pose::identity()];
+        // The list holds queries offset.. (its index 0 is query `offset`).
+        let mut offset = 0usize;
+        for u in 1..n {
+            let end = u as i64 * dt + lag_us;
+            let settle = end - window / 2;
+            let first = (0..=u)
+                .find(|&j| j as i64 * dt >= end - window)
+                .unwrap_or(u);
+            let decided = u - offset;
+            for j in first.max(offset) + 1..n.min((end / dt) as usize + 1) {
+                let t = j as i64 * dt;
+                track.record(j - offset, t, est(j, end - t), decided, settle);
+            }
+            poses.push(track.decide(u - offset, 0.1));
+            let done = (first.max(offset) - offset).min(u - offset);
+            if done > 0 {
+                track.drain(done);
+                offset += done;
+            }
+        }
+        poses
+    }
+
+    fn x(p: &Pose) -> f64 {
+        p.translation.x
+    }
+
+    #[test]
+    fn latest_poses_settle_and_corrected_ones_follow_them_with_their_time_constant() {
+        // Every step is 1 m along x; the window that sees a step last (look-ahead 0) gets it
+        // 0.1 m long, every later one exactly.
+        let est = |_: usize, look_ahead: i64| {
+            let len = if look_ahead == 0 { 1.1 } else { 1.0 };
+            Pose::from_vec6(&Vector6::new(len, 0.0, 0.0, 0.0, 0.0, 0.0))
+        };
+        let n = 300;
+        let steps = drive(PoseOutput::Steps, 0, n, est);
+        let latest = drive(PoseOutput::Latest, 0, n, est);
+        let corrected = drive(PoseOutput::Corrected(0.5), 0, n, est);
+        let u = n - 1;
+        // Steps: every error kept (0.1 m per step); latest: only the newest step's.
+        assert!(
+            (x(&steps[u]) - 1.1 * u as f64).abs() < 1e-9,
+            "{}",
+            x(&steps[u])
+        );
+        assert!(
+            (x(&latest[u]) - (u as f64 + 0.1)).abs() < 1e-9,
+            "{}",
+            x(&latest[u])
+        );
+        // Corrected: the gap e to the latest obeys e ← (1 − α)(e + 0.1), α = 1 − exp(−0.1/0.5):
+        // it settles at (1 − α) 0.1 / α instead of growing.
+        let alpha = 1.0 - (-0.2f64).exp();
+        let stationary = (1.0 - alpha) * 0.1 / alpha;
+        let gap = x(&corrected[u]) - x(&latest[u]);
+        assert!((gap - stationary).abs() < 1e-6, "{gap} vs {stationary}");
+        // A shorter time constant follows the latest estimate more closely.
+        let fast = drive(PoseOutput::Corrected(0.1), 0, n, est);
+        assert!(x(&fast[u]) - x(&latest[u]) < 0.5 * gap);
+    }
+
+    #[test]
+    fn with_half_a_window_of_look_ahead_every_output_is_the_same() {
+        // Estimates that differ with the look-ahead and per step (a turn and a scale error).
+        let est = |j: usize, look_ahead: i64| {
+            let e = 1.0 + 0.05 * (look_ahead as f64 / 1e6).cos() + 0.01 * (j % 7) as f64;
+            Pose::from_vec6(&Vector6::new(e, 0.02 * e, 0.0, 0.0, 0.0, 0.01 * e))
+        };
+        for lag in [1_000_000, 1_500_000] {
+            let steps = drive(PoseOutput::Steps, lag, 120, est);
+            for out in [PoseOutput::Latest, PoseOutput::Corrected(0.5)] {
+                let other = drive(out, lag, 120, est);
+                for (a, b) in steps.iter().zip(&other) {
+                    assert!(
+                        (a.matrix() - b.matrix()).abs().max() < 1e-9,
+                        "{out:?}, lag {lag}"
+                    );
+                }
+            }
+        }
+        // With less look-ahead the outputs differ.
+        let a = drive(PoseOutput::Steps, 0, 120, est);
+        let b = drive(PoseOutput::Latest, 0, 120, est);
+        assert!((a[119].matrix() - b[119].matrix()).abs().max() > 1e-3);
+    }
 }

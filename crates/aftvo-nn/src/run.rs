@@ -64,6 +64,11 @@ pub struct RunState {
     pub history: Vec<EpochRow>,
     /// Best validation loss so far.
     pub best_val: f64,
+    /// What causal fusion's poses are ([`crate::fuse::PoseOutput`]), chosen on the validation
+    /// split when training ends ([`crate::fuse::choose_causal_output`]); `None` (and runs from
+    /// before the choice existed): the composed steps.
+    #[serde(default)]
+    pub causal_poses: Option<crate::fuse::OutputChoice>,
 }
 
 /// Reads a run's JSON state file (None if it does not exist yet).

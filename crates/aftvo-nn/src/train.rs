@@ -211,6 +211,7 @@ pub fn train(
                     data: data.display().to_string(),
                     history: Vec::new(),
                     best_val: f64::INFINITY,
+                    causal_poses: None,
                 },
             )
         }
@@ -336,6 +337,14 @@ pub fn train(
         progress(Progress::EpochEnd(
             state.history.last().expect("just pushed"),
         ));
+    }
+    if start_epoch <= cfg.train.epochs || state.causal_poses.is_none() {
+        // How causal fusion reads the windows, chosen on the validation split with the best
+        // checkpoint (a run whose choice was cut off makes it when resumed).
+        let fusion = crate::fuse::Fusion::load(run, device)?;
+        let val = ds.load_split(Split::Val, &[])?;
+        state.causal_poses = crate::fuse::choose_causal_output(&fusion, &val, cfg.train.window_s)?;
+        run.write_state(&state)?;
     }
     Ok(state)
 }

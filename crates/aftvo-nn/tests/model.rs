@@ -274,6 +274,36 @@ fn resume_after_an_interruption_reproduces_the_uninterrupted_run() {
             .count()
             == 4
     );
+    // Training ends by choosing the causal output on the validation split: the candidate with
+    // the lowest per-step error, the same for the resumed run.
+    let (a, b) = (
+        whole.causal_poses.as_ref().expect("a choice"),
+        resumed.causal_poses.as_ref().expect("a choice"),
+    );
+    assert_eq!(
+        a.candidates.len(),
+        1 + aftvo_nn::fuse::CORRECTION_CANDIDATES_S.len()
+    );
+    assert!(a.sequences >= 1, "{a:?}");
+    let best = a
+        .candidates
+        .iter()
+        .map(|c| c.1)
+        .fold(f64::INFINITY, f64::min);
+    let chosen = a
+        .candidates
+        .iter()
+        .find(|c| c.0 == a.output().name())
+        .unwrap();
+    assert_eq!(chosen.1, best, "{a:?}");
+    for (x, y) in a.candidates.iter().zip(&b.candidates) {
+        assert!((x.1 - y.1).abs() <= 1e-3 * x.1, "{a:?} vs {b:?}");
+    }
+    assert_eq!(
+        run.state().unwrap().unwrap().causal_poses.as_ref(),
+        Some(b),
+        "written to run.json"
+    );
 }
 
 #[test]
@@ -325,6 +355,7 @@ fn random_fusion(seed: u64) -> (aftvo_core::dataset::SequenceData, aftvo_nn::fus
         model: cfg.init(cameras.cameras.len(), &device),
         norm: aftvo_nn::features::FeatureNorm::identity(cfg.feature_dim()),
         calibration: aftvo_nn::features::Calibration::default(),
+        poses: aftvo_nn::fuse::PoseOutput::Steps,
         cfg,
         cameras,
         device,
@@ -429,6 +460,49 @@ fn each_window_is_decoded_from_its_first_query_as_in_training() {
 }
 
 #[test]
+fn one_fusion_read_through_several_outputs_gives_each_output_s_own_fusion() {
+    use aftvo_nn::fuse::{
+        PoseOutput, Queries, StreamFuser, fuse_recorded_all, fuse_sequence_lagged,
+    };
+    let _guard = lock();
+    let (seq, fusion) = random_fusion(5);
+    let queries: Vec<i64> = seq.gt.stamps_us().unwrap();
+    let outputs = [
+        PoseOutput::Steps,
+        PoseOutput::Latest,
+        PoseOutput::Corrected(0.5),
+    ];
+    for lag in [0.0, 0.3] {
+        let fuser = StreamFuser::new(&fusion, 2.0, Queries::Times(queries.clone()))
+            .unwrap()
+            .with_lag(lag)
+            .with_output(outputs[0])
+            .with_shadows(&outputs[1..]);
+        let all = fuse_recorded_all(fuser, &seq.measurements).unwrap();
+        assert_eq!(all.len(), outputs.len());
+        for (o, t) in outputs.iter().zip(&all) {
+            let alone = fuse_sequence_lagged(
+                &fusion,
+                &seq.measurements,
+                Queries::Times(queries.clone()),
+                2.0,
+                lag,
+                Some(*o),
+            )
+            .unwrap();
+            assert_eq!(t.poses, alone.poses, "{o:?}, lag {lag}");
+            assert_eq!(t.len(), queries.len());
+        }
+        // Less than half a window of look-ahead: later windows revise decided steps, so the
+        // outputs differ.
+        let d = (all[0].poses.last().unwrap().matrix() - all[1].poses.last().unwrap().matrix())
+            .abs()
+            .max();
+        assert!(d > 1e-6, "lag {lag}: {d}");
+    }
+}
+
+#[test]
 fn a_lagged_fusion_never_uses_measurements_later_than_its_lag() {
     let _guard = lock();
     let (seq, mut fusion) = random_fusion(11);
@@ -452,6 +526,7 @@ fn a_lagged_fusion_never_uses_measurements_later_than_its_lag() {
                 aftvo_nn::fuse::Queries::Times(queries.clone()),
                 2.0,
                 lag,
+                Some(aftvo_nn::fuse::PoseOutput::Corrected(0.5)),
             )
             .unwrap()
         };

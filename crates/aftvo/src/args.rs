@@ -944,6 +944,22 @@ pub struct FuseArgs {
     /// Without it windows end every half window, so a query sees 0 to 1 s of later measurements.
     #[arg(long, value_name = "S", value_parser = lag_seconds, allow_negative_numbers = true)]
     pub lag: Option<f64>,
+    /// What each output pose is. Every window estimates the motion over all of its steps
+    /// (query to query), and later windows still hold a decided query's recent steps:
+    /// `steps` composes each step as the deciding window estimated it (never corrected: with
+    /// `--lag 0` the trajectory drifts like dead reckoning); `latest` is the latest estimate of
+    /// the pose at the query, as a filter's state (the steps settled half a window before a
+    /// window's end, then the deciding window's estimate: the settled trajectory, noisier per
+    /// step); `corrected` moves the composed steps towards `latest` with the time constant
+    /// `--correction-time` (a complementary filter); `run` is what the run chose on its
+    /// validation split when training ended (`run.json: causal_poses`: steps or corrected,
+    /// whichever had the lower per-step error with `--lag 0`). With a look-ahead of half a window
+    /// or more (the default stride) every decided step has settled and all are the same.
+    #[arg(long, value_enum, default_value_t = PosesArg::Run)]
+    pub poses: PosesArg,
+    /// Time constant of `--poses corrected`, s (> 0, at most 60).
+    #[arg(long, value_name = "S", default_value_t = aftvo_nn::fuse::DEFAULT_CORRECTION_S, value_parser = correction_seconds, allow_negative_numbers = true)]
+    pub correction_time: f64,
     /// Queries up to this far before the first measurement or after the last are fused; farther
     /// ones are refused (a file or dataset) or skipped with a warning (--stream): aftvo does not
     /// make up motion where nothing was measured.
@@ -1066,6 +1082,10 @@ fn seconds_in(text: &str, lo: f64, hi: f64, open: bool) -> Result<f64, String> {
             if open { "(" } else { "[" }
         )),
     }
+}
+
+fn correction_seconds(text: &str) -> Result<f64, String> {
+    seconds_in(text, 0.0, 60.0, true)
 }
 
 fn lag_seconds(text: &str) -> Result<f64, String> {
@@ -1227,4 +1247,30 @@ pub struct BenchMdnArgs {
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     pub device: DeviceArg,
+}
+
+/// `--poses` of `aftvo fuse`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PosesArg {
+    /// The run's choice (run.json: causal_poses).
+    Run,
+    /// Each step's motion as the deciding window estimated it, composed.
+    Steps,
+    /// The latest estimate of each query's pose (later windows correct the recent past).
+    Latest,
+    /// The steps corrected towards the latest estimate (`--correction-time`).
+    Corrected,
+}
+
+impl FuseArgs {
+    /// The pose output of `--poses` and `--correction-time` (`None`: the run's).
+    pub fn pose_output(&self) -> Option<aftvo_nn::fuse::PoseOutput> {
+        use aftvo_nn::fuse::PoseOutput;
+        match self.poses {
+            PosesArg::Run => None,
+            PosesArg::Steps => Some(PoseOutput::Steps),
+            PosesArg::Latest => Some(PoseOutput::Latest),
+            PosesArg::Corrected => Some(PoseOutput::Corrected(self.correction_time)),
+        }
+    }
 }

@@ -33,6 +33,9 @@ pub fn train_aft(a: &TrainArgs) -> Result<()> {
         state.best_val,
         out.display()
     );
+    if let Some(c) = &state.causal_poses {
+        eprintln!("{}", c.describe());
+    }
     Ok(())
 }
 
@@ -46,6 +49,9 @@ fn fuse_one(
 ) -> aftvo_nn::Result<aftvo_core::Trajectory> {
     let mut f =
         StreamFuser::new(fusion, a.window_seconds, queries)?.with_extrapolate(a.extrapolate);
+    if let Some(o) = a.pose_output() {
+        f = f.with_output(o);
+    }
     if let Some(lag) = a.lag {
         f = f.with_lag(lag);
     }
@@ -92,6 +98,7 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
         let opts = StreamOptions {
             window_s: a.window_seconds,
             lag_s: a.lag,
+            poses: a.pose_output(),
             reorder_s: a.reorder,
             extrapolate_s: a.extrapolate,
         };

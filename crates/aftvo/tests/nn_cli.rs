@@ -225,6 +225,73 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
         causal, from_file,
         "a causal fusion sees less than the default"
     );
+    // --poses: the run's choice is one of the candidates; steps and latest differ causally and
+    // stream as they fuse offline; a time constant that is not positive is refused by name.
+    let steps = fuse_file(
+        run,
+        ms,
+        &dir.join("s.tum"),
+        &["--lag", "0", "--poses", "steps"],
+    );
+    let latest = fuse_file(
+        run,
+        ms,
+        &dir.join("l.tum"),
+        &["--lag", "0", "--poses", "latest"],
+    );
+    assert_ne!(steps, latest, "later windows revise the recent steps");
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("run.json")).unwrap()).unwrap();
+    let chosen = &state["causal_poses"];
+    assert!(
+        chosen["candidates"]
+            .as_array()
+            .is_some_and(|c| c.len() == 5),
+        "{chosen}"
+    );
+    match chosen["correction_s"].as_f64() {
+        None => assert_eq!(causal, steps, "the run chose the steps"),
+        Some(tau) => {
+            let tau = tau.to_string();
+            let corrected = fuse_file(
+                run,
+                ms,
+                &dir.join("k.tum"),
+                &[
+                    "--lag",
+                    "0",
+                    "--poses",
+                    "corrected",
+                    "--correction-time",
+                    &tau,
+                ],
+            );
+            assert_eq!(causal, corrected, "the run chose τ {tau} s");
+        }
+    }
+    assert_eq!(
+        fuse_stream(run, ms, &["--lag", "0", "--poses", "latest"]),
+        latest
+    );
+    let refused = aftvo(&[
+        "fuse",
+        "--run",
+        s(run),
+        "--measurements",
+        s(ms),
+        "--poses",
+        "corrected",
+        "--correction-time",
+        "0",
+        "--out",
+        s(&dir.join("x.tum")),
+    ]);
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains("--correction-time") && err.contains("(0, 60]"),
+        "{err}"
+    );
 }
 
 /// The single-camera baseline writes one trajectory per test sequence; an unknown camera is named.
