@@ -16,6 +16,16 @@ pub struct RateChange {
     pub rate_hz: f64,
 }
 
+/// A time during which a camera delivers no frame (it stopped: a cable, a reboot, a driver).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Outage {
+    /// When it starts, seconds from the start of the sequence.
+    pub at_s: f64,
+    /// How long it lasts, s.
+    pub seconds: f64,
+}
+
 /// One camera of a rig.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -40,9 +50,19 @@ pub struct CameraConfig {
     /// Probability that a frame is dropped.
     #[serde(default)]
     pub drop_probability: f64,
+    /// Probability that a frame starts a burst of `burst_frames` dropped frames (it and the
+    /// ones after it).
+    #[serde(default)]
+    pub burst_probability: f64,
+    /// Frames a burst drops.
+    #[serde(default)]
+    pub burst_frames: usize,
     /// Rate changes during the sequence.
     #[serde(default)]
     pub rate_changes: Vec<RateChange>,
+    /// Times without any frame.
+    #[serde(default)]
+    pub outages: Vec<Outage>,
     /// Multiplier of this camera's VO noise (views with less texture are noisier).
     #[serde(default = "one")]
     pub noise_factor: f64,
@@ -93,7 +113,10 @@ fn cam(name: &str, pos: [f64; 3], yaw: f64, phase_ms: f64, noise: f64) -> Camera
         phase_ms,
         jitter_ms: 1.0,
         drop_probability: 0.01,
+        burst_probability: 0.0,
+        burst_frames: 0,
         rate_changes: Vec::new(),
+        outages: Vec::new(),
         noise_factor: noise,
         hfov_deg: 70.0,
     }
@@ -123,6 +146,31 @@ impl Rig {
                 cam("CAM_FRONT_LEFT", [1.52, 0.49, 1.51], 55.0, 5.0 * step, 1.2),
             ],
         }
+    }
+
+    /// nuScenes' six cameras with irregular timing: rates of 12, 10 and 7.5 Hz, 5 ms of jitter,
+    /// 3 % of frames dropped and bursts of 6 dropped frames, CAM_BACK falling from 12 to 6 Hz at
+    /// 15 s, CAM_FRONT_LEFT stopped from 8 to 12 s — where a token's order no longer carries its
+    /// timing.
+    pub fn nuscenes_irregular() -> Rig {
+        let mut rig = Rig::nuscenes();
+        let rates = [12.0, 10.0, 7.5, 12.0, 10.0, 7.5];
+        for (c, rate) in rig.cameras.iter_mut().zip(rates) {
+            c.rate_hz = rate;
+            c.jitter_ms = 5.0;
+            c.drop_probability = 0.03;
+            c.burst_probability = 0.005;
+            c.burst_frames = 6;
+        }
+        rig.cameras[3].rate_changes = vec![RateChange {
+            at_s: 15.0,
+            rate_hz: 6.0,
+        }];
+        rig.cameras[5].outages = vec![Outage {
+            at_s: 8.0,
+            seconds: 4.0,
+        }];
+        rig
     }
 
     /// KITTI's stereo pair: two forward cameras 0.54 m apart, 10 Hz, synchronous.
@@ -175,6 +223,22 @@ impl Rig {
             }
             if !(0.0..1.0).contains(&c.drop_probability) {
                 return Err(invalid(Some(&c.name), "drop_probability must be in [0, 1)"));
+            }
+            if !(0.0..1.0).contains(&c.burst_probability) || c.burst_frames > 10_000 {
+                return Err(invalid(
+                    Some(&c.name),
+                    "burst_probability must be in [0, 1) and burst_frames at most 10000",
+                ));
+            }
+            if c.outages.iter().any(|o| {
+                !(o.at_s.is_finite() && o.seconds.is_finite() && o.seconds >= 0.0)
+                    || o.at_s.abs() > 1e6
+                    || o.seconds > 1e6
+            }) {
+                return Err(invalid(
+                    Some(&c.name),
+                    "outages need a finite at_s and seconds ≥ 0 (at most 1e6)",
+                ));
             }
             aftvo_core::validate::name("camera.name", &c.name)?;
             if rig.cameras.iter().filter(|o| o.name == c.name).count() > 1 {

@@ -28,6 +28,10 @@ pub enum Preset {
     Kitti,
     /// nuScenes' rig with unbiased, white, calibrated, single-component measurements.
     Ideal,
+    /// nuScenes' cameras with irregular timing ([`Rig::nuscenes_irregular`]: 12 / 10 / 7.5 Hz,
+    /// jitter, bursts of drops, a rate change, an outage) and the realistic model.
+    #[serde(rename = "nuscenes-irregular")]
+    NuscenesIrregular,
 }
 
 impl Preset {
@@ -37,6 +41,7 @@ impl Preset {
             Preset::Nuscenes => "nuscenes",
             Preset::Kitti => "kitti",
             Preset::Ideal => "ideal",
+            Preset::NuscenesIrregular => "nuscenes-irregular",
         }
     }
 
@@ -44,6 +49,7 @@ impl Preset {
     pub fn rig(self) -> Rig {
         match self {
             Preset::Kitti => Rig::kitti(),
+            Preset::NuscenesIrregular => Rig::nuscenes_irregular(),
             _ => Rig::nuscenes(),
         }
     }

@@ -1,4 +1,5 @@
-//! When each camera fires: nominal rate and phase, rate changes, jitter and dropped frames.
+//! When each camera fires: nominal rate and phase, rate changes, jitter, dropped frames, bursts
+//! of drops and outages.
 
 use crate::rig::CameraConfig;
 use crate::rng::Rng;
@@ -8,6 +9,7 @@ pub fn frame_times(cam: &CameraConfig, t0_us: i64, seconds: f64, rng: &mut Rng) 
     let mut out = Vec::new();
     let mut t = cam.phase_ms / 1e3;
     let mut last_us = i64::MIN;
+    let mut burst_left = 0usize;
     while t <= seconds {
         let rate = cam
             .rate_changes
@@ -15,9 +17,22 @@ pub fn frame_times(cam: &CameraConfig, t0_us: i64, seconds: f64, rng: &mut Rng) 
             .rfind(|c| c.at_s <= t)
             .map_or(cam.rate_hz, |c| c.rate_hz);
         let jitter = cam.jitter_ms / 1e3 * rng.normal();
-        let dropped = rng.chance(cam.drop_probability);
+        let mut dropped = rng.chance(cam.drop_probability);
+        // The burst draw is skipped when bursts are off, so that rigs without them keep their
+        // frame times for a seed.
+        if cam.burst_probability > 0.0 && burst_left == 0 && rng.chance(cam.burst_probability) {
+            burst_left = cam.burst_frames;
+        }
+        if burst_left > 0 {
+            burst_left -= 1;
+            dropped = true;
+        }
+        let out_at = cam
+            .outages
+            .iter()
+            .any(|o| t >= o.at_s && t < o.at_s + o.seconds);
         let stamp = t0_us + ((t + jitter).max(0.0) * 1e6).round() as i64;
-        if !dropped && stamp > last_us {
+        if !dropped && !out_at && stamp > last_us {
             out.push(stamp);
             last_us = stamp;
         }
@@ -64,5 +79,53 @@ mod tests {
             / first.len() as f64;
         assert!(mean_off.abs() < 200.0, "{mean_off}");
         assert!(times.windows(2).all(|w| w[1] > w[0]));
+    }
+
+    #[test]
+    fn the_irregular_rig_has_its_rates_bursts_a_rate_change_and_an_outage() {
+        let rig = Rig::nuscenes_irregular();
+        rig.validate().unwrap();
+        let times =
+            |i: usize, seed: u64| frame_times(&rig.cameras[i], 0, 30.0, &mut Rng::new(seed));
+        // Rates 12, 10, 7.5 Hz (minus about 6 % of drops in bursts and singles).
+        for (i, rate) in [(0, 12.0), (1, 10.0), (2, 7.5)] {
+            let n = times(i, 3).len() as f64;
+            assert!(
+                n < 30.0 * rate && n > 0.85 * 30.0 * rate,
+                "camera {i}: {n} frames"
+            );
+        }
+        // CAM_BACK halves its rate at 15 s.
+        let back = times(3, 4);
+        let before = back.iter().filter(|&&t| t < 15_000_000).count() as f64;
+        let after = back.iter().filter(|&&t| t >= 15_000_000).count() as f64;
+        assert!((after / before - 0.5).abs() < 0.1, "{before} then {after}");
+        // CAM_FRONT_LEFT sends nothing from 8 to 12 s (jitter aside), and then again.
+        let left = times(5, 5);
+        assert!(!left.iter().any(|&t| (8_020_000..11_980_000).contains(&t)));
+        assert!(left.iter().any(|&t| t > 12_000_000));
+        // Bursts: over many seeds some gap spans 6 periods or more (a lone drop spans 2).
+        let period = 1e6 / 12.0;
+        let long_gaps: usize = (0..20)
+            .map(|s| {
+                times(0, 100 + s)
+                    .windows(2)
+                    .filter(|w| (w[1] - w[0]) as f64 > 6.5 * period)
+                    .count()
+            })
+            .sum();
+        assert!(long_gaps >= 10, "{long_gaps}");
+        // Without bursts nothing like it.
+        let mut plain = rig.cameras[0].clone();
+        plain.burst_probability = 0.0;
+        let plain_gaps: usize = (0..20)
+            .map(|s| {
+                frame_times(&plain, 0, 30.0, &mut Rng::new(100 + s))
+                    .windows(2)
+                    .filter(|w| (w[1] - w[0]) as f64 > 6.5 * period)
+                    .count()
+            })
+            .sum();
+        assert_eq!(plain_gaps, 0);
     }
 }

@@ -445,6 +445,8 @@ value_enum! {
         Kitti => Kitti,
         /// nuScenes' rig with unbiased, white, calibrated, single-component measurements (EKF near optimal)
         Ideal => Ideal,
+        /// nuScenes' cameras at 12, 10 and 7.5 Hz with 5 ms jitter, drops and bursts of drops, a rate change (CAM_BACK 12 → 6 Hz at 15 s) and an outage (CAM_FRONT_LEFT, 8–12 s); realistic VO errors
+        NuscenesIrregular => NuscenesIrregular,
     }
 }
 

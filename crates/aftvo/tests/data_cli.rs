@@ -137,6 +137,43 @@ fn print_config_is_a_valid_config() {
         "--out",
         s(&dir.path().join("d")),
     ]));
+    // The irregular preset's rig prints with its bursts and outage, and that file makes the same
+    // measurements as the preset.
+    let text = ok(&aftvo(&[
+        "synth",
+        "--preset",
+        "nuscenes-irregular",
+        "--print-config",
+    ]));
+    assert!(
+        text.contains("burst_frames = 6") && text.contains("[[camera.outages]]"),
+        "{text}"
+    );
+    let cfg = dir.path().join("irregular.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let synth = |extra: &[&str], out: &str| {
+        let mut args = vec![
+            "synth",
+            "--sequences",
+            "1",
+            "--seconds",
+            "20",
+            "--seed",
+            "3",
+        ];
+        args.extend_from_slice(extra);
+        let out = dir.path().join(out);
+        args.extend(["--out", s(&out)]);
+        ok(&aftvo(&args));
+        std::fs::read(out.join("seq_0000/measurements.jsonl")).unwrap()
+    };
+    let preset = synth(&["--preset", "nuscenes-irregular"], "p");
+    assert_eq!(synth(&["--config", s(&cfg)], "c"), preset);
+    assert_ne!(
+        synth(&[], "n"),
+        preset,
+        "the nuscenes preset times its frames differently"
+    );
 }
 
 #[test]
