@@ -341,9 +341,14 @@ pub fn train(
     if start_epoch <= cfg.train.epochs || state.causal_poses.is_none() {
         // How causal fusion reads the windows, chosen on the validation split with the best
         // checkpoint (a run whose choice was cut off makes it when resumed).
-        let fusion = crate::fuse::Fusion::load(run, device)?;
-        let val = ds.load_split(Split::Val, &[])?;
-        state.causal_poses = crate::fuse::choose_causal_output(&fusion, &val, cfg.train.window_s)?;
+        // Without a validation split there is nothing to choose on: the steps.
+        state.causal_poses = if ds.index.sequences.iter().any(|e| e.split == Split::Val) {
+            let fusion = crate::fuse::Fusion::load(run, device)?;
+            let val = ds.load_split(Split::Val, &[])?;
+            crate::fuse::choose_causal_output(&fusion, &val, cfg.train.window_s)?
+        } else {
+            None
+        };
         run.write_state(&state)?;
     }
     Ok(state)

@@ -335,6 +335,8 @@ fn a_tiny_model_overfits_a_tiny_dataset() {
     .unwrap();
     let first = first.unwrap();
     let last = state.history.last().unwrap().train_loss;
+    // A dataset without a validation split: no choice of causal output, the steps.
+    assert_eq!(state.causal_poses, None);
     assert!(
         last < first / 10.0,
         "training loss went from {first} to {last}"
