@@ -249,40 +249,31 @@ pub fn table3(t: &Table3) -> String {
         all(Method::Ekf),
         all(Method::Smoother),
     ) {
+        // "X vs Y — holds/does not hold", lower is better (`strict`: a tie does not hold); `unit`
+        // follows both figures (°, %) or, metres, the second only.
+        let vs = |x: f64, y: f64, digits: usize, unit: &str, strict: bool| {
+            let better = if strict { x < y } else { x <= y };
+            let first = if unit == " m" { "" } else { unit };
+            format!(
+                "{x:.digits$}{first} vs {y:.digits$}{unit} — {}",
+                holds(better)
+            )
+        };
         let _ = writeln!(
             md,
-            "\nAt equal look-ahead. Causal — AFT-VO against the EKF: per step {:.4} vs {:.4} m — {}; APE {:.3} vs \
-             {:.3} m — {}; heading drift {:.2}° vs {:.2}° — {}; path-length error {:.2} % vs {:.2} % — {}. \
-             1 s — AFT-VO with a 1 s lag against the 1 s-lag smoother: per step {:.4} vs {:.4} m — {}; APE {:.3} vs \
-             {:.3} m — {}. The default fusion (up to 1 s of look-ahead) against the EKF: APE {:.3} vs {:.3} m — {}; \
-             heading drift {:.2}° vs {:.2}° — {}; path-length error {:.2} % vs {:.2} % — {}.",
-            ac.rmse,
-            e.rmse,
-            holds(ac.rmse < e.rmse),
-            ac.ape_m,
-            e.ape_m,
-            holds(ac.ape_m < e.ape_m),
-            ac.heading_deg,
-            e.heading_deg,
-            holds(ac.heading_deg <= e.heading_deg),
-            ac.path_err_pct,
-            e.path_err_pct,
-            holds(ac.path_err_pct <= e.path_err_pct),
-            al.rmse,
-            sm.rmse,
-            holds(al.rmse < sm.rmse),
-            al.ape_m,
-            sm.ape_m,
-            holds(al.ape_m < sm.ape_m),
-            a.ape_m,
-            e.ape_m,
-            holds(a.ape_m < e.ape_m),
-            a.heading_deg,
-            e.heading_deg,
-            holds(a.heading_deg <= e.heading_deg),
-            a.path_err_pct,
-            e.path_err_pct,
-            holds(a.path_err_pct <= e.path_err_pct),
+            "\nAt equal look-ahead. Causal — AFT-VO against the EKF: per step {}; APE {}; heading drift {}; \
+             path-length error {}. 1 s — AFT-VO with a 1 s lag against the 1 s-lag smoother: per step {}; APE {}. \
+             The default fusion (up to 1 s of look-ahead) against the EKF: APE {}; heading drift {}; \
+             path-length error {}.",
+            vs(ac.rmse, e.rmse, 4, " m", true),
+            vs(ac.ape_m, e.ape_m, 3, " m", true),
+            vs(ac.heading_deg, e.heading_deg, 2, "°", false),
+            vs(ac.path_err_pct, e.path_err_pct, 2, " %", false),
+            vs(al.rmse, sm.rmse, 4, " m", true),
+            vs(al.ape_m, sm.ape_m, 3, " m", true),
+            vs(a.ape_m, e.ape_m, 3, " m", true),
+            vs(a.heading_deg, e.heading_deg, 2, "°", false),
+            vs(a.path_err_pct, e.path_err_pct, 2, " %", false),
         );
     }
     let _ = writeln!(

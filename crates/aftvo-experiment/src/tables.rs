@@ -14,8 +14,7 @@ use aftvo_filter::ekf::EkfConfig;
 use aftvo_filter::tune::{Grid, GridPoint};
 use aftvo_nn::Device;
 use aftvo_nn::config::{AftConfig, TimeEncoding};
-use aftvo_nn::fuse::Fusion;
-use aftvo_nn::fuse::PoseOutput;
+use aftvo_nn::fuse::{Fusion, PoseOutput};
 use aftvo_nn::run::RunDir;
 use std::path::{Path, PathBuf};
 
