@@ -82,6 +82,10 @@ pub struct Plan {
     pub device: DeviceKind,
     /// The command line that made it, for the report.
     pub command: String,
+    /// Training seeds of every AFT variant of Tables I–III: each is trained once per seed and
+    /// its rows show the mean and the spread (empty: `base`'s seed alone). The camera-loss study
+    /// and the `ideal` preset use the first.
+    pub seeds: Vec<u64>,
 }
 
 impl Plan {
@@ -97,6 +101,7 @@ impl Plan {
             window_s: 2.0,
             device: DeviceKind::Cpu,
             command: String::new(),
+            seeds: Vec::new(),
         })
     }
 }
@@ -123,14 +128,18 @@ impl Outcome {
 pub fn run(p: &Plan) -> Result<Outcome> {
     let started = Instant::now();
     std::fs::create_dir_all(&p.out).map_err(|e| aftvo_core::Error::io(&p.out, e))?;
+    let seeds = training_seeds(&p.seeds, p.base.train.seed)?;
+    let mut base = p.base.clone();
+    base.train.seed = seeds[0];
     let ds = Dataset::open(&p.data)?;
     let mut x = Experiment {
         out: p.out.clone(),
         data: p.data.clone(),
-        base: p.base.clone(),
+        base: base.clone(),
         dev: p.device.device()?,
         window_s: p.window_s,
         runs: Vec::new(),
+        seeds: seeds.clone(),
     };
     let sh = tables::prepare(&mut x, &ds)?;
     let mut md = report::header(
@@ -138,7 +147,8 @@ pub fn run(p: &Plan) -> Result<Outcome> {
         &p.data,
         &sh.cameras,
         &p.config_name,
-        &p.base,
+        &base,
+        &seeds,
         &p.command,
     );
     md += &report::ekf(&sh.ekf, &sh.ekf_points);
@@ -172,7 +182,7 @@ pub fn run(p: &Plan) -> Result<Outcome> {
     }
     if p.parts.ideal {
         let i = tables::ideal(&mut x, &sh, &ds)?;
-        md += &report::ideal(&i, sh.e_aft.rmse(None) / sh.e_ekf.rmse(None));
+        md += &report::ideal(&i, sh.e_aft[0].rmse(None) / sh.e_ekf.rmse(None));
         rows.extend(i.rows);
     }
     let seconds = started.elapsed().as_secs_f64();
@@ -183,7 +193,8 @@ pub fn run(p: &Plan) -> Result<Outcome> {
         "preset": ds.index.preset,
         "data_seed": ds.index.seed,
         "config": p.config_name,
-        "aft": p.base,
+        "aft": base,
+        "seeds": seeds,
         "ekf": sh.ekf,
         "runs": x.runs,
         "rows": rows,
@@ -203,6 +214,22 @@ pub fn run(p: &Plan) -> Result<Outcome> {
         report,
         seconds,
     })
+}
+
+/// The training seeds of a plan: `seeds` as given (distinct), or `base` alone when empty.
+pub fn training_seeds(seeds: &[u64], base: u64) -> Result<Vec<u64>> {
+    if seeds.is_empty() {
+        return Ok(vec![base]);
+    }
+    for (i, s) in seeds.iter().enumerate() {
+        if seeds[..i].contains(s) {
+            return Err(ExperimentError::InvalidOption {
+                name: "seeds",
+                reason: format!("seed {s} is given twice; expected distinct seeds such as 1,2,3"),
+            });
+        }
+    }
+    Ok(seeds.to_vec())
 }
 
 /// Generates a dataset with the CLI's defaults (as `aftvo synth`), with a progress bar.

@@ -12,23 +12,117 @@ use aftvo_nn::config::AftConfig;
 use std::fmt::Write as _;
 use std::path::Path;
 
+/// A row's figure and its spread over seeds.
+type Figure = fn(&Row) -> (f64, f64);
+
 const TABLE_HEAD: &str = "RMSE (m) | Max (m) | Mean ± std (m) | rot RMSE (°)";
+
+/// A figure of a row, with its spread over training seeds when it has several (`0.0427 ± 0.0012
+/// (3 seeds)` is written `0.0427 ±0.0012`: the std over seeds, not the per-pair std).
+fn fig(r: &Row, value: f64, sd: f64, digits: usize) -> String {
+    if r.seeds > 1 {
+        format!("{value:.digits$} ±{sd:.digits$}")
+    } else {
+        format!("{value:.digits$}")
+    }
+}
 
 fn fmt_row(r: &Row) -> String {
     format!(
-        "{:.4} | {:.4} | {:.4} ± {:.4} | {:.3}",
-        r.rmse, r.max, r.mean, r.std, r.rot_rmse_deg
+        "{} | {:.4} | {:.4} ± {:.4} | {:.3}",
+        fig(r, r.rmse, r.spread.rmse, 4),
+        r.max,
+        r.mean,
+        r.std,
+        r.rot_rmse_deg
     )
 }
 
-fn holds(ok: bool) -> &'static str {
-    if ok { "**holds**" } else { "**does not hold**" }
+/// What the data says of an ordering "a is lower than b" (or "no worse than b").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// It holds, by more than the spread over training seeds.
+    Holds,
+    /// The opposite holds, by more than the spread.
+    DoesNotHold,
+    /// The difference is within the spread over training seeds.
+    WithinSpread,
+}
+
+impl Verdict {
+    /// "a < b" for figures `a ± sa` and `b ± sb` (std over seeds; 0 for one seed or a method that
+    /// trains nothing): it holds when b − a exceeds the spread √(sa² + sb²), does not hold when
+    /// a − b does, and is within the spread otherwise. Without spread a tie does not hold.
+    pub fn lower(a: f64, sa: f64, b: f64, sb: f64) -> Verdict {
+        let spread = sa.hypot(sb);
+        if spread > 0.0 {
+            if b - a > spread {
+                Verdict::Holds
+            } else if a - b > spread {
+                Verdict::DoesNotHold
+            } else {
+                Verdict::WithinSpread
+            }
+        } else if a < b {
+            Verdict::Holds
+        } else {
+            Verdict::DoesNotHold
+        }
+    }
+
+    /// "a ≤ b" (no worse): holds when a ≤ b, does not hold when a − b exceeds the spread, and is
+    /// within the spread otherwise.
+    pub fn no_worse(a: f64, sa: f64, b: f64, sb: f64) -> Verdict {
+        if a <= b {
+            Verdict::Holds
+        } else if a - b > sa.hypot(sb) {
+            Verdict::DoesNotHold
+        } else {
+            Verdict::WithinSpread
+        }
+    }
+
+    /// Several orderings at once: does not hold if any does not, holds if all do, else within
+    /// the spread.
+    pub fn all(v: impl IntoIterator<Item = Verdict>) -> Verdict {
+        let v: Vec<Verdict> = v.into_iter().collect();
+        if v.contains(&Verdict::DoesNotHold) {
+            Verdict::DoesNotHold
+        } else if v.iter().all(|x| *x == Verdict::Holds) {
+            Verdict::Holds
+        } else {
+            Verdict::WithinSpread
+        }
+    }
+
+    /// As the report writes it.
+    pub fn text(self) -> &'static str {
+        match self {
+            Verdict::Holds => "**holds**",
+            Verdict::DoesNotHold => "**does not hold**",
+            Verdict::WithinSpread => "**within the spread**",
+        }
+    }
+}
+
+/// "a's RMSE < b's", with their spreads.
+fn lower_rmse(a: &Row, b: &Row) -> Verdict {
+    Verdict::lower(a.rmse, a.spread.rmse, b.rmse, b.spread.rmse)
+}
+
+fn row_of<'a>(
+    rows: &'a [Row],
+    table: Table,
+    method: Method,
+    row: &str,
+    c: Option<Condition>,
+) -> Option<&'a Row> {
+    rows.iter()
+        .find(|r| r.table == table && r.method == method && r.row == row && r.condition == c)
 }
 
 fn rmse_of(rows: &[Row], table: Table, method: Method, row: &str, c: Option<Condition>) -> f64 {
-    rows.iter()
-        .find(|r| r.table == table && r.method == method && r.row == row && r.condition == c)
-        .map_or(f64::NAN, |r| r.rmse)
+    row_of(rows, table, method, row, c).map_or(f64::NAN, |r| r.rmse)
 }
 
 /// Title, dataset, configuration, metric and command.
@@ -38,6 +132,7 @@ pub fn header(
     cameras: &[String],
     config_name: &str,
     cfg: &AftConfig,
+    seeds: &[u64],
     command: &str,
 ) -> String {
     let mut md = String::new();
@@ -57,7 +152,7 @@ pub fn header(
     let (m, t) = (&cfg.model, &cfg.train);
     let _ = writeln!(
         md,
-        "AFT configuration `{config_name}`: d_model {}, {}+{} layers, {} heads, d_ff {}; {} epochs × {} windows of {} s, batch {}, lr {}, seed {}.  ",
+        "AFT configuration `{config_name}`: d_model {}, {}+{} layers, {} heads, d_ff {}; {} epochs × {} windows of {} s, batch {}, lr {}, {}.  ",
         m.d_model,
         m.encoder_layers,
         m.decoder_layers,
@@ -68,7 +163,22 @@ pub fn header(
         t.window_s,
         t.batch_size,
         t.lr,
-        t.seed
+        if seeds.len() > 1 {
+            format!(
+                "seeds {}: every AFT variant of Tables I–III is trained once per seed, its figures are the \
+                 mean over seeds ±the standard deviation over seeds, and an ordering holds (does not hold) \
+                 only by more than the two figures' combined spread √(s₁² + s₂²), else it is within the \
+                 spread; the camera-loss study and the `ideal` preset use seed {}",
+                seeds
+                    .iter()
+                    .map(u64::to_string)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                seeds[0]
+            )
+        } else {
+            format!("seed {}", t.seed)
+        }
     );
     let _ = writeln!(
         md,
@@ -106,6 +216,18 @@ pub fn table1(rows: &[Row]) -> String {
         let _ = writeln!(md, "| {} | {} | {ekf:.4} |", r.row, fmt_row(r));
     }
     let by = |k: &str| rmse_of(rows, Table::I, Method::Aft, k, None);
+    let set = |k: &str| row_of(rows, Table::I, Method::Aft, k, None);
+    // "k is worst": every other set is lower; "k is best": k is lower than every other.
+    let extreme = |k: &str, worst: bool| match set(k) {
+        Some(x) => Verdict::all(aft.iter().filter(|r| r.row != k).map(|o| {
+            if worst {
+                lower_rmse(o, x)
+            } else {
+                lower_rmse(x, o)
+            }
+        })),
+        None => Verdict::DoesNotHold,
+    };
     let worst = aft
         .iter()
         .max_by(|a, b| a.rmse.total_cmp(&b.rmse))
@@ -118,11 +240,15 @@ pub fn table1(rows: &[Row]) -> String {
         md,
         "\nPaper: F alone is worst — {} (worst here: {}); All is best — {} (best here: {}); \
          F+B beats F+FR+FL — {} ({:.4} vs {:.4} m).\n",
-        holds(worst.as_deref() == Some("F")),
+        extreme("F", true).text(),
         worst.unwrap_or_default(),
-        holds(best.as_deref() == Some("All")),
+        extreme("All", false).text(),
         best.unwrap_or_default(),
-        holds(by("F+B") < by("F+FR+FL")),
+        match (set("F+B"), set("F+FR+FL")) {
+            (Some(a), Some(b)) => lower_rmse(a, b),
+            _ => Verdict::DoesNotHold,
+        }
+        .text(),
         by("F+B"),
         by("F+FR+FL")
     );
@@ -140,15 +266,16 @@ pub fn table2(rows: &[Row]) -> String {
     for r in rows {
         let _ = writeln!(md, "| {} | {} |", r.row, fmt_row(r));
     }
-    let t2: Vec<f64> = rows.iter().map(|r| r.rmse).collect();
-    if let [full, equi, none, no_se] = t2[..] {
+    if let [full, equi, none, no_se] = rows {
         let _ = writeln!(
             md,
-            "\nPaper: the full model beats every ablation — {}; −D-None beats −D-Equi — {} ({none:.4} vs {equi:.4} m); \
+            "\nPaper: the full model beats every ablation — {}; −D-None beats −D-Equi — {} ({} vs {} m); \
              −SE costs little (paper +3 %; here {:+.0} %).\n",
-            holds(full < equi && full < none && full < no_se),
-            holds(none < equi),
-            100.0 * (no_se / full - 1.0)
+            Verdict::all([equi, none, no_se].map(|o| lower_rmse(full, o))).text(),
+            lower_rmse(none, equi).text(),
+            fig(none, none.rmse, none.spread.rmse, 4),
+            fig(equi, equi.rmse, equi.spread.rmse, 4),
+            100.0 * (no_se.rmse / full.rmse - 1.0)
         );
     }
     md
@@ -185,20 +312,25 @@ pub fn table3(t: &Table3) -> String {
             if let Some(r) = cell(m, Some(*c)) {
                 let _ = write!(
                     line,
-                    " {:.4} | {:.4} | {:.4} ± {:.4} |",
-                    r.rmse, r.max, r.mean, r.std
+                    " {} | {:.4} | {:.4} ± {:.4} |",
+                    fig(r, r.rmse, r.spread.rmse, 4),
+                    r.max,
+                    r.mean,
+                    r.std
                 );
             }
         }
         let _ = writeln!(md, "{line}");
     }
     let rm = |m: Method, c: Condition| cell(m, Some(c)).map_or(f64::NAN, |r| r.rmse);
-    let aft_best = t.conditions.iter().all(|&(c, _)| {
-        let a = rm(Method::Aft, c);
-        a < rm(Method::Ekf, c)
-            && a < rm(Method::SingleCamera, c)
-            && a < rm(Method::Interpolation, c)
-    });
+    let aft_best = Verdict::all(t.conditions.iter().flat_map(|&(c, _)| {
+        [Method::Ekf, Method::SingleCamera, Method::Interpolation].map(|o| {
+            match (cell(Method::Aft, Some(c)), cell(o, Some(c))) {
+                (Some(a), Some(b)) => lower_rmse(a, b),
+                _ => Verdict::DoesNotHold,
+            }
+        })
+    }));
     let ekf_vs_single: Vec<String> = t
         .conditions
         .iter()
@@ -215,7 +347,7 @@ pub fn table3(t: &Table3) -> String {
         md,
         "\nPaper: AFT-VO is best in every condition — {}; the EKF beats the single camera in daylight and rain \
          but not at night — here it is {}.\n",
-        holds(aft_best),
+        aft_best.text(),
         ekf_vs_single.join(", ")
     );
     let _ = writeln!(
@@ -230,14 +362,14 @@ pub fn table3(t: &Table3) -> String {
         if let Some(r) = cell(m, None) {
             let _ = writeln!(
                 md,
-                "| {} | {} | {} | {:.3} | {:.3} | {:.2} | {:.2} |",
+                "| {} | {} | {} | {} | {} | {} | {} |",
                 m.name(),
                 m.look_ahead_s(),
                 fmt_row(r),
-                r.ape_m,
-                r.rpe_50m_m,
-                r.heading_deg,
-                r.path_err_pct
+                fig(r, r.ape_m, r.spread.ape_m, 3),
+                fig(r, r.rpe_50m_m, r.spread.rpe_50m_m, 3),
+                fig(r, r.heading_deg, r.spread.heading_deg, 2),
+                fig(r, r.path_err_pct, r.spread.path_err_pct, 2)
             );
         }
     }
@@ -249,31 +381,42 @@ pub fn table3(t: &Table3) -> String {
         all(Method::Ekf),
         all(Method::Smoother),
     ) {
-        // "X vs Y — holds/does not hold", lower is better (`strict`: a tie does not hold); `unit`
-        // follows both figures (°, %) or, metres, the second only.
-        let vs = |x: f64, y: f64, digits: usize, unit: &str, strict: bool| {
-            let better = if strict { x < y } else { x <= y };
+        // "X vs Y — verdict", lower is better (`strict`: lower, else no worse); `unit` follows
+        // both figures (°, %) or, metres, the second only.
+        let vs = |x: &Row, y: &Row, f: Figure, digits: usize, unit: &str, strict: bool| {
+            let ((a, sa), (b, sb)) = (f(x), f(y));
+            let verdict = if strict {
+                Verdict::lower(a, sa, b, sb)
+            } else {
+                Verdict::no_worse(a, sa, b, sb)
+            };
             let first = if unit == " m" { "" } else { unit };
             format!(
-                "{x:.digits$}{first} vs {y:.digits$}{unit} — {}",
-                holds(better)
+                "{}{first} vs {}{unit} — {}",
+                fig(x, a, sa, digits),
+                fig(y, b, sb, digits),
+                verdict.text()
             )
         };
+        let rpe: Figure = |r| (r.rmse, r.spread.rmse);
+        let ape: Figure = |r| (r.ape_m, r.spread.ape_m);
+        let heading: Figure = |r| (r.heading_deg, r.spread.heading_deg);
+        let path: Figure = |r| (r.path_err_pct, r.spread.path_err_pct);
         let _ = writeln!(
             md,
             "\nAt equal look-ahead. Causal — AFT-VO against the EKF: per step {}; APE {}; heading drift {}; \
              path-length error {}. 1 s — AFT-VO with a 1 s lag against the 1 s-lag smoother: per step {}; APE {}. \
              The default fusion (up to 1 s of look-ahead) against the EKF: APE {}; heading drift {}; \
              path-length error {}.",
-            vs(ac.rmse, e.rmse, 4, " m", true),
-            vs(ac.ape_m, e.ape_m, 3, " m", true),
-            vs(ac.heading_deg, e.heading_deg, 2, "°", false),
-            vs(ac.path_err_pct, e.path_err_pct, 2, " %", false),
-            vs(al.rmse, sm.rmse, 4, " m", true),
-            vs(al.ape_m, sm.ape_m, 3, " m", true),
-            vs(a.ape_m, e.ape_m, 3, " m", true),
-            vs(a.heading_deg, e.heading_deg, 2, "°", false),
-            vs(a.path_err_pct, e.path_err_pct, 2, " %", false),
+            vs(ac, e, rpe, 4, " m", true),
+            vs(ac, e, ape, 3, " m", true),
+            vs(ac, e, heading, 2, "°", false),
+            vs(ac, e, path, 2, " %", false),
+            vs(al, sm, rpe, 4, " m", true),
+            vs(al, sm, ape, 3, " m", true),
+            vs(a, e, ape, 3, " m", true),
+            vs(a, e, heading, 2, "°", false),
+            vs(a, e, path, 2, " %", false),
         );
     }
     let _ = writeln!(
@@ -371,4 +514,43 @@ pub fn runs(runs: &[TrainedRun], notes: &[String], data: &Path, seconds: f64) ->
         data.display()
     );
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Verdict::{self, DoesNotHold, Holds, WithinSpread};
+    use crate::results::sample_std;
+
+    #[test]
+    fn an_ordering_holds_only_by_more_than_the_spread() {
+        // Without spread (one seed, or methods that train nothing): the sign decides, a tie
+        // does not hold.
+        assert_eq!(Verdict::lower(1.0, 0.0, 2.0, 0.0), Holds);
+        assert_eq!(Verdict::lower(2.0, 0.0, 1.0, 0.0), DoesNotHold);
+        assert_eq!(Verdict::lower(1.0, 0.0, 1.0, 0.0), DoesNotHold);
+        // Spread √(0.3² + 0.4²) = 0.5.
+        assert_eq!(Verdict::lower(1.0, 0.3, 1.6, 0.4), Holds);
+        assert_eq!(Verdict::lower(1.0, 0.3, 1.4, 0.4), WithinSpread);
+        assert_eq!(Verdict::lower(1.4, 0.3, 1.0, 0.4), WithinSpread);
+        assert_eq!(Verdict::lower(1.6, 0.3, 1.0, 0.4), DoesNotHold);
+        assert_eq!(Verdict::lower(f64::NAN, 0.0, 1.0, 0.0), DoesNotHold);
+        // No worse: a tie holds; worse within the spread is within it.
+        assert_eq!(Verdict::no_worse(1.0, 0.0, 1.0, 0.0), Holds);
+        assert_eq!(Verdict::no_worse(1.1, 0.0, 1.0, 0.0), DoesNotHold);
+        assert_eq!(Verdict::no_worse(1.1, 0.1, 1.0, 0.1), WithinSpread);
+        assert_eq!(Verdict::no_worse(1.2, 0.1, 1.0, 0.1), DoesNotHold);
+        assert_eq!(Verdict::all([Holds, Holds]), Holds);
+        assert_eq!(Verdict::all([Holds, WithinSpread]), WithinSpread);
+        assert_eq!(
+            Verdict::all([WithinSpread, DoesNotHold, Holds]),
+            DoesNotHold
+        );
+        assert_eq!(WithinSpread.text(), "**within the spread**");
+    }
+
+    #[test]
+    fn the_spread_is_the_sample_standard_deviation() {
+        assert_eq!(sample_std(&[3.0]), 0.0);
+        assert!((sample_std(&[1.0, 2.0, 3.0, 4.0]) - (5.0f64 / 3.0).sqrt()).abs() < 1e-15);
+    }
 }

@@ -92,11 +92,77 @@ pub struct Row {
     pub heading_deg: f64,
     /// Path-length error |estimate / reference − 1|, %.
     pub path_err_pct: f64,
+    /// Training seeds the row averages (1: one run, or a method that trains nothing).
+    pub seeds: usize,
+    /// The spread over those seeds (sample standard deviations; zeros for one seed).
+    pub spread: Spread,
+}
+
+/// Sample standard deviations over training seeds of a row's headline figures.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Spread {
+    /// Of the RPE translation RMSE, m.
+    pub rmse: f64,
+    /// Of the APE, m.
+    pub ape_m: f64,
+    /// Of the RPE over 50 m, m.
+    pub rpe_50m_m: f64,
+    /// Of the heading drift, degrees.
+    pub heading_deg: f64,
+    /// Of the path-length error, %.
+    pub path_err_pct: f64,
+}
+
+/// Sample standard deviation (n − 1); 0 for fewer than two values.
+pub fn sample_std(v: &[f64]) -> f64 {
+    if v.len() < 2 {
+        return 0.0;
+    }
+    let m = v.iter().sum::<f64>() / v.len() as f64;
+    (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+}
+
+impl Row {
+    /// The row of one method trained with several seeds: every figure the mean of the seeds'
+    /// (counts from the first), and their spread. `None` for no rows.
+    pub fn over_seeds(rows: &[Row]) -> Option<Row> {
+        let first = rows.first()?;
+        let k = rows.len() as f64;
+        let figure = |f: fn(&Row) -> f64| -> (f64, f64) {
+            let v: Vec<f64> = rows.iter().map(f).collect();
+            (v.iter().sum::<f64>() / k, sample_std(&v))
+        };
+        let (rmse, rmse_sd) = figure(|r| r.rmse);
+        let (ape_m, ape_sd) = figure(|r| r.ape_m);
+        let (rpe_50m_m, rpe50_sd) = figure(|r| r.rpe_50m_m);
+        let (heading_deg, heading_sd) = figure(|r| r.heading_deg);
+        let (path_err_pct, path_sd) = figure(|r| r.path_err_pct);
+        Some(Row {
+            rmse,
+            max: figure(|r| r.max).0,
+            mean: figure(|r| r.mean).0,
+            std: figure(|r| r.std).0,
+            rot_rmse_deg: figure(|r| r.rot_rmse_deg).0,
+            ape_m,
+            rpe_50m_m,
+            heading_deg,
+            path_err_pct,
+            seeds: rows.len(),
+            spread: Spread {
+                rmse: rmse_sd,
+                ape_m: ape_sd,
+                rpe_50m_m: rpe50_sd,
+                heading_deg: heading_sd,
+                path_err_pct: path_sd,
+            },
+            ..first.clone()
+        })
+    }
 }
 
 /// The header of `results.csv`.
 pub const CSV_HEADER: &str = "table,row,method,cameras,condition,sequences,n,rmse_m,max_m,mean_m,std_m,rot_rmse_deg,\
-     ape_m,rpe_50m_m,heading_deg,path_err_pct\n";
+     ape_m,rpe_50m_m,heading_deg,path_err_pct,seeds,rmse_sd_m,ape_sd_m,rpe_50m_sd_m,heading_sd_deg,path_err_sd_pct\n";
 
 /// A CSV field in double quotes (inner quotes doubled, RFC 4180).
 fn quoted(text: &str) -> String {
@@ -109,7 +175,7 @@ pub fn to_csv(rows: &[Row]) -> String {
     for r in rows {
         let _ = writeln!(
             csv,
-            "{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4}",
+            "{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{},{:.6},{:.6},{:.6},{:.4},{:.4}",
             r.table.name(),
             quoted(&r.row),
             quoted(r.method.name()),
@@ -125,7 +191,13 @@ pub fn to_csv(rows: &[Row]) -> String {
             r.ape_m,
             r.rpe_50m_m,
             r.heading_deg,
-            r.path_err_pct
+            r.path_err_pct,
+            r.seeds,
+            r.spread.rmse,
+            r.spread.ape_m,
+            r.spread.rpe_50m_m,
+            r.spread.heading_deg,
+            r.spread.path_err_pct
         );
     }
     csv
@@ -242,6 +314,8 @@ impl RpeErrors {
             rpe_50m_m: w.rpe_50m_m,
             heading_deg: w.heading_deg,
             path_err_pct: self.path_err_pct(condition),
+            seeds: 1,
+            spread: Spread::default(),
         }
     }
 }

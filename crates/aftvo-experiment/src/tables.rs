@@ -81,6 +81,36 @@ pub struct Experiment {
     pub window_s: f64,
     /// Every run trained or reused so far.
     pub runs: Vec<TrainedRun>,
+    /// Training seeds of every AFT variant of the tables (the first is `base`'s; one seed for
+    /// one run per variant).
+    pub seeds: Vec<u64>,
+}
+
+/// A variant's run (or trajectory folder) for the `i`-th training seed: the plain name for the
+/// first, `<name>-seed<s>` for the others.
+pub fn seed_name(name: &str, i: usize, seed: u64) -> String {
+    if i == 0 {
+        name.to_string()
+    } else {
+        format!("{name}-seed{seed}")
+    }
+}
+
+/// The row of a method trained with several seeds, from each seed's errors.
+pub fn seed_row(
+    errors: &[RpeErrors],
+    table: Table,
+    row: &str,
+    method: Method,
+    cameras: &str,
+    condition: Option<Condition>,
+) -> Row {
+    let rows: Vec<Row> = errors
+        .iter()
+        .map(|e| e.row(table, row, method, cameras, condition))
+        .collect();
+    Row::over_seeds(&rows)
+        .unwrap_or_else(|| RpeErrors::default().row(table, row, method, cameras, condition))
 }
 
 impl Experiment {
@@ -94,6 +124,38 @@ impl Experiment {
         let (run, summary) = ensure_run(&self.out.join("runs"), name, data, cfg, &self.dev)?;
         self.runs.push(summary);
         Ok(run)
+    }
+
+    /// [`Experiment::run`] once per training seed (runs named by [`seed_name`]).
+    pub fn run_seeds(&mut self, name: &str, data: &Path, cfg: &AftConfig) -> Result<Vec<RunDir>> {
+        let seeds = self.seeds.clone();
+        let mut runs = Vec::with_capacity(seeds.len());
+        for (i, &seed) in seeds.iter().enumerate() {
+            let mut cfg = cfg.clone();
+            cfg.train.seed = seed;
+            runs.push(self.run(&seed_name(name, i, seed), data, &cfg)?);
+        }
+        Ok(runs)
+    }
+
+    /// Runs `fuse(run, trajectory folder name)` for every seed's run and scores each on `seqs`:
+    /// the first seed's trajectories (for plots) and every seed's errors.
+    pub fn per_seed(
+        &self,
+        runs: &[RunDir],
+        seqs: &[SequenceData],
+        method: &str,
+        fuse: impl Fn(&RunDir, &str) -> Result<Vec<Trajectory>>,
+    ) -> Result<(Vec<Trajectory>, Vec<RpeErrors>)> {
+        let (mut first, mut errors) = (Vec::new(), Vec::new());
+        for (i, (run, &seed)) in runs.iter().zip(&self.seeds).enumerate() {
+            let t = fuse(run, &seed_name(method, i, seed))?;
+            errors.push(RpeErrors::of(seqs, &t)?);
+            if i == 0 {
+                first = t;
+            }
+        }
+        Ok((first, errors))
     }
 
     /// Fuses every sequence with a run, windows ending every `stride_s`, and writes the
@@ -176,14 +238,16 @@ pub struct Shared {
     pub ekf: EkfConfig,
     /// Its grid search, best first.
     pub ekf_points: Vec<GridPoint>,
-    /// The full model (every camera, every module).
+    /// The full model (every camera, every module), first training seed.
     pub full_run: RunDir,
-    /// Its test trajectories.
+    /// The full model of every training seed.
+    pub full_runs: Vec<RunDir>,
+    /// Its test trajectories (first seed).
     pub aft: Vec<Trajectory>,
     /// The EKF's test trajectories.
     pub ekf_trajs: Vec<Trajectory>,
-    /// The full model's errors.
-    pub e_aft: RpeErrors,
+    /// The full model's errors, per training seed.
+    pub e_aft: Vec<RpeErrors>,
     /// The EKF's errors.
     pub e_ekf: RpeErrors,
 }
@@ -198,9 +262,9 @@ pub fn prepare(x: &mut Experiment, ds: &Dataset) -> Result<Shared> {
     let (ekf, ekf_points) = tune_ekf(&train, &Grid::default(), &x.out.join("ekf"))?;
     let data = x.data.clone();
     let base = x.base.clone();
-    let full_run = x.run("all", &data, &base)?;
-    let aft = x.fuse_default(&full_run, &test, "aft")?;
-    let e_aft = RpeErrors::of(&test, &aft)?;
+    let full_runs = x.run_seeds("all", &data, &base)?;
+    let full_run = full_runs[0].clone();
+    let (aft, e_aft) = x.per_seed(&full_runs, &test, "aft", |r, m| x.fuse_default(r, &test, m))?;
     let ekf_trajs = x.baseline(Estimator::Ekf(&ekf), &test, "ekf")?;
     let e_ekf = RpeErrors::of(&test, &ekf_trajs)?;
     Ok(Shared {
@@ -211,6 +275,7 @@ pub fn prepare(x: &mut Experiment, ds: &Dataset) -> Result<Shared> {
         ekf,
         ekf_points,
         full_run,
+        full_runs,
         aft,
         ekf_trajs,
         e_aft,
@@ -224,7 +289,7 @@ pub fn table1(x: &mut Experiment, sh: &Shared) -> Result<Vec<Row>> {
     let mut rows = Vec::new();
     for set in TABLE1 {
         if set == "All" {
-            rows.push(sh.e_aft.row(Table::I, set, Method::Aft, set, None));
+            rows.push(seed_row(&sh.e_aft, Table::I, set, Method::Aft, set, None));
             rows.push(sh.e_ekf.row(Table::I, set, Method::Ekf, set, None));
             continue;
         }
@@ -234,9 +299,11 @@ pub fn table1(x: &mut Experiment, sh: &Shared) -> Result<Vec<Row>> {
         let mut cfg = x.base.clone();
         cfg.train.cameras = cams.clone();
         let data = x.data.clone();
-        let run = x.run(&format!("cams-{name}"), &data, &cfg)?;
-        let t = x.fuse_default(&run, &seqs, &format!("aft-{name}"))?;
-        rows.push(RpeErrors::of(&seqs, &t)?.row(Table::I, set, Method::Aft, set, None));
+        let runs = x.run_seeds(&format!("cams-{name}"), &data, &cfg)?;
+        let (_, e) = x.per_seed(&runs, &seqs, &format!("aft-{name}"), |r, m| {
+            x.fuse_default(r, &seqs, m)
+        })?;
+        rows.push(seed_row(&e, Table::I, set, Method::Aft, set, None));
         // The EKF tuned for these cameras, like the AFT trained for them.
         let dir = x.out.join(format!("ekf-{name}"));
         let (cfg_sub, _) = tune_ekf(&restrict(&sh.train, &cams)?, &Grid::default(), &dir)?;
@@ -259,7 +326,14 @@ pub fn table2(x: &mut Experiment, sh: &Shared) -> Result<Vec<Row>> {
     let mut rows = Vec::new();
     for (label, name, te, se) in TABLE2 {
         if name == "all" {
-            rows.push(sh.e_aft.row(Table::II, label, Method::Aft, "All", None));
+            rows.push(seed_row(
+                &sh.e_aft,
+                Table::II,
+                label,
+                Method::Aft,
+                "All",
+                None,
+            ));
             continue;
         }
         let mut cfg = x.base.clone();
@@ -268,9 +342,11 @@ pub fn table2(x: &mut Experiment, sh: &Shared) -> Result<Vec<Row>> {
         }
         cfg.model.source_encoding = se;
         let data = x.data.clone();
-        let run = x.run(name, &data, &cfg)?;
-        let t = x.fuse_default(&run, &sh.test, &format!("aft-{name}"))?;
-        rows.push(RpeErrors::of(&sh.test, &t)?.row(Table::II, label, Method::Aft, "All", None));
+        let runs = x.run_seeds(name, &data, &cfg)?;
+        let (_, e) = x.per_seed(&runs, &sh.test, &format!("aft-{name}"), |r, m| {
+            x.fuse_default(r, &sh.test, m)
+        })?;
+        rows.push(seed_row(&e, Table::II, label, Method::Aft, "All", None));
     }
     Ok(rows)
 }
@@ -327,30 +403,26 @@ pub fn table3(x: &mut Experiment, sh: &Shared) -> Result<Table3> {
         &sh.test,
         "smoother",
     )?;
-    let aft_steps = x.fuse_lagged(
-        &sh.full_run,
-        &sh.test,
-        "aft-causal-steps",
-        0.0,
-        Some(PoseOutput::Steps),
-    )?;
-    let aft_causal = x.fuse_lagged(&sh.full_run, &sh.test, "aft-causal", 0.0, None)?;
-    let aft_lag = x.fuse_lagged(
-        &sh.full_run,
-        &sh.test,
-        "aft-lag",
-        Method::AftLag.look_ahead_s(),
-        None,
-    )?;
+    // The AFT's rows average its training seeds; the other methods train nothing.
+    let lagged = |method: &str, lag_s: f64, output: Option<PoseOutput>| {
+        x.per_seed(&sh.full_runs, &sh.test, method, |r, m| {
+            x.fuse_lagged(r, &sh.test, m, lag_s, output)
+        })
+        .map(|(_, e)| e)
+    };
+    let aft_steps = lagged("aft-causal-steps", 0.0, Some(PoseOutput::Steps))?;
+    let aft_causal = lagged("aft-causal", 0.0, None)?;
+    let aft_lag = lagged("aft-lag", Method::AftLag.look_ahead_s(), None)?;
+    let one = |t: &[Trajectory]| RpeErrors::of(&sh.test, t).map(|e| vec![e]);
     let errors = [
-        RpeErrors::of(&sh.test, &single)?,
-        sh.e_ekf.clone(),
-        RpeErrors::of(&sh.test, &smoother0)?,
-        RpeErrors::of(&sh.test, &aft_steps)?,
-        RpeErrors::of(&sh.test, &aft_causal)?,
-        RpeErrors::of(&sh.test, &interp)?,
-        RpeErrors::of(&sh.test, &smoother)?,
-        RpeErrors::of(&sh.test, &aft_lag)?,
+        one(&single)?,
+        vec![sh.e_ekf.clone()],
+        one(&smoother0)?,
+        aft_steps,
+        aft_causal,
+        one(&interp)?,
+        one(&smoother)?,
+        aft_lag,
         sh.e_aft.clone(),
     ];
     let conditions: Vec<(Condition, usize)> = Condition::ALL
@@ -361,15 +433,31 @@ pub fn table3(x: &mut Experiment, sh: &Shared) -> Result<Table3> {
     let mut rows = Vec::new();
     for (method, e) in TABLE3.iter().zip(&errors) {
         for (c, _) in &conditions {
-            rows.push(e.row(Table::III, method.name(), *method, "", Some(*c)));
+            rows.push(seed_row(
+                e,
+                Table::III,
+                method.name(),
+                *method,
+                "",
+                Some(*c),
+            ));
         }
-        rows.push(e.row(Table::III, method.name(), *method, "", None));
+        rows.push(seed_row(e, Table::III, method.name(), *method, "", None));
     }
     let plots = trajectory_plots(x, sh, &single_camera, &single)?;
-    let causal_poses = match sh.full_run.state()?.and_then(|s| s.causal_poses) {
-        Some(c) => c.describe(),
-        None => "causal poses: steps (the run made no choice)".into(),
-    };
+    let mut choices = Vec::new();
+    for (i, (run, seed)) in sh.full_runs.iter().zip(&x.seeds).enumerate() {
+        let choice = match run.state()?.and_then(|s| s.causal_poses) {
+            Some(c) => c.describe(),
+            None => "causal poses: steps (the run made no choice)".into(),
+        };
+        choices.push(if sh.full_runs.len() > 1 {
+            format!("{} (seed {seed}): {choice}", seed_name("all", i, *seed))
+        } else {
+            choice
+        });
+    }
+    let causal_poses = choices.join("; ");
     Ok(Table3 {
         rows,
         single_camera,

@@ -192,6 +192,75 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
 }
 
 #[test]
+fn with_seeds_a_row_is_the_mean_of_its_seeds_with_their_spread() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let cfg = dir.path().join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let out = dir.path().join("report");
+    let mut plan = Plan::new(&data, &out, cfg.to_str().unwrap()).unwrap();
+    plan.parts = Parts::tables(&[3], false, false).unwrap();
+    plan.seeds = vec![5, 6];
+    let o = paper::run(&plan).unwrap();
+    let ds = Dataset::open(&data).unwrap();
+    let test = ds.load_split(Split::Test, &[]).unwrap();
+    // Each seed's pooled RPE, from the trajectories it wrote.
+    let rmse_of = |folder: &str| {
+        let (mut sse, mut n) = (0.0, 0usize);
+        for s in &test {
+            let est = out
+                .join("traj")
+                .join(folder)
+                .join(format!("{}.tum", s.entry.name));
+            let est = read_trajectory(&est, Some(Format::Tum), None).unwrap();
+            let (_, r) =
+                evaluate_rpe(&s.gt, &est, &EvalOptions::default(), &RpeOptions::default()).unwrap();
+            sse += r.stats.sse;
+            n += r.stats.n;
+        }
+        (sse / n as f64).sqrt()
+    };
+    let row = |m: Method| {
+        o.rows
+            .iter()
+            .find(|r| r.table == Table::III && r.method == m && r.condition.is_none())
+            .unwrap()
+    };
+    for (m, folder) in [
+        (Method::Aft, "aft"),
+        (Method::AftCausal, "aft-causal"),
+        (Method::AftLag, "aft-lag"),
+    ] {
+        let (a, b) = (rmse_of(folder), rmse_of(&format!("{folder}-seed6")));
+        assert_ne!(a, b, "{m:?}: two seeds, two models");
+        let r = row(m);
+        assert_eq!(r.seeds, 2);
+        assert!(
+            (r.rmse - (a + b) / 2.0).abs() < 1e-12,
+            "{m:?} {} vs {a} {b}",
+            r.rmse
+        );
+        // The sample std of two values is their distance over √2.
+        let sd = (a - b).abs() / 2f64.sqrt();
+        assert!(
+            (r.spread.rmse - sd).abs() < 1e-12,
+            "{m:?} {:?} vs {sd}",
+            r.spread
+        );
+    }
+    let ekf = row(Method::Ekf);
+    assert_eq!((ekf.seeds, ekf.spread.rmse), (1, 0.0));
+    let seed6 = std::fs::read_to_string(out.join("runs/all-seed6/config.toml")).unwrap();
+    assert!(seed6.contains("seed = 6"), "{seed6}");
+    let md = std::fs::read_to_string(&o.report).unwrap();
+    assert!(md.contains("seeds 5, 6"), "{md}");
+    assert!(md.contains("all-seed6 (seed 6): causal poses"), "{md}");
+    let e = paper::training_seeds(&[1, 2, 1], 0).unwrap_err();
+    assert!(e.to_string().contains("seed 1 is given twice"), "{e}");
+    assert_eq!(paper::training_seeds(&[], 4).unwrap(), vec![4]);
+}
+
+#[test]
 fn options_and_camera_sets_are_checked() {
     assert!(matches!(
         Parts::tables(&[1, 4], true, true),

@@ -1027,6 +1027,17 @@ pub struct PaperArgs {
     /// Length of the AFT's sliding windows at test time, s.
     #[arg(long, default_value_t = 2.0, value_parser = window_seconds, allow_negative_numbers = true)]
     pub window_seconds: f64,
+    /// Train every AFT variant of Tables I–III once per seed (e.g. `--seeds 1,2,3`; runs
+    /// `<variant>`, `<variant>-seed2`, …): its rows give the mean ± the std over seeds and each of
+    /// the paper's orderings says "holds", "does not hold" or "within the spread". Default: the
+    /// configuration's seed (or --seed) alone.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "S,S,...",
+        conflicts_with = "seed"
+    )]
+    pub seeds: Vec<u64>,
 }
 
 /// `aftvo demo`.

@@ -20,6 +20,7 @@ pub fn paper(a: &PaperArgs) -> Result<()> {
     plan.window_s = a.window_seconds;
     plan.device = a.model.device.into();
     plan.command = command_line();
+    plan.seeds = a.seeds.clone();
     let o = paper::run(&plan)?;
     eprintln!(
         "\nwrote {} ({} result rows; results.csv, results.json, plots) — open it for the tables",

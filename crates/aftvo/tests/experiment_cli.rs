@@ -257,6 +257,55 @@ fn experiment_paper_writes_every_table_and_reuses_its_runs() {
         std::fs::read_to_string(rep.join("results.csv")).unwrap(),
         csv
     );
+    // With seeds: the first seed's runs (the configuration's seed, 0) are reused, the second's
+    // trained; the AFT's rows average both and carry their spread, the EKF's train nothing.
+    let mut seeded = args.to_vec();
+    seeded.extend([
+        "--seeds",
+        "0,7",
+        "--tables",
+        "2",
+        "--no-ideal",
+        "--no-degradation",
+    ]);
+    let out = aftvo(&seeded);
+    ok(&out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    for trained in ["all-seed7", "d-equi-seed7", "d-none-seed7", "no-se-seed7"] {
+        assert!(err.contains(&format!("training AFT {trained} ")), "{err}");
+    }
+    assert!(!err.contains("training AFT all "), "{err}");
+    let cfg7 = std::fs::read_to_string(rep.join("runs/no-se-seed7/config.toml")).unwrap();
+    assert!(cfg7.contains("seed = 7") && cfg7.contains("source_encoding = false"));
+    let csv = std::fs::read_to_string(rep.join("results.csv")).unwrap();
+    let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        assert!(line.starts_with("II,"), "{line}");
+        assert_eq!(f[col("seeds")], "2", "{line}");
+        assert!(f[col("rmse_sd_m")].parse::<f64>().unwrap() >= 0.0, "{line}");
+    }
+    let md = std::fs::read_to_string(rep.join("REPORT.md")).unwrap();
+    assert!(md.contains("seeds 0, 7: every AFT variant"), "{md}");
+    assert!(
+        ["**holds**", "**does not hold**", "**within the spread**"]
+            .iter()
+            .any(|v| md.contains(&format!("−D-None beats −D-Equi — {v}"))),
+        "{md}"
+    );
+    // --seeds and --seed contradict each other; a seed twice is refused.
+    let mut both = seeded.clone();
+    both.extend(["--seed", "3"]);
+    let bad = aftvo(&both);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--seed"));
+    let mut twice = args.to_vec();
+    twice.extend(["--seeds", "7,7", "--tables", "2"]);
+    let bad = aftvo(&twice);
+    assert!(!bad.status.success());
+    let e = String::from_utf8_lossy(&bad.stderr);
+    assert!(e.contains("seed 7 is given twice"), "{e}");
 }
 
 #[test]
