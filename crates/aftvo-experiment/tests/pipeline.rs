@@ -143,9 +143,9 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
     for (m, expected, tol) in [
         (Method::Ekf, 0.031744, 1e-4),
         (Method::Smoother, 0.024011, 1e-4),
-        (Method::Aft, 0.036682, 0.03),
-        (Method::AftCausalSteps, 0.048783, 0.03),
-        (Method::AftLag, 0.031130, 0.03),
+        (Method::Aft, 0.019822, 0.03),
+        (Method::AftCausalSteps, 0.030392, 0.03),
+        (Method::AftLag, 0.018915, 0.03),
     ] {
         let got = figure(m);
         assert!(
@@ -155,11 +155,11 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
         );
     }
     // The causal row reads the windows as the run chose on its validation split (here the
-    // steps corrected with τ 0.25–2 s; 0.051784 when set): a discrete choice that rounding could
+    // steps corrected with τ 0.25–2 s; 0.031169 when set): a discrete choice that rounding could
     // flip between close candidates, so either that figure or the steps'.
     let causal = figure(Method::AftCausal);
     assert!(
-        [0.051784, 0.048783]
+        [0.031169, 0.030392]
             .iter()
             .any(|e| (causal / e - 1.0).abs() <= 0.03),
         "AFT causal: RPE {causal:.6}"

@@ -92,6 +92,12 @@ pub struct ModelConfig {
     pub prior: Prior,
     /// What each decoder step is fed (`none`, or `outputs` for the paper's autoregression).
     pub feedback: Feedback,
+    /// Mahalanobis gate of the smoother prior (χ², 6 dof, as the EKF's `gate`; 22.5 rejects
+    /// 0.1 % of consistent measurements): a measurement whose innovation exceeds it does not
+    /// enter the prior (the network still sees it as a token): a camera in a failure burst,
+    /// reporting its usual small sigma, does not corrupt the estimate the decoder corrects.
+    /// 0 gates nothing (runs made before this key existed).
+    pub prior_gate: f64,
 }
 
 impl Default for ModelConfig {
@@ -111,6 +117,7 @@ impl Default for ModelConfig {
             input_frame: InputFrame::Body,
             prior: Prior::Smoother,
             feedback: Feedback::None,
+            prior_gate: 22.5,
         }
     }
 }
@@ -276,6 +283,7 @@ impl AftConfig {
             ));
         }
         count("model.d_ff", m.d_ff, 1, 65536)?;
+        in_range("model.prior_gate", m.prior_gate, 0.0, 1e6)?;
         count("model.encoder_layers", m.encoder_layers, 1, 48)?;
         count("model.decoder_layers", m.decoder_layers, 1, 48)?;
         below("model.dropout", m.dropout, 0.0, 1.0)?;
@@ -346,5 +354,31 @@ mod tests {
             assert!(defaults.is_empty(), "{file} does not set {defaults:?}");
             assert_eq!(cfg, preset, "{file}");
         }
+    }
+
+    #[test]
+    fn a_run_written_before_the_prior_gate_keeps_its_ungated_prior() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = crate::run::RunDir::new(dir.path());
+        let cfg = AftConfig::small();
+        assert_eq!(cfg.model.prior_gate, 22.5);
+        run.write_config(&cfg).unwrap();
+        assert_eq!(run.config().unwrap(), cfg);
+        let old: String = cfg
+            .to_toml()
+            .lines()
+            .filter(|l| !l.starts_with("prior_gate"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        std::fs::write(run.config_path(), old).unwrap();
+        assert_eq!(run.config().unwrap().model.prior_gate, 0.0);
+        // A user's configuration without the key takes the default, like every other key.
+        let (user, defaults) =
+            AftConfig::from_toml_with_defaults("[model]\nd_model = 64\n").unwrap();
+        assert_eq!(user.model.prior_gate, 22.5);
+        assert!(
+            defaults.iter().any(|d| d == "model.prior_gate = 22.5"),
+            "{defaults:?}"
+        );
     }
 }

@@ -372,7 +372,10 @@ impl SequenceFeatures {
             body_log: Vec::new(),
             body_var: Vec::new(),
             prior_kind: cfg.model.prior,
-            smoother: cal.smoother_config(),
+            smoother: aftvo_filter::ekf::EkfConfig {
+                gate: cfg.model.prior_gate,
+                ..cal.smoother_config()
+            },
         };
         let poses: Vec<Pose> = cameras.cameras.iter().map(|c| c.pose()).collect();
         for m in measurements {

@@ -199,3 +199,64 @@ fn an_untrained_model_is_its_prior_and_training_moves_it() {
     let out: Vec<f32> = m2.decode(&b, true).into_data().try_to_vec().unwrap();
     assert!((0..6).any(|d| (out[d] - w.prior[0][d]).abs() > 1e-3));
 }
+
+#[test]
+fn a_gated_smoother_prior_keeps_a_failing_camera_out() {
+    // A and B report their motion; C, from 2.5 s to 3.5 s, reports half of it with its usual
+    // small sigma (a failure burst, as the simulator's).
+    let measurements = |fail: bool| {
+        let mut ms = camera("A", 12.0, 0, 6.0, 1.0, 1);
+        ms.extend(camera("B", 15.0, 25_000, 6.0, 1.0, 2));
+        let mut c = camera("C", 10.0, 40_000, 6.0, 1.0, 3);
+        if fail {
+            for m in c
+                .iter_mut()
+                .filter(|m| m.t > 2_500_000 && m.t_prev < 3_500_000)
+            {
+                for d in 0..6 {
+                    m.mixture[0].mu[d] *= 0.5;
+                }
+            }
+        }
+        ms.extend(c);
+        sorted(ms)
+    };
+    let cameras = rig(&["A", "B", "C"]);
+    let queries: Vec<i64> = (0..20).map(|k| 2_000_000 + k * 100_000).collect();
+    // The worst step's horizontal error of the smoother prior over the window.
+    let worst = |gate: f64, fail: bool| {
+        let mut cfg = AftConfig::default();
+        cfg.model.prior_gate = gate;
+        let mut cal = Calibration::identity(3);
+        cal.process_noise = Some((1.0, 0.01));
+        let f = SequenceFeatures::new(&measurements(fail), &cameras, &cal, &cfg);
+        let w = f.window(
+            1_500_000,
+            4_500_000,
+            queries.clone(),
+            None,
+            &FeatureNorm::identity(cfg.feature_dim()),
+        );
+        w.prior
+            .iter()
+            .enumerate()
+            .map(|(s, p)| {
+                let truth = pose_at(queries[s])
+                    .relative_to(&pose_at(queries[s + 1]))
+                    .to_vec6();
+                ((p[0] as f64 - truth[0]).powi(2) + (p[1] as f64 - truth[1]).powi(2)).sqrt()
+            })
+            .fold(0.0f64, f64::max)
+    };
+    let (clean, open, gated) = (worst(0.0, false), worst(0.0, true), worst(22.5, true));
+    eprintln!(
+        "worst prior step error: no failure {clean:.4} m; failure ungated {open:.4} m, gated {gated:.4} m"
+    );
+    assert!(open > 4.0 * clean, "the failure biases the ungated prior");
+    assert!(gated < 1.5 * clean, "the gate keeps it out");
+    // Consistent measurements pass the gate: without a failure it changes nothing.
+    assert!((worst(22.5, false) - clean).abs() < 0.2 * clean);
+    let mut bad = AftConfig::default();
+    bad.model.prior_gate = -1.0;
+    assert!(bad.validate().unwrap_err().contains("model.prior_gate"));
+}
