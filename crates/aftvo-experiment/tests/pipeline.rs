@@ -22,6 +22,17 @@ fn dataset(dir: &Path) -> std::path::PathBuf {
     data
 }
 
+/// The tiny dataset, its report folder and a plan of Table III alone with the tiny AFT.
+fn table3_plan(dir: &Path) -> (std::path::PathBuf, std::path::PathBuf, Plan) {
+    let data = dataset(dir);
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let out = dir.join("report");
+    let mut plan = Plan::new(&data, &out, cfg.to_str().unwrap()).unwrap();
+    plan.parts = Parts::tables(&[3], false, false).unwrap();
+    (data, out, plan)
+}
+
 #[test]
 fn the_fusion_baselines_beat_one_camera_and_the_ekf_tunes() {
     let dir = tempfile::tempdir().unwrap();
@@ -57,11 +68,7 @@ fn the_fusion_baselines_beat_one_camera_and_the_ekf_tunes() {
 #[test]
 fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let data = dataset(dir.path());
-    let cfg = dir.path().join("tiny.toml");
-    std::fs::write(&cfg, TINY).unwrap();
-    let out = dir.path().join("report");
-    let mut plan = Plan::new(&data, &out, cfg.to_str().unwrap()).unwrap();
+    let (data, out, mut plan) = table3_plan(dir.path());
     plan.parts = Parts::tables(&[3], true, false).unwrap();
     let o = paper::run(&plan).unwrap();
     // Table III: 9 methods × (conditions + all); degradation: AFT and EKF per camera count.
@@ -194,12 +201,7 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
 #[test]
 fn with_seeds_a_row_is_the_mean_of_its_seeds_with_their_spread() {
     let dir = tempfile::tempdir().unwrap();
-    let data = dataset(dir.path());
-    let cfg = dir.path().join("tiny.toml");
-    std::fs::write(&cfg, TINY).unwrap();
-    let out = dir.path().join("report");
-    let mut plan = Plan::new(&data, &out, cfg.to_str().unwrap()).unwrap();
-    plan.parts = Parts::tables(&[3], false, false).unwrap();
+    let (data, out, mut plan) = table3_plan(dir.path());
     plan.seeds = vec![5, 6];
     let o = paper::run(&plan).unwrap();
     let ds = Dataset::open(&data).unwrap();
