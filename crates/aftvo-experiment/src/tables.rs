@@ -2,7 +2,7 @@
 //! reuses) what it needs, runs the methods on the test split, writes their trajectories and
 //! plots, and returns typed rows. [`crate::report`] turns them into markdown.
 
-use crate::error::Result;
+use crate::error::{Context, Result};
 use crate::methods::{Estimator, Method, default_single_camera, tune_ekf};
 use crate::plot::{AXIS_NAMES, Figure, Plane, Series, plane_axes, render, series_of};
 use crate::results::{Row, RpeErrors, Table};
@@ -203,6 +203,49 @@ impl Experiment {
         )
     }
 
+    /// Fuses with a window ending `lag_s` after every query, each sequence in one inference
+    /// read through every output of `outputs` (`None`: the run's choice;
+    /// [`aftvo_nn::fuse::StreamFuser::with_shadows`]), and writes output k's trajectories to
+    /// `traj/<outputs[k].0>`. Returns them per output.
+    pub fn fuse_lagged_outputs(
+        &self,
+        run: &RunDir,
+        seqs: &[SequenceData],
+        lag_s: f64,
+        outputs: &[(String, Option<PoseOutput>)],
+    ) -> Result<Vec<Vec<Trajectory>>> {
+        use aftvo_nn::fuse::{Queries, StreamFuser, fuse_recorded_all};
+        let fusion = Fusion::load(run, &self.dev)?;
+        let resolved: Vec<PoseOutput> = outputs
+            .iter()
+            .map(|(_, o)| o.unwrap_or(fusion.poses))
+            .collect();
+        let dirs: Vec<PathBuf> = outputs.iter().map(|(m, _)| self.traj_dir(m)).collect();
+        for dir in &dirs {
+            std::fs::create_dir_all(dir).map_err(|e| aftvo_core::Error::io(dir, e))?;
+        }
+        let names: Vec<&str> = outputs.iter().map(|(m, _)| m.as_str()).collect();
+        let b = crate::progress::bar(seqs.len(), &format!("fusing ({})", names.join(", ")));
+        let mut out: Vec<Vec<Trajectory>> = vec![Vec::with_capacity(seqs.len()); outputs.len()];
+        for s in seqs {
+            let trajs = StreamFuser::new(&fusion, self.window_s, Queries::Times(s.queries_us()))
+                .map(|f| {
+                    f.with_lag(lag_s)
+                        .with_output(resolved[0])
+                        .with_shadows(&resolved[1..])
+                })
+                .and_then(|f| fuse_recorded_all(f, &s.measurements))
+                .within(|| format!("AFT on {}", s.entry.name))?;
+            for ((t, dir), o) in trajs.into_iter().zip(&dirs).zip(&mut out) {
+                s.write_estimate(dir, &t)?;
+                o.push(t);
+            }
+            b.inc(1);
+        }
+        b.finish_and_clear();
+        Ok(out)
+    }
+
     /// [`Experiment::fuse`] with the default stride, half a window.
     pub fn fuse_default(
         &self,
@@ -238,9 +281,7 @@ pub struct Shared {
     pub ekf: EkfConfig,
     /// Its grid search, best first.
     pub ekf_points: Vec<GridPoint>,
-    /// The full model (every camera, every module), first training seed.
-    pub full_run: RunDir,
-    /// The full model of every training seed.
+    /// The full model (every camera, every module) of every training seed.
     pub full_runs: Vec<RunDir>,
     /// Its test trajectories (first seed).
     pub aft: Vec<Trajectory>,
@@ -250,6 +291,13 @@ pub struct Shared {
     pub e_aft: Vec<RpeErrors>,
     /// The EKF's errors.
     pub e_ekf: RpeErrors,
+}
+
+impl Shared {
+    /// The full model of the first training seed (the camera-loss study's).
+    pub fn full_run(&self) -> &RunDir {
+        &self.full_runs[0]
+    }
 }
 
 /// Loads the splits, tunes the EKF on train, trains the full model and runs both on test.
@@ -263,7 +311,6 @@ pub fn prepare(x: &mut Experiment, ds: &Dataset) -> Result<Shared> {
     let data = x.data.clone();
     let base = x.base.clone();
     let full_runs = x.run_seeds("all", &data, &base)?;
-    let full_run = full_runs[0].clone();
     let (aft, e_aft) = x.per_seed(&full_runs, &test, "aft", |r, m| x.fuse_default(r, &test, m))?;
     let ekf_trajs = x.baseline(Estimator::Ekf(&ekf), &test, "ekf")?;
     let e_ekf = RpeErrors::of(&test, &ekf_trajs)?;
@@ -274,7 +321,6 @@ pub fn prepare(x: &mut Experiment, ds: &Dataset) -> Result<Shared> {
         nuscenes_rig,
         ekf,
         ekf_points,
-        full_run,
         full_runs,
         aft,
         ekf_trajs,
@@ -404,15 +450,23 @@ pub fn table3(x: &mut Experiment, sh: &Shared) -> Result<Table3> {
         "smoother",
     )?;
     // The AFT's rows average its training seeds; the other methods train nothing.
-    let lagged = |method: &str, lag_s: f64, output: Option<PoseOutput>| {
-        x.per_seed(&sh.full_runs, &sh.test, method, |r, m| {
-            x.fuse_lagged(r, &sh.test, m, lag_s, output)
-        })
-        .map(|(_, e)| e)
-    };
-    let aft_steps = lagged("aft-causal-steps", 0.0, Some(PoseOutput::Steps))?;
-    let aft_causal = lagged("aft-causal", 0.0, None)?;
-    let aft_lag = lagged("aft-lag", Method::AftLag.look_ahead_s(), None)?;
+    // Causal: one inference per seed read as the steps and as the run's choice.
+    let (mut aft_steps, mut aft_causal) = (Vec::new(), Vec::new());
+    for (i, (run, &seed)) in sh.full_runs.iter().zip(&x.seeds).enumerate() {
+        let outputs = [
+            (
+                seed_name("aft-causal-steps", i, seed),
+                Some(PoseOutput::Steps),
+            ),
+            (seed_name("aft-causal", i, seed), None),
+        ];
+        let t = x.fuse_lagged_outputs(run, &sh.test, 0.0, &outputs)?;
+        aft_steps.push(RpeErrors::of(&sh.test, &t[0])?);
+        aft_causal.push(RpeErrors::of(&sh.test, &t[1])?);
+    }
+    let (_, aft_lag) = x.per_seed(&sh.full_runs, &sh.test, "aft-lag", |r, m| {
+        x.fuse_lagged(r, &sh.test, m, Method::AftLag.look_ahead_s(), None)
+    })?;
     let one = |t: &[Trajectory]| RpeErrors::of(&sh.test, t).map(|e| vec![e]);
     let errors = [
         one(&single)?,
@@ -586,7 +640,7 @@ pub struct Degradation {
 
 /// The full model (trained with every camera) and the EKF with cameras removed at test time.
 pub fn degradation(x: &Experiment, sh: &Shared) -> Result<Degradation> {
-    let fusion = Fusion::load(&sh.full_run, &x.dev)?;
+    let fusion = Fusion::load(sh.full_run(), &x.dev)?;
     let aft = Estimator::Aft {
         fusion: &fusion,
         window_s: x.window_s,

@@ -112,9 +112,13 @@ impl Calibration {
     }
 
     /// The smoother prior's configuration: the EKF's twist model with these process noises,
-    /// no gate (outliers are the network's to see), the reported (calibrated) variances.
-    pub fn smoother_config(&self) -> aftvo_filter::ekf::EkfConfig {
-        let mut cfg = aftvo_filter::ekf::EkfConfig::default();
+    /// the reported (calibrated) variances, and `gate` (`model.prior_gate`; 0: every measurement
+    /// enters the prior — the network sees every token either way).
+    pub fn smoother_config(&self, gate: f64) -> aftvo_filter::ekf::EkfConfig {
+        let mut cfg = aftvo_filter::ekf::EkfConfig {
+            gate,
+            ..Default::default()
+        };
         if let Some((l, a)) = self.process_noise {
             cfg.q_linear = l;
             cfg.q_angular = a;
@@ -372,10 +376,7 @@ impl SequenceFeatures {
             body_log: Vec::new(),
             body_var: Vec::new(),
             prior_kind: cfg.model.prior,
-            smoother: aftvo_filter::ekf::EkfConfig {
-                gate: cfg.model.prior_gate,
-                ..cal.smoother_config()
-            },
+            smoother: cal.smoother_config(cfg.model.prior_gate),
         };
         let poses: Vec<Pose> = cameras.cameras.iter().map(|c| c.pose()).collect();
         for m in measurements {

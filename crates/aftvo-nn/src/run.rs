@@ -133,16 +133,14 @@ impl RunDir {
     pub fn config(&self) -> Result<AftConfig> {
         let p = self.config_path();
         let text = std::fs::read_to_string(&p).map_err(|e| aftvo_core::Error::io(&p, e))?;
-        let mut cfg = AftConfig::from_toml(&text).map_err(|reason| NnError::Config {
-            path: Some(p.clone()),
-            reason,
-        })?;
+        let (mut cfg, defaulted) =
+            AftConfig::from_toml_with_defaults(&text).map_err(|reason| NnError::Config {
+                path: Some(p.clone()),
+                reason,
+            })?;
         // A run written before `model.prior_gate` existed was trained with an ungated prior
         // (its config.toml lists every key, so the key's absence says so).
-        if !text
-            .lines()
-            .any(|l| l.trim_start().starts_with("prior_gate"))
-        {
+        if defaulted.iter().any(|k| k.starts_with("model.prior_gate ")) {
             cfg.model.prior_gate = 0.0;
         }
         Ok(cfg)
