@@ -1200,6 +1200,19 @@ pub fn render(
     cond: Condition,
     fx: &FrameEffects,
 ) -> Image {
+    render_with_depth(scene, t_world_cam, k, cond, fx).0
+}
+
+/// [`render`], and each pixel's distance from the camera centre to what its ray (through the
+/// pixel's centre) hits, metres, row-major (infinite for the sky): the geometry of the frame,
+/// which the condition's effects (blur, rain, glare, noise) do not change.
+pub fn render_with_depth(
+    scene: &Scene,
+    t_world_cam: &Pose,
+    k: &Intrinsics,
+    cond: Condition,
+    fx: &FrameEffects,
+) -> (Image, Vec<f64>) {
     let (w, h) = (k.width as usize, k.height as usize);
     let (mut img, depth) = render_linear(scene, t_world_cam, k, cond, fx);
     match cond {
@@ -1290,11 +1303,14 @@ pub fn render(
             rgb.push(((g + noise).clamp(0.0, 1.0) * 255.0 + 0.5) as u8);
         }
     }
-    Image {
-        width: k.width,
-        height: k.height,
-        rgb,
-    }
+    (
+        Image {
+            width: k.width,
+            height: k.height,
+            rgb,
+        },
+        depth,
+    )
 }
 
 /// Encodes an image as PNG (fast compression; the bytes depend only on the pixels).
@@ -1433,6 +1449,19 @@ pub fn render_frame(
     size: ImageOptions,
     job: FrameJob,
 ) -> Option<Image> {
+    render_frame_with_depth(scene, seq, rig, condition, seed, size, job).map(|(img, _)| img)
+}
+
+/// [`render_frame`] and the frame's per-pixel distances ([`render_with_depth`]).
+pub fn render_frame_with_depth(
+    scene: &Scene,
+    seq: &crate::sequence::Sequence,
+    rig: &crate::rig::Rig,
+    condition: Condition,
+    seed: u64,
+    size: ImageOptions,
+    job: FrameJob,
+) -> Option<(Image, Vec<f64>)> {
     let cam = &rig.cameras[job.camera];
     let k = intrinsics(size.width, size.height, cam.hfov_deg);
     let tbc = cam.t_body_cam();
@@ -1457,7 +1486,22 @@ pub fn render_frame(
         key,
         lens: hash(seed ^ ((job.camera as u64 + 1) * 0x51ed)),
     };
-    Some(render(scene, &body.compose(&tbc), &k, condition, &fx))
+    Some(render_with_depth(
+        scene,
+        &body.compose(&tbc),
+        &k,
+        condition,
+        &fx,
+    ))
+}
+
+/// A frame's per-pixel distances as `aftvo synth --depth` writes them: little-endian f32,
+/// row-major, `+inf` for the sky.
+pub fn encode_depth(depth: &[f64]) -> Vec<u8> {
+    depth
+        .iter()
+        .flat_map(|&d| (d as f32).to_le_bytes())
+        .collect()
 }
 
 /// Tiles images into one (rows of equal-size images, 2-pixel dark gaps).
@@ -1546,6 +1590,45 @@ mod tests {
                 "marker {i}: rendered at ({cu:.2}, {cv:.2}), projected ({u:.2}, {v:.2})"
             );
         }
+    }
+
+    #[test]
+    fn depth_is_the_distance_along_each_pixels_ray() {
+        let k = intrinsics(80, 45, 70.0);
+        let cam = forward_camera(0.0);
+        let (img, depth) = render_with_depth(
+            &Scene::empty(2, 0.0),
+            &cam,
+            &k,
+            Condition::Night,
+            &FrameEffects {
+                earlier_pose: Some(forward_camera(-0.2)),
+                ..Default::default()
+            },
+        );
+        assert_eq!(depth.len(), 80 * 45);
+        assert_eq!(img.rgb.len(), 80 * 45 * 3);
+        for v in 0..45 {
+            for u in 0..80 {
+                let dy = (v as f64 + 0.5 - k.cy) / k.fy;
+                let dx = (u as f64 + 0.5 - k.cx) / k.fx;
+                let d = depth[v * 80 + u];
+                if dy > 0.0 {
+                    // The flat ground 1.5 m below: the ray (dx, dy, 1) reaches it at 1.5 / dy.
+                    let want = 1.5 / dy * (1.0 + dx * dx + dy * dy).sqrt();
+                    assert!(
+                        (d - want).abs() < 1e-6 * want,
+                        "pixel ({u}, {v}): {d} m, expected {want}"
+                    );
+                } else {
+                    assert!(d.is_infinite(), "pixel ({u}, {v}) above the horizon: {d}");
+                }
+            }
+        }
+        let bytes = encode_depth(&depth);
+        assert_eq!(bytes.len(), 80 * 45 * 4);
+        let last = f32::from_le_bytes(bytes[bytes.len() - 4..].try_into().unwrap());
+        assert_eq!(last, depth[80 * 45 - 1] as f32);
     }
 
     #[test]

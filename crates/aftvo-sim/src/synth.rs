@@ -230,6 +230,9 @@ pub struct SynthOptions {
     pub replay: Option<Trajectory>,
     /// Render every camera's frames (PNG) and write their frame indexes.
     pub images: Option<crate::render::ImageOptions>,
+    /// With `images`, also write each frame's per-pixel distances
+    /// (`<seq>/depth/<CAMERA>/NNNNNN.f32`, [`crate::render::encode_depth`]).
+    pub depth: bool,
 }
 
 impl SynthOptions {
@@ -251,6 +254,7 @@ impl SynthOptions {
             gt_rate_hz: 10.0,
             replay: None,
             images: None,
+            depth: false,
         }
     }
 }
@@ -486,14 +490,14 @@ fn write_sequence(
         .map(|(id, c)| CameraMeta::new(&c.name, id as u16, &c.t_body_cam(), c.rate_hz))
         .collect();
     let (mut n_images, mut bytes) = (0, 0);
-    for sub in ["images", "frames"] {
+    for sub in ["images", "frames", "depth"] {
         let old = dir.join(sub);
         if old.exists() {
             std::fs::remove_dir_all(&old).map_err(|e| aftvo_core::Error::io(&old, e))?;
         }
     }
     if let Some(size) = opts.images {
-        (n_images, bytes) = write_images(&seq, &rig, entry, seed, size, &dir)?;
+        (n_images, bytes) = write_images(&seq, &rig, entry, seed, size, opts.depth, &dir)?;
         for (c, cfg) in cameras.iter_mut().zip(&rig.cameras) {
             c.intrinsics = Some(crate::render::intrinsics(
                 size.width,
@@ -517,27 +521,37 @@ fn write_sequence(
 }
 
 /// Renders every frame of every camera of a sequence (in parallel; each frame's bytes depend
-/// only on the seed and the frame) into `<seq>/images/<CAMERA>/NNNNNN.png`, and writes the frame
-/// indexes `<seq>/frames/<CAMERA>.jsonl` (paths relative to the dataset folder).
+/// only on the seed and the frame) into `<seq>/images/<CAMERA>/NNNNNN.png` (with `depth`, its
+/// per-pixel distances into `<seq>/depth/<CAMERA>/NNNNNN.f32`), and writes the frame indexes
+/// `<seq>/frames/<CAMERA>.jsonl` (paths relative to the dataset folder).
 fn write_images(
     seq: &crate::sequence::Sequence,
     rig: &Rig,
     entry: &SequenceEntry,
     seed: u64,
     size: crate::render::ImageOptions,
+    depth: bool,
     dir: &Path,
 ) -> Result<(usize, u64), SynthError> {
-    use crate::render::{Scene, encode_png, render_frame};
+    use crate::render::{Scene, encode_depth, encode_png, render_frame_with_depth};
     let scene = Scene::new(&seq.truth, seed ^ 0x5ce4e);
     let jobs = crate::render::frame_jobs(seq);
+    let subs: &[&str] = if depth {
+        &["images", "depth"]
+    } else {
+        &["images"]
+    };
     for c in &rig.cameras {
-        let d = dir.join("images").join(&c.name);
-        std::fs::create_dir_all(&d).map_err(|e| aftvo_core::Error::io(&d, e))?;
+        for sub in subs {
+            let d = dir.join(sub).join(&c.name);
+            std::fs::create_dir_all(&d).map_err(|e| aftvo_core::Error::io(&d, e))?;
+        }
     }
     let written: Vec<Option<(usize, aftvo_core::dataset::Frame, u64)>> = jobs
         .par_iter()
         .map(|job| {
-            let Some(img) = render_frame(&scene, seq, rig, entry.condition, seed, size, *job)
+            let Some((img, dist)) =
+                render_frame_with_depth(&scene, seq, rig, entry.condition, seed, size, *job)
             else {
                 return Ok(None);
             };
@@ -551,6 +565,13 @@ fn write_images(
                 .join(&rig.cameras[job.camera].name)
                 .join(format!("{:06}.png", job.index));
             write_atomic(&path, &png)?;
+            if depth {
+                let d = dir
+                    .join("depth")
+                    .join(&rig.cameras[job.camera].name)
+                    .join(format!("{:06}.f32", job.index));
+                write_atomic(&d, &encode_depth(&dist))?;
+            }
             Ok(Some((
                 job.camera,
                 aftvo_core::dataset::Frame {

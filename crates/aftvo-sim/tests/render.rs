@@ -222,6 +222,7 @@ fn frame_indexes_follow_each_cameras_timing_model() {
         at_s: 2.0,
         rate_hz: 6.0,
     }];
+    o.depth = true;
     generate(&o, dir.path(), &|| {}).unwrap();
     let ds = Dataset::open(dir.path()).unwrap();
     let meta = ds.meta("seq_0000").unwrap();
@@ -240,8 +241,29 @@ fn frame_indexes_follow_each_cameras_timing_model() {
             assert!(t.binary_search(&m.t_prev).is_ok() && t.binary_search(&m.t).is_ok());
         }
         for f in &frames {
-            let img = decode_png(&std::fs::read(ds.image_root().join(&f.image)).unwrap()).unwrap();
+            let png = ds.image_root().join(&f.image);
+            let img = decode_png(&std::fs::read(&png).unwrap()).unwrap();
             assert_eq!((img.width, img.height), (64, 36));
+            // --depth: the frame's distances beside it, finite below the horizon.
+            let d = std::fs::read(
+                png.parent()
+                    .unwrap()
+                    .parent()
+                    .unwrap()
+                    .parent()
+                    .unwrap()
+                    .join("depth")
+                    .join(&cam.name)
+                    .join(png.file_name().unwrap())
+                    .with_extension("f32"),
+            )
+            .unwrap();
+            assert_eq!(d.len(), 64 * 36 * 4);
+            let bottom = f32::from_le_bytes(d[d.len() - 4..].try_into().unwrap());
+            assert!(
+                bottom.is_finite() && bottom > 0.5 && bottom < 20.0,
+                "{bottom}"
+            );
         }
         let gaps: Vec<i64> = t.windows(2).map(|w| w[1] - w[0]).collect();
         match ci {

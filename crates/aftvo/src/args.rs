@@ -498,6 +498,12 @@ pub struct SynthArgs {
     /// Size of the rendered images, WIDTHxHEIGHT.
     #[arg(long, default_value = "160x90", requires = "images")]
     pub image_size: aftvo_sim::render::ImageOptions,
+    /// Also write each frame's per-pixel distance — metres from the camera centre to what the
+    /// ray through the pixel's centre hits, little-endian f32, row-major, +inf for the sky — to
+    /// DIR/<seq>/depth/<CAMERA>/NNNNNN.f32 (beside the frame of the same number): the ground truth
+    /// of depth and, with two frames' poses, of optical flow.
+    #[arg(long, requires = "images")]
+    pub depth: bool,
     /// Also write one PNG with a frame of every camera (columns) per condition (rows).
     #[arg(long, value_name = "FILE", requires = "images")]
     pub contact_sheet: Option<PathBuf>,

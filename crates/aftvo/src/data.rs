@@ -45,6 +45,7 @@ pub fn synth(a: &SynthArgs) -> Result<()> {
         gt_rate_hz: a.gt_rate,
         replay,
         images: a.images.then_some(a.image_size),
+        depth: a.depth,
         ..SynthOptions::new(a.preset.into(), a.sequences, a.seconds, a.seed)
     }
     .with_conditions(&a.conditions)?
