@@ -14,8 +14,22 @@ It answers "does this network learn the motion at this budget?" without burn in 
 
 It prints, every --eval-every steps, each test camera's translation RMSE (m) beside its mean
 motion and its rotation RMSE (mrad). Needs `pip install torch numpy` (and `pillow` for speed);
-the dataset from
-`aftvo synth --images` (PNG frames of 160 × 90, measurements with `truth`).
+the dataset from `aftvo synth --images` (PNG frames of 160 × 90 or 80 × 45, measurements with
+`truth`).
+
+What limits translation (README "MDN-VO", item 7) is probed with:
+
+    --train-drives N   train on the first N train drives only (the data-scaling probe)
+    --context N        also evaluate each pair from its last N pairs from a zero state
+    --clip N           pairs per training clip
+    --flow-weight W    add W × the squared error of the optical flow predicted from conv3_1
+                       (a 3 × 3 conv head, flow pooled to that map's 10 × 6 cells, in units of 4 px)
+                       against the flow the rendered depth and the pair's motion give — FlowNetS's
+                       own supervision; needs `aftvo synth --images --depth` at 80 × 45
+    --corr             FlowNetC's correlation instead of FlowNetS's stacked input: conv1 applied to
+                       each frame (shared weights), the mean product of the two feature maps at
+                       every displacement of ±4 cells (81 channels) with frame 1's features,
+                       then conv2 …
 """
 
 import argparse
@@ -84,6 +98,14 @@ def read_png(path):
     return out.reshape(h, w, bpp)[:, :, :3].astype(np.uint8)
 
 
+def to_80x45(im):
+    """A frame at 80 × 45: as rendered, or a 160 × 90 one averaged over 2 × 2 blocks."""
+    if im.shape[:2] == (45, 80):
+        return im
+    assert im.shape[:2] == (90, 160), f"frames of {im.shape[1]} × {im.shape[0]}: expected 80 × 45 or 160 × 90"
+    return im.reshape(45, 2, 80, 2, 3).mean((1, 3)).round().astype(np.uint8)
+
+
 def load(root, cache):
     """Every camera stream: frames at 80 × 45 (uint8), targets, split, camera, condition."""
     root, cache = Path(root), Path(cache)
@@ -102,15 +124,54 @@ def load(root, cache):
             c = cache / f"{name}_{cam}.npz"
             if not c.exists():
                 fr = [json.loads(l) for l in open(f)]
-                ims = np.stack([read_png(root / x["image"]).reshape(45, 2, 80, 2, 3).mean((1, 3)).round()
-                                .astype(np.uint8) for x in fr])
+                ims = np.stack([to_80x45(read_png(root / x["image"])) for x in fr])
                 tg = [truth.get((cam, fr[i]["t"], fr[i + 1]["t"])) for i in range(len(fr) - 1)]
                 ok = np.array([t is not None for t in tg])
                 y = np.array([t if t is not None else [0.0] * 6 for t in tg], np.float32)
                 np.savez_compressed(c, ims=ims, y=y, ok=ok)
             d = np.load(c)
-            streams.append(dict(ims=d["ims"], y=d["y"], ok=d["ok"], camera=cam, split=s["split"]))
+            streams.append(dict(ims=d["ims"], y=d["y"], ok=d["ok"], camera=cam, split=s["split"], name=name))
     return streams
+
+
+def rodrigues(r):
+    th = float(np.linalg.norm(r))
+    if th < 1e-12:
+        return np.eye(3)
+    k = r / th
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(th) * kx + (1 - math.cos(th)) * kx @ kx
+
+
+def flow_targets(root, s, cells=(6, 10)):
+    """Each pair's optical flow from frame i to i + 1 (px), from frame i's depth
+    (`<seq>/depth/<CAMERA>/NNNNNN.f32`) and the pair's camera-frame motion, averaged over the
+    `cells` of conv3_1's map, / 4; and which cells hold enough visible points."""
+    root = Path(root)
+    meta = json.loads((root / s["name"] / "meta.json").read_text())
+    k = [c for c in meta["cameras"] if c["name"] == s["camera"]][0]["intrinsics"]
+    fx, fy, cx, cy, w, h = k["fx"], k["fy"], k["cx"], k["cy"], k["width"], k["height"]
+    assert (w, h) == (80, 45), f"{s['name']}: --flow-weight needs frames rendered at 80 × 45"
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    ray = np.stack([(u + 0.5 - cx) / fx, (v + 0.5 - cy) / fy, np.ones_like(u)], -1)
+    ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
+    frames = [json.loads(l) for l in open(root / s["name"] / "frames" / f"{s['camera']}.jsonl")]
+    flows, masks = [], []
+    for i in range(len(frames) - 1):
+        name = Path(frames[i]["image"]).with_suffix(".f32").name
+        d = np.fromfile(root / s["name"] / "depth" / s["camera"] / name, np.float32).reshape(h, w)
+        d = np.minimum(d.astype(float), 1e4)
+        y = s["y"][i].astype(float)
+        p = (ray * d[..., None] - y[:3]) @ rodrigues(y[3:])  # Rᵀ (P − t): the point in frame i + 1
+        ok = p[..., 2] > 0.1
+        z = np.maximum(p[..., 2], 0.1)
+        f = np.stack([fx * p[..., 0] / z + cx - 0.5 - u, fy * p[..., 1] / z + cy - 0.5 - v], 0)
+        flows.append(np.where(ok, f, 0.0))
+        masks.append(ok)
+    f = torch.tensor(np.array(flows), dtype=torch.float32)
+    m = torch.tensor(np.array(masks), dtype=torch.float32)[:, None]
+    cover = F.adaptive_avg_pool2d(m, cells)
+    return F.adaptive_avg_pool2d(f * m, cells) / cover.clamp_min(1e-3) / 4.0, (cover > 0.5).float()
 
 
 def ch(c, width):
@@ -118,7 +179,8 @@ def ch(c, width):
 
 
 class MdnVo(nn.Module):
-    def __init__(self, slots=8, width=0.25, reduce=64, hidden=128, layers=2, dropout=0.1, x=3, floor=0.01):
+    def __init__(self, slots=8, width=0.25, reduce=64, hidden=128, layers=2, dropout=0.1, x=3, floor=0.01,
+                 corr=False):
         super().__init__()
         self.convs = nn.ModuleList()
         self.bns = nn.ModuleList()
@@ -134,13 +196,46 @@ class MdnVo(nn.Module):
         self.lstm = nn.LSTM(reduce * h * w + slots + 1, hidden, layers, batch_first=True, dropout=dropout)
         self.head = nn.Linear(hidden, 13 * x)
 
-    def forward(self, pairs, slots, mirrored, l):
-        f = pairs
-        for conv, bn in zip(self.convs, self.bns):
+        self.flow_head = nn.Conv2d(ch(256, width), 2, 3, 1, 1)
+        self.corr, self.disp = corr, 4
+        if corr:
+            c1 = ch(64, width)
+            self.convs[0] = nn.Conv2d(3, c1, 7, 2, 3, bias=False)
+            self.convs[1] = nn.Conv2d((2 * self.disp + 1) ** 2 + c1, ch(128, width), 5, 2, 2, bias=False)
+
+    def correlation(self, a, b):
+        d = self.disp
+        bp = F.pad(b, (d, d, d, d))
+        h, w = a.shape[-2:]
+        return torch.cat([(a * bp[..., i:i + h, j:j + w]).mean(1, keepdim=True)
+                          for i in range(2 * d + 1) for j in range(2 * d + 1)], 1)
+
+    def features(self, pairs, with_flow=False):
+        """CNN features of each pair (and, with_flow, the flow head's [n, 2, 6, 10] prediction)."""
+        f, layers = pairs, zip(self.convs, self.bns)
+        if self.corr:
+            conv, bn = next(layers)
+            fa = F.leaky_relu(bn(conv(pairs[:, :3])), 0.1)
+            fb = F.leaky_relu(bn(conv(pairs[:, 3:])), 0.1)
+            f = torch.cat([F.leaky_relu(self.correlation(fa, fb), 0.1), fa], 1)
+            start = 1
+        else:
+            start = 0
+        flow = None
+        for n, (conv, bn) in enumerate(layers, start):
             f = F.leaky_relu(bn(conv(f)), 0.1)
+            if n == 3:
+                flow = self.flow_head(f)
         f = F.leaky_relu(self.red(f), 0.1).flatten(1)
-        b = len(slots)
-        seq = self.drop(f.reshape(b, l, -1))
+        return (f, flow) if with_flow else f
+
+    def forward(self, pairs, slots, mirrored, l):
+        return self.recurrent(self.features(pairs).reshape(len(slots), l, -1), slots, mirrored)
+
+    def recurrent(self, seq, slots, mirrored):
+        """[b, l, feature] CNN features → the mixture of every pair, the LSTM from a zero state."""
+        b, l = seq.shape[:2]
+        seq = self.drop(seq)
         code = torch.zeros(b, l, self.slots + 1)
         for i, (s, m) in enumerate(zip(slots, mirrored)):
             code[i, :, s] = 1.0
@@ -165,16 +260,27 @@ def stack(ims, idx, flip=False, gain=1.0, offset=0.0):
     return x.flip(-1) if flip else x
 
 
-def evaluate(net, test, slot, mean, std):
+def evaluate(net, test, slot, mean, std, context=0):
+    """Per-camera RMSE on the test streams: the LSTM's state carried along each stream
+    (`context` 0), or each pair decided from its last `context` pairs from a zero state, as the
+    training clips are."""
     net.eval()
     rows = {}
     with torch.no_grad():
         for s in test:
             n, k = len(s["ok"]), slot[s["camera"]]
             idx = np.arange(n)
-            pairs = torch.cat([stack(s["ims"], idx[i:i + 64]) for i in range(0, n, 64)])
-            log_w, mu, _ = net(pairs, [k], [False], n)  # one stream, the state carried along it
-            m = (log_w.exp().unsqueeze(-1) * mu).sum(2)[0] * std[k] + mean[k]
+            feat = torch.cat([net.features(stack(s["ims"], idx[i:i + 64])) for i in range(0, n, 64)])
+            if context == 0 or context >= n:
+                log_w, mu, _ = net.recurrent(feat[None], [k], [False])  # one stream, the state carried
+                log_w, mu = log_w[0], mu[0]
+            else:
+                head_w, head_mu, _ = net.recurrent(feat[None, :context - 1], [k], [False])
+                win = feat.unfold(0, context, 1).permute(0, 2, 1)  # [n - context + 1, context, f]
+                w, m_, _ = net.recurrent(win, [k] * len(win), [False] * len(win))
+                log_w = torch.cat([head_w[0], w[:, -1]])
+                mu = torch.cat([head_mu[0], m_[:, -1]])
+            m = (log_w.exp().unsqueeze(-1) * mu).sum(1) * std[k] + mean[k]
             y, ok = torch.from_numpy(s["y"]), torch.from_numpy(s["ok"])
             r = rows.setdefault(s["camera"], [[], [], []])
             r[0].append(((m[ok, :3] - y[ok, :3]) ** 2).sum(1))
@@ -182,7 +288,9 @@ def evaluate(net, test, slot, mean, std):
             r[2].append(((m[ok, 3:] - y[ok, 3:]) ** 2).sum(1))
     for cam, (t, base, r) in sorted(rows.items()):
         rms = lambda v: torch.cat(v).mean().sqrt().item()
-        print(f"  {cam:16s} t {rms(t):.4f} m (mean motion {rms(base):.4f})  r {1e3 * rms(r):.2f} mrad", flush=True)
+        how = f"context {context}" if context else "state carried"
+        print(f"  {cam:16s} t {rms(t):.4f} m (mean motion {rms(base):.4f})  r {1e3 * rms(r):.2f} mrad  [{how}]",
+              flush=True)
 
 
 def main():
@@ -197,6 +305,14 @@ def main():
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--clip", type=int, default=6, help="pairs per training clip")
+    ap.add_argument("--flow-weight", type=float, default=0.0,
+                    help="weight of the auxiliary flow loss on conv3_1 (needs `synth --images --depth`; 0: none)")
+    ap.add_argument("--corr", action="store_true", help="FlowNetC's correlation after a shared conv1")
+    ap.add_argument("--context", type=int, default=0,
+                    help="also evaluate each pair from its last N pairs from a zero state, as trained (0: no)")
+    ap.add_argument("--train-drives", type=int, default=0,
+                    help="train on the first N drives of the train split only (0: all); the data-scaling probe")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
@@ -206,6 +322,10 @@ def main():
         keep = a.cameras.split(",")
         streams = [s for s in streams if s["camera"] in keep]
     train = [s for s in streams if s["split"] == "train"]
+    if a.train_drives:
+        names = sorted({s["name"] for s in train})[:a.train_drives]
+        train = [s for s in train if s["name"] in names]
+    print(f"{len({s['name'] for s in train})} train drives, {len(train)} streams", flush=True)
     test = [s for s in streams if s["split"] == "test"]
     cams = sorted({s["camera"] for s in train})
     slot = {c: i for i, c in enumerate(cams)}
@@ -214,15 +334,21 @@ def main():
         ys = np.concatenate([s["y"][s["ok"]] for s in train if s["camera"] == c])
         mean[slot[c]] = torch.from_numpy(ys.mean(0))
         std[slot[c]] = torch.from_numpy(np.maximum(ys.std(0), 1e-6))
-    l, batch = 6, 8
+    l, batch = a.clip, 8
     starts = [(i, j) for i, s in enumerate(train) for j in range(len(s["ok"]) - l + 1) if s["ok"][j:j + l].all()]
-    net = MdnVo()
+    if a.flow_weight:
+        t0 = time.time()
+        for s in train:
+            s["flow"], s["flow_ok"] = flow_targets(a.data, s)
+        print(f"flow targets of {len(train)} streams in {time.time() - t0:.0f} s", flush=True)
+    net = MdnVo(corr=a.corr)
     opt = torch.optim.Adam(net.parameters(), lr=a.lr, betas=(0.9, 0.999))
     mirror = torch.tensor([-1.0, 1, 1, 1, -1, -1])
-    t0, avg = time.time(), None
+    t0, avg, flow_avg = time.time(), None, None
+    flip_flow = torch.tensor([-1.0, 1.0])[None, :, None, None]
     for step in range(1, a.steps + 1):
         net.train()
-        xs, ys, slots, flips = [], [], [], []
+        xs, ys, slots, flips, flows, flow_ok = [], [], [], [], [], []
         for _ in range(batch):
             i, j = starts[rng.integers(len(starts))]
             s, flip = train[i], bool(rng.random() < 0.5)
@@ -232,18 +358,31 @@ def main():
             ys.append((y - mean[k]) / std[k])
             slots.append(k)
             flips.append(flip)
-        log_w, mu, sigma = net(torch.cat(xs), slots, flips, l)
+            if a.flow_weight:
+                fl, ok = s["flow"][j:j + l], s["flow_ok"][j:j + l]
+                flows.append(fl.flip(-1) * flip_flow if flip else fl)
+                flow_ok.append(ok.flip(-1) if flip else ok)
+        feat, flow = net.features(torch.cat(xs), with_flow=True)
+        log_w, mu, sigma = net.recurrent(feat.reshape(batch, l, -1), slots, flips)
         y = torch.stack(ys)
         sq = ((log_w.exp().unsqueeze(-1) * mu).sum(2) - y).pow(2).sum(-1).mean()
         loss = {"nll": nll(log_w, mu, sigma, y).mean(), "mse": sq,
                 "both": nll(log_w, mu, sigma, y).mean() + a.lam * sq}[a.loss]
+        if a.flow_weight:
+            target, ok = torch.cat(flows), torch.cat(flow_ok)
+            flow_loss = (((flow - target) ** 2) * ok).sum() / ok.sum().clamp_min(1) / 2
+            loss = loss + a.flow_weight * flow_loss
+            flow_avg = flow_loss.item() if flow_avg is None else 0.98 * flow_avg + 0.02 * flow_loss.item()
         opt.zero_grad()
         loss.backward()
         opt.step()
         avg = loss.item() if avg is None else 0.98 * avg + 0.02 * loss.item()
         if step % a.eval_every == 0 or step == a.steps:
-            print(f"step {step}: loss {avg:.3f}, {step * batch * l / (time.time() - t0):.0f} pairs/s", flush=True)
+            fl = f", flow {flow_avg:.4f}" if a.flow_weight else ""
+            print(f"step {step}: loss {avg:.3f}{fl}, {step * batch * l / (time.time() - t0):.0f} pairs/s", flush=True)
             evaluate(net, test, slot, mean, std)
+            if a.context:
+                evaluate(net, test, slot, mean, std, a.context)
 
 
 if __name__ == "__main__":
