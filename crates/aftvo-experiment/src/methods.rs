@@ -11,7 +11,7 @@ use aftvo_filter::interp::interpolation_fusion;
 use aftvo_filter::single::single_camera;
 use aftvo_filter::smoother::fixed_lag_smoother;
 use aftvo_filter::tune::{Grid, GridPoint, TuneSequence, grid_search};
-use aftvo_nn::fuse::{Fusion, PoseOutput, Queries, fuse_sequence_lagged, fuse_sequence_strided};
+use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence_strided};
 use serde::{Serialize, Serializer};
 use std::path::Path;
 
@@ -92,17 +92,6 @@ pub enum Estimator<'a> {
     Interpolation,
     /// The fixed-lag RTS smoother with the EKF's model and `lag_s` of look-ahead.
     Smoother(&'a EkfConfig, f64),
-    /// The AFT with a window ending `lag_s` after every query (0: causal).
-    AftLagged {
-        /// The loaded model.
-        fusion: &'a Fusion,
-        /// Window length, s.
-        window_s: f64,
-        /// Look-ahead, s.
-        lag_s: f64,
-        /// What its poses are (`None`: the run's choice).
-        output: Option<PoseOutput>,
-    },
     /// The AFT with sliding windows of `window_s` ending every `stride_s`.
     Aft {
         /// The loaded model.
@@ -121,7 +110,7 @@ impl Estimator<'_> {
             Estimator::Ekf(_) => "EKF",
             Estimator::Interpolation => "interpolation",
             Estimator::Smoother(..) => "smoother",
-            Estimator::Aft { .. } | Estimator::AftLagged { .. } => "AFT",
+            Estimator::Aft { .. } => "AFT",
         }
     }
 
@@ -159,22 +148,6 @@ impl Estimator<'_> {
                     Queries::Times(queries),
                     window_s,
                     stride_s,
-                )
-                .within(what)?,
-            ),
-            Estimator::AftLagged {
-                fusion,
-                window_s,
-                lag_s,
-                output,
-            } => Some(
-                fuse_sequence_lagged(
-                    fusion,
-                    &s.measurements,
-                    Queries::Times(queries),
-                    window_s,
-                    lag_s,
-                    output,
                 )
                 .within(what)?,
             ),

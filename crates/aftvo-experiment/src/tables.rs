@@ -180,29 +180,6 @@ impl Experiment {
         )
     }
 
-    /// Fuses with a window ending `lag_s` after every query (0: causal).
-    pub fn fuse_lagged(
-        &self,
-        run: &RunDir,
-        seqs: &[SequenceData],
-        method: &str,
-        lag_s: f64,
-        output: Option<PoseOutput>,
-    ) -> Result<Vec<Trajectory>> {
-        let fusion = Fusion::load(run, &self.dev)?;
-        Estimator::AftLagged {
-            fusion: &fusion,
-            window_s: self.window_s,
-            lag_s,
-            output,
-        }
-        .run_all(
-            seqs,
-            Some(&self.traj_dir(method)),
-            &format!("fusing ({method})"),
-        )
-    }
-
     /// Fuses with a window ending `lag_s` after every query, each sequence in one inference
     /// read through every output of `outputs` (`None`: the run's choice;
     /// [`aftvo_nn::fuse::StreamFuser::with_shadows`]), and writes output k's trajectories to
@@ -465,7 +442,9 @@ pub fn table3(x: &mut Experiment, sh: &Shared) -> Result<Table3> {
         aft_causal.push(RpeErrors::of(&sh.test, &t[1])?);
     }
     let (_, aft_lag) = x.per_seed(&sh.full_runs, &sh.test, "aft-lag", |r, m| {
-        x.fuse_lagged(r, &sh.test, m, Method::AftLag.look_ahead_s(), None)
+        let lag_s = Method::AftLag.look_ahead_s();
+        x.fuse_lagged_outputs(r, &sh.test, lag_s, &[(m.to_string(), None)])
+            .map(|mut t| t.remove(0))
     })?;
     let one = |t: &[Trajectory]| RpeErrors::of(&sh.test, t).map(|e| vec![e]);
     let errors = [

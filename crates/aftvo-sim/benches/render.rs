@@ -80,7 +80,7 @@ fn main() {
             let run = |par: bool| {
                 let f = |j: &FrameJob| {
                     render_frame(&scene, &seq, &rig, cond, 3, size, *j)
-                        .map(|i| encode_png(&i).len())
+                        .map(|(i, _)| encode_png(&i).len())
                         .unwrap_or(0)
                 };
                 let t = Instant::now();

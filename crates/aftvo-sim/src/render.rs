@@ -1439,21 +1439,9 @@ pub fn frame_jobs(seq: &crate::sequence::Sequence) -> Vec<FrameJob> {
 }
 
 /// Renders one frame of a simulated sequence: the camera's pose from the ground truth and
-/// `T_body_cam`, glare when the frame is inside one of the camera's failure bursts.
+/// `T_body_cam`, glare when the frame is inside one of the camera's failure bursts; with the
+/// frame's per-pixel distances ([`render_with_depth`]).
 pub fn render_frame(
-    scene: &Scene,
-    seq: &crate::sequence::Sequence,
-    rig: &crate::rig::Rig,
-    condition: Condition,
-    seed: u64,
-    size: ImageOptions,
-    job: FrameJob,
-) -> Option<Image> {
-    render_frame_with_depth(scene, seq, rig, condition, seed, size, job).map(|(img, _)| img)
-}
-
-/// [`render_frame`] and the frame's per-pixel distances ([`render_with_depth`]).
-pub fn render_frame_with_depth(
     scene: &Scene,
     seq: &crate::sequence::Sequence,
     rig: &crate::rig::Rig,

@@ -533,7 +533,7 @@ fn write_images(
     depth: bool,
     dir: &Path,
 ) -> Result<(usize, u64), SynthError> {
-    use crate::render::{Scene, encode_depth, encode_png, render_frame_with_depth};
+    use crate::render::{Scene, encode_depth, encode_png, render_frame};
     let scene = Scene::new(&seq.truth, seed ^ 0x5ce4e);
     let jobs = crate::render::frame_jobs(seq);
     let subs: &[&str] = if depth {
@@ -551,7 +551,7 @@ fn write_images(
         .par_iter()
         .map(|job| {
             let Some((img, dist)) =
-                render_frame_with_depth(&scene, seq, rig, entry.condition, seed, size, *job)
+                render_frame(&scene, seq, rig, entry.condition, seed, size, *job)
             else {
                 return Ok(None);
             };
@@ -560,17 +560,15 @@ fn write_images(
                 "{}/images/{}/{:06}.png",
                 entry.name, rig.cameras[job.camera].name, job.index
             );
-            let path = dir
-                .join("images")
-                .join(&rig.cameras[job.camera].name)
-                .join(format!("{:06}.png", job.index));
-            write_atomic(&path, &png)?;
-            if depth {
-                let d = dir
-                    .join("depth")
+            // `<seq>/<sub>/<CAMERA>/NNNNNN.<ext>`
+            let file = |sub: &str, ext: &str| {
+                dir.join(sub)
                     .join(&rig.cameras[job.camera].name)
-                    .join(format!("{:06}.f32", job.index));
-                write_atomic(&d, &encode_depth(&dist))?;
+                    .join(format!("{:06}.{ext}", job.index))
+            };
+            write_atomic(&file("images", "png"), &png)?;
+            if depth {
+                write_atomic(&file("depth", "f32"), &encode_depth(&dist))?;
             }
             Ok(Some((
                 job.camera,

@@ -79,6 +79,7 @@ fn same_seed_same_bytes_in_parallel_and_in_sequence() {
     let js = jobs(&seq);
     let render = |j: &FrameJob, scene: &Scene| {
         render_frame(scene, &seq, &rig, Condition::Rain, 4, size, *j)
+            .map(|(img, _)| img)
             .unwrap()
             .rgb
     };
@@ -130,10 +131,10 @@ fn night_is_darker_and_noisier_rain_is_flatter() {
     for cond in Condition::ALL {
         let (mut l, mut r, mut noise) = (0.0, 0.0, 0.0);
         for j in &picks {
-            let a = render_frame(&scene, &seq, &rig, cond, 1, size, *j).unwrap();
+            let (a, _) = render_frame(&scene, &seq, &rig, cond, 1, size, *j).unwrap();
             // The same frame with another seed of the frame's randomness: sensor noise (and rain
             // streaks) differ, the world does not.
-            let b = render_frame(&scene, &seq, &rig, cond, 2, size, *j).unwrap();
+            let (b, _) = render_frame(&scene, &seq, &rig, cond, 2, size, *j).unwrap();
             l += luma(&a);
             r += roughness(&a);
             let d2: f64 = a
@@ -192,7 +193,11 @@ fn glare_bursts_follow_the_measurement_models_failures() {
     for j in jobs(&seq).into_iter().step_by(3) {
         let c = &seq.cameras[j.camera];
         let burst = c.failures.iter().any(|&(a, b)| (a..=b).contains(&j.t));
-        let l = luma(&render_frame(&scene, &seq, &rig, Condition::Daylight, 1, size, j).unwrap());
+        let l = luma(
+            &render_frame(&scene, &seq, &rig, Condition::Daylight, 1, size, j)
+                .unwrap()
+                .0,
+        );
         if burst {
             inside.push(l)
         } else {
@@ -245,17 +250,12 @@ fn frame_indexes_follow_each_cameras_timing_model() {
             let img = decode_png(&std::fs::read(&png).unwrap()).unwrap();
             assert_eq!((img.width, img.height), (64, 36));
             // --depth: the frame's distances beside it, finite below the horizon.
+            let number = png.file_stem().unwrap().to_str().unwrap();
             let d = std::fs::read(
-                png.parent()
-                    .unwrap()
-                    .parent()
-                    .unwrap()
-                    .parent()
-                    .unwrap()
-                    .join("depth")
+                dir.path()
+                    .join("seq_0000/depth")
                     .join(&cam.name)
-                    .join(png.file_name().unwrap())
-                    .with_extension("f32"),
+                    .join(format!("{number}.f32")),
             )
             .unwrap();
             assert_eq!(d.len(), 64 * 36 * 4);
