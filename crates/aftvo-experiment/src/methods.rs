@@ -11,7 +11,7 @@ use aftvo_filter::interp::interpolation_fusion;
 use aftvo_filter::single::single_camera;
 use aftvo_filter::smoother::fixed_lag_smoother;
 use aftvo_filter::tune::{Grid, GridPoint, TuneSequence, grid_search};
-use aftvo_nn::fuse::{Fusion, Queries, fuse_sequence_strided};
+use aftvo_nn::fuse::{Fusion, Queries, StreamFuser, fuse_recorded};
 use serde::{Serialize, Serializer};
 use std::path::Path;
 
@@ -142,14 +142,13 @@ impl Estimator<'_> {
                 window_s,
                 stride_s,
             } => Some(
-                fuse_sequence_strided(
-                    fusion,
-                    &s.measurements,
-                    Queries::Times(queries),
-                    window_s,
-                    stride_s,
-                )
-                .within(what)?,
+                StreamFuser::new(fusion, window_s, Queries::Times(queries))
+                    .map(|f| {
+                        f.with_stride(stride_s)
+                            .with_extrapolate(extrapolate_s(window_s))
+                    })
+                    .and_then(|f| fuse_recorded(f, &s.measurements))
+                    .within(what)?,
             ),
         })
     }
@@ -180,6 +179,15 @@ impl Estimator<'_> {
         b.finish_and_clear();
         Ok(out)
     }
+}
+
+/// How far past its measurements' span the AFT of an experiment fuses queries, s: one window.
+/// A camera subset can end before the sequence does (a burst of dropped frames at the end of the
+/// irregular preset, seq_0081's CAM_FRONT 0.6 s early); the filters predict those queries with
+/// their motion model, and the AFT is evaluated on the same queries (its window still holds the
+/// last second of measurements). `aftvo fuse` keeps its stricter default of 0.5 s.
+pub fn extrapolate_s(window_s: f64) -> f64 {
+    window_s
 }
 
 /// The camera of the single-camera baseline: `CAM_FRONT` when the rig has it, else its first.

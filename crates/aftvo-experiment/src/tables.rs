@@ -208,6 +208,7 @@ impl Experiment {
             let trajs = StreamFuser::new(&fusion, self.window_s, Queries::Times(s.queries_us()))
                 .map(|f| {
                     f.with_lag(lag_s)
+                        .with_extrapolate(crate::methods::extrapolate_s(self.window_s))
                         .with_output(resolved[0])
                         .with_shadows(&resolved[1..])
                 })

@@ -196,6 +196,30 @@ fn a_report_writes_its_rows_and_a_rerun_trains_nothing() {
         csv
     );
     assert_eq!(again.rows.len(), o.rows.len());
+
+    // A camera set whose measurements end before the sequence does (a burst of dropped frames
+    // at its end): the experiment's AFT fuses every query, as the filters do, up to one window
+    // past the span, and refuses beyond.
+    let dev = aftvo_nn::DeviceKind::Cpu.device().unwrap();
+    let fusion =
+        aftvo_nn::fuse::Fusion::load(&aftvo_nn::RunDir::new(out.join("runs/all")), &dev).unwrap();
+    let aft = Estimator::Aft {
+        fusion: &fusion,
+        window_s: 2.0,
+        stride_s: 1.0,
+    };
+    let mut s = test[0].clone();
+    let end = *s.queries_us().last().unwrap();
+    s.measurements.retain(|m| m.t <= end - 800_000);
+    let t = aft.estimate(&s).unwrap().unwrap();
+    assert_eq!(t.len(), s.queries_us().len());
+    s.measurements.retain(|m| m.t <= end - 2_500_000);
+    // (Here the last window holds no measurement: motion is not invented across a gap.)
+    let e = format!("{:?}", aft.estimate(&s).unwrap_err());
+    assert!(
+        e.contains("Gap") || e.contains("extrapolation limit"),
+        "{e}"
+    );
 }
 
 #[test]
