@@ -6,7 +6,9 @@ FlowNetS's contracting part (`nn.Conv2d`, padding (k−1)/2, LeakyReLU 0.1, opti
 of the clip's camera slot and a mirrored bit) appended to that feature, a stacked `nn.LSTM` (burn's four gate
 controllers packed into PyTorch's `weight_ih_l{k}` = [W_i; W_f; W_g; W_o] and the two biases),
 the mixture head (log-softmax weights, means, `softplus + floor` sigmas) and the mixture NLL with
-`torch.logsumexp` are built with the exported burn weights (burn stores a Linear's weight as
+`torch.logsumexp` — and, where the configuration has them, FlowNetC's correlation after a shared
+conv1 (`model.correlation`), the flow head on conv3_1 and its prediction fed to the LSTM
+(`model.flow_head`, `model.flow_feed`) with the flow loss in training — are built with the exported burn weights (burn stores a Linear's weight as
 [in, out], PyTorch as [out, in]) and compared with burn's outputs on the exported inputs (≤ 1e-4).
 Then the backward pass: in training mode (batch norm on the batch's statistics, no dropout) the
 gradient of the mean NLL with respect to every parameter, PyTorch's autograd against burn's
@@ -14,6 +16,8 @@ gradient of the mean NLL with respect to every parameter, PyTorch's autograd aga
 
     cargo run --release -p aftvo -- export-reference --mdn --config small --out /tmp/mdn-ref
     python3 scripts/mdn_torch_crosscheck.py /tmp/mdn-ref     # needs: pip install torch safetensors
+    # the correlation, flow head and flow feed (configs/mdn-flow.toml):
+    cargo run --release -p aftvo -- export-reference --mdn --config configs/mdn-flow.toml --out /tmp/mdn-ref-flow
 
 Exit status 0 when both agree within the tolerance.
 """
@@ -60,6 +64,13 @@ class Net(torch.nn.Module):
                 self.keys[f"bns.{i}.weight"] = (f"encoder.{n}.bn.gamma", None)
                 self.keys[f"bns.{i}.bias"] = (f"encoder.{n}.bn.beta", None)
                 self.bns.append(bn)
+        self.flow_head = None
+        if m.get("flow_head"):
+            self.flow_head = torch.nn.Conv2d(w["flow_head.weight"].shape[1], 2, 3, 1, 1)
+            self.flow_head.weight.data = w["flow_head.weight"].clone()
+            self.flow_head.bias.data = w["flow_head.bias"].clone()
+            self.keys["flow_head.weight"] = ("flow_head.weight", None)
+            self.keys["flow_head.bias"] = ("flow_head.bias", None)
         self.red = None
         if m.get("reduce", 0) > 0:
             self.red = torch.nn.Conv2d(w["reduce.weight"].shape[1], m["reduce"], 1)
@@ -83,17 +94,41 @@ class Net(torch.nn.Module):
         self.keys["head_w"] = ("head.weight", None)
         self.keys["head_b"] = ("head.bias", None)
 
+    def block(self, i, x):
+        x = self.convs[i](x)
+        if self.m["batch_norm"]:
+            x = self.bns[i](x)
+        return F.leaky_relu(x, 0.1)
+
+    @staticmethod
+    def correlation(a, b, d):
+        """FlowNetC's correlation: per displacement (dy outer, dx inner, ±d), the channel mean
+        of a(y, x)·b(y + dy, x + dx), zero beyond b's border."""
+        h, w = a.shape[-2:]
+        bp = F.pad(b, (d, d, d, d))
+        return torch.cat([(a * bp[..., i:i + h, j:j + w]).mean(1, keepdim=True)
+                          for i in range(2 * d + 1) for j in range(2 * d + 1)], 1)
+
     def forward(self, x, ref, b, l):
         m = self.m
-        for i, conv in enumerate(self.convs):
-            x = conv(x)
-            if m["batch_norm"]:
-                x = self.bns[i](x)
-            x = F.leaky_relu(x, 0.1)
+        d = m.get("correlation", 0)
+        if d > 0:
+            fa, fb = self.block(0, x[:, :3]), self.block(0, x[:, 3:])
+            x = torch.cat([F.leaky_relu(self.correlation(fa, fb, d), 0.1), fa], 1)
+            start = 1
+        else:
+            start = 0
+        flow = None
+        for i in range(start, len(self.convs)):
+            x = self.block(i, x)
+            if i == 3 and self.flow_head is not None:  # conv3_1
+                flow = self.flow_head(x)
         if self.red is not None:
             feats = F.leaky_relu(self.red(x), 0.1).flatten(1)  # channel-major, as burn's reshape
         else:
             feats = x.mean(dim=(2, 3))
+        if m.get("flow_feed"):
+            feats = torch.cat([feats, flow.flatten(1)], 1)
         # The camera code: one-hot of the clip's camera slot, then the mirrored bit.
         seq = feats.reshape(b, l, -1)
         slots = m.get("camera_code", 0)
@@ -117,7 +152,7 @@ class Net(torch.nn.Module):
         z = (y.unsqueeze(2) - mu) / sigma
         log_comp = -0.5 * (z ** 2).sum(-1) - sigma.log().sum(-1) - 3.0 * math.log(2 * math.pi)
         nll = -torch.logsumexp(log_w + log_comp, dim=-1)
-        return feats, log_w, mu, sigma, nll
+        return feats, log_w, mu, sigma, nll, flow
 
     def burn_grad(self, name, g):
         """Burn's gradient of the PyTorch parameter `name`, in PyTorch's layout."""
@@ -141,8 +176,10 @@ def main(folder):
     # Forward, inference mode (batch norm on its running statistics).
     net = Net(ref, w).eval()
     with torch.no_grad():
-        feats, log_w, mu, sigma, nll = net(x, ref, b, l)
+        feats, log_w, mu, sigma, nll, flow = net(x, ref, b, l)
     worst = {"features": (feats.flatten() - torch.tensor(ref["features"])).abs().max().item()}
+    if flow is not None:
+        worst["flow"] = (flow.flatten() - torch.tensor(ref["flow"])).abs().max().item()
     for name, t in [("log_w", log_w), ("mu", mu), ("sigma", sigma), ("nll", nll)]:
         worst[name] = (t.flatten() - torch.tensor(ref[name])).abs().max().item()
     ok = all(v <= TOL for v in worst.values())
@@ -155,10 +192,15 @@ def main(folder):
     if gpath.exists():
         g = load("gradients.safetensors")
         net = Net(ref, w).train()
-        *_, nll = net(x, ref, b, l)
+        *_, nll, flow = net(x, ref, b, l)
         loss = nll.mean()
-        d = abs(loss.item() - ref["train_nll"])
-        print(f"{'ok  ' if d <= TOL else 'FAIL'} train NLL |burn − torch| = {d:.2e}")
+        if flow is not None:
+            fh, fw = ref["flow_cells"]
+            target = torch.tensor(ref["flow_target"]).reshape(b * l, 2, fh, fw)
+            mask = torch.tensor(ref["flow_mask"]).reshape(b * l, 1, fh, fw)
+            loss = loss + (((flow - target) ** 2) * mask).sum() / mask.sum().clamp_min(1) / 2
+        d = abs(loss.item() - ref["train_loss"])
+        print(f"{'ok  ' if d <= TOL else 'FAIL'} training loss |burn − torch| = {d:.2e}")
         ok &= d <= TOL
         loss.backward()
         worst_rel, where = 0.0, ""

@@ -15,6 +15,7 @@
 
 #![warn(missing_docs)]
 
+pub mod depth;
 pub mod error;
 pub mod image;
 pub mod kitti;

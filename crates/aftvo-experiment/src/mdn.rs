@@ -100,8 +100,12 @@ fn train_with_lines(
                 b.finish_and_clear();
                 lines.multi.remove(&b);
             }
+            let flow = row
+                .train_flow
+                .map(|f| format!("  flow {f:.4}"))
+                .unwrap_or_default();
             lines.line(&format!(
-                "epoch {:>3}: train NLL {:.4}  val NLL {:.4}  {:.1} s  {:.1} pairs/s",
+                "epoch {:>3}: train NLL {:.4}  val NLL {:.4}{flow}  {:.1} s  {:.1} pairs/s",
                 row.epoch, row.train_nll, row.val_nll, row.seconds, row.pairs_per_s
             ));
         }

@@ -461,3 +461,216 @@ fn mirrored_motion_is_the_reflected_pose() {
         }
     }
 }
+
+#[test]
+fn the_correlation_is_the_channel_mean_of_the_shifted_products() {
+    use aftvo_nn::mdn::model::correlation;
+    let dev = Device::flex();
+    let (n, c, h, w, d) = (2usize, 3usize, 4usize, 5usize, 2usize);
+    let a: Vec<f32> = (0..n * c * h * w)
+        .map(|i| ((i as f32) * 0.71).sin())
+        .collect();
+    let b: Vec<f32> = (0..n * c * h * w)
+        .map(|i| ((i as f32) * 0.37).cos())
+        .collect();
+    let ta = Tensor::<4>::from_data(TensorData::new(a.clone(), [n, c, h, w]), &dev);
+    let tb = Tensor::<4>::from_data(TensorData::new(b.clone(), [n, c, h, w]), &dev);
+    let out = correlation(ta, tb, d);
+    let k = 2 * d + 1;
+    assert_eq!(out.dims(), [n, k * k, h, w]);
+    let out = floats(out);
+    let at = |v: &[f32], i: usize, ch: usize, y: usize, x: usize| v[((i * c + ch) * h + y) * w + x];
+    for i in 0..n {
+        for dy in 0..k {
+            for dx in 0..k {
+                for y in 0..h {
+                    for x in 0..w {
+                        let (yy, xx) = (
+                            y as i64 + dy as i64 - d as i64,
+                            x as i64 + dx as i64 - d as i64,
+                        );
+                        let want = if yy < 0 || xx < 0 || yy >= h as i64 || xx >= w as i64 {
+                            0.0
+                        } else {
+                            (0..c)
+                                .map(|ch| {
+                                    at(&a, i, ch, y, x) * at(&b, i, ch, yy as usize, xx as usize)
+                                })
+                                .sum::<f32>()
+                                / c as f32
+                        };
+                        let got = out[((i * k * k + dy * k + dx) * h + y) * w + x];
+                        assert!(
+                            (got - want).abs() < 1e-6,
+                            "({i}, {dy}, {dx}, {y}, {x}): {got} vs {want}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn rendered_with_depth(dir: &Path) {
+    let mut o = SynthOptions::new(Preset::Nuscenes, 3, 3.0, 5);
+    o.split = [0.34, 0.33, 0.33];
+    o.images = Some(ImageOptions {
+        width: 64,
+        height: 36,
+    });
+    o.depth = true;
+    generate(&o, dir, &|| ()).unwrap();
+}
+
+#[test]
+fn the_flow_of_the_rendered_depth_moves_each_pixel_where_the_next_frame_shows_it() {
+    use aftvo_data::depth::{depth_path, pixel_flow, read_depth};
+    let _g = lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    rendered_with_depth(&data);
+    let ds = Dataset::open(&data).unwrap();
+    let mut cfg = tiny_cfg();
+    cfg.model.flow_head = true;
+    let mut streams =
+        load_streams(&ds, Some(Split::Train), &["CAM_FRONT".into()], &cfg, true).unwrap();
+    let s = &streams[0];
+    let k = ds
+        .meta(&s.sequence)
+        .unwrap()
+        .camera("CAM_FRONT")
+        .unwrap()
+        .intrinsics
+        .unwrap();
+    let (w, h) = (k.width as usize, k.height as usize);
+    let gray = |px: &[u8], u: usize, v: usize| {
+        let o = 3 * (v * w + u);
+        (px[o] as f64 + px[o + 1] as f64 + px[o + 2] as f64) / (3.0 * 255.0)
+    };
+    // Bilinear sample of a frame's gray level at (x, y), inside the image.
+    let sample = |px: &[u8], x: f32, y: f32| {
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (ax, ay) = ((x - x0 as f32) as f64, (y - y0 as f32) as f64);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        gray(px, x0, y0) * (1.0 - ax) * (1.0 - ay)
+            + gray(px, x1, y0) * ax * (1.0 - ay)
+            + gray(px, x0, y1) * (1.0 - ax) * ay
+            + gray(px, x1, y1) * ax * ay
+    };
+    // Over the stream: the squared difference of each pixel to the next frame where its flow
+    // says it went, against the same pixel of the next frame (no motion) and against where the
+    // reversed flow points.
+    let (mut warped, mut still, mut reversed, mut n) = (0.0, 0.0, 0.0, 0usize);
+    for i in 0..s.pairs() {
+        let Some(t) = s.targets[i] else { continue };
+        let depth = read_depth(
+            &depth_path(&ds.dir, &s.sequence, &s.camera, &s.images[i]),
+            k.width,
+            k.height,
+            "test",
+        )
+        .unwrap();
+        let flow = pixel_flow(&depth, &k, &t.map(f64::from));
+        for v in 0..h {
+            for u in 0..w {
+                let Some(f) = flow[v * w + u] else { continue };
+                let inside = |x: f32, y: f32| {
+                    x >= 0.0 && y >= 0.0 && x <= (w - 1) as f32 && y <= (h - 1) as f32
+                };
+                let (x, y) = (u as f32 + f[0], v as f32 + f[1]);
+                let (xr, yr) = (u as f32 - f[0], v as f32 - f[1]);
+                if !inside(x, y) || !inside(xr, yr) {
+                    continue;
+                }
+                let a = gray(&s.pixels[i], u, v);
+                warped += (a - sample(&s.pixels[i + 1], x, y)).powi(2);
+                reversed += (a - sample(&s.pixels[i + 1], xr, yr)).powi(2);
+                still += (a - gray(&s.pixels[i + 1], u, v)).powi(2);
+                n += 1;
+            }
+        }
+    }
+    assert!(n > 1000, "{n} pixels compared");
+    assert!(
+        warped < 0.9 * still && warped < 0.8 * reversed,
+        "squared difference along the flow {:.3e} vs without motion {:.3e}, reversed {:.3e}",
+        warped / n as f64,
+        still / n as f64,
+        reversed / n as f64
+    );
+    // The cells the network is trained on: one flow per conv3_1 cell of every pair with a target.
+    aftvo_nn::mdn::data::attach_flow(&ds, &mut streams, &cfg).unwrap();
+    let [fw, fh] = cfg.flow_cells();
+    let s = &streams[0];
+    assert_eq!(s.flows.len(), s.pairs());
+    let f = s.flows.iter().flatten().next().unwrap();
+    assert_eq!((f.cols, f.rows, f.flow.len()), (fw, fh, fw * fh));
+    // Forward motion: the bottom row of cells flows downwards.
+    let bottom: f32 = f.flow[(fh - 1) * fw..].iter().map(|v| v[1]).sum();
+    assert!(bottom > 0.0, "{:?}", f.flow);
+}
+
+#[test]
+fn the_flow_head_trains_on_the_rendered_flow_and_needs_the_depth() {
+    let _g = lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    rendered_with_depth(&data);
+    let dev = Device::flex();
+    let mut cfg = tiny_cfg();
+    cfg.train.cameras = vec!["CAM_FRONT".into()];
+    cfg.model.correlation = 2;
+    cfg.model.flow_head = true;
+    cfg.model.flow_feed = true;
+    cfg.train.flow_weight = 10.0;
+    cfg.train.epochs = 8;
+    cfg.train.clips_per_epoch = 16;
+    cfg.train.lr = 2e-3;
+    let run = MdnRun::new(tmp.path().join("run"));
+    let s = train_mdn(&data, &cfg, &run, false, None, &dev, &mut |_| ()).unwrap();
+    let flow: Vec<f64> = s.history.iter().map(|r| r.train_flow.unwrap()).collect();
+    assert!(flow.iter().all(|f| f.is_finite()), "{flow:?}");
+    assert!(
+        flow[flow.len() - 2..].iter().sum::<f64>() < 0.8 * flow[..2].iter().sum::<f64>(),
+        "the flow loss falls: {flow:?}"
+    );
+    let csv = std::fs::read_to_string(run.run.metrics_path()).unwrap();
+    assert!(
+        csv.starts_with("epoch,train_nll,val_nll,seconds,pairs_per_s,train_flow\n"),
+        "{csv}"
+    );
+    // The network predicts: its features hold the flow head's cells.
+    let (model, cfg2, state) = run.load_best(&dev).unwrap();
+    let ds = Dataset::open(&data).unwrap();
+    let test = load_streams(&ds, Some(Split::Test), &state.cameras, &cfg2, true).unwrap();
+    let preds = predict_stream(&model, &test[0], &cfg2, &dev).unwrap();
+    assert_eq!(preds.len(), test[0].pairs());
+    // FlowNetS weights do not fit a correlation network's conv1.
+    let e = train_mdn(
+        &data,
+        &cfg,
+        &MdnRun::new(tmp.path().join("init")),
+        false,
+        Some(&data_dir().join("flownets_bn_tiny.pth.tar")),
+        &dev,
+        &mut |_| (),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("model.correlation"), "{e}");
+    // Without depth files: an error that says how to make them.
+    let plain = tmp.path().join("plain");
+    rendered(&plain);
+    let e = train_mdn(
+        &plain,
+        &cfg,
+        &MdnRun::new(tmp.path().join("nodepth")),
+        false,
+        None,
+        &dev,
+        &mut |_| (),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--depth"), "{e}");
+}

@@ -1135,8 +1135,10 @@ pub struct TrainMdnArgs {
     #[arg(long, value_name = "DIR", required_unless_present = "print_config")]
     pub data: Option<PathBuf>,
     /// `small` (FlowNetS ×0.25 on 160×90, 2 × 128 LSTM: minutes on 2 cores), `camera` (the
-    /// small network at 80×45 for one camera's network, with --per-camera), `paper`
-    /// (full-width FlowNetS-BN on 640×192, 2 × 1000 LSTM: for a GPU), or a TOML file (see
+    /// small network at 80×45 for one camera's network, with --per-camera), `flow` (`camera`
+    /// with FlowNetC's correlation and a flow head trained on the rendered depth's flow: needs
+    /// `aftvo synth --images --depth`), `paper` (full-width FlowNetS-BN on 640×192, 2 × 1000
+    /// LSTM: for a GPU), or a TOML file (see
     /// --print-config; missing keys take the small configuration's values).
     #[arg(long, default_value = "small")]
     pub config: String,

@@ -17,9 +17,10 @@ pub fn named_config(name: &str) -> Result<MdnConfig> {
         "small" => MdnConfig::small(),
         "paper" => MdnConfig::paper(),
         "camera" => MdnConfig::per_camera(),
+        "flow" => MdnConfig::flow(),
         path => {
             let text = std::fs::read_to_string(path).with_context(|| {
-                format!("{path}: not `small`, `paper`, `camera` or a readable TOML file")
+                format!("{path}: not `small`, `paper`, `camera`, `flow` or a readable TOML file")
             })?;
             MdnConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{path}: {e}"))?
         }

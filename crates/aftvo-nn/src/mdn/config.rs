@@ -37,6 +37,19 @@ pub struct MdnModelConfig {
     /// Inference: 0 carries the LSTM state along a camera's whole stream; k > 0 gives each
     /// pair the LSTM run from a zero state over its last k pairs (as the clips of training).
     pub context: usize,
+    /// FlowNetC's correlation: `d > 0` applies conv1 to each frame (3 input channels, shared
+    /// weights) and feeds conv2 the mean product of the two frames' conv1 features at every
+    /// displacement of up to ±d cells (`(2d + 1)²` channels) beside the earlier frame's
+    /// features — a layer that compares the frames where FlowNetS must learn to. 0: FlowNetS
+    /// (the two frames stacked as 6 channels).
+    pub correlation: usize,
+    /// A 3 × 3 convolution on conv3_1's map predicting each cell's optical flow (in units of
+    /// 4 pixels of the network's input), trained against the flow the rendered depth implies
+    /// (`train.flow_weight`).
+    pub flow_head: bool,
+    /// The flow head's prediction, flattened, joins the CNN feature the LSTM reads (needs
+    /// `flow_head`): a measured flow field gives the motion almost linearly.
+    pub flow_feed: bool,
 }
 
 impl Default for MdnModelConfig {
@@ -53,6 +66,9 @@ impl Default for MdnModelConfig {
             components: 3,
             sigma_floor: 0.01,
             context: 0,
+            correlation: 0,
+            flow_head: false,
+            flow_feed: false,
         }
     }
 }
@@ -92,6 +108,11 @@ pub struct MdnTrainConfig {
     /// drive the shared encoder and the motion the pixels carry is not learnt (measured; README
     /// "MDN-VO"). 0: the NLL alone, as the paper; default 5.
     pub mean_weight: f64,
+    /// Weight of the flow head's loss (squared error to the flow of the rendered depth, per
+    /// cell and component, over the cells whose pixels mostly see a point in front of the
+    /// later camera); needs `model.flow_head` and a dataset rendered with `aftvo synth --images
+    /// --depth`. 0: no flow supervision.
+    pub flow_weight: f64,
 }
 
 impl Default for MdnTrainConfig {
@@ -110,6 +131,7 @@ impl Default for MdnTrainConfig {
             photometric: 0.2,
             flip: 0.5,
             mean_weight: 5.0,
+            flow_weight: 0.0,
         }
     }
 }
@@ -160,6 +182,19 @@ impl MdnConfig {
         c
     }
 
+    /// One camera's network with flow supervision (`configs/mdn-flow.toml`; frames rendered
+    /// with `aftvo synth --images --depth`): the `camera` configuration with FlowNetC's
+    /// correlation of the two frames' conv1 features (±4 cells), a flow head on conv3_1 trained
+    /// against the rendered depth's flow (weight 10) and fed to the LSTM.
+    pub fn flow() -> Self {
+        let mut c = MdnConfig::per_camera();
+        c.model.correlation = 4;
+        c.model.flow_head = true;
+        c.model.flow_feed = true;
+        c.train.flow_weight = 10.0;
+        c
+    }
+
     /// Full-width FlowNetS on DeepVO-size input (608 × 184 … here 640 × 192), 2 × 1000 LSTM,
     /// batch norm: for GPU users.
     pub fn paper() -> Self {
@@ -176,6 +211,9 @@ impl MdnConfig {
                 components: 5,
                 sigma_floor: 0.01,
                 context: 0,
+                correlation: 0,
+                flow_head: false,
+                flow_feed: false,
             },
             train: MdnTrainConfig {
                 epochs: 50,
@@ -207,13 +245,32 @@ impl MdnConfig {
         s
     }
 
-    /// Size of the CNN feature the LSTM reads.
+    /// conv3_1's map size `[width, height]` (the flow head's cells).
+    pub fn flow_cells(&self) -> [usize; 2] {
+        [self.model.input[0] as usize, self.model.input[1] as usize]
+            .map(|v| v.div_ceil(2).div_ceil(2).div_ceil(2))
+    }
+
+    /// Size of the CNN feature the LSTM reads (with `flow_feed`, the flow head's 2 values per
+    /// cell after it).
     pub fn feature_dim(&self) -> usize {
-        if self.model.reduce == 0 {
+        let cnn = if self.model.reduce == 0 {
             self.channels(1024)
         } else {
             let [w, h] = self.map_size();
             self.model.reduce * w * h
+        };
+        let [fw, fh] = self.flow_cells();
+        cnn + if self.model.flow_feed { 2 * fw * fh } else { 0 }
+    }
+
+    /// Input channels of conv1 and conv2 (FlowNetS: 6 and conv1's; with the correlation: 3
+    /// and its `(2d + 1)²` channels beside conv1's).
+    pub fn conv12_inputs(&self) -> (usize, usize) {
+        let c1 = self.channels(64);
+        match self.model.correlation {
+            0 => (6, c1),
+            d => (3, (2 * d + 1).pow(2) + c1),
         }
     }
 
@@ -256,6 +313,13 @@ impl MdnConfig {
         count("model.components", m.components, 1, 64)?;
         in_range("model.sigma_floor", m.sigma_floor, 1e-6, 10.0)?;
         count("model.context", m.context, 0, 10_000)?;
+        count("model.correlation", m.correlation, 0, 16)?;
+        if m.flow_feed && !m.flow_head {
+            return Err(aftvo_core::Error::invalid(
+                "model.flow_feed",
+                "true needs model.flow_head = true (the prediction it feeds)",
+            ));
+        }
         let t = &self.train;
         count("train.epochs", t.epochs, 1, 1_000_000)?;
         count("train.batch_size", t.batch_size, 1, 4096)?;
@@ -268,6 +332,13 @@ impl MdnConfig {
         in_range("train.photometric", t.photometric, 0.0, 0.9)?;
         in_range("train.flip", t.flip, 0.0, 1.0)?;
         in_range("train.mean_weight", t.mean_weight, 0.0, 1e6)?;
+        in_range("train.flow_weight", t.flow_weight, 0.0, 1e6)?;
+        if t.flow_weight > 0.0 && !m.flow_head {
+            return Err(aftvo_core::Error::invalid(
+                "train.flow_weight",
+                "> 0 needs model.flow_head = true (the prediction it trains)",
+            ));
+        }
         Ok(())
     }
 }
@@ -278,7 +349,7 @@ mod tests {
 
     #[test]
     fn presets_validate_and_round_trip() {
-        for cfg in [MdnConfig::small(), MdnConfig::paper()] {
+        for cfg in [MdnConfig::small(), MdnConfig::paper(), MdnConfig::flow()] {
             cfg.validate().unwrap();
             assert_eq!(MdnConfig::from_toml(&cfg.to_toml()).unwrap(), cfg);
         }
@@ -298,6 +369,7 @@ mod tests {
             ("mdn-small.toml", MdnConfig::small()),
             ("mdn-paper.toml", MdnConfig::paper()),
             ("mdn-camera.toml", MdnConfig::per_camera()),
+            ("mdn-flow.toml", MdnConfig::flow()),
         ] {
             let text = std::fs::read_to_string(format!("{dir}{file}")).unwrap();
             assert_eq!(MdnConfig::from_toml(&text).unwrap(), preset, "{file}");

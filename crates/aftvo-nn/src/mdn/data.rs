@@ -9,6 +9,7 @@ use crate::error::{NnError, Result};
 use aftvo_core::dataset::{Condition, Dataset, Split};
 use aftvo_core::measurement::MAX_INTERVAL_US;
 use aftvo_core::rng::Rng;
+use aftvo_data::depth::{CellFlow, depth_path, pixel_flow, read_depth};
 use aftvo_data::image::decode_rgb;
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
@@ -24,11 +25,16 @@ pub struct Stream {
     pub condition: Condition,
     /// Frame times, µs.
     pub t_us: Vec<i64>,
+    /// The frames' image paths (as in the frame index, relative to the image root).
+    pub images: Vec<String>,
     /// Frames' pixels at the network input size (RGB, row-major).
     pub pixels: Vec<Vec<u8>>,
     /// True motion of pair `i` (frame `i` → `i + 1`) in the camera frame `[t, rotvec]`, if the
     /// ground truth covers both frames.
     pub targets: Vec<Option<[f32; 6]>>,
+    /// The optical flow of pair `i` over the flow head's cells, pixels of the network's input
+    /// ([`attach_flow`]; empty until then, None for a pair without a target).
+    pub flows: Vec<Option<CellFlow>>,
 }
 
 impl Stream {
@@ -134,12 +140,98 @@ pub fn load_streams(
                 camera,
                 condition,
                 t_us: frames.iter().map(|f| f.t).collect(),
+                images: frames.iter().map(|f| f.image.clone()).collect(),
                 pixels,
                 targets,
+                flows: Vec::new(),
             })
         })
         .collect()
 }
+
+/// Computes each pair's optical flow over the flow head's cells (`MdnConfig::flow_cells`) from
+/// the earlier frame's depth (`<seq>/depth/<CAMERA>/NNNNNN.f32`, `aftvo synth --images
+/// --depth`) and the pair's true motion, in pixels of the network's input. A camera without
+/// intrinsics or a frame without its depth file is an error that names it.
+pub fn attach_flow(ds: &Dataset, streams: &mut [Stream], cfg: &MdnConfig) -> Result<()> {
+    let [fw, fh] = cfg.flow_cells();
+    let [w, h] = cfg.model.input;
+    let err = |reason: String| NnError::Config { path: None, reason };
+    for s in streams.iter_mut() {
+        let meta = ds.meta(&s.sequence)?;
+        let k = meta.camera(&s.camera)?.intrinsics.ok_or_else(|| {
+            err(format!(
+                "{} {}: no intrinsics in meta.json, which the flow of train.flow_weight needs",
+                s.sequence, s.camera
+            ))
+        })?;
+        let (sx, sy) = (w as f32 / k.width as f32, h as f32 / k.height as f32);
+        let flows = (0..s.pairs())
+            .into_par_iter()
+            .map(|i| {
+                let Some(t) = s.targets[i] else {
+                    return Ok(None);
+                };
+                let record = format!(
+                    "{} {} frame {i} (t = {} µs)",
+                    s.sequence, s.camera, s.t_us[i]
+                );
+                let path = depth_path(&ds.dir, &s.sequence, &s.camera, &s.images[i]);
+                let depth = read_depth(&path, k.width, k.height, &record)?;
+                let motion = t.map(f64::from);
+                let px = pixel_flow(&depth, &k, &motion);
+                Ok(Some(
+                    CellFlow::pool(&px, k.width as usize, fh, fw).scaled(sx, sy),
+                ))
+            })
+            .collect::<std::result::Result<Vec<_>, aftvo_data::DataError>>()
+            .map_err(|e| err(e.to_string()))?;
+        s.flows = flows;
+    }
+    Ok(())
+}
+
+/// The flow targets `[Σ len, 2, h, w]` of clips' pairs (units of 4 px, mirrored with the
+/// clip) and the mask `[Σ len, 1, h, w]` of the cells that count: those whose pixels mostly
+/// see a point in front of the later camera, of pairs with a flow.
+pub fn clip_flow_batch(
+    streams: &[Stream],
+    clips: &[Clip],
+    cfg: &MdnConfig,
+    device: &Device,
+) -> (Tensor<4>, Tensor<4>) {
+    let [fw, fh] = cfg.flow_cells();
+    let cells = fw * fh;
+    let l = clips.iter().map(|c| c.len).max().unwrap_or(1);
+    let n = clips.len() * l;
+    let mut flow = Vec::with_capacity(n * 2 * cells);
+    let mut mask = Vec::with_capacity(n * cells);
+    for c in clips {
+        let s = &streams[c.stream];
+        for i in c.start..c.start + c.len {
+            match s.flows.get(i).and_then(Option::as_ref) {
+                Some(f) => {
+                    let f = if c.flip { f.mirrored() } else { f.clone() };
+                    for k in 0..2 {
+                        flow.extend(f.flow.iter().map(|v| v[k] / FLOW_UNIT_PX));
+                    }
+                    mask.extend(f.cover.iter().map(|&v| if v > 0.5 { 1.0 } else { 0.0 }));
+                }
+                None => {
+                    flow.extend(std::iter::repeat_n(0.0, 2 * cells));
+                    mask.extend(std::iter::repeat_n(0.0, cells));
+                }
+            }
+        }
+    }
+    (
+        Tensor::from_data(TensorData::new(flow, [n, 2, fh, fw]), device),
+        Tensor::from_data(TensorData::new(mask, [n, 1, fh, fw]), device),
+    )
+}
+
+/// The flow head's unit, pixels of the network's input.
+pub const FLOW_UNIT_PX: f32 = 4.0;
 
 /// Per-dimension mean and std of the targets of `streams` (std ≥ 1e-6): one row per camera of
 /// `cameras` (in that order), or one row over every stream when `cameras` is empty.

@@ -54,7 +54,8 @@ impl ConvBlock {
     }
 }
 
-/// FlowNetS's contracting part (conv1 … conv6_1), field names as PyTorch's keys.
+/// FlowNetS's contracting part (conv1 … conv6_1), field names as PyTorch's keys; with
+/// `model.correlation`, FlowNetC's front (conv1 on each frame, their correlation into conv2).
 #[derive(Module, Debug)]
 #[allow(missing_docs)]
 pub struct FlowNetS {
@@ -68,15 +69,61 @@ pub struct FlowNetS {
     pub conv5_1: ConvBlock,
     pub conv6: ConvBlock,
     pub conv6_1: ConvBlock,
+    /// Largest displacement of the correlation, cells of conv1's map (0: none, FlowNetS).
+    #[module(skip)]
+    pub correlation: usize,
+}
+
+/// FlowNetC's correlation of two feature maps `[N, C, H, W]`: for every displacement
+/// `(dy, dx)` of up to ±`d` cells (row-major, dy outer), the mean over channels of
+/// `a(y, x) · b(y + dy, x + dx)` (zero beyond `b`'s border) — `[N, (2d + 1)², H, W]`.
+///
+/// As matrix products, one per row offset: each row of `a` against the whole row `dy` below
+/// in padded `b` (`[W, C] × [C, W + 2d]`, batched over images and rows), of which the band
+/// `x' ∈ [x, x + 2d]` is the correlation — read by flattening, padding by `W` and reshaping
+/// to rows of `W + 2d + 1`, where the band is the first `2d + 1` columns. 9 products instead of
+/// 81 shifted copies of `b` (whose backward passes would each scatter into a padded map).
+pub fn correlation(a: Tensor<4>, b: Tensor<4>, d: usize) -> Tensor<4> {
+    let [n, c, h, w] = a.dims();
+    let k = 2 * d + 1;
+    let wp = w + 2 * d;
+    let a_rows = a.permute([0, 2, 3, 1]); // [N, H, W, C]
+    let b_rows = b
+        .pad((d, d, d, d), burn::tensor::ops::PadMode::Constant(0.0))
+        .permute([0, 2, 1, 3]); // [N, H + 2d, C, W + 2d]
+    let mut bands = Vec::with_capacity(k);
+    for dy in 0..k {
+        let rows = b_rows.clone().slice([0..n, dy..dy + h, 0..c, 0..wp]);
+        let all = a_rows.clone().matmul(rows); // [N, H, W, W + 2d]
+        let band = all
+            .reshape([n, h, w * wp])
+            .pad([(0, w)], burn::tensor::ops::PadMode::Constant(0.0))
+            .reshape([n, h, w, wp + 1])
+            .slice([0..n, 0..h, 0..w, 0..k]); // [N, H, W, dx]
+        bands.push(band.reshape([n, h, w, 1, k]));
+    }
+    Tensor::cat(bands, 3) // [N, H, W, dy, dx]
+        .reshape([n, h, w, k * k])
+        .permute([0, 3, 1, 2])
+        .div_scalar(c as f64)
 }
 
 impl FlowNetS {
     /// The encoder at the configuration's width.
     pub fn new(cfg: &MdnConfig, device: &Device) -> Self {
         let bn = cfg.model.batch_norm;
-        let mut blocks = FLOWNETS_LAYERS.iter().map(|&(_, cin, cout, k, s)| {
-            ConvBlock::new(cfg.channels(cin), cfg.channels(cout), k, s, bn, device)
-        });
+        let (in1, in2) = cfg.conv12_inputs();
+        let mut blocks = FLOWNETS_LAYERS
+            .iter()
+            .enumerate()
+            .map(|(i, &(_, cin, cout, k, s))| {
+                let cin = match i {
+                    0 => in1,
+                    1 => in2,
+                    _ => cfg.channels(cin),
+                };
+                ConvBlock::new(cin, cfg.channels(cout), k, s, bn, device)
+            });
         let mut next = || blocks.next().expect("ten layers");
         FlowNetS {
             conv1: next(),
@@ -89,16 +136,33 @@ impl FlowNetS {
             conv5_1: next(),
             conv6: next(),
             conv6_1: next(),
+            correlation: cfg.model.correlation,
         }
     }
 
     /// conv6_1's map `[N, C, H/64, W/64]` (rounded up).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = self.conv2.forward(self.conv1.forward(x));
-        let x = self.conv3_1.forward(self.conv3.forward(x));
-        let x = self.conv4_1.forward(self.conv4.forward(x));
+        self.forward_maps(x).1
+    }
+
+    /// conv3_1's map `[N, C, H/8, W/8]` and conv6_1's, of stacked pairs `[N, 6, H, W]`.
+    pub fn forward_maps(&self, x: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
+        let x1 = if self.correlation > 0 {
+            let [n, _, h, w] = x.dims();
+            let a = self
+                .conv1
+                .forward(x.clone().slice([0..n, 0..3, 0..h, 0..w]));
+            let b = self.conv1.forward(x.slice([0..n, 3..6, 0..h, 0..w]));
+            let corr = leaky_relu(correlation(a.clone(), b, self.correlation), 0.1);
+            Tensor::cat(vec![corr, a], 1)
+        } else {
+            self.conv1.forward(x)
+        };
+        let x = self.conv2.forward(x1);
+        let x3 = self.conv3_1.forward(self.conv3.forward(x));
+        let x = self.conv4_1.forward(self.conv4.forward(x3.clone()));
         let x = self.conv5_1.forward(self.conv5.forward(x));
-        self.conv6_1.forward(self.conv6.forward(x))
+        (x3, self.conv6_1.forward(self.conv6.forward(x)))
     }
 }
 
@@ -133,6 +197,8 @@ pub struct MdnVo {
     pub encoder: FlowNetS,
     /// 1×1 convolution reducing conv6_1's channels before flattening (`model.reduce`).
     pub reduce: Option<Conv2d>,
+    /// 3×3 convolution of conv3_1's map to each cell's flow, units of 4 px (`model.flow_head`).
+    pub flow_head: Option<Conv2d>,
     /// Stacked LSTM layers.
     pub lstm: Vec<Lstm>,
     /// Mixture head: hidden → X·(1 + 6 + 6).
@@ -152,6 +218,9 @@ pub struct MdnVo {
     /// Slots of the camera code (0: camera-agnostic).
     #[module(skip)]
     code_slots: usize,
+    /// The flow head's prediction joins the feature (`model.flow_feed`).
+    #[module(skip)]
+    flow_feed: bool,
     /// The cameras the code's slots stand for (from the run's state).
     #[module(skip)]
     cameras: Vec<String>,
@@ -183,6 +252,12 @@ impl MdnVo {
                     .with_initializer(xavier())
                     .init(device)
             }),
+            flow_head: m.flow_head.then(|| {
+                Conv2dConfig::new([cfg.channels(256), 2], [3, 3])
+                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                    .with_initializer(xavier())
+                    .init(device)
+            }),
             lstm,
             head: LinearConfig::new(m.lstm_hidden, m.components * 13)
                 .with_initializer(xavier())
@@ -193,6 +268,7 @@ impl MdnVo {
             components: m.components,
             sigma_floor: m.sigma_floor,
             code_slots: m.camera_code,
+            flow_feed: m.flow_feed,
             cameras: Vec::new(),
         }
     }
@@ -285,10 +361,18 @@ impl MdnVo {
     }
 
     /// The CNN feature `[N, F]` of stacked pairs `[N, 6, H, W]`: conv6_1's map reduced by the
-    /// 1×1 convolution and flattened (channel-major), or pooled.
+    /// 1×1 convolution and flattened (channel-major), or pooled; with `model.flow_feed`, the
+    /// flow head's prediction flattened after it.
     pub fn features(&self, pairs: Tensor<4>) -> Tensor<2> {
-        let map = self.encoder.forward(pairs);
-        match &self.reduce {
+        self.features_and_flow(pairs).0
+    }
+
+    /// [`features`](Self::features) and the flow head's prediction `[N, 2, H/8, W/8]` (units of
+    /// 4 px; None without a flow head).
+    pub fn features_and_flow(&self, pairs: Tensor<4>) -> (Tensor<2>, Option<Tensor<4>>) {
+        let (map3, map) = self.encoder.forward_maps(pairs);
+        let flow = self.flow_head.as_ref().map(|h| h.forward(map3));
+        let f = match &self.reduce {
             Some(conv) => {
                 let r = leaky_relu(conv.forward(map), 0.1);
                 let [n, c, h, w] = r.dims();
@@ -298,6 +382,14 @@ impl MdnVo {
                 let [n, c, _, _] = map.dims();
                 map.mean_dim(3).mean_dim(2).reshape([n, c])
             }
+        };
+        match (&flow, self.flow_feed) {
+            (Some(fl), true) => {
+                let [n, c, h, w] = fl.dims();
+                let f = Tensor::cat(vec![f, fl.clone().reshape([n, c * h * w])], 1);
+                (f, flow)
+            }
+            _ => (f, flow),
         }
     }
 
@@ -388,10 +480,23 @@ impl MdnVo {
         l: usize,
         dropout: Option<&mut Rng>,
     ) -> MixtureOut {
-        let f = self.features(pairs);
+        self.forward_with_flow(pairs, codes, l, dropout).0
+    }
+
+    /// [`forward`](Self::forward) and the flow head's prediction `[B·L, 2, H/8, W/8]`.
+    pub fn forward_with_flow(
+        &self,
+        pairs: Tensor<4>,
+        codes: &[CameraCode],
+        l: usize,
+        dropout: Option<&mut Rng>,
+    ) -> (MixtureOut, Option<Tensor<4>>) {
+        let (f, flow) = self.features_and_flow(pairs);
         let [_, d] = f.dims();
-        self.recurrent_dropout(f.reshape([codes.len(), l, d]), codes, None, dropout)
-            .0
+        let mix = self
+            .recurrent_dropout(f.reshape([codes.len(), l, d]), codes, None, dropout)
+            .0;
+        (mix, flow)
     }
 
     /// Standardises physical targets `[B, L, 6]` of the cameras `codes` (one per batch row).
@@ -443,6 +548,17 @@ pub fn mixture_mean(mix: &MixtureOut) -> Tensor<3> {
     (mix.log_w.clone().exp().reshape([b, l, x, 1]) * mix.mu.clone())
         .sum_dim(2)
         .reshape([b, l, 6])
+}
+
+/// The flow loss: squared error of the predicted flow `[N, 2, h, w]` to the target (same
+/// shape, units of 4 px) per cell and component, averaged over the cells where `mask`
+/// `[N, 1, h, w]` is 1.
+pub fn flow_loss(pred: Tensor<4>, target: Tensor<4>, mask: Tensor<4>) -> Tensor<1> {
+    let cells = mask.clone().sum().clamp_min(1.0);
+    ((pred - target).powf_scalar(2.0) * mask)
+        .sum()
+        .div(cells)
+        .div_scalar(2.0)
 }
 
 /// Squared error of the mixture's mean per pair `[B, L]`, summed over the 6 dimensions

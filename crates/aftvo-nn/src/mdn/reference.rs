@@ -3,7 +3,7 @@
 //! PyTorch must give the same mixtures and NLL.
 
 use super::config::MdnConfig;
-use super::model::{CameraCode, MdnVo, nll};
+use super::model::{CameraCode, MdnVo, flow_loss, nll};
 use crate::RunDir;
 use crate::error::Result;
 use crate::reference::{floats, write_reference};
@@ -62,9 +62,24 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
         .collect();
     let pairs = Tensor::from_data(TensorData::new(px.clone(), [b * l, 6, h, w]), &dev);
     let targets = Tensor::from_data(TensorData::new(y.clone(), [b, l, 6]), &dev);
-    let features = model.features(pairs.clone());
+    let (features, flow) = model.features_and_flow(pairs.clone());
     let mix = model.forward(pairs, &codes, l, None);
     let nlls = nll(&mix, model.standardise(targets, &codes));
+    // With a flow head: a random flow target and a mask with some cells off; the training
+    // loss adds the flow loss, so its gradient is checked too.
+    let [fw, fh] = cfg.flow_cells();
+    let flow_target: Vec<f32> = (0..b * l * 2 * fh * fw)
+        .map(|_| rng.normal() as f32)
+        .collect();
+    let flow_mask: Vec<f32> = (0..b * l * fh * fw)
+        .map(|_| if rng.uniform() < 0.8 { 1.0 } else { 0.0 })
+        .collect();
+    let flow_tensors = |d: &Device| {
+        (
+            Tensor::<4>::from_data(TensorData::new(flow_target.clone(), [b * l, 2, fh, fw]), d),
+            Tensor::<4>::from_data(TensorData::new(flow_mask.clone(), [b * l, 1, fh, fw]), d),
+        )
+    };
     std::fs::create_dir_all(out).map_err(|e| aftvo_core::Error::io(out, e))?;
     RunDir::save_safetensors(&model, &out.join("weights.safetensors"))?;
     // The backward pass: the same weights on the autodiff device, training mode.
@@ -76,8 +91,8 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
         &out.join("weights.safetensors"),
     )?;
     let pairs_ad = Tensor::from_data(TensorData::new(px.clone(), [b * l, 6, h, w]), &ad);
-    let mix_ad = trained.forward(pairs_ad, &codes, l, None);
-    let loss = nll(
+    let (mix_ad, flow_ad) = trained.forward_with_flow(pairs_ad, &codes, l, None);
+    let mut loss = nll(
         &mix_ad,
         trained.standardise(
             Tensor::from_data(TensorData::new(y.clone(), [b, l, 6]), &ad),
@@ -85,15 +100,26 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
         ),
     )
     .mean();
+    if let Some(pred) = flow_ad {
+        let (target, mask) = flow_tensors(&ad);
+        loss = loss + flow_loss(pred, target, mask);
+    }
+    // The training loss: the mean NLL (+ the flow loss with a flow head).
     let train_nll = loss.clone().into_scalar::<f32>();
     let grads = loss.backward();
     let gradients = trained.map(&mut GradOf { grads: &grads }).valid();
     RunDir::save_safetensors(&gradients, &out.join("gradients.safetensors"))?;
     let doc = serde_json::json!({
         "model": cfg.model,
-        "channels": super::config::FLOWNETS_LAYERS.iter().map(|&(n, i, o, k, s)| {
-            serde_json::json!({"name": n, "in": cfg.channels(i), "out": cfg.channels(o), "k": k, "s": s})
+        "channels": super::config::FLOWNETS_LAYERS.iter().enumerate().map(|(j, &(n, i, o, k, s))| {
+            let (in1, in2) = cfg.conv12_inputs();
+            let cin = [in1, in2].get(j).copied().unwrap_or_else(|| cfg.channels(i));
+            serde_json::json!({"name": n, "in": cin, "out": cfg.channels(o), "k": k, "s": s})
         }).collect::<Vec<_>>(),
+        "flow": match flow { Some(f) => serde_json::Value::from(floats(f)?), None => serde_json::Value::Null },
+        "flow_target": flow_target,
+        "flow_mask": flow_mask,
+        "flow_cells": [fh, fw],
         "target_mean": mean,
         "target_std": std,
         "codes": codes.iter().map(|c| serde_json::json!({"slot": c.slot, "mirrored": c.mirrored})).collect::<Vec<_>>(),
@@ -105,7 +131,7 @@ pub fn export_reference(cfg: &MdnConfig, seed: u64, out: &Path) -> Result<()> {
         "mu": floats(mix.mu)?,
         "sigma": floats(mix.sigma)?,
         "nll": floats(nlls)?,
-        "train_nll": train_nll,
+        "train_loss": train_nll,
     });
     write_reference(out, &doc)
 }

@@ -11,8 +11,11 @@
 //! ```
 
 use super::config::MdnConfig;
-use super::data::{Stream, clip_batch, clip_starts, load_streams, random_clips, target_norm};
-use super::model::{MdnVo, mean_sq_error, nll};
+use super::data::{
+    Stream, attach_flow, clip_batch, clip_flow_batch, clip_starts, load_streams, random_clips,
+    target_norm,
+};
+use super::model::{MdnVo, flow_loss, mean_sq_error, nll};
 use super::predict::predict_stream;
 use crate::error::{NnError, Result};
 use crate::run::RunDir;
@@ -39,6 +42,9 @@ pub struct MdnEpoch {
     pub seconds: f64,
     /// Training frame pairs per second.
     pub pairs_per_s: f64,
+    /// Mean training flow loss per batch (`train.flow_weight` > 0; units of 4 px, squared).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_flow: Option<f64>,
 }
 
 /// `RUN/mdn.json`.
@@ -107,12 +113,18 @@ impl MdnRun {
         std::fs::create_dir_all(dir).map_err(|e| aftvo_core::Error::io(dir, e))?;
         write_atomic(&self.config_path(), cfg.to_toml().as_bytes())?;
         crate::run::write_state(&self.state_path(), state)?;
-        let mut csv = String::from("epoch,train_nll,val_nll,seconds,pairs_per_s\n");
+        let flow = cfg.train.flow_weight > 0.0;
+        let mut csv = String::from("epoch,train_nll,val_nll,seconds,pairs_per_s");
+        csv.push_str(if flow { ",train_flow\n" } else { "\n" });
         for r in &state.history {
             csv.push_str(&format!(
-                "{},{},{},{:.3},{:.2}\n",
+                "{},{},{},{:.3},{:.2}",
                 r.epoch, r.train_nll, r.val_nll, r.seconds, r.pairs_per_s
             ));
+            if flow {
+                csv.push_str(&format!(",{}", r.train_flow.unwrap_or(f64::NAN)));
+            }
+            csv.push('\n');
         }
         Ok(write_atomic(&self.run.metrics_path(), csv.as_bytes())?)
     }
@@ -263,7 +275,11 @@ pub fn train_mdn(
         .as_ref()
         .map(|s| s.cameras.clone())
         .unwrap_or_else(|| cfg.train.cameras.clone());
-    let train = load_streams(&ds, Some(Split::Train), &cameras, &cfg, true)?;
+    let mut train = load_streams(&ds, Some(Split::Train), &cameras, &cfg, true)?;
+    let with_flow = cfg.train.flow_weight > 0.0;
+    if with_flow {
+        attach_flow(&ds, &mut train, &cfg)?;
+    }
     progress(MdnProgress::Loading {
         split: Split::Train,
         streams: train.len(),
@@ -332,6 +348,16 @@ pub fn train_mdn(
     if state.history.is_empty()
         && let Some(p) = init
     {
+        if cfg.model.correlation > 0 {
+            return Err(NnError::Config {
+                path: None,
+                reason: format!(
+                    "--init {}: a FlowNetS checkpoint's conv1 reads 6 stacked channels, this network's (model.correlation = {}) reads each frame's 3",
+                    p.display(),
+                    cfg.model.correlation
+                ),
+            });
+        }
         model.encoder = super::import::load_flownets(model.encoder, p)?;
     }
     let mut optim: ModuleOptimizer = AdamConfig::new()
@@ -360,7 +386,7 @@ pub fn train_mdn(
             batches: batches.len(),
         });
         let t0 = Instant::now();
-        let (mut sum, mut pairs) = (0.0, 0usize);
+        let (mut sum, mut pairs, mut flow_sum) = (0.0, 0usize, 0.0);
         let per_epoch = batches.len();
         for (i, chunk) in batches.into_iter().enumerate() {
             let (x, y) = clip_batch(&train, chunk, &cfg, &train_device);
@@ -368,11 +394,11 @@ pub fn train_mdn(
                 .iter()
                 .map(|c| model.camera_code(&train[c.stream].camera, c.flip))
                 .collect::<Result<Vec<_>>>()?;
-            let mix = model.forward(x, &codes, l, Some(&mut dropout));
+            let (mix, flow) = model.forward_with_flow(x, &codes, l, Some(&mut dropout));
             let y = model.standardise(y, &codes);
             let nll_mean = nll(&mix, y.clone()).mean();
             let value = nll_mean.clone().into_scalar::<f32>() as f64;
-            let loss = if cfg.train.mean_weight > 0.0 {
+            let mut loss = if cfg.train.mean_weight > 0.0 {
                 nll_mean
                     + mean_sq_error(&mix, y)
                         .mean()
@@ -380,6 +406,12 @@ pub fn train_mdn(
             } else {
                 nll_mean
             };
+            if let (true, Some(pred)) = (with_flow, flow) {
+                let (target, mask) = clip_flow_batch(&train, chunk, &cfg, &train_device);
+                let f = flow_loss(pred, target, mask);
+                flow_sum += f.clone().into_scalar::<f32>() as f64;
+                loss = loss + f.mul_scalar(cfg.train.flow_weight);
+            }
             if !value.is_finite() {
                 return Err(NnError::Diverged { epoch, loss: value });
             }
@@ -403,6 +435,7 @@ pub fn train_mdn(
             val_nll,
             seconds,
             pairs_per_s: pairs as f64 / seconds.max(1e-9),
+            train_flow: with_flow.then(|| flow_sum / per_epoch.max(1) as f64),
         };
         if val_nll < state.best_val || !state.best_val.is_finite() {
             state.best_val = val_nll;
