@@ -180,7 +180,7 @@ def ch(c, width):
 
 class MdnVo(nn.Module):
     def __init__(self, slots=8, width=0.25, reduce=64, hidden=128, layers=2, dropout=0.1, x=3, floor=0.01,
-                 corr=False):
+                 corr=False, flow_feed=False):
         super().__init__()
         self.convs = nn.ModuleList()
         self.bns = nn.ModuleList()
@@ -193,7 +193,8 @@ class MdnVo(nn.Module):
         self.red = nn.Conv2d(ch(1024, width), reduce, 1)
         self.slots, self.x, self.floor = slots, x, floor
         self.drop = nn.Dropout(dropout)
-        self.lstm = nn.LSTM(reduce * h * w + slots + 1, hidden, layers, batch_first=True, dropout=dropout)
+        self.flow_feed = flow_feed
+        self.lstm = nn.LSTM(reduce * h * w + (120 if flow_feed else 0) + slots + 1, hidden, layers, batch_first=True, dropout=dropout)
         self.head = nn.Linear(hidden, 13 * x)
 
         self.flow_head = nn.Conv2d(ch(256, width), 2, 3, 1, 1)
@@ -227,6 +228,8 @@ class MdnVo(nn.Module):
             if n == 3:
                 flow = self.flow_head(f)
         f = F.leaky_relu(self.red(f), 0.1).flatten(1)
+        if self.flow_feed:
+            f = torch.cat([f, flow.flatten(1)], 1)
         return (f, flow) if with_flow else f
 
     def forward(self, pairs, slots, mirrored, l):
@@ -293,6 +296,28 @@ def evaluate(net, test, slot, mean, std, context=0):
               flush=True)
 
 
+def oracle(root, train, test):
+    """What the true flow alone says about the translation: least squares from each pair's cell
+    flows (and their covered-cell mask) to its camera-frame translation, fitted on train."""
+    def rows(streams):
+        xs, ys = [], []
+        for s in streams:
+            f, ok = flow_targets(root, s)
+            x = torch.cat([(f * ok).flatten(1), ok.flatten(1), torch.ones(len(f), 1)], 1)
+            m = torch.from_numpy(s["ok"][:len(f)])
+            xs.append(x[m])
+            ys.append(torch.from_numpy(s["y"][:len(f)][s["ok"][:len(f)], :3]).float())
+        return torch.cat(xs).double(), torch.cat(ys).double()
+    x, y = rows(train)
+    xt, yt = rows(test)
+    for lam in (1e-3, 1e-1, 10.0):
+        w = torch.linalg.solve(x.T @ x + lam * torch.eye(x.shape[1], dtype=x.dtype), x.T @ y)
+        rmse = ((xt @ w - yt) ** 2).sum(1).mean().sqrt().item()
+        print(f"oracle flow → translation (ridge {lam:g}): test RMSE {rmse:.4f} m "
+              f"(mean motion {((y.mean(0) - yt) ** 2).sum(1).mean().sqrt().item():.4f}), {len(x)} train pairs",
+              flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("data")
@@ -309,6 +334,11 @@ def main():
     ap.add_argument("--flow-weight", type=float, default=0.0,
                     help="weight of the auxiliary flow loss on conv3_1 (needs `synth --images --depth`; 0: none)")
     ap.add_argument("--corr", action="store_true", help="FlowNetC's correlation after a shared conv1")
+    ap.add_argument("--flow-feed", action="store_true",
+                    help="the flow head's prediction appended to the LSTM's input (with --flow-weight)")
+    ap.add_argument("--oracle-flow", action="store_true",
+                    help="fit the translation by least squares on the true cell flows of the train split, "
+                         "report its test RMSE, and exit")
     ap.add_argument("--context", type=int, default=0,
                     help="also evaluate each pair from its last N pairs from a zero state, as trained (0: no)")
     ap.add_argument("--train-drives", type=int, default=0,
@@ -341,7 +371,10 @@ def main():
         for s in train:
             s["flow"], s["flow_ok"] = flow_targets(a.data, s)
         print(f"flow targets of {len(train)} streams in {time.time() - t0:.0f} s", flush=True)
-    net = MdnVo(corr=a.corr)
+    if a.oracle_flow:
+        oracle(a.data, train, test)
+        return
+    net = MdnVo(corr=a.corr, flow_feed=a.flow_feed)
     opt = torch.optim.Adam(net.parameters(), lr=a.lr, betas=(0.9, 0.999))
     mirror = torch.tensor([-1.0, 1, 1, 1, -1, -1])
     t0, avg, flow_avg = time.time(), None, None
