@@ -296,26 +296,59 @@ def evaluate(net, test, slot, mean, std, context=0):
               flush=True)
 
 
-def oracle(root, train, test):
-    """What the true flow alone says about the translation: least squares from each pair's cell
-    flows (and their covered-cell mask) to its camera-frame translation, fitted on train."""
+def block_flow(ims, d=4, beta=50.0, cells=(6, 10)):
+    """Each pair's flow by plain block matching on the gray frames (no learning): local
+    normalisation over 5 × 5, the mean product over 5 × 5 windows at every displacement of ±d px,
+    a soft-argmax (temperature 1/beta), averaged over `cells`. [n − 1, 2·cells] per stream."""
+    g = torch.from_numpy(ims).float().mean(-1)[:, None] / 255
+    x = g - F.avg_pool2d(g, 5, 1, 2, count_include_pad=False)
+    x = x / (F.avg_pool2d(x * x, 5, 1, 2, count_include_pad=False).sqrt() + 1e-2)
+    a, b = x[:-1], x[1:]
+    h, w = a.shape[-2:]
+    bp = F.pad(b, (d, d, d, d))
+    corr = torch.cat([F.avg_pool2d(a * bp[..., i:i + h, j:j + w], 5, 1, 2, count_include_pad=False)
+                      for i in range(2 * d + 1) for j in range(2 * d + 1)], 1)
+    p = torch.softmax(beta * corr, 1)
+    dy = torch.arange(-d, d + 1).float().repeat_interleave(2 * d + 1)[None, :, None, None]
+    dx = torch.arange(-d, d + 1).float().repeat(2 * d + 1)[None, :, None, None]
+    f = torch.cat([(p * dx).sum(1, keepdim=True), (p * dy).sum(1, keepdim=True)], 1)
+    return F.adaptive_avg_pool2d(f, cells).flatten(1)
+
+
+def oracle(root, train, test, source="truth"):
+    """What a flow field alone says about the translation: least squares from each pair's cell
+    flows to its camera-frame translation, fitted on train. `source` "truth": the flow of the
+    rendered depth (and the covered-cell mask); "blocks": plain block matching on the frames."""
+    cond = {x["name"]: x["condition"] for x in json.loads((Path(root) / "dataset.json").read_text())["sequences"]}
+
     def rows(streams):
         xs, ys = [], []
         for s in streams:
-            f, ok = flow_targets(root, s)
-            x = torch.cat([(f * ok).flatten(1), ok.flatten(1), torch.ones(len(f), 1)], 1)
+            if source == "truth":
+                f, ok = flow_targets(root, s)
+                x = torch.cat([(f * ok).flatten(1), ok.flatten(1), torch.ones(len(f), 1)], 1)
+            else:
+                f = block_flow(s["ims"])
+                x = torch.cat([f, torch.ones(len(f), 1)], 1)
             m = torch.from_numpy(s["ok"][:len(f)])
             xs.append(x[m])
             ys.append(torch.from_numpy(s["y"][:len(f)][s["ok"][:len(f)], :3]).float())
         return torch.cat(xs).double(), torch.cat(ys).double()
     x, y = rows(train)
-    xt, yt = rows(test)
+    rmse = lambda p, t: ((p - t) ** 2).sum(1).mean().sqrt().item()
+    w = None
     for lam in (1e-3, 1e-1, 10.0):
-        w = torch.linalg.solve(x.T @ x + lam * torch.eye(x.shape[1], dtype=x.dtype), x.T @ y)
-        rmse = ((xt @ w - yt) ** 2).sum(1).mean().sqrt().item()
-        print(f"oracle flow → translation (ridge {lam:g}): test RMSE {rmse:.4f} m "
-              f"(mean motion {((y.mean(0) - yt) ** 2).sum(1).mean().sqrt().item():.4f}), {len(x)} train pairs",
+        w_ = torch.linalg.solve(x.T @ x + lam * torch.eye(x.shape[1], dtype=x.dtype), x.T @ y)
+        xt, yt = rows(test)
+        print(f"{source} flow → translation (ridge {lam:g}): test RMSE {rmse(xt @ w_, yt):.4f} m, "
+              f"train {rmse(x @ w_, y):.4f} (mean motion {rmse(y.mean(0), yt):.4f}), {len(x)} train pairs",
               flush=True)
+        w = w if w is not None else w_
+    for c in ("daylight", "rain", "night"):
+        ss = [s for s in test if cond[s["name"]] == c]
+        if ss:
+            xc, yc = rows(ss)
+            print(f"  {c}: {len(ss)} drives, {rmse(xc @ w, yc):.4f} m (mean motion {rmse(y.mean(0), yc):.4f})")
 
 
 def main():
@@ -336,9 +369,10 @@ def main():
     ap.add_argument("--corr", action="store_true", help="FlowNetC's correlation after a shared conv1")
     ap.add_argument("--flow-feed", action="store_true",
                     help="the flow head's prediction appended to the LSTM's input (with --flow-weight)")
-    ap.add_argument("--oracle-flow", action="store_true",
-                    help="fit the translation by least squares on the true cell flows of the train split, "
-                         "report its test RMSE, and exit")
+    ap.add_argument("--oracle-flow", choices=["truth", "blocks"],
+                    help="fit the translation by least squares on each pair's cell flows — the rendered "
+                         "depth's (truth) or plain block matching's (blocks) — on the train split, report "
+                         "its test RMSE per condition, and exit")
     ap.add_argument("--context", type=int, default=0,
                     help="also evaluate each pair from its last N pairs from a zero state, as trained (0: no)")
     ap.add_argument("--train-drives", type=int, default=0,
@@ -372,7 +406,7 @@ def main():
             s["flow"], s["flow_ok"] = flow_targets(a.data, s)
         print(f"flow targets of {len(train)} streams in {time.time() - t0:.0f} s", flush=True)
     if a.oracle_flow:
-        oracle(a.data, train, test)
+        oracle(a.data, train, test, a.oracle_flow)
         return
     net = MdnVo(corr=a.corr, flow_feed=a.flow_feed)
     opt = torch.optim.Adam(net.parameters(), lr=a.lr, betas=(0.9, 0.999))
