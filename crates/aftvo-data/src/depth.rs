@@ -80,12 +80,7 @@ pub fn pixel_flow(depth: &[f32], k: &Intrinsics, motion: &[f64; 6]) -> Vec<Optio
     let mut out = Vec::with_capacity(w * h);
     for v in 0..h {
         for u in 0..w {
-            let ray = Vector3::new(
-                (u as f64 + 0.5 - k.cx) / k.fx,
-                (v as f64 + 0.5 - k.cy) / k.fy,
-                1.0,
-            )
-            .normalize();
+            let ray = k.pixel_ray(u, v).normalize();
             let d = (depth[v * w + u] as f64).min(FAR_M);
             let p = rt * (ray * d - t);
             out.push((p.z > 0.1).then(|| {

@@ -1071,11 +1071,7 @@ fn render_linear(
     let mut depth = Vec::with_capacity(w * h);
     for v in 0..h {
         for u in 0..w {
-            let ray_c = Vector3::new(
-                (u as f64 + 0.5 - k.cx) / k.fx,
-                (v as f64 + 0.5 - k.cy) / k.fy,
-                1.0,
-            );
+            let ray_c = k.pixel_ray(u, v);
             let d = (t_world_cam.rotation * ray_c).normalize();
             let list = &blocks[(v / B) * bw + u / B];
             let (c, dist) = scene.shade(&o, &d, list, &lamps, cond, body_inv.as_ref());
@@ -1101,11 +1097,7 @@ fn motion_blur(
     for v in 0..h {
         for u in 0..w {
             let i = v * w + u;
-            let ray_c = Vector3::new(
-                (u as f64 + 0.5 - k.cx) / k.fx,
-                (v as f64 + 0.5 - k.cy) / k.fy,
-                1.0,
-            );
+            let ray_c = k.pixel_ray(u, v);
             let d = (t_world_cam.rotation * ray_c).normalize();
             let dist = if depth[i].is_finite() { depth[i] } else { 1e4 };
             let p = t_world_cam.translation + d * dist;

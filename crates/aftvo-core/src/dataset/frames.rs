@@ -55,6 +55,17 @@ impl Intrinsics {
         Ok(())
     }
 
+    /// The ray through the centre of pixel `(u, v)` (column, row; the centre at `(u + 0.5, v +
+    /// 0.5)`) in the camera frame, scaled to z = 1: what the renderer casts and the depth files
+    /// measure along.
+    pub fn pixel_ray(&self, u: usize, v: usize) -> nalgebra::Vector3<f64> {
+        nalgebra::Vector3::new(
+            (u as f64 + 0.5 - self.cx) / self.fx,
+            (v as f64 + 0.5 - self.cy) / self.fy,
+            1.0,
+        )
+    }
+
     /// The pixel `(u, v)` of a point `p` in the camera frame (x right, y down, z forward), or
     /// `None` behind the camera.
     pub fn project(&self, p: &nalgebra::Vector3<f64>) -> Option<(f64, f64)> {
