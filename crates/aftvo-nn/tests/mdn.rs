@@ -221,12 +221,18 @@ fn spearman_ranks() {
 
 /// A rendered dataset of 3 sequences × 3 s at 64 × 36 (train, val, test).
 fn rendered(dir: &Path) {
+    render_set(dir, false);
+}
+
+/// Three 3 s sequences rendered at 64 × 36 (with each frame's depth when `depth`).
+fn render_set(dir: &Path, depth: bool) {
     let mut o = SynthOptions::new(Preset::Nuscenes, 3, 3.0, 5);
     o.split = [0.34, 0.33, 0.33];
     o.images = Some(ImageOptions {
         width: 64,
         height: 36,
     });
+    o.depth = depth;
     generate(&o, dir, &|| ()).unwrap();
 }
 
@@ -511,24 +517,13 @@ fn the_correlation_is_the_channel_mean_of_the_shifted_products() {
     }
 }
 
-fn rendered_with_depth(dir: &Path) {
-    let mut o = SynthOptions::new(Preset::Nuscenes, 3, 3.0, 5);
-    o.split = [0.34, 0.33, 0.33];
-    o.images = Some(ImageOptions {
-        width: 64,
-        height: 36,
-    });
-    o.depth = true;
-    generate(&o, dir, &|| ()).unwrap();
-}
-
 #[test]
 fn the_flow_of_the_rendered_depth_moves_each_pixel_where_the_next_frame_shows_it() {
     use aftvo_data::depth::{depth_path, pixel_flow, read_depth};
     let _g = lock();
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
-    rendered_with_depth(&data);
+    render_set(&data, true);
     let ds = Dataset::open(&data).unwrap();
     let mut cfg = tiny_cfg();
     cfg.model.flow_head = true;
@@ -615,7 +610,7 @@ fn the_flow_head_trains_on_the_rendered_flow_and_needs_the_depth() {
     let _g = lock();
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
-    rendered_with_depth(&data);
+    render_set(&data, true);
     let dev = Device::flex();
     let mut cfg = tiny_cfg();
     cfg.train.cameras = vec!["CAM_FRONT".into()];

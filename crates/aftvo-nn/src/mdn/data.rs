@@ -157,8 +157,13 @@ pub fn attach_flow(ds: &Dataset, streams: &mut [Stream], cfg: &MdnConfig) -> Res
     let [fw, fh] = cfg.flow_cells();
     let [w, h] = cfg.model.input;
     let err = |reason: String| NnError::Config { path: None, reason };
+    // Each sequence's meta.json is read once for all its cameras' streams.
+    let mut meta: Option<aftvo_core::dataset::SequenceMeta> = None;
     for s in streams.iter_mut() {
-        let meta = ds.meta(&s.sequence)?;
+        if meta.as_ref().is_none_or(|m| m.name != s.sequence) {
+            meta = Some(ds.meta(&s.sequence)?);
+        }
+        let meta = meta.as_ref().expect("read above");
         let k = meta.camera(&s.camera)?.intrinsics.ok_or_else(|| {
             err(format!(
                 "{} {}: no intrinsics in meta.json, which the flow of train.flow_weight needs",
