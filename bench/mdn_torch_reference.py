@@ -89,7 +89,11 @@ def torch_side(cfg, steps, pairs):
 
     def step():
         opt.zero_grad()
-        loss = nll(*net(x, b, l), y).mean()
+        log_w, mu, sigma = net(x, b, l)
+        loss = nll(log_w, mu, sigma, y).mean()
+        if t.get("mean_weight", 0.0) > 0:  # the training objective: NLL + λ ‖E[y] − y‖²
+            mean = (log_w.exp().unsqueeze(-1) * mu).sum(2)
+            loss = loss + t["mean_weight"] * ((mean - y) ** 2).sum(-1).mean()
         loss.backward()
         opt.step()
 

@@ -669,3 +669,168 @@ fn the_flow_head_trains_on_the_rendered_flow_and_needs_the_depth() {
     .to_string();
     assert!(e.contains("--depth"), "{e}");
 }
+
+/// Random inputs of `b` clips of `l` pairs for `cfg`: pairs, targets, flow targets and a mask
+/// that covers a different number of cells in every clip.
+fn random_batch(
+    cfg: &MdnConfig,
+    b: usize,
+    l: usize,
+    seed: u64,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut rng = aftvo_core::rng::Rng::new(seed);
+    let [w, h] = cfg.model.input;
+    let [fw, fh] = cfg.flow_cells();
+    let mut r = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.uniform() as f32 - 0.5).collect() };
+    let px = r(b * l * 6 * (w * h) as usize);
+    let y = r(b * l * 6);
+    let flow = r(b * l * 2 * fw * fh);
+    let mask = (0..b * l * 2 * fw * fh)
+        .map(|i| {
+            let clip = i / (l * 2 * fw * fh);
+            if (i * 7 + clip * 3).is_multiple_of(clip + 2) {
+                1.0
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    (px, y, flow, mask)
+}
+
+/// The batch of [`random_batch`] split into `parts` micro-batches.
+fn micro_batches(
+    cfg: &MdnConfig,
+    data: &(Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>),
+    b: usize,
+    l: usize,
+    parts: usize,
+    dev: &Device,
+) -> Vec<aftvo_nn::mdn::train::MicroBatch> {
+    let [w, h] = cfg.model.input;
+    let (w, h) = (w as usize, h as usize);
+    let [fw, fh] = cfg.flow_cells();
+    let per = b.div_ceil(parts);
+    (0..b)
+        .step_by(per)
+        .map(|c0| {
+            let n = per.min(b - c0);
+            let cut = |v: &[f32], k: usize| v[c0 * k..(c0 + n) * k].to_vec();
+            let flow = (
+                Tensor::from_data(
+                    TensorData::new(cut(&data.2, l * 2 * fw * fh), [n * l, 2, fh, fw]),
+                    dev,
+                ),
+                Tensor::from_data(
+                    TensorData::new(cut(&data.3, l * 2 * fw * fh), [n * l, 2, fh, fw]),
+                    dev,
+                ),
+            );
+            aftvo_nn::mdn::train::MicroBatch {
+                pairs: Tensor::from_data(
+                    TensorData::new(cut(&data.0, l * 6 * h * w), [n * l, 6, h, w]),
+                    dev,
+                ),
+                targets: Tensor::from_data(TensorData::new(cut(&data.1, l * 6), [n, l, 6]), dev),
+                codes: vec![aftvo_nn::mdn::model::CameraCode::default(); n],
+                flow: Some(flow),
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn micro_batches_take_the_whole_batchs_step() {
+    use aftvo_nn::mdn::model::MdnVo;
+    use aftvo_nn::mdn::train::train_step;
+    use burn::module::Module;
+    use burn::optim::AdamConfig;
+    let _g = lock();
+    let dev = Device::flex();
+    let ad = dev.clone().autodiff();
+    let (b, l) = (4, 3);
+    // One step from the same weights, the batch whole and in parts: the network's outputs after
+    // it (the mixture's means, the flow head's cells) and conv1's running mean.
+    let after =
+        |cfg: &MdnConfig, parts: usize| -> (Vec<f32>, Vec<f32>, Option<Vec<f32>>, Vec<f32>) {
+            ad.seed(5);
+            let model = MdnVo::new(cfg, &ad);
+            let data = random_batch(cfg, b, l, 9);
+            let probe = Tensor::from_data(
+                TensorData::new(data.0[..l * 6 * 64 * 36].to_vec(), [l, 6, 36, 64]),
+                &dev,
+            );
+            let before = floats(model.valid().features_and_flow(probe.clone()).0);
+            let mut optim = AdamConfig::new().init();
+            let mut rng = aftvo_core::rng::Rng::new(1);
+            let batches = micro_batches(cfg, &data, b, l, parts, &ad);
+            let (model, loss) = train_step(
+                model, &mut optim, batches, l, &cfg.train, 1e-3, &mut rng, &ad,
+            );
+            assert!(
+                loss.nll.is_finite() && loss.flow.unwrap().is_finite(),
+                "{loss:?}"
+            );
+            let v = model.valid();
+            let (f, flow) = v.features_and_flow(probe);
+            let bn = v
+                .encoder
+                .conv1
+                .bn
+                .as_ref()
+                .map(|bn| floats(bn.running_mean.value()));
+            let mut out = floats(f);
+            out.extend(floats(flow.unwrap()));
+            (
+                before,
+                out,
+                bn,
+                vec![loss.nll as f32, loss.flow.unwrap() as f32],
+            )
+        };
+    let mut cfg = tiny_cfg();
+    cfg.model.batch_norm = false;
+    cfg.model.correlation = 2;
+    cfg.model.flow_head = true;
+    cfg.model.flow_feed = true;
+    cfg.train.flow_weight = 10.0;
+    let (before, whole, _, loss1) = after(&cfg, 1);
+    let max_diff = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+    };
+    let moved = max_diff(&before, &whole);
+    assert!(moved > 1e-3, "the step moves the outputs: {moved}");
+    for parts in [2, 3] {
+        let (_, split, _, loss) = after(&cfg, parts);
+        let d = max_diff(&whole, &split);
+        assert!(
+            d < 2e-3 * moved,
+            "{parts} parts: outputs {d} off (the step moved them {moved})"
+        );
+        assert!(
+            max_diff(&loss1, &loss) < 1e-5,
+            "{parts} parts: losses {loss:?} against {loss1:?}"
+        );
+    }
+    // With batch norm: each part is normalised by its own statistics, conv1's running mean
+    // (its inputs do not depend on any normalisation) is the whole batch's, and the result does
+    // not depend on which worker ran which part.
+    cfg.model.batch_norm = true;
+    let (_, _, bn1, _) = after(&cfg, 1);
+    let (_, a, bn2, _) = after(&cfg, 2);
+    let (_, again, bn2b, _) = after(&cfg, 2);
+    let (bn1, bn2) = (bn1.unwrap(), bn2.unwrap());
+    assert!(
+        bn1.iter().any(|v| v.abs() > 1e-4),
+        "the running mean moved: {bn1:?}"
+    );
+    assert!(
+        max_diff(&bn1, &bn2) < 1e-6,
+        "conv1's running mean: {bn2:?} against {bn1:?}"
+    );
+    assert_eq!(a, again, "micro-batches are deterministic");
+    assert_eq!(bn2b.unwrap(), bn2);
+}

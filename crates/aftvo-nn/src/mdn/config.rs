@@ -113,6 +113,13 @@ pub struct MdnTrainConfig {
     /// later camera); needs `model.flow_head` and a dataset rendered with `aftvo synth --images
     /// --depth`. 0: no flow supervision.
     pub flow_weight: f64,
+    /// Each batch is split into this many micro-batches of whole clips whose forward and
+    /// backward passes run in parallel on rayon's pool, their gradients summed before one Adam
+    /// step ([`train_step`](super::train::train_step)): both cores of a CPU where burn's
+    /// kernels keep one busy. Batch norm then normalises each micro-batch by its own statistics.
+    /// Each micro-batch's dropout has its own seed, so a run is reproducible for a given value
+    /// whatever the thread count. 1: the whole batch at once.
+    pub micro_batches: usize,
 }
 
 impl Default for MdnTrainConfig {
@@ -132,6 +139,7 @@ impl Default for MdnTrainConfig {
             flip: 0.5,
             mean_weight: 5.0,
             flow_weight: 0.0,
+            micro_batches: 2,
         }
     }
 }
@@ -221,6 +229,8 @@ impl MdnConfig {
                 clip_len: 7,
                 clips_per_epoch: 4000,
                 lr: 1e-4,
+                // A GPU's kernels fill it from one batch.
+                micro_batches: 1,
                 ..MdnTrainConfig::default()
             },
         }
@@ -325,6 +335,7 @@ impl MdnConfig {
         count("train.batch_size", t.batch_size, 1, 4096)?;
         count("train.clip_len", t.clip_len, 1, 1000)?;
         count("train.clips_per_epoch", t.clips_per_epoch, 1, 10_000_000)?;
+        count("train.micro_batches", t.micro_batches, 1, 64)?;
         positive("train.lr", t.lr, 1.0)?;
         in_range("train.lr_decay", t.lr_decay, 0.0, 1.0)?;
         in_range("train.beta1", t.beta1, 0.0, 0.999_999)?;

@@ -109,6 +109,38 @@ pub fn correlation(a: Tensor<4>, b: Tensor<4>, d: usize) -> Tensor<4> {
 }
 
 impl FlowNetS {
+    /// The ten convolutions, conv1 … conv6_1.
+    pub fn blocks(&self) -> [&ConvBlock; 10] {
+        [
+            &self.conv1,
+            &self.conv2,
+            &self.conv3,
+            &self.conv3_1,
+            &self.conv4,
+            &self.conv4_1,
+            &self.conv5,
+            &self.conv5_1,
+            &self.conv6,
+            &self.conv6_1,
+        ]
+    }
+
+    /// The ten convolutions, conv1 … conv6_1, mutable.
+    pub fn blocks_mut(&mut self) -> [&mut ConvBlock; 10] {
+        [
+            &mut self.conv1,
+            &mut self.conv2,
+            &mut self.conv3,
+            &mut self.conv3_1,
+            &mut self.conv4,
+            &mut self.conv4_1,
+            &mut self.conv5,
+            &mut self.conv5_1,
+            &mut self.conv6,
+            &mut self.conv6_1,
+        ]
+    }
+
     /// The encoder at the configuration's width.
     pub fn new(cfg: &MdnConfig, device: &Device) -> Self {
         let bn = cfg.model.batch_norm;

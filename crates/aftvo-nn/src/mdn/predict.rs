@@ -149,6 +149,27 @@ fn recurrent_with_context(
     }
 }
 
+/// The CNN features `[n, d]` of the pairs `range`, in chunks of [`CHUNK`] pairs (`pairs(start,
+/// len)` stacks a chunk's frames) that run in parallel on rayon's pool: burn's kernels keep
+/// about one core busy on a chunk, and a pair's feature does not depend on its neighbours.
+pub fn chunk_features(
+    model: &MdnVo,
+    range: std::ops::Range<usize>,
+    pairs: impl Fn(usize, usize) -> Tensor<4> + Sync,
+) -> Tensor<2> {
+    use rayon::prelude::*;
+    let chunks: Vec<(usize, usize)> = range
+        .clone()
+        .step_by(CHUNK)
+        .map(|s| (s, CHUNK.min(range.end - s)))
+        .collect();
+    let feats: Vec<Tensor<2>> = chunks
+        .into_par_iter()
+        .map(|(s, len)| model.features(pairs(s, len)))
+        .collect();
+    Tensor::cat(feats, 0)
+}
+
 /// Predicts every valid pair of a stream: segments between invalid pairs (intervals over a
 /// minute) start from a zero LSTM state, which is carried within a segment.
 pub fn predict_stream(
@@ -172,14 +193,9 @@ pub fn predict_stream(
             end += 1;
         }
         // Segment i..end: features in chunks, then the LSTM over the whole segment.
-        let mut feats = Vec::new();
-        let mut s = i;
-        while s < end {
-            let len = CHUNK.min(end - s);
-            feats.push(model.features(stream_pairs(stream, s, len, cfg, device)));
-            s += len;
-        }
-        let f = Tensor::cat(feats, 0);
+        let f = chunk_features(model, i..end, |s, len| {
+            stream_pairs(stream, s, len, cfg, device)
+        });
         let mix = recurrent_with_context(model, f, code, cfg.model.context);
         let l = end - i;
         let times: Vec<(i64, i64)> = (i..end)

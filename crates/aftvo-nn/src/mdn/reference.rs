@@ -172,7 +172,7 @@ pub fn throughput(
     pairs: usize,
     device: &Device,
 ) -> Result<Throughput> {
-    use burn::optim::{AdamConfig, GradientsParams};
+    use burn::optim::AdamConfig;
     let ad = device.clone().autodiff();
     ad.seed(1);
     let mut model = MdnVo::new(cfg, &ad);
@@ -186,14 +186,35 @@ pub fn throughput(
     let x = random(b * l * 6 * h * w);
     let y = random(b * l * 6);
     let mut drop_rng = aftvo_core::rng::Rng::new(4);
+    let parts = cfg.train.micro_batches.clamp(1, b);
+    let per = b.div_ceil(parts);
+    // The training loop's step (`train_step`) on the batch split as `train.micro_batches` says.
     let mut step = |model: MdnVo| {
-        let px = Tensor::from_data(TensorData::new(x.clone(), [b * l, 6, h, w]), &ad);
-        let t = Tensor::from_data(TensorData::new(y.clone(), [b, l, 6]), &ad);
-        let mix = model.forward(px, &vec![CameraCode::default(); b], l, Some(&mut drop_rng));
-        let loss = nll(&mix, t).mean();
-        let _ = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        optim.step(cfg.train.lr, model, grads)
+        let batches = (0..b)
+            .step_by(per)
+            .map(|c0| {
+                let nb = per.min(b - c0);
+                let px = &x[c0 * l * 6 * h * w..(c0 + nb) * l * 6 * h * w];
+                let t = &y[c0 * l * 6..(c0 + nb) * l * 6];
+                super::train::MicroBatch {
+                    pairs: Tensor::from_data(TensorData::new(px.to_vec(), [nb * l, 6, h, w]), &ad),
+                    targets: Tensor::from_data(TensorData::new(t.to_vec(), [nb, l, 6]), &ad),
+                    codes: vec![CameraCode::default(); nb],
+                    flow: None,
+                }
+            })
+            .collect();
+        super::train::train_step(
+            model,
+            &mut optim,
+            batches,
+            l,
+            &cfg.train,
+            cfg.train.lr,
+            &mut drop_rng,
+            &ad,
+        )
+        .0
     };
     model = step(model);
     let t0 = std::time::Instant::now();
@@ -204,18 +225,13 @@ pub fn throughput(
     let inf = model.valid();
     let frames = random(6 * h * w * super::predict::CHUNK);
     let t0 = std::time::Instant::now();
-    let mut done = 0;
-    let mut feats = Vec::new();
-    while done < pairs {
-        let n = super::predict::CHUNK.min(pairs - done);
-        let px = Tensor::from_data(
+    // As `predict_stream`: chunks of the stream's pairs in parallel, then the LSTM.
+    let f = super::predict::chunk_features(&inf, 0..pairs, |_, n| {
+        Tensor::from_data(
             TensorData::new(frames[..n * 6 * h * w].to_vec(), [n, 6, h, w]),
             device,
-        );
-        feats.push(inf.features(px));
-        done += n;
-    }
-    let f = Tensor::cat(feats, 0);
+        )
+    });
     let [n, d] = f.dims();
     let (mix, _) = inf.recurrent(f.reshape([1, n, d]), &[CameraCode::default()], None);
     let _ = floats(mix.log_w)?;

@@ -15,6 +15,7 @@ use super::data::{
     Stream, attach_flow, clip_batch, clip_flow_batch, clip_starts, load_streams, random_clips,
     target_norm,
 };
+use super::model::CameraCode;
 use super::model::{MdnVo, flow_loss, mean_sq_error, nll};
 use super::predict::predict_stream;
 use crate::error::{NnError, Result};
@@ -22,9 +23,10 @@ use crate::run::RunDir;
 use aftvo_core::dataset::{Dataset, Split};
 use aftvo_core::formats::write_atomic;
 use aftvo_core::rng::Rng;
-use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::Device;
+use burn::module::{Module, ModuleMapper, Param, RunningState};
+use burn::optim::{AdamConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -195,6 +197,222 @@ impl burn::module::ModuleVisitor for Materialise {
     ) {
         let _ = param.val();
     }
+}
+
+/// One micro-batch of a training step: whole clips of `l` frame pairs.
+pub struct MicroBatch {
+    /// Stacked pairs `[B·L, 6, H, W]` (on the autodiff device).
+    pub pairs: Tensor<4>,
+    /// Physical targets `[B, L, 6]`.
+    pub targets: Tensor<3>,
+    /// Each clip's camera.
+    pub codes: Vec<CameraCode>,
+    /// With flow supervision: the flow target and its mask ([`clip_flow_batch`]).
+    pub flow: Option<(Tensor<4>, Tensor<4>)>,
+}
+
+impl MicroBatch {
+    /// The clips `clips` of `streams` (with their flow targets when `flow`).
+    pub fn of_clips(
+        model: &MdnVo,
+        streams: &[Stream],
+        clips: &[super::data::Clip],
+        cfg: &MdnConfig,
+        flow: bool,
+        device: &Device,
+    ) -> Result<Self> {
+        let (pairs, targets) = clip_batch(streams, clips, cfg, device);
+        let codes = clips
+            .iter()
+            .map(|c| model.camera_code(&streams[c.stream].camera, c.flip))
+            .collect::<Result<Vec<_>>>()?;
+        let flow = flow.then(|| clip_flow_batch(streams, clips, cfg, device));
+        Ok(MicroBatch {
+            pairs,
+            targets,
+            codes,
+            flow,
+        })
+    }
+}
+
+/// A training step's figures.
+#[derive(Debug, Clone, Copy)]
+pub struct StepLoss {
+    /// The batch's mean NLL per pair (standardised units).
+    pub nll: f64,
+    /// The batch's flow loss (with flow supervision).
+    pub flow: Option<f64>,
+}
+
+/// Sets a module's float tensors (here: one running statistic) to a value.
+struct SetTo(TensorData);
+
+impl ModuleMapper for SetTo {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, t, _) = param.consume();
+        Param::initialized(id, Tensor::from_data(self.0.clone(), &t.device()))
+    }
+}
+
+/// One optimisation step of MDN-VO on a batch split into `parts` (whole clips of `l` pairs
+/// each): NLL + `mean_weight` × the mean's squared error (+ `flow_weight` × the flow loss),
+/// backward, Adam at `lr`, dropout masks from `dropout`.
+///
+/// One part is the batch as it is. With several, each part's forward and backward pass runs as
+/// a task of rayon's pool (the one burn's kernels use) on its own fork of the parameters, with
+/// its own dropout seed drawn from `dropout` in order (the same result for any scheduling),
+/// each term weighted by the part's share of the batch (pairs; for the flow loss, covered
+/// cells), and the gradients summed before one Adam step: the whole batch's step, except that
+/// batch norm normalises each part by its own statistics (as PyTorch's
+/// `DistributedDataParallel` without `SyncBatchNorm`) and its running statistics become the
+/// parts' average (for equal parts, the whole batch's running mean; tested).
+#[allow(clippy::too_many_arguments)]
+pub fn train_step(
+    model: MdnVo,
+    optim: &mut ModuleOptimizer,
+    parts: Vec<MicroBatch>,
+    l: usize,
+    cfg: &super::config::MdnTrainConfig,
+    lr: f64,
+    dropout: &mut Rng,
+    device: &Device,
+) -> (MdnVo, StepLoss) {
+    let total_pairs: usize = parts.iter().map(|p| p.codes.len() * l).sum();
+    let cells: Vec<f64> = parts
+        .iter()
+        .map(|p| {
+            p.flow
+                .as_ref()
+                .map_or(0.0, |(_, m)| m.clone().sum().into_scalar::<f32>() as f64)
+        })
+        .collect();
+    let total_cells: f64 = cells.iter().sum();
+    let shares: Vec<(f64, f64)> = parts
+        .iter()
+        .zip(&cells)
+        .map(|(p, &c)| {
+            let share = (p.codes.len() * l) as f64 / total_pairs.max(1) as f64;
+            (
+                share,
+                if total_cells > 0.0 {
+                    c / total_cells
+                } else {
+                    share
+                },
+            )
+        })
+        .collect();
+    // One part: its objective (weighted by its share), gradients, NLL and flow loss (weighted).
+    let run = |m: &MdnVo,
+               p: MicroBatch,
+               (share, flow_share): (f64, f64),
+               rng: &mut Rng|
+     -> (GradientsParams, f64, Option<f64>) {
+        let (mix, flow) = m.forward_with_flow(p.pairs, &p.codes, l, Some(rng));
+        let y = m.standardise(p.targets, &p.codes);
+        let nll_mean = nll(&mix, y.clone()).mean();
+        let value = nll_mean.clone().into_scalar::<f32>() as f64;
+        let mut loss = if cfg.mean_weight > 0.0 {
+            nll_mean + mean_sq_error(&mix, y).mean().mul_scalar(cfg.mean_weight)
+        } else {
+            nll_mean
+        }
+        .mul_scalar(share);
+        let mut flow_value = None;
+        if let (Some((target, mask)), Some(pred)) = (p.flow, flow) {
+            let f = flow_loss(pred, target, mask);
+            flow_value = Some(f.clone().into_scalar::<f32>() as f64 * flow_share);
+            loss = loss + f.mul_scalar(cfg.flow_weight * flow_share);
+        }
+        (
+            GradientsParams::from_grads(loss.backward(), m),
+            value * share,
+            flow_value,
+        )
+    };
+    if parts.len() == 1 {
+        let p = parts.into_iter().next().expect("one part");
+        let (grads, nll, flow) = run(&model, p, shares[0], dropout);
+        return (optim.step(lr, model, grads), StepLoss { nll, flow });
+    }
+    model.visit(&mut Materialise);
+    let work: Vec<(MicroBatch, (f64, f64), u64, MdnVo)> = parts
+        .into_iter()
+        .zip(shares)
+        .map(|(p, s)| {
+            let mut fork = model.clone().fork(device);
+            // Running statistics of its own: burn's `RunningState` is shared by clones and
+            // averages updates per thread, which would make the result depend on which worker
+            // ran which part.
+            for b in fork.encoder.blocks_mut() {
+                if let Some(bn) = &mut b.bn {
+                    bn.running_mean = RunningState::new(bn.running_mean.value());
+                    bn.running_var = RunningState::new(bn.running_var.value());
+                }
+            }
+            (p, s, dropout.next_u64(), fork)
+        })
+        .collect();
+    type Stats = Vec<Option<(TensorData, TensorData)>>;
+    let results: Vec<(GradientsParams, f64, Option<f64>, Stats)> = work
+        .into_par_iter()
+        .map(|(p, s, seed, fork)| {
+            let (g, v, f) = run(&fork, p, s, &mut Rng::new(seed));
+            // Read on the thread that updated them (`value_sync` folds in this thread's update).
+            let stats = fork
+                .encoder
+                .blocks()
+                .iter()
+                .map(|b| {
+                    b.bn.as_ref().map(|bn| {
+                        (
+                            bn.running_mean.value_sync().into_data(),
+                            bn.running_var.value_sync().into_data(),
+                        )
+                    })
+                })
+                .collect();
+            (g, v, f, stats)
+        })
+        .collect();
+    let n = results.len() as f32;
+    let mut acc = GradientsAccumulator::<MdnVo>::new();
+    let (mut nll, mut flow) = (0.0, None);
+    let mut sums: Vec<Option<(Vec<f32>, Vec<f32>)>> = vec![None; 10];
+    for (g, v, f, stats) in results {
+        acc.accumulate(&model, g);
+        nll += v;
+        if let Some(f) = f {
+            flow = Some(flow.unwrap_or(0.0) + f);
+        }
+        for (sum, st) in sums.iter_mut().zip(stats) {
+            if let Some((m, var)) = st {
+                let (m, var) = (m.try_to_vec::<f32>(), var.try_to_vec::<f32>());
+                match sum {
+                    Some((sm, sv)) => {
+                        sm.iter_mut()
+                            .zip(m.unwrap_or_default())
+                            .for_each(|(a, b)| *a += b);
+                        sv.iter_mut()
+                            .zip(var.unwrap_or_default())
+                            .for_each(|(a, b)| *a += b);
+                    }
+                    None => *sum = Some((m.unwrap_or_default(), var.unwrap_or_default())),
+                }
+            }
+        }
+    }
+    let mut model = optim.step(lr, model, acc.grads());
+    for (b, sum) in model.encoder.blocks_mut().into_iter().zip(sums) {
+        if let (Some(bn), Some((m, v))) = (&mut b.bn, sum) {
+            let c = m.len();
+            let avg = |x: Vec<f32>| TensorData::new(x.into_iter().map(|a| a / n).collect(), [c]);
+            bn.running_mean = bn.running_mean.clone().map(&mut SetTo(avg(m)));
+            bn.running_var = bn.running_var.clone().map(&mut SetTo(avg(v)));
+        }
+    }
+    (model, StepLoss { nll, flow })
 }
 
 /// Mean NLL per pair of the streams, predicted as at inference.
@@ -389,36 +607,31 @@ pub fn train_mdn(
         let (mut sum, mut pairs, mut flow_sum) = (0.0, 0usize, 0.0);
         let per_epoch = batches.len();
         for (i, chunk) in batches.into_iter().enumerate() {
-            let (x, y) = clip_batch(&train, chunk, &cfg, &train_device);
-            let codes = chunk
-                .iter()
-                .map(|c| model.camera_code(&train[c.stream].camera, c.flip))
+            let per = chunk
+                .len()
+                .div_ceil(cfg.train.micro_batches.clamp(1, chunk.len()));
+            let parts = chunk
+                .chunks(per)
+                .map(|c| MicroBatch::of_clips(&model, &train, c, &cfg, with_flow, &train_device))
                 .collect::<Result<Vec<_>>>()?;
-            let (mix, flow) = model.forward_with_flow(x, &codes, l, Some(&mut dropout));
-            let y = model.standardise(y, &codes);
-            let nll_mean = nll(&mix, y.clone()).mean();
-            let value = nll_mean.clone().into_scalar::<f32>() as f64;
-            let mut loss = if cfg.train.mean_weight > 0.0 {
-                nll_mean
-                    + mean_sq_error(&mix, y)
-                        .mean()
-                        .mul_scalar(cfg.train.mean_weight)
-            } else {
-                nll_mean
-            };
-            if let (true, Some(pred)) = (with_flow, flow) {
-                let (target, mask) = clip_flow_batch(&train, chunk, &cfg, &train_device);
-                let f = flow_loss(pred, target, mask);
-                flow_sum += f.clone().into_scalar::<f32>() as f64;
-                loss = loss + f.mul_scalar(cfg.train.flow_weight);
-            }
+            let step = (epoch - 1) * per_epoch + i;
+            let lr = scheduled_lr(&cfg.train, step, cfg.train.epochs * per_epoch);
+            let (next, losses) = train_step(
+                model,
+                &mut optim,
+                parts,
+                l,
+                &cfg.train,
+                lr,
+                &mut dropout,
+                &train_device,
+            );
+            model = next;
+            let value = losses.nll;
             if !value.is_finite() {
                 return Err(NnError::Diverged { epoch, loss: value });
             }
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
-            let step = (epoch - 1) * per_epoch + i;
-            let lr = scheduled_lr(&cfg.train, step, cfg.train.epochs * per_epoch);
-            model = optim.step(lr, model, grads);
+            flow_sum += losses.flow.unwrap_or(0.0);
             sum += value * (chunk.len() * l) as f64;
             pairs += chunk.len() * l;
             progress(MdnProgress::Batch {
