@@ -315,10 +315,18 @@ def block_flow(ims, d=4, beta=50.0, cells=(6, 10)):
     return F.adaptive_avg_pool2d(f, cells).flatten(1)
 
 
-def oracle(root, train, test, source="truth"):
+def stack_context(x, k):
+    """Each row of `x` [n, d] beside the k − 1 rows before it (the first row repeated before the
+    stream's start): [n, k·d], what a causal model with k pairs of context sees."""
+    parts = [x] + [torch.cat([x[:1].repeat(j, 1), x[:-j]], 0) for j in range(1, k)]
+    return torch.cat(parts, 1)
+
+
+def oracle(root, train, test, source="truth", context=1):
     """What a flow field alone says about the translation: least squares from each pair's cell
-    flows to its camera-frame translation, fitted on train. `source` "truth": the flow of the
-    rendered depth (and the covered-cell mask); "blocks": plain block matching on the frames."""
+    flows (with `context` > 1, those of the pair and its context − 1 predecessors) to its
+    camera-frame translation, fitted on train. `source` "truth": the flow of the rendered depth
+    (and the covered-cell mask); "blocks": plain block matching on the frames."""
     cond = {x["name"]: x["condition"] for x in json.loads((Path(root) / "dataset.json").read_text())["sequences"]}
 
     def rows(streams):
@@ -328,8 +336,8 @@ def oracle(root, train, test, source="truth"):
                 f, ok = flow_targets(root, s)
                 x = torch.cat([(f * ok).flatten(1), ok.flatten(1), torch.ones(len(f), 1)], 1)
             else:
-                f = block_flow(s["ims"])
-                x = torch.cat([f, torch.ones(len(f), 1)], 1)
+                f = block_flow(s["ims"], d=4 * max(1, s["ims"].shape[2] // 80))  # ±4 px at 80 × 45
+                x = torch.cat([stack_context(f, context), torch.ones(len(f), 1)], 1)
             m = torch.from_numpy(s["ok"][:len(f)])
             xs.append(x[m])
             ys.append(torch.from_numpy(s["y"][:len(f)][s["ok"][:len(f)], :3]).float())
@@ -337,7 +345,7 @@ def oracle(root, train, test, source="truth"):
     x, y = rows(train)
     rmse = lambda p, t: ((p - t) ** 2).sum(1).mean().sqrt().item()
     w = None
-    for lam in (1e-3, 1e-1, 10.0):
+    for lam in (1e-3, 1e-1, 10.0, 100.0):
         w_ = torch.linalg.solve(x.T @ x + lam * torch.eye(x.shape[1], dtype=x.dtype), x.T @ y)
         xt, yt = rows(test)
         print(f"{source} flow → translation (ridge {lam:g}): test RMSE {rmse(xt @ w_, yt):.4f} m, "
@@ -373,6 +381,11 @@ def main():
                     help="fit the translation by least squares on each pair's cell flows — the rendered "
                          "depth's (truth) or plain block matching's (blocks) — on the train split, report "
                          "its test RMSE per condition, and exit")
+    ap.add_argument("--oracle-context", type=int, default=1,
+                    help="with --oracle-flow blocks: each pair's fit also reads the cell flows of its N − 1 "
+                         "predecessors (causal context, as a recurrent network has)")
+    ap.add_argument("--full-res", action="store_true",
+                    help="keep 160 × 90 frames as they are (default: averaged to 80 × 45; cache them apart)")
     ap.add_argument("--context", type=int, default=0,
                     help="also evaluate each pair from its last N pairs from a zero state, as trained (0: no)")
     ap.add_argument("--train-drives", type=int, default=0,
@@ -381,6 +394,9 @@ def main():
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     rng = np.random.default_rng(a.seed)
+    if a.full_res:
+        global to_80x45
+        to_80x45 = lambda im: im  # noqa: E731 — the frames at their own size
     streams = load(a.data, a.cache)
     if a.cameras:
         keep = a.cameras.split(",")
@@ -406,7 +422,7 @@ def main():
             s["flow"], s["flow_ok"] = flow_targets(a.data, s)
         print(f"flow targets of {len(train)} streams in {time.time() - t0:.0f} s", flush=True)
     if a.oracle_flow:
-        oracle(a.data, train, test, a.oracle_flow)
+        oracle(a.data, train, test, a.oracle_flow, a.oracle_context)
         return
     net = MdnVo(corr=a.corr, flow_feed=a.flow_feed)
     opt = torch.optim.Adam(net.parameters(), lr=a.lr, betas=(0.9, 0.999))
