@@ -710,11 +710,10 @@ fn micro_batches(
     let [w, h] = cfg.model.input;
     let (w, h) = (w as usize, h as usize);
     let [fw, fh] = cfg.flow_cells();
-    let per = b.div_ceil(parts);
-    (0..b)
-        .step_by(per)
-        .map(|c0| {
-            let n = per.min(b - c0);
+    aftvo_nn::mdn::train::micro_batch_ranges(b, parts)
+        .into_iter()
+        .map(|r| {
+            let (c0, n) = (r.start, r.len());
             let cut = |v: &[f32], k: usize| v[c0 * k..(c0 + n) * k].to_vec();
             let flow = (
                 Tensor::from_data(

@@ -186,16 +186,14 @@ pub fn throughput(
     let x = random(b * l * 6 * h * w);
     let y = random(b * l * 6);
     let mut drop_rng = aftvo_core::rng::Rng::new(4);
-    let parts = cfg.train.micro_batches.clamp(1, b);
-    let per = b.div_ceil(parts);
     // The training loop's step (`train_step`) on the batch split as `train.micro_batches` says.
     let mut step = |model: MdnVo| {
-        let batches = (0..b)
-            .step_by(per)
-            .map(|c0| {
-                let nb = per.min(b - c0);
-                let px = &x[c0 * l * 6 * h * w..(c0 + nb) * l * 6 * h * w];
-                let t = &y[c0 * l * 6..(c0 + nb) * l * 6];
+        let batches = super::train::micro_batch_ranges(b, cfg.train.micro_batches)
+            .into_iter()
+            .map(|r| {
+                let nb = r.len();
+                let px = &x[r.start * l * 6 * h * w..r.end * l * 6 * h * w];
+                let t = &y[r.start * l * 6..r.end * l * 6];
                 super::train::MicroBatch {
                     pairs: Tensor::from_data(TensorData::new(px.to_vec(), [nb * l, 6, h, w]), &ad),
                     targets: Tensor::from_data(TensorData::new(t.to_vec(), [nb, l, 6]), &ad),

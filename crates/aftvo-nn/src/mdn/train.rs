@@ -236,6 +236,13 @@ impl MicroBatch {
     }
 }
 
+/// The clips of a batch of `n` split into `parts` micro-batches (at most `n`): consecutive
+/// ranges of `⌈n / parts⌉` clips, the last one shorter.
+pub fn micro_batch_ranges(n: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
+    let per = n.div_ceil(parts.clamp(1, n.max(1))).max(1);
+    (0..n).step_by(per).map(|s| s..(s + per).min(n)).collect()
+}
+
 /// A training step's figures.
 #[derive(Debug, Clone, Copy)]
 pub struct StepLoss {
@@ -278,31 +285,6 @@ pub fn train_step(
     dropout: &mut Rng,
     device: &Device,
 ) -> (MdnVo, StepLoss) {
-    let total_pairs: usize = parts.iter().map(|p| p.codes.len() * l).sum();
-    let cells: Vec<f64> = parts
-        .iter()
-        .map(|p| {
-            p.flow
-                .as_ref()
-                .map_or(0.0, |(_, m)| m.clone().sum().into_scalar::<f32>() as f64)
-        })
-        .collect();
-    let total_cells: f64 = cells.iter().sum();
-    let shares: Vec<(f64, f64)> = parts
-        .iter()
-        .zip(&cells)
-        .map(|(p, &c)| {
-            let share = (p.codes.len() * l) as f64 / total_pairs.max(1) as f64;
-            (
-                share,
-                if total_cells > 0.0 {
-                    c / total_cells
-                } else {
-                    share
-                },
-            )
-        })
-        .collect();
     // One part: its objective (weighted by its share), gradients, NLL and flow loss (weighted).
     let run = |m: &MdnVo,
                p: MicroBatch,
@@ -333,9 +315,33 @@ pub fn train_step(
     };
     if parts.len() == 1 {
         let p = parts.into_iter().next().expect("one part");
-        let (grads, nll, flow) = run(&model, p, shares[0], dropout);
+        let (grads, nll, flow) = run(&model, p, (1.0, 1.0), dropout);
         return (optim.step(lr, model, grads), StepLoss { nll, flow });
     }
+    // Each part's share of the batch: of its pairs, and of the flow loss's covered cells.
+    let total_pairs: usize = parts.iter().map(|p| p.codes.len() * l).sum();
+    let cells: Vec<f64> = parts
+        .iter()
+        .map(|p| {
+            p.flow
+                .as_ref()
+                .map_or(0.0, |(_, m)| m.clone().sum().into_scalar::<f32>() as f64)
+        })
+        .collect();
+    let total_cells: f64 = cells.iter().sum();
+    let shares: Vec<(f64, f64)> = parts
+        .iter()
+        .zip(&cells)
+        .map(|(p, &c)| {
+            let share = (p.codes.len() * l) as f64 / total_pairs.max(1) as f64;
+            let flow_share = if total_cells > 0.0 {
+                c / total_cells
+            } else {
+                share
+            };
+            (share, flow_share)
+        })
+        .collect();
     model.visit(&mut Materialise);
     let work: Vec<(MicroBatch, (f64, f64), u64, MdnVo)> = parts
         .into_iter()
@@ -354,7 +360,8 @@ pub fn train_step(
             (p, s, dropout.next_u64(), fork)
         })
         .collect();
-    type Stats = Vec<Option<(TensorData, TensorData)>>;
+    // Each convolution's batch-norm running mean and variance after a part's pass.
+    type Stats = Vec<Option<(Tensor<1>, Tensor<1>)>>;
     let results: Vec<(GradientsParams, f64, Option<f64>, Stats)> = work
         .into_par_iter()
         .map(|(p, s, seed, fork)| {
@@ -365,12 +372,8 @@ pub fn train_step(
                 .blocks()
                 .iter()
                 .map(|b| {
-                    b.bn.as_ref().map(|bn| {
-                        (
-                            bn.running_mean.value_sync().into_data(),
-                            bn.running_var.value_sync().into_data(),
-                        )
-                    })
+                    b.bn.as_ref()
+                        .map(|bn| (bn.running_mean.value_sync(), bn.running_var.value_sync()))
                 })
                 .collect();
             (g, v, f, stats)
@@ -379,37 +382,33 @@ pub fn train_step(
     let n = results.len() as f32;
     let mut acc = GradientsAccumulator::<MdnVo>::new();
     let (mut nll, mut flow) = (0.0, None);
-    let mut sums: Vec<Option<(Vec<f32>, Vec<f32>)>> = vec![None; 10];
+    let mut sums: Option<Stats> = None;
     for (g, v, f, stats) in results {
         acc.accumulate(&model, g);
         nll += v;
         if let Some(f) = f {
             flow = Some(flow.unwrap_or(0.0) + f);
         }
-        for (sum, st) in sums.iter_mut().zip(stats) {
-            if let Some((m, var)) = st {
-                let (m, var) = (m.try_to_vec::<f32>(), var.try_to_vec::<f32>());
-                match sum {
-                    Some((sm, sv)) => {
-                        sm.iter_mut()
-                            .zip(m.unwrap_or_default())
-                            .for_each(|(a, b)| *a += b);
-                        sv.iter_mut()
-                            .zip(var.unwrap_or_default())
-                            .for_each(|(a, b)| *a += b);
-                    }
-                    None => *sum = Some((m.unwrap_or_default(), var.unwrap_or_default())),
-                }
-            }
-        }
+        sums = Some(match sums {
+            None => stats,
+            Some(sums) => sums
+                .into_iter()
+                .zip(stats)
+                .map(|(a, b)| a.zip(b).map(|((m, v), (m2, v2))| (m + m2, v + v2)))
+                .collect(),
+        });
     }
     let mut model = optim.step(lr, model, acc.grads());
-    for (b, sum) in model.encoder.blocks_mut().into_iter().zip(sums) {
+    let avg = |x: Tensor<1>| SetTo(x.div_scalar(n).into_data());
+    for (b, sum) in model
+        .encoder
+        .blocks_mut()
+        .into_iter()
+        .zip(sums.unwrap_or_default())
+    {
         if let (Some(bn), Some((m, v))) = (&mut b.bn, sum) {
-            let c = m.len();
-            let avg = |x: Vec<f32>| TensorData::new(x.into_iter().map(|a| a / n).collect(), [c]);
-            bn.running_mean = bn.running_mean.clone().map(&mut SetTo(avg(m)));
-            bn.running_var = bn.running_var.clone().map(&mut SetTo(avg(v)));
+            bn.running_mean = bn.running_mean.clone().map(&mut avg(m));
+            bn.running_var = bn.running_var.clone().map(&mut avg(v));
         }
     }
     (model, StepLoss { nll, flow })
@@ -607,12 +606,11 @@ pub fn train_mdn(
         let (mut sum, mut pairs, mut flow_sum) = (0.0, 0usize, 0.0);
         let per_epoch = batches.len();
         for (i, chunk) in batches.into_iter().enumerate() {
-            let per = chunk
-                .len()
-                .div_ceil(cfg.train.micro_batches.clamp(1, chunk.len()));
-            let parts = chunk
-                .chunks(per)
-                .map(|c| MicroBatch::of_clips(&model, &train, c, &cfg, with_flow, &train_device))
+            let parts = micro_batch_ranges(chunk.len(), cfg.train.micro_batches)
+                .into_iter()
+                .map(|r| {
+                    MicroBatch::of_clips(&model, &train, &chunk[r], &cfg, with_flow, &train_device)
+                })
                 .collect::<Result<Vec<_>>>()?;
             let step = (epoch - 1) * per_epoch + i;
             let lr = scheduled_lr(&cfg.train, step, cfg.train.epochs * per_epoch);
