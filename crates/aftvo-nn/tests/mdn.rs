@@ -749,7 +749,7 @@ fn micro_batches_take_the_whole_batchs_step() {
     let ad = dev.clone().autodiff();
     let (b, l) = (4, 3);
     // One step from the same weights, the batch whole and in parts: the network's outputs after
-    // it (the mixture's means, the flow head's cells) and conv1's running mean.
+    // it (the encoder's features, the flow head's cells) and conv1's running mean.
     let after =
         |cfg: &MdnConfig, parts: usize| -> (Vec<f32>, Vec<f32>, Option<Vec<f32>>, Vec<f32>) {
             ad.seed(5);
