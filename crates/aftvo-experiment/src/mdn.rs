@@ -104,9 +104,13 @@ fn train_with_lines(
                 .train_flow
                 .map(|f| format!("  flow {f:.4}"))
                 .unwrap_or_default();
+            let val = row
+                .val_nll
+                .map(|v| format!("  val NLL {v:.4}"))
+                .unwrap_or_default();
             lines.line(&format!(
-                "epoch {:>3}: train NLL {:.4}  val NLL {:.4}{flow}  {:.1} s  {:.1} pairs/s",
-                row.epoch, row.train_nll, row.val_nll, row.seconds, row.pairs_per_s
+                "epoch {:>3}: train NLL {:.4}{val}{flow}  {:.1} s  {:.1} pairs/s",
+                row.epoch, row.train_nll, row.seconds, row.pairs_per_s
             ));
         }
     })?;

@@ -372,6 +372,8 @@ pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::
         );
         let mut opts = SynthOptions::new(Preset::Nuscenes, d.sequences, d.seconds, d.seed);
         opts.images = Some(im.images);
+        // A flow-supervised network learns from the flow the rendered depth gives.
+        opts.depth = im.mdn.train.flow_weight > 0.0;
         let b = bar(d.sequences, "rendering");
         generate(&opts, &images, &|| b.inc(1))?;
         b.finish_and_clear();

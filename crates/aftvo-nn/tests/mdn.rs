@@ -258,14 +258,21 @@ fn training_runs_resumes_identically_and_predicts_measurements() {
     let data = tmp.path().join("data");
     rendered(&data);
     let dev = Device::flex();
-    let cfg = tiny_cfg();
+    let mut cfg = tiny_cfg();
+    // Validation after every second epoch and after the last: here the second only.
+    cfg.train.validate_every = 2;
     let full = MdnRun::new(tmp.path().join("full"));
     let a = train_mdn(&data, &cfg, &full, false, None, &dev, &mut |_| ()).unwrap();
     assert_eq!(a.history.len(), 2);
-    assert!(
-        a.history
-            .iter()
-            .all(|r| r.train_nll.is_finite() && r.val_nll.is_finite())
+    assert!(a.history.iter().all(|r| r.train_nll.is_finite()));
+    assert_eq!(a.history[0].val_nll, None);
+    assert!(a.history[1].val_nll.is_some_and(f64::is_finite));
+    assert_eq!(a.best_val, a.history[1].val_nll.unwrap());
+    let csv = std::fs::read_to_string(full.run.metrics_path()).unwrap();
+    assert_eq!(
+        csv.lines().nth(1).unwrap().split(',').nth(2),
+        Some(""),
+        "{csv}"
     );
     assert_eq!(a.cameras, vec!["CAM_FRONT".to_string(), "CAM_BACK".into()]);
     // A second run in the same folder is refused; one epoch then --resume gives the same losses.
@@ -278,7 +285,10 @@ fn training_runs_resumes_identically_and_predicts_measurements() {
     for (x, y) in a.history.iter().zip(&b.history) {
         let rel = |p: f64, q: f64| (p - q).abs() / p.abs().max(1e-9);
         assert!(rel(x.train_nll, y.train_nll) < 1e-5, "{x:?} vs {y:?}");
-        assert!(rel(x.val_nll, y.val_nll) < 1e-5, "{x:?} vs {y:?}");
+        // The shorter run validated its last epoch, the 1st, which the full run skips.
+        if let (Some(p), Some(q)) = (x.val_nll, y.val_nll) {
+            assert!(rel(p, q) < 1e-5, "{x:?} vs {y:?}");
+        }
     }
 
     // Prediction: every valid pair of each stream, Measurements that pass the format's checks.

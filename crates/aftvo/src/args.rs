@@ -1066,7 +1066,9 @@ pub struct DemoArgs {
     /// Rendered frame size with --images (the MDN-VO network's input).
     #[arg(long, default_value = "80x45")]
     pub image_size: aftvo_sim::render::ImageOptions,
-    /// MDN-VO configuration with --images: `camera`, `small`, `paper` or a TOML file.
+    /// MDN-VO configuration with --images: `camera`, `flow` (flow-supervised: the frames are
+    /// rendered with their depth; ~2.5× the time per epoch, and it needs its 50–60 epochs),
+    /// `small`, `paper` or a TOML file.
     #[arg(long, default_value = "camera")]
     pub mdn_config: String,
     /// MDN-VO training epochs with --images (per network), default 6.

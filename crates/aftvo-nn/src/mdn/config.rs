@@ -120,6 +120,10 @@ pub struct MdnTrainConfig {
     /// Each micro-batch's dropout has its own seed, so a run is reproducible for a given value
     /// whatever the thread count. 1: the whole batch at once.
     pub micro_batches: usize,
+    /// The validation split is predicted (and the best weights kept) after every this many
+    /// epochs and after the last; 1: every epoch. A long training saves the time of the others
+    /// (a third of a `flow` epoch's on 15 validation drives).
+    pub validate_every: usize,
 }
 
 impl Default for MdnTrainConfig {
@@ -140,6 +144,7 @@ impl Default for MdnTrainConfig {
             mean_weight: 5.0,
             flow_weight: 0.0,
             micro_batches: 2,
+            validate_every: 1,
         }
     }
 }
@@ -200,6 +205,8 @@ impl MdnConfig {
         c.model.flow_head = true;
         c.model.flow_feed = true;
         c.train.flow_weight = 10.0;
+        // Its trainings are long (60 epochs: 26 min here, a third of it validating).
+        c.train.validate_every = 5;
         c
     }
 
@@ -336,6 +343,7 @@ impl MdnConfig {
         count("train.clip_len", t.clip_len, 1, 1000)?;
         count("train.clips_per_epoch", t.clips_per_epoch, 1, 10_000_000)?;
         count("train.micro_batches", t.micro_batches, 1, 64)?;
+        count("train.validate_every", t.validate_every, 1, 1_000_000)?;
         positive("train.lr", t.lr, 1.0)?;
         in_range("train.lr_decay", t.lr_decay, 0.0, 1.0)?;
         in_range("train.beta1", t.beta1, 0.0, 0.999_999)?;

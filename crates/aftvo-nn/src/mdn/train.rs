@@ -38,8 +38,10 @@ pub struct MdnEpoch {
     pub epoch: usize,
     /// Mean training NLL per pair (standardised units).
     pub train_nll: f64,
-    /// Mean validation NLL per pair, streams predicted as at inference.
-    pub val_nll: f64,
+    /// Mean validation NLL per pair, streams predicted as at inference; `None` for the epochs
+    /// `train.validate_every` skips.
+    #[serde(default)]
+    pub val_nll: Option<f64>,
     /// Wall time of the epoch's training, s.
     pub seconds: f64,
     /// Training frame pairs per second.
@@ -121,7 +123,11 @@ impl MdnRun {
         for r in &state.history {
             csv.push_str(&format!(
                 "{},{},{},{:.3},{:.2}",
-                r.epoch, r.train_nll, r.val_nll, r.seconds, r.pairs_per_s
+                r.epoch,
+                r.train_nll,
+                r.val_nll.map(|v| v.to_string()).unwrap_or_default(),
+                r.seconds,
+                r.pairs_per_s
             ));
             if flow {
                 csv.push_str(&format!(",{}", r.train_flow.unwrap_or(f64::NAN)));
@@ -421,14 +427,17 @@ pub fn stream_nll(
     cfg: &MdnConfig,
     device: &Device,
 ) -> Result<f64> {
+    use rayon::prelude::*;
+    // The streams in parallel (each one's chunks are too): a few short streams alone leave a
+    // core idle.
+    let per_stream = streams
+        .par_iter()
+        .map(|s| predict_stream(model, s, cfg, device))
+        .collect::<Result<Vec<_>>>()?;
     let (mut sum, mut n) = (0.0, 0usize);
-    for s in streams {
-        for p in predict_stream(model, s, cfg, device)? {
-            if let Some(v) = p.nll {
-                sum += v;
-                n += 1;
-            }
-        }
+    for v in per_stream.iter().flatten().filter_map(|p| p.nll) {
+        sum += v;
+        n += 1;
     }
     Ok(if n > 0 { sum / n as f64 } else { f64::NAN })
 }
@@ -639,7 +648,12 @@ pub fn train_mdn(
         }
         let seconds = t0.elapsed().as_secs_f64();
         let valid = model.valid();
-        let val_nll = stream_nll(&valid, val_streams, &cfg, device)?;
+        let validate = epoch % cfg.train.validate_every == 0 || epoch == cfg.train.epochs;
+        let val_nll = if validate {
+            Some(stream_nll(&valid, val_streams, &cfg, device)?)
+        } else {
+            None
+        };
         let row = MdnEpoch {
             epoch,
             train_nll: sum / pairs.max(1) as f64,
@@ -648,7 +662,9 @@ pub fn train_mdn(
             pairs_per_s: pairs as f64 / seconds.max(1e-9),
             train_flow: with_flow.then(|| flow_sum / per_epoch.max(1) as f64),
         };
-        if val_nll < state.best_val || !state.best_val.is_finite() {
+        if let Some(val_nll) = val_nll
+            && (val_nll < state.best_val || !state.best_val.is_finite())
+        {
             state.best_val = val_nll;
             RunDir::save_safetensors(&valid, &run.run.best_path())?;
         }
