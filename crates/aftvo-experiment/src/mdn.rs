@@ -143,9 +143,13 @@ fn train_cameras(data: &Path) -> Result<Vec<String>> {
     Ok(out)
 }
 
-/// The default number of per-camera trainings at once: the machine's cores.
-pub fn default_jobs() -> usize {
-    std::thread::available_parallelism().map_or(1, usize::from)
+/// The default number of per-camera trainings at once: the machine's cores over the
+/// micro-batches each training runs in parallel (`train.micro_batches`), at least one. On 2
+/// cores with 2 micro-batches one training at a time: the `flow` configuration then trains at
+/// 141 pairs/s against 2 × 60 for two side by side, the `camera` one in the same time either way.
+pub fn default_jobs(micro_batches: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    (cores / micro_batches.max(1)).max(1)
 }
 
 /// Trains one network per camera (`cfg.train.cameras`, or every camera with frames in the

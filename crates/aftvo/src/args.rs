@@ -1166,8 +1166,8 @@ pub struct TrainMdnArgs {
     #[arg(long)]
     pub per_camera: bool,
     /// With --per-camera: networks trained at once, each on its own thread (default: the
-    /// number of cores; on 2 cores two at once make 1.4–1.8× the pairs per second of one). The
-    /// networks are the same whatever the number.
+    /// number of cores over the configuration's `train.micro_batches`, which already run in
+    /// parallel: one at a time on 2 cores). The networks are the same whatever the number.
     #[arg(long, value_name = "N", requires = "per_camera", value_parser = clap::value_parser!(u16).range(1..))]
     pub jobs: Option<u16>,
     /// Epochs (in total, with --resume), default the configuration's.

@@ -58,12 +58,13 @@ pub fn demo(a: &DemoArgs) -> Result<()> {
         mdn.train.epochs = a.mdn_epochs.unwrap_or(IMAGE_DEMO_EPOCHS);
         mdn.model.input = [a.image_size.width, a.image_size.height];
         mdn.validate().map_err(|e| anyhow::anyhow!(e))?;
+        let jobs = aftvo_experiment::mdn::default_jobs(mdn.train.micro_batches);
         let (o, eval) = paper::demo_images(
             &d,
             &paper::ImageDemo {
                 mdn,
                 per_camera: !a.mdn_shared,
-                jobs: aftvo_experiment::mdn::default_jobs(),
+                jobs,
                 images: a.image_size,
             },
         )?;

@@ -56,8 +56,10 @@ pub fn train(a: &TrainMdnArgs) -> Result<()> {
             a.resume,
             a.init.as_deref(),
             &dev,
-            a.jobs
-                .map_or_else(aftvo_experiment::mdn::default_jobs, usize::from),
+            a.jobs.map_or_else(
+                || aftvo_experiment::mdn::default_jobs(cfg.train.micro_batches),
+                usize::from,
+            ),
         )?;
         eprintln!(
             "{} networks in {}; next: aftvo predict mdn --run {} --data {} --out DIR",
