@@ -1067,7 +1067,7 @@ pub struct DemoArgs {
     #[arg(long, default_value = "80x45")]
     pub image_size: aftvo_sim::render::ImageOptions,
     /// MDN-VO configuration with --images: `camera`, `flow` (flow-supervised: the frames are
-    /// rendered with their depth; ~2.5× the time per epoch, and it needs its 50–60 epochs),
+    /// rendered with their depth; ~2.2× the time per epoch, and it needs its 50–60 epochs),
     /// `small`, `paper` or a TOML file.
     #[arg(long, default_value = "camera")]
     pub mdn_config: String,
