@@ -378,6 +378,23 @@ pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::
         generate(&opts, &images, &|| b.inc(1))?;
         b.finish_and_clear();
     }
+    let flow = im.mdn.train.flow_weight > 0.0;
+    let first = Dataset::open(&images)?
+        .index
+        .sequences
+        .first()
+        .map(|e| e.name.clone());
+    if flow && first.is_some_and(|seq| !images.join(seq).join("depth").is_dir()) {
+        return Err(crate::ExperimentError::InvalidOption {
+            name: "mdn-config",
+            reason: format!(
+                "a flow-supervised network learns from the rendered depth, and {} was rendered \
+                 without it: remove that folder (the demo renders it again, with depth) or \
+                 choose another --out",
+                images.display()
+            ),
+        });
+    }
     let dev = aftvo_nn::DeviceKind::Cpu.device()?;
     let run = MdnRun::new(d.out.join("runs").join("mdn"));
     let what = format!(

@@ -466,6 +466,21 @@ fn the_image_demo_trains_a_network_per_camera_and_fuses_their_outputs() {
     for needle in ["## Table III", "EKF", "CAM_BACK_LEFT"] {
         assert!(md.contains(needle), "missing {needle}");
     }
+    // Those frames were rendered without depth, which the flow configuration learns from: the
+    // demo refuses it there, before any training, and says what to do.
+    assert!(!out.join("images/seq_0000/depth").exists());
+    let e = fails(&aftvo(&[
+        "demo",
+        "--images",
+        "--out",
+        s(&out),
+        "--mdn-config",
+        "flow",
+    ]));
+    assert!(
+        e.contains("rendered depth") && e.contains("remove that folder"),
+        "{e}"
+    );
 }
 
 #[test]
