@@ -360,6 +360,8 @@ pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::
     use crate::mdn::{MdnNetworks, predict_dataset, train_mdn_with_progress, train_per_camera};
     use aftvo_nn::mdn::train::MdnRun;
     let images = d.out.join("images");
+    // A flow-supervised network learns from the flow the rendered depth gives.
+    let flow = im.mdn.learns_flow();
     if !images.join("dataset.json").exists() {
         eprintln!(
             "· rendering {} nuScenes-preset sequences × {} s (seed {}) at {}×{} in {}",
@@ -372,19 +374,16 @@ pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::
         );
         let mut opts = SynthOptions::new(Preset::Nuscenes, d.sequences, d.seconds, d.seed);
         opts.images = Some(im.images);
-        // A flow-supervised network learns from the flow the rendered depth gives.
-        opts.depth = im.mdn.train.flow_weight > 0.0;
+        opts.depth = flow;
         let b = bar(d.sequences, "rendering");
         generate(&opts, &images, &|| b.inc(1))?;
         b.finish_and_clear();
     }
-    let flow = im.mdn.train.flow_weight > 0.0;
-    let first = Dataset::open(&images)?
-        .index
-        .sequences
-        .first()
-        .map(|e| e.name.clone());
-    if flow && first.is_some_and(|seq| !images.join(seq).join("depth").is_dir()) {
+    // Frames reused from an earlier run may lack it: say so before any training.
+    if flow
+        && let Some(seq) = Dataset::open(&images)?.index.sequences.first()
+        && !images.join(&seq.name).join("depth").is_dir()
+    {
         return Err(crate::ExperimentError::InvalidOption {
             name: "mdn-config",
             reason: format!(

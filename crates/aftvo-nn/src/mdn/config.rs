@@ -243,6 +243,12 @@ impl MdnConfig {
         }
     }
 
+    /// Whether training supervises the flow head with the rendered depth's flow
+    /// (`train.flow_weight` > 0): the dataset then needs `aftvo synth --images --depth`.
+    pub fn learns_flow(&self) -> bool {
+        self.train.flow_weight > 0.0
+    }
+
     /// Channels of a layer at this width (at least 4).
     pub fn channels(&self, full: usize) -> usize {
         if full == 6 {

@@ -117,7 +117,7 @@ impl MdnRun {
         std::fs::create_dir_all(dir).map_err(|e| aftvo_core::Error::io(dir, e))?;
         write_atomic(&self.config_path(), cfg.to_toml().as_bytes())?;
         crate::run::write_state(&self.state_path(), state)?;
-        let flow = cfg.train.flow_weight > 0.0;
+        let flow = cfg.learns_flow();
         let mut csv = String::from("epoch,train_nll,val_nll,seconds,pairs_per_s");
         csv.push_str(if flow { ",train_flow\n" } else { "\n" });
         for r in &state.history {
@@ -502,7 +502,7 @@ pub fn train_mdn(
         .map(|s| s.cameras.clone())
         .unwrap_or_else(|| cfg.train.cameras.clone());
     let mut train = load_streams(&ds, Some(Split::Train), &cameras, &cfg, true)?;
-    let with_flow = cfg.train.flow_weight > 0.0;
+    let with_flow = cfg.learns_flow();
     if with_flow {
         attach_flow(&ds, &mut train, &cfg)?;
     }
@@ -647,10 +647,15 @@ pub fn train_mdn(
             });
         }
         let seconds = t0.elapsed().as_secs_f64();
-        let valid = model.valid();
         let validate = epoch % cfg.train.validate_every == 0 || epoch == cfg.train.epochs;
         let val_nll = if validate {
-            Some(stream_nll(&valid, val_streams, &cfg, device)?)
+            let valid = model.valid();
+            let val_nll = stream_nll(&valid, val_streams, &cfg, device)?;
+            if val_nll < state.best_val || !state.best_val.is_finite() {
+                state.best_val = val_nll;
+                RunDir::save_safetensors(&valid, &run.run.best_path())?;
+            }
+            Some(val_nll)
         } else {
             None
         };
@@ -662,12 +667,6 @@ pub fn train_mdn(
             pairs_per_s: pairs as f64 / seconds.max(1e-9),
             train_flow: with_flow.then(|| flow_sum / per_epoch.max(1) as f64),
         };
-        if let Some(val_nll) = val_nll
-            && (val_nll < state.best_val || !state.best_val.is_finite())
-        {
-            state.best_val = val_nll;
-            RunDir::save_safetensors(&valid, &run.run.best_path())?;
-        }
         run.run.save_last(&model, &optim, epoch)?;
         state.history.push(row);
         run.write(&cfg, &state)?;
