@@ -7,7 +7,7 @@ use crate::progress::{ProgressBar, bar};
 use aftvo_nn::Device;
 use aftvo_nn::config::AftConfig;
 use aftvo_nn::run::{EpochRow, RunDir, RunState};
-use aftvo_nn::train::{Progress, model_params, train};
+use aftvo_nn::train::{Progress, model_params, train_on};
 use serde::Serialize;
 use std::path::Path;
 
@@ -63,10 +63,10 @@ pub fn train_with_progress(
     cfg: &AftConfig,
     run: &RunDir,
     resume: bool,
-    dev: &Device,
+    devices: &[Device],
 ) -> Result<RunState> {
     let mut current: Option<ProgressBar> = None;
-    let state = train(data, cfg, run, resume, dev, &mut |p| match p {
+    let state = train_on(data, cfg, run, resume, devices, &mut |p| match p {
         Progress::EpochStart { epoch, batches } => {
             let b = bar(batches, &format!("epoch {epoch}/{}", cfg.train.epochs));
             current = Some(b);
@@ -146,7 +146,7 @@ pub fn ensure_run(
                 cfg.train.windows_per_epoch,
                 if other.is_some() { ", resuming" } else { "" }
             );
-            train_with_progress(data, cfg, &run, other.is_some(), dev)?
+            train_with_progress(data, cfg, &run, other.is_some(), std::slice::from_ref(dev))?
         }
     };
     let (model, _, _) = run.load_best(dev)?;

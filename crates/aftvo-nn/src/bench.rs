@@ -54,7 +54,15 @@ pub fn train_windows_per_s(cfg: &AftConfig, steps: usize, device: &Device) -> Re
     let mut rng = aftvo_core::rng::Rng::new(3);
     let mut step = |model: crate::Aft| {
         let (model, loss) =
-            crate::train::step(model, &mut optim, &windows, cfg, CAMERAS, &ad, &mut rng);
+            crate::train::step(
+            model,
+            &mut optim,
+            &windows,
+            cfg,
+            CAMERAS,
+            std::slice::from_ref(&ad),
+            &mut rng,
+        );
         debug_assert!(loss.is_finite());
         model
     };

@@ -59,6 +59,12 @@ pub fn adam(cfg: &AftConfig) -> ModuleOptimizer {
 /// (with its own seed, drawn from `rng` in order: the same result for any scheduling), each loss
 /// weighted by its share of the batch's steps (windows for the drift term) so that the summed
 /// gradients are the whole batch's. Returns the updated model and the batch's loss.
+///
+/// Several `devices` (autodiff devices; the model and the optimizer live on the first) are
+/// burn-train's `MultiDevice` strategy with the optimizer on the main device: the batch is
+/// split into at least one micro-batch per device, micro-batch `i` runs on `devices[i % n]` on
+/// a fork of the parameters there, and its gradients are moved to the first device
+/// (`GradientsParams::to_device`) and summed before the one Adam step.
 #[allow(clippy::too_many_arguments)]
 pub fn step(
     model: Aft,
@@ -66,14 +72,19 @@ pub fn step(
     chunk: &[Window],
     cfg: &AftConfig,
     n_cameras: usize,
-    device: &Device,
+    devices: &[Device],
     rng: &mut Rng,
 ) -> (Aft, f64) {
-    let parts = cfg.train.micro_batches.clamp(1, chunk.len().max(1));
+    let main = devices.first().expect("training needs a device");
+    let parts = cfg
+        .train
+        .micro_batches
+        .max(devices.len())
+        .clamp(1, chunk.len().max(1));
     let total_steps: usize = chunk.iter().map(Window::steps).sum();
     let per = chunk.len().div_ceil(parts);
     // One micro-batch: its share-weighted objective, its gradients, its loss.
-    let run = |m: &Aft, part: &[Window], seed: u64| -> (GradientsParams, f64) {
+    let run = |m: &Aft, part: &[Window], seed: u64, device: &Device| -> (GradientsParams, f64) {
         let mut rng = Rng::new(seed);
         let b = batch(part, cfg, n_cameras, device);
         let pred = m.forward_train(&b, &mut rng);
@@ -88,28 +99,35 @@ pub fn step(
                 );
         }
         let value = loss.clone().into_scalar::<f32>() as f64;
-        (GradientsParams::from_grads(loss.backward(), m), value)
+        let grads = GradientsParams::from_grads(loss.backward(), m);
+        if device == main {
+            (grads, value)
+        } else {
+            (grads.to_device(main, m), value)
+        }
     };
     let work: Vec<(&[Window], u64)> = chunk
         .chunks(per.max(1))
         .map(|p| (p, rng.next_u64()))
         .collect();
     let (grads, value) = if work.len() == 1 {
-        run(&model, work[0].0, work[0].1)
+        run(&model, work[0].0, work[0].1, main)
     } else {
         // Each micro-batch works on its own fork of the parameters (fresh autodiff leaves with
         // the same parameter ids), so the passes build and walk separate graphs. burn initialises
         // parameters lazily and a fork of an uninitialised one draws its own values: make them
         // real first.
         model.visit(&mut Materialise);
-        let forks: Vec<Aft> = work.iter().map(|_| model.clone().fork(device)).collect();
+        let on = |i: usize| &devices[i % devices.len()];
+        let forks: Vec<Aft> = (0..work.len()).map(|i| model.clone().fork(on(i))).collect();
         // On rayon's pool (the one burn's kernels use): nested parallel kernels are stolen by
         // the idle worker instead of oversubscribing the cores (measured: 67–81 windows/s
         // against 40–60 with a thread per micro-batch, small configuration on 2 cores).
         let results: Vec<(GradientsParams, f64)> = work
             .par_iter()
             .zip(forks.into_par_iter())
-            .map(|(&(part, seed), m)| run(&m, part, seed))
+            .enumerate()
+            .map(|(i, (&(part, seed), m))| run(&m, part, seed, on(i)))
             .collect();
         let mut acc = GradientsAccumulator::<Aft>::new();
         let mut value = 0.0;
@@ -161,10 +179,36 @@ pub fn train(
     device: &Device,
     progress: &mut dyn FnMut(Progress<'_>),
 ) -> Result<RunState> {
+    train_on(
+        data,
+        cfg,
+        run,
+        resume,
+        std::slice::from_ref(device),
+        progress,
+    )
+}
+
+/// [`train`] on several devices (`aftvo train aft --devices`): each batch's micro-batches
+/// spread over them ([`step`]); the model, the optimizer, the validation and the checkpoints
+/// on the first.
+pub fn train_on(
+    data: &Path,
+    cfg: &AftConfig,
+    run: &RunDir,
+    resume: bool,
+    devices: &[Device],
+    progress: &mut dyn FnMut(Progress<'_>),
+) -> Result<RunState> {
     cfg.validate()
         .map_err(|reason| NnError::Config { path: None, reason })?;
+    let device = devices.first().ok_or_else(|| NnError::Config {
+        path: None,
+        reason: "training needs at least one device".into(),
+    })?;
     let ds = Dataset::open(data)?;
-    let train_device = device.clone().autodiff();
+    let train_devices: Vec<Device> = devices.iter().map(|d| d.clone().autodiff()).collect();
+    let train_device = train_devices[0].clone();
     let (cfg, mut state) = match (resume, run.state()?) {
         (true, Some(state)) => (run.config()?.with_epochs(cfg.train.epochs), state),
         (true, None) => {
@@ -262,12 +306,14 @@ pub fn train(
     let start_epoch = state.history.len() + 1;
     for epoch in start_epoch..=cfg.train.epochs {
         // Everything random in an epoch derives from (seed, epoch): a resumed run repeats it.
-        train_device.seed(
-            cfg.train
-                .seed
-                .wrapping_mul(1_000_003)
-                .wrapping_add(epoch as u64),
-        );
+        for d in &train_devices {
+            d.seed(
+                cfg.train
+                    .seed
+                    .wrapping_mul(1_000_003)
+                    .wrapping_add(epoch as u64),
+            );
+        }
         let mut rng = Rng::derive(cfg.train.seed, epoch as u64);
         let mut drop_rng = Rng::derive(cfg.train.seed ^ DROPOUT_STREAM, epoch as u64);
         let windows = random_windows(
@@ -303,7 +349,7 @@ pub fn train(
                 chunk,
                 &cfg,
                 n_cameras,
-                &train_device,
+                &train_devices,
                 &mut drop_rng,
             );
             if !value.is_finite() {

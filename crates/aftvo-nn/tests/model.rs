@@ -663,6 +663,77 @@ fn the_training_forward_is_burns_forward_with_its_own_dropout() {
 }
 
 #[test]
+#[allow(deprecated)] // burn 0.22 deprecates its ndarray backend: here only a second CPU device
+fn training_on_two_devices_steps_as_one_device() {
+    use burn::module::Module;
+    let _guard = lock();
+    let flex = Device::flex().autodiff();
+    let ndarray = Device::ndarray().autodiff();
+    let cfg = tiny();
+    let windows: Vec<Window> = (0..6)
+        .map(|i| window(6 + 2 * i, 4 + i, 30 + i as u64))
+        .collect();
+    let steps: Vec<usize> = windows.iter().map(Window::steps).collect();
+    // The same initial weights on every run: drawn once on flex, moved to the main device.
+    flex.seed(3);
+    let init = cfg.init(3, &flex);
+    let _ = init.forward(&batch(&windows, &cfg, 3, &flex));
+    let stepped = |devices: &[Device]| {
+        let main = &devices[0];
+        let model = init.clone().fork(main);
+        let mut optim = aftvo_nn::train::adam(&cfg);
+        let mut rng = aftvo_core::rng::Rng::new(1);
+        let mut model = model;
+        let mut losses = Vec::new();
+        for _ in 0..2 {
+            let (m, loss) =
+                aftvo_nn::train::step(model, &mut optim, &windows, &cfg, 3, devices, &mut rng);
+            model = m;
+            losses.push(loss);
+        }
+        // The model stays on the main device (the gradients were moved there).
+        assert!(
+            model.devices().iter().all(|d| d == main),
+            "the stepped model left the main device"
+        );
+        let probe = batch(&windows, &cfg, 3, main);
+        (valid_outputs(model.forward(&probe), &steps), losses)
+    };
+    let (one, one_loss) = stepped(std::slice::from_ref(&flex));
+    for devices in [
+        vec![flex.clone(), ndarray.clone()],
+        vec![ndarray.clone(), flex.clone()],
+    ] {
+        let (two, two_loss) = stepped(&devices);
+        assert!(
+            max_diff(&one, &two) < 1e-4,
+            "two devices: the stepped model differs from one device's by {}",
+            max_diff(&one, &two)
+        );
+        for (a, b) in one_loss.iter().zip(&two_loss) {
+            assert!((a - b).abs() < 1e-4 * a.abs(), "loss {a} vs {b}");
+        }
+    }
+}
+
+#[test]
+fn device_lists_parse_and_refuse_what_they_cannot_use() {
+    let one = aftvo_nn::device::parse_devices("cpu").unwrap();
+    assert_eq!(one, vec![Device::flex()]);
+    for (list, says) in [
+        ("cpu,gpu", "unknown device `gpu`"),
+        ("cpu, flex", "names the device of `flex` twice"),
+        ("cuda:x", "unknown device `cuda:x`"),
+        ("", "unknown device ``"),
+    ] {
+        let err = aftvo_nn::device::parse_devices(list)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(says), "{list}: {err}");
+    }
+}
+
+#[test]
 fn micro_batches_on_threads_step_as_the_whole_batch() {
     let _guard = lock();
     let ad = Device::flex().autodiff();
@@ -686,8 +757,15 @@ fn micro_batches_on_threads_step_as_the_whole_batch() {
         let mut rng = aftvo_core::rng::Rng::new(1);
         let (mut model, mut losses) = (model, Vec::new());
         for _ in 0..2 {
-            let (m, loss) =
-                aftvo_nn::train::step(model, &mut optim, &windows, &cfg, 3, &ad, &mut rng);
+            let (m, loss) = aftvo_nn::train::step(
+                model,
+                &mut optim,
+                &windows,
+                &cfg,
+                3,
+                std::slice::from_ref(&ad),
+                &mut rng,
+            );
             model = m;
             losses.push(loss);
         }

@@ -863,6 +863,8 @@ value_enum! {
         Cuda => Cuda,
         /// LibTorch's CPU kernels through burn's tch backend (build with --features tch)
         Torch => Torch,
+        /// burn's ndarray CPU backend (build with --features ndarray)
+        Ndarray => NdArray,
     }
 }
 
@@ -886,6 +888,12 @@ pub struct TrainArgs {
     /// Camera subset, comma-separated (e.g. CAM_FRONT,CAM_BACK); default all.
     #[arg(long, value_delimiter = ',')]
     pub cameras: Vec<String>,
+    /// Train data-parallel on several devices, comma-separated (e.g. cuda:0,cuda:1): each batch
+    /// is split into at least one micro-batch per device, their gradients summed on the first,
+    /// which holds the model, Adam, validation and checkpoints (burn-train's MultiDevice
+    /// strategy). Names: cpu, torch, ndarray, cuda, cuda:N. Replaces --device.
+    #[arg(long, value_name = "LIST", conflicts_with = "device")]
+    pub devices: Option<String>,
 }
 
 /// The AFT configuration, its overrides and where it runs (`train aft`, `experiment paper`).

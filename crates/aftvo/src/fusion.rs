@@ -25,9 +25,12 @@ pub fn train_aft(a: &TrainArgs) -> Result<()> {
     let (Some(out), Some(data)) = (&a.out, &a.data) else {
         bail!("--data and --out are required")
     };
-    let dev = aftvo_nn::DeviceKind::from(a.model.device).device()?;
+    let devices = match &a.devices {
+        Some(list) => aftvo_nn::device::parse_devices(list)?,
+        None => vec![aftvo_nn::DeviceKind::from(a.model.device).device()?],
+    };
     let run = RunDir::new(out);
-    let state = train_with_progress(data, &cfg, &run, a.resume, &dev)?;
+    let state = train_with_progress(data, &cfg, &run, a.resume, &devices)?;
     eprintln!(
         "best validation loss {:.5}; run in {} (best.safetensors, metrics.csv, loss.png)",
         state.best_val,

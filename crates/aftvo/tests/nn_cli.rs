@@ -88,6 +88,29 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
             .count(),
         4
     );
+    // --devices: a list that cannot be used is refused before anything is written.
+    let run2 = dir.path().join("run2");
+    for (list, says) in [
+        ("cpu,gpu", "unknown device `gpu`"),
+        ("cpu,cpu", "names the device of `cpu` twice"),
+    ] {
+        let r = aftvo(&[
+            "train",
+            "aft",
+            "--data",
+            s(&data),
+            "--config",
+            s(&cfg),
+            "--out",
+            s(&run2),
+            "--devices",
+            list,
+        ]);
+        assert!(!r.status.success(), "--devices {list} was accepted");
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(err.contains(says), "--devices {list}: {err}");
+        assert!(!run2.exists(), "--devices {list} left {}", run2.display());
+    }
 
     // Fuse the test split at the ground-truth stamps: one TUM file per sequence, one pose per stamp.
     let fused = dir.path().join("fused");
