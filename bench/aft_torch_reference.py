@@ -172,7 +172,14 @@ def torch_side(m, t, feature_dim, steps, reps):
         gap = (rerun_decode(ar, memory, pr1, q1, pad1) - cached_decode(ar, memory, pr1, q1, pad1)).abs().max()
     if gap > 1e-4:
         raise SystemExit(f"the cached decoder disagrees with the re-run one by {gap:.2e}")
-    return {"train_windows_per_s": train, "fuse_ms": fuse, "rerun_ms": rerun, "cached_ms": cached}
+    # The rate of one of the window's products, as aftvo's bench times it (5 products per repetition).
+    a_mat = torch.rand(138, m["d_model"], generator=gen)
+    b_mat = torch.rand(m["d_model"], m["d_ff"], generator=gen)
+    with torch.no_grad():
+        per = median_ms(lambda: [a_mat @ b_mat for _ in range(5)], reps) / 5
+    gflop_per_s = 2 * 138 * m["d_model"] * m["d_ff"] / per / 1e6
+    return {"train_windows_per_s": train, "fuse_ms": fuse, "rerun_ms": rerun, "cached_ms": cached,
+            "matmul_gflop_per_s": gflop_per_s}
 
 
 def main():
@@ -215,6 +222,11 @@ def main():
     ca, rt, ct = med(0, "fuse_autoregressive_cached_ms"), med(1, "rerun_ms"), med(1, "cached_ms")
     print(f"one window, autoregressive decoder: aftvo (cached) {ca:.2f} ms; PyTorch re-run {rt:.2f} ms → "
           f"{ca / rt:.2f}; PyTorch cached {ct:.2f} ms → {ca / ct:.2f}")
+    ga, gt = med(0, "matmul_gflop_per_s"), med(1, "matmul_gflop_per_s")
+    g = rows[0][0]["window_gflop"]
+    print(f"matrix products: one window (one-pass decoder) is {g:.2f} GFLOP; a [138 × {m['d_model']}] · "
+          f"[{m['d_model']} × {m['d_ff']}] product runs at {ga:.1f} GFLOP/s in aftvo, {gt:.1f} in PyTorch → "
+          f"the products alone take {g / ga * 1e3:.1f} / {g / gt * 1e3:.1f} ms")
 
 
 if __name__ == "__main__":

@@ -53,8 +53,7 @@ pub fn train_windows_per_s(cfg: &AftConfig, steps: usize, device: &Device) -> Re
     let mut optim = crate::train::adam(cfg);
     let mut rng = aftvo_core::rng::Rng::new(3);
     let mut step = |model: crate::Aft| {
-        let (model, loss) =
-            crate::train::step(
+        let (model, loss) = crate::train::step(
             model,
             &mut optim,
             &windows,
@@ -222,6 +221,52 @@ pub struct AftBench {
     pub fuse_autoregressive_uncached_ms: f64,
     /// Repetitions of each fusing figure.
     pub fuse_reps: usize,
+    /// The matrix products of one window with the one-pass decoder, GFLOP
+    /// ([`window_gflop`]).
+    pub window_gflop: f64,
+    /// The device's rate on one of the window's products (`[tokens, d_model] × [d_model,
+    /// d_ff]`, median of the fusing repetitions), GFLOP/s, measured in this run.
+    pub matmul_gflop_per_s: f64,
+    /// `window_gflop` at that rate: what one window costs in matrix products alone, ms.
+    pub window_matmul_ms: f64,
+}
+
+/// The floating-point operations (2 per multiply-add) of the matrix products of fusing one
+/// window of `tokens` tokens and `steps` steps in one decoder pass: the input embedding,
+/// per encoder layer the four attention projections, the scores and the context, the
+/// feed-forward's two products; per decoder layer the same for the self-attention over the
+/// steps, the cross-attention (queries and output from the steps, keys and values from the
+/// memory) and the feed-forward; the output. Element-wise work (softmax, norms) is left out.
+pub fn window_gflop(cfg: &AftConfig, tokens: usize, steps: usize) -> f64 {
+    let m = &cfg.model;
+    let (n, u, d, ff) = (tokens as f64, steps as f64, m.d_model as f64, m.d_ff as f64);
+    let attention = |q: f64, kv: f64| 2.0 * (2.0 * q * d * d + 2.0 * kv * d * d + 2.0 * q * kv * d);
+    let feed_forward = |rows: f64| 2.0 * 2.0 * rows * d * ff;
+    let encoder = attention(n, n) + feed_forward(n);
+    let decoder = attention(u, u) + attention(u, n) + feed_forward(u);
+    let embed = 2.0 * n * cfg.feature_dim() as f64 * d + 2.0 * u * d * 6.0;
+    (embed + m.encoder_layers as f64 * encoder + m.decoder_layers as f64 * decoder) / 1e9
+}
+
+/// The device's rate (GFLOP/s, median of `reps`) on a `[rows, k] × [k, n]` product.
+pub fn matmul_gflop_per_s(rows: usize, k: usize, n: usize, reps: usize, device: &Device) -> f64 {
+    use burn::tensor::{Distribution, Tensor};
+    let a: Tensor<2> = Tensor::random([rows, k], Distribution::Default, device);
+    let b: Tensor<2> = Tensor::random([k, n], Distribution::Default, device);
+    let once = || {
+        let t0 = Instant::now();
+        let _ = a.clone().matmul(b.clone()).into_data();
+        t0.elapsed().as_secs_f64()
+    };
+    once();
+    // Each repetition times several products (one is ~1–10 ms).
+    let mut rates: Vec<f64> = (0..reps.max(1))
+        .map(|_| {
+            let s: f64 = (0..5).map(|_| once()).sum::<f64>() / 5.0;
+            2.0 * (rows * k * n) as f64 / s / 1e9
+        })
+        .collect();
+    percentile(&mut rates, 0.5)
 }
 
 /// Times the training step and the fusing of one window for `cfg`.
@@ -232,6 +277,7 @@ pub fn bench_aft(
     device: &Device,
 ) -> Result<AftBench> {
     let m = &cfg.model;
+    let rate = matmul_gflop_per_s(TOKENS, m.d_model, m.d_ff, fuse_reps, device);
     Ok(AftBench {
         d_model: m.d_model,
         layers: [m.encoder_layers, m.decoder_layers],
@@ -258,6 +304,9 @@ pub fn bench_aft(
             device,
         )?,
         fuse_reps,
+        window_gflop: window_gflop(cfg, TOKENS, STEPS),
+        matmul_gflop_per_s: rate,
+        window_matmul_ms: window_gflop(cfg, TOKENS, STEPS) / rate * 1e3,
     })
 }
 
@@ -293,5 +342,21 @@ mod tests {
         assert!(ms.is_finite() && ms > 0.0);
         let wps = train_windows_per_s(&cfg, 1, &dev).unwrap();
         assert!(wps.is_finite() && wps > 0.0);
+        let rate = matmul_gflop_per_s(8, 16, 32, 1, &dev);
+        assert!(rate.is_finite() && rate > 0.0);
+    }
+
+    #[test]
+    fn a_paper_size_window_is_4_8_gflop_of_matrix_products() {
+        // By hand, d 512, d_ff 2048, 138 tokens, 20 steps, 39 features: per encoder layer
+        // 4 · 2·138·512² + 2 · 2·138²·512 + 2 · 2·138·512·2048 = 907.3 M; per decoder layer
+        // self-attention 4 · 2·20·512² + 2 · 2·20²·512, cross-attention 2 · 2·20·512² +
+        // 2 · 2·138·512² + 2 · 2·20·138·512, feed-forward 2 · 2·20·512·2048: 298.0 M;
+        // embeddings 2·138·39·512 + 2·20·512·6 = 5.6 M.
+        let cfg = AftConfig::paper();
+        assert_eq!(cfg.feature_dim(), 39);
+        let by_hand = (4.0 * 907.3e6 + 4.0 * 298.0e6 + 5.6e6) / 1e9;
+        let g = window_gflop(&cfg, 138, 20);
+        assert!((g - by_hand).abs() < 0.01, "{g} against {by_hand}");
     }
 }

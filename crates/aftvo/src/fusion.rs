@@ -276,6 +276,16 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         "fusing one window (median of {}): {:.2} ms with the configuration's decoder; the paper's autoregressive decoder {:.2} ms cached, {:.2} ms uncached",
         f.fuse_reps, f.fuse_ms, f.fuse_autoregressive_cached_ms, f.fuse_autoregressive_uncached_ms
     );
+    println!(
+        "matrix products of one window (one-pass decoder): {:.2} GFLOP; a [{} × {}] · [{} × {}] product ran at {:.1} GFLOP/s here, so they alone take {:.1} ms",
+        f.window_gflop,
+        f.tokens,
+        f.d_model,
+        f.d_model,
+        cfg.model.d_ff,
+        f.matmul_gflop_per_s,
+        f.window_matmul_ms
+    );
     if let Some((causal, strided)) = &stream {
         for (name, l) in [
             ("causal (a window per query)", causal),
