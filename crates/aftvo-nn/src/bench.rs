@@ -278,6 +278,7 @@ pub fn bench_aft(
 ) -> Result<AftBench> {
     let m = &cfg.model;
     let rate = matmul_gflop_per_s(TOKENS, m.d_model, m.d_ff, fuse_reps, device);
+    let gflop = window_gflop(cfg, TOKENS, STEPS);
     Ok(AftBench {
         d_model: m.d_model,
         layers: [m.encoder_layers, m.decoder_layers],
@@ -304,9 +305,9 @@ pub fn bench_aft(
             device,
         )?,
         fuse_reps,
-        window_gflop: window_gflop(cfg, TOKENS, STEPS),
+        window_gflop: gflop,
         matmul_gflop_per_s: rate,
-        window_matmul_ms: window_gflop(cfg, TOKENS, STEPS) / rate * 1e3,
+        window_matmul_ms: gflop / rate * 1e3,
     })
 }
 

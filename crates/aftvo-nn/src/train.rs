@@ -208,7 +208,7 @@ pub fn train_on(
     })?;
     let ds = Dataset::open(data)?;
     let train_devices: Vec<Device> = devices.iter().map(|d| d.clone().autodiff()).collect();
-    let train_device = train_devices[0].clone();
+    let train_device = &train_devices[0];
     let (cfg, mut state) = match (resume, run.state()?) {
         (true, Some(state)) => (run.config()?.with_epochs(cfg.train.epochs), state),
         (true, None) => {
@@ -285,7 +285,7 @@ pub fn train_on(
 
     train_device.seed(cfg.train.seed);
     let mut model = cfg
-        .init(n_cameras, &train_device)
+        .init(n_cameras, train_device)
         .with_target_norm(&state.target_norm.mean, &state.target_norm.std)
         .with_residual_norm(&state.residual_norm.mean, &state.residual_norm.std);
     let mut optim = adam(&cfg);

@@ -662,6 +662,26 @@ fn the_training_forward_is_burns_forward_with_its_own_dropout() {
     assert!(max_diff(&run(5), &plain) > 1e-3);
 }
 
+/// Two training steps of `model` on `windows` (a fresh Adam, dropout stream 1) on `devices`:
+/// the stepped model and the two losses.
+fn two_steps(
+    mut model: aftvo_nn::Aft,
+    windows: &[Window],
+    cfg: &AftConfig,
+    devices: &[Device],
+) -> (aftvo_nn::Aft, Vec<f64>) {
+    let mut optim = aftvo_nn::train::adam(cfg);
+    let mut rng = aftvo_core::rng::Rng::new(1);
+    let mut losses = Vec::new();
+    for _ in 0..2 {
+        let (m, loss) =
+            aftvo_nn::train::step(model, &mut optim, windows, cfg, 3, devices, &mut rng);
+        model = m;
+        losses.push(loss);
+    }
+    (model, losses)
+}
+
 #[test]
 #[allow(deprecated)] // burn 0.22 deprecates its ndarray backend: here only a second CPU device
 fn training_on_two_devices_steps_as_one_device() {
@@ -680,17 +700,7 @@ fn training_on_two_devices_steps_as_one_device() {
     let _ = init.forward(&batch(&windows, &cfg, 3, &flex));
     let stepped = |devices: &[Device]| {
         let main = &devices[0];
-        let model = init.clone().fork(main);
-        let mut optim = aftvo_nn::train::adam(&cfg);
-        let mut rng = aftvo_core::rng::Rng::new(1);
-        let mut model = model;
-        let mut losses = Vec::new();
-        for _ in 0..2 {
-            let (m, loss) =
-                aftvo_nn::train::step(model, &mut optim, &windows, &cfg, 3, devices, &mut rng);
-            model = m;
-            losses.push(loss);
-        }
+        let (model, losses) = two_steps(init.clone().fork(main), &windows, &cfg, devices);
         // The model stays on the main device (the gradients were moved there).
         assert!(
             model.devices().iter().all(|d| d == main),
@@ -753,22 +763,7 @@ fn micro_batches_on_threads_step_as_the_whole_batch() {
         // burn initialises parameters lazily, in the order of first use: use them all once
         // in the same order in both runs.
         let _ = model.forward(&probe);
-        let mut optim = aftvo_nn::train::adam(&cfg);
-        let mut rng = aftvo_core::rng::Rng::new(1);
-        let (mut model, mut losses) = (model, Vec::new());
-        for _ in 0..2 {
-            let (m, loss) = aftvo_nn::train::step(
-                model,
-                &mut optim,
-                &windows,
-                &cfg,
-                3,
-                std::slice::from_ref(&ad),
-                &mut rng,
-            );
-            model = m;
-            losses.push(loss);
-        }
+        let (model, losses) = two_steps(model, &windows, &cfg, std::slice::from_ref(&ad));
         (valid_outputs(model.forward(&probe), &steps), losses)
     };
     let (whole, whole_loss) = stepped(1);

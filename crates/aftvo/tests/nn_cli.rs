@@ -29,17 +29,21 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
     let cfg = dir.path().join("tiny.toml");
     std::fs::write(&cfg, TINY_AFT).unwrap();
     let run = dir.path().join("run");
-    let out = aftvo(&[
-        "train",
-        "aft",
-        "--data",
-        s(&data),
-        "--config",
-        s(&cfg),
-        "--out",
-        s(&run),
-    ]);
-    ok(&out);
+    // `aftvo train aft` of the tiny configuration on `data` into `out`, with `extra` flags.
+    let train = |out: &Path, extra: &[&str]| {
+        let base = [
+            "train",
+            "aft",
+            "--data",
+            s(&data),
+            "--config",
+            s(&cfg),
+            "--out",
+            s(out),
+        ];
+        aftvo(&[&base[..], extra].concat())
+    };
+    ok(&train(&run, &[]));
     for f in [
         "config.toml",
         "run.json",
@@ -54,33 +58,8 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
     let csv = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
     assert_eq!(csv.lines().count(), 3, "{csv}");
     // An existing run is not overwritten; --resume with more epochs continues it.
-    assert!(
-        !aftvo(&[
-            "train",
-            "aft",
-            "--data",
-            s(&data),
-            "--config",
-            s(&cfg),
-            "--out",
-            s(&run)
-        ])
-        .status
-        .success()
-    );
-    ok(&aftvo(&[
-        "train",
-        "aft",
-        "--data",
-        s(&data),
-        "--config",
-        s(&cfg),
-        "--out",
-        s(&run),
-        "--resume",
-        "--epochs",
-        "3",
-    ]));
+    assert!(!train(&run, &[]).status.success());
+    ok(&train(&run, &["--resume", "--epochs", "3"]));
     assert_eq!(
         std::fs::read_to_string(run.join("metrics.csv"))
             .unwrap()
@@ -94,18 +73,7 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
         ("cpu,gpu", "unknown device `gpu`"),
         ("cpu,cpu", "names the device of `cpu` twice"),
     ] {
-        let r = aftvo(&[
-            "train",
-            "aft",
-            "--data",
-            s(&data),
-            "--config",
-            s(&cfg),
-            "--out",
-            s(&run2),
-            "--devices",
-            list,
-        ]);
+        let r = train(&run2, &["--devices", list]);
         assert!(!r.status.success(), "--devices {list} was accepted");
         let err = String::from_utf8_lossy(&r.stderr);
         assert!(err.contains(says), "--devices {list}: {err}");
