@@ -11,22 +11,23 @@ use aftvo_nn::mdn::MdnConfig;
 use aftvo_nn::mdn::data::{Stream, load_streams};
 use aftvo_nn::mdn::model::MdnVo;
 use aftvo_nn::mdn::predict::{MdnEval, PairPrediction, evaluate, predict_stream, stream_norm};
-use aftvo_nn::mdn::train::{MdnProgress, MdnRun, MdnState, train_mdn};
+use aftvo_nn::mdn::train::{MdnProgress, MdnRun, MdnState, train_mdn_on};
 use indicatif::{MultiProgress, ProgressBar};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-/// Trains MDN-VO with progress bars and a line per epoch on stderr.
+/// Trains MDN-VO with progress bars and a line per epoch on stderr, on `devices` (the first
+/// holds the model; [`train_mdn_on`]).
 pub fn train_mdn_with_progress(
     data: &Path,
     cfg: &MdnConfig,
     run: &MdnRun,
     resume: bool,
     init: Option<&Path>,
-    dev: &Device,
+    devices: &[Device],
 ) -> Result<MdnState> {
-    train_with_lines(data, cfg, run, resume, init, dev, &Lines::new(""))
+    train_with_lines(data, cfg, run, resume, init, devices, &Lines::new(""))
 }
 
 /// Where a training's lines and bars go: stderr, or above the bars of several trainings at
@@ -70,12 +71,12 @@ fn train_with_lines(
     run: &MdnRun,
     resume: bool,
     init: Option<&Path>,
-    dev: &Device,
+    devices: &[Device],
     lines: &Lines,
 ) -> Result<MdnState> {
     let mut current: Option<ProgressBar> = None;
     let epochs = cfg.train.epochs;
-    let state = train_mdn(data, cfg, run, resume, init, dev, &mut |p| match p {
+    let state = train_mdn_on(data, cfg, run, resume, init, devices, &mut |p| match p {
         MdnProgress::Loading {
             split,
             streams,
@@ -157,14 +158,15 @@ pub fn default_jobs(micro_batches: usize) -> usize {
 /// (each on its own thread; burn's CPU kernels use one core for much of a small network's step,
 /// so two trainings side by side make 1.4–1.8× the pairs per second of one on two cores). With
 /// `resume`, finished networks are skipped and unfinished ones continue. The networks do not
-/// depend on `jobs`. Returns the cameras; the first error, after the other trainings end.
+/// depend on `jobs`. Each training runs on all of `devices` ([`train_mdn_on`]). Returns the
+/// cameras; the first error, after the other trainings end.
 pub fn train_per_camera(
     data: &Path,
     cfg: &MdnConfig,
     out: &Path,
     resume: bool,
     init: Option<&Path>,
-    dev: &Device,
+    devices: &[Device],
     jobs: usize,
 ) -> Result<Vec<String>> {
     let cameras = if cfg.train.cameras.is_empty() {
@@ -210,7 +212,7 @@ pub fn train_per_camera(
                         one.train.cameras = vec![cam.clone()];
                         let lines = lines.labelled(cam);
                         lines.line(&format!("training in {}", run.run.dir.display()));
-                        let r = train_with_lines(data, &one, run, *resume, init, dev, &lines);
+                        let r = train_with_lines(data, &one, run, *resume, init, devices, &lines);
                         match r {
                             Ok(s) => lines.line(&format!("best validation NLL {:.4}", s.best_val)),
                             Err(e) => {

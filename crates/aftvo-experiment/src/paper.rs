@@ -406,7 +406,15 @@ pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::
             "· training one MDN-VO network per camera ({what} each) in {}",
             run.run.dir.display()
         );
-        train_per_camera(&images, &im.mdn, &run.run.dir, true, None, &dev, im.jobs)?;
+        train_per_camera(
+            &images,
+            &im.mdn,
+            &run.run.dir,
+            true,
+            None,
+            std::slice::from_ref(&dev),
+            im.jobs,
+        )?;
     } else {
         let done = run.state()?.map_or(0, |s| s.history.len());
         if done < im.mdn.train.epochs {
@@ -414,7 +422,14 @@ pub fn demo_images(d: &Demo, im: &ImageDemo) -> Result<(Outcome, aftvo_nn::mdn::
                 "· training MDN-VO, one network for every camera ({what}) in {}",
                 run.run.dir.display()
             );
-            train_mdn_with_progress(&images, &im.mdn, &run, done > 0, None, &dev)?;
+            train_mdn_with_progress(
+                &images,
+                &im.mdn,
+                &run,
+                done > 0,
+                None,
+                std::slice::from_ref(&dev),
+            )?;
         }
     }
     let data = d.out.join("data");

@@ -708,21 +708,24 @@ fn random_batch(
     (px, y, flow, mask)
 }
 
-/// The batch of [`random_batch`] split into `parts` micro-batches.
+/// The batch of [`random_batch`] split into `parts` micro-batches, part `k` on
+/// `part_device(devices, k)`.
 fn micro_batches(
     cfg: &MdnConfig,
     data: &(Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>),
     b: usize,
     l: usize,
     parts: usize,
-    dev: &Device,
+    devices: &[Device],
 ) -> Vec<aftvo_nn::mdn::train::MicroBatch> {
     let [w, h] = cfg.model.input;
     let (w, h) = (w as usize, h as usize);
     let [fw, fh] = cfg.flow_cells();
     aftvo_nn::mdn::train::micro_batch_ranges(b, parts)
         .into_iter()
-        .map(|r| {
+        .enumerate()
+        .map(|(k, r)| {
+            let dev = aftvo_nn::mdn::train::part_device(devices, k);
             let (c0, n) = (r.start, r.len());
             let cut = |v: &[f32], k: usize| v[c0 * k..(c0 + n) * k].to_vec();
             let flow = (
@@ -748,68 +751,108 @@ fn micro_batches(
         .collect()
 }
 
-#[test]
-fn micro_batches_take_the_whole_batchs_step() {
+/// What one training step did to a network.
+struct Stepped {
+    /// The network's outputs (the encoder's features, the flow head's cells) before the step.
+    before: Vec<f32>,
+    /// The same after it.
+    after: Vec<f32>,
+    /// conv1's running mean after it (with batch norm).
+    running_mean: Option<Vec<f32>>,
+    /// The step's NLL and flow loss.
+    losses: Vec<f32>,
+}
+
+/// One training step (a fresh Adam at 1e-3, dropout stream 1) of a network drawn with seed 5 on
+/// flex and moved to `devices[0]`, on the batch of [`random_batch`] (4 clips of 3 pairs, seed 9)
+/// in `parts` micro-batches over `devices`.
+fn one_step(cfg: &MdnConfig, parts: usize, devices: &[Device]) -> Stepped {
     use aftvo_nn::mdn::model::MdnVo;
-    use aftvo_nn::mdn::train::train_step;
+    use aftvo_nn::mdn::train::{Materialise, train_step};
     use burn::module::Module;
     use burn::optim::AdamConfig;
-    let _g = lock();
-    let dev = Device::flex();
-    let ad = dev.clone().autodiff();
     let (b, l) = (4, 3);
-    // One step from the same weights, the batch whole and in parts: the network's outputs after
-    // it (the encoder's features, the flow head's cells) and conv1's running mean.
-    let after =
-        |cfg: &MdnConfig, parts: usize| -> (Vec<f32>, Vec<f32>, Option<Vec<f32>>, Vec<f32>) {
-            ad.seed(5);
-            let model = MdnVo::new(cfg, &ad);
-            let data = random_batch(cfg, b, l, 9);
-            let probe = Tensor::from_data(
-                TensorData::new(data.0[..l * 6 * 64 * 36].to_vec(), [l, 6, 36, 64]),
-                &dev,
-            );
-            let before = floats(model.valid().features_and_flow(probe.clone()).0);
-            let mut optim = AdamConfig::new().init();
-            let mut rng = aftvo_core::rng::Rng::new(1);
-            let batches = micro_batches(cfg, &data, b, l, parts, &ad);
-            let (model, loss) = train_step(
-                model, &mut optim, batches, l, &cfg.train, 1e-3, &mut rng, &ad,
-            );
-            assert!(
-                loss.nll.is_finite() && loss.flow.unwrap().is_finite(),
-                "{loss:?}"
-            );
-            let v = model.valid();
-            let (f, flow) = v.features_and_flow(probe);
-            let bn = v
-                .encoder
-                .conv1
-                .bn
-                .as_ref()
-                .map(|bn| floats(bn.running_mean.value()));
-            let mut out = floats(f);
-            out.extend(floats(flow.unwrap()));
-            (
-                before,
-                out,
-                bn,
-                vec![loss.nll as f32, loss.flow.unwrap() as f32],
-            )
-        };
+    let ad = Device::flex().autodiff();
+    ad.seed(5);
+    let model = MdnVo::new(cfg, &ad);
+    // burn draws a parameter at its first use, and a fork of an undrawn one draws its own.
+    model.visit(&mut Materialise);
+    let model = model.fork(&devices[0]);
+    let data = random_batch(cfg, b, l, 9);
+    // The inference network's outputs on the first clip, on the device it lives on.
+    let outputs = |m: &MdnVo| {
+        let v = m.valid();
+        let dev = &v.devices()[0];
+        let probe = Tensor::from_data(
+            TensorData::new(data.0[..l * 6 * 64 * 36].to_vec(), [l, 6, 36, 64]),
+            dev,
+        );
+        let (f, flow) = v.features_and_flow(probe);
+        let mut out = floats(f);
+        out.extend(floats(flow.unwrap()));
+        let bn = v
+            .encoder
+            .conv1
+            .bn
+            .as_ref()
+            .map(|bn| floats(bn.running_mean.value()));
+        (out, bn)
+    };
+    let (before, _) = outputs(&model);
+    let mut optim = AdamConfig::new().init();
+    let mut rng = aftvo_core::rng::Rng::new(1);
+    let batches = micro_batches(cfg, &data, b, l, parts, devices);
+    let (model, loss) = train_step(
+        model, &mut optim, batches, l, &cfg.train, 1e-3, &mut rng, devices,
+    );
+    assert!(
+        loss.nll.is_finite() && loss.flow.unwrap().is_finite(),
+        "{loss:?}"
+    );
+    assert!(
+        model.devices().iter().all(|d| d == &devices[0]),
+        "the stepped network left the main device: {:?} against {:?}",
+        model.devices(),
+        devices[0]
+    );
+    let (after, running_mean) = outputs(&model);
+    Stepped {
+        before,
+        after,
+        running_mean,
+        losses: vec![loss.nll as f32, loss.flow.unwrap() as f32],
+    }
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max)
+}
+
+/// The flow configuration of [`tiny_cfg`] (correlation, flow head fed forward, flow loss).
+fn tiny_flow_cfg(batch_norm: bool) -> MdnConfig {
     let mut cfg = tiny_cfg();
-    cfg.model.batch_norm = false;
+    cfg.model.batch_norm = batch_norm;
     cfg.model.correlation = 2;
     cfg.model.flow_head = true;
     cfg.model.flow_feed = true;
     cfg.train.flow_weight = 10.0;
-    let (before, whole, _, loss1) = after(&cfg, 1);
-    let max_diff = |a: &[f32], b: &[f32]| {
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0f32, f32::max)
+    cfg
+}
+
+#[test]
+fn micro_batches_take_the_whole_batchs_step() {
+    let _g = lock();
+    let ad = [Device::flex().autodiff()];
+    let after = |cfg: &MdnConfig, parts: usize| {
+        let s = one_step(cfg, parts, &ad);
+        (s.before, s.after, s.running_mean, s.losses)
     };
+    let mut cfg = tiny_flow_cfg(false);
+    let (before, whole, _, loss1) = after(&cfg, 1);
     let moved = max_diff(&before, &whole);
     assert!(moved > 1e-3, "the step moves the outputs: {moved}");
     for parts in [2, 3] {
@@ -842,4 +885,47 @@ fn micro_batches_take_the_whole_batchs_step() {
     );
     assert_eq!(a, again, "micro-batches are deterministic");
     assert_eq!(bn2b.unwrap(), bn2);
+}
+
+#[test]
+#[allow(deprecated)] // burn 0.22 deprecates its ndarray backend: here only a second CPU device
+fn training_on_two_devices_steps_as_one_device() {
+    let _g = lock();
+    let flex = Device::flex().autodiff();
+    let ndarray = Device::ndarray().autodiff();
+    for batch_norm in [false, true] {
+        let cfg = tiny_flow_cfg(batch_norm);
+        // One device with the batch in two micro-batches: the split two devices make.
+        let one = one_step(&cfg, 2, std::slice::from_ref(&flex));
+        let moved = max_diff(&one.before, &one.after);
+        assert!(moved > 1e-3, "the step moves the outputs: {moved}");
+        for devices in [
+            [flex.clone(), ndarray.clone()],
+            [ndarray.clone(), flex.clone()],
+        ] {
+            let two = one_step(&cfg, 2, &devices);
+            let start = max_diff(&one.before, &two.before);
+            assert!(start < 1e-5, "the same network on both backends: {start}");
+            let d = max_diff(&one.after, &two.after);
+            assert!(
+                d < 2e-3 * moved,
+                "batch norm {batch_norm}: two devices' step is {d} off one device's (it moved the outputs {moved})"
+            );
+            assert!(
+                max_diff(&one.losses, &two.losses) < 1e-4,
+                "losses {:?} against {:?}",
+                two.losses,
+                one.losses
+            );
+            if batch_norm {
+                let (a, b) = (one.running_mean.as_ref(), two.running_mean.as_ref());
+                let (a, b) = (a.unwrap(), b.unwrap());
+                assert!(a.iter().any(|v| v.abs() > 1e-4), "the running mean moved");
+                assert!(
+                    max_diff(a, b) < 1e-6,
+                    "conv1's running mean on two devices: {b:?} against {a:?}"
+                );
+            }
+        }
+    }
 }

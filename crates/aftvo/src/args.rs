@@ -1187,6 +1187,14 @@ pub struct TrainMdnArgs {
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     pub device: DeviceArg,
+    /// Train data-parallel on several devices, comma-separated (e.g. cuda:0,cuda:1): each batch
+    /// is split into at least one micro-batch of whole clips per device, their gradients and
+    /// batch-norm running statistics summed on the first, which holds the model, Adam,
+    /// validation and checkpoints (burn-train's MultiDevice strategy; batch norm normalises
+    /// each micro-batch by its own statistics, as DistributedDataParallel without
+    /// SyncBatchNorm). Names: cpu, torch, ndarray, cuda, cuda:N. Replaces --device.
+    #[arg(long, value_name = "LIST", conflicts_with = "device")]
+    pub devices: Option<String>,
 }
 
 /// `aftvo predict mdn`.

@@ -47,7 +47,10 @@ pub fn train(a: &TrainMdnArgs) -> Result<()> {
     let (Some(out), Some(data)) = (&a.out, &a.data) else {
         bail!("--data and --out are required")
     };
-    let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
+    let devices = match &a.devices {
+        Some(list) => aftvo_nn::device::parse_devices(list)?,
+        None => vec![aftvo_nn::DeviceKind::from(a.device).device()?],
+    };
     if a.per_camera {
         let cameras = aftvo_experiment::mdn::train_per_camera(
             data,
@@ -55,9 +58,9 @@ pub fn train(a: &TrainMdnArgs) -> Result<()> {
             out,
             a.resume,
             a.init.as_deref(),
-            &dev,
+            &devices,
             a.jobs.map_or_else(
-                || aftvo_experiment::mdn::default_jobs(cfg.train.micro_batches),
+                || aftvo_experiment::mdn::default_jobs(cfg.train.micro_batches.max(devices.len())),
                 usize::from,
             ),
         )?;
@@ -77,7 +80,7 @@ pub fn train(a: &TrainMdnArgs) -> Result<()> {
         &run,
         a.resume,
         a.init.as_deref(),
-        &dev,
+        &devices,
     )?;
     eprintln!(
         "best validation NLL {:.4}; run in {} (best.safetensors, metrics.csv); next: aftvo predict mdn --run {} --data {} --out DIR",

@@ -498,6 +498,36 @@ fn every_bad_input_ends_quickly_with_a_message_and_no_panic() {
             Expect::Refuse(&["train.epochs"]),
         ),
         case(
+            "train mdn --devices cpu,gpu",
+            &[
+                "train",
+                "mdn",
+                "--data",
+                s(&data),
+                "--devices",
+                "cpu,gpu",
+                "--out",
+                s(&d.join("m1")),
+            ],
+            Expect::Refuse(&["unknown device `gpu`"]),
+        ),
+        case(
+            "train mdn --devices with --device",
+            &[
+                "train",
+                "mdn",
+                "--data",
+                s(&data),
+                "--device",
+                "cpu",
+                "--devices",
+                "cpu",
+                "--out",
+                s(&d.join("m2")),
+            ],
+            Expect::Refuse(&["--devices", "cannot be used with"]),
+        ),
+        case(
             "train: unknown key",
             &[
                 "train",

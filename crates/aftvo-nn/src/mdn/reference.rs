@@ -210,7 +210,7 @@ pub fn throughput(
             &cfg.train,
             cfg.train.lr,
             &mut drop_rng,
-            &ad,
+            std::slice::from_ref(&ad),
         )
         .0
     };

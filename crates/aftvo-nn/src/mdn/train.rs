@@ -194,7 +194,7 @@ pub fn scheduled_lr(t: &super::config::MdnTrainConfig, step: usize, steps: usize
 
 /// Initialises every lazy parameter of a module (burn draws a parameter's initial value at its
 /// first use).
-pub(crate) struct Materialise;
+pub struct Materialise;
 
 impl burn::module::ModuleVisitor for Materialise {
     fn visit_float<const D: usize>(
@@ -258,13 +258,18 @@ pub struct StepLoss {
     pub flow: Option<f64>,
 }
 
-/// Sets a module's float tensors (here: one running statistic) to a value.
-struct SetTo(TensorData);
+/// The device of micro-batch `i` on `devices` (the parts go round the devices in turn).
+pub fn part_device(devices: &[Device], i: usize) -> &Device {
+    &devices[i % devices.len()]
+}
 
-impl ModuleMapper for SetTo {
+/// Sets a module's float tensors (here: one running statistic) to a value on a device.
+struct SetTo<'a>(TensorData, &'a Device);
+
+impl ModuleMapper for SetTo<'_> {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let (id, t, _) = param.consume();
-        Param::initialized(id, Tensor::from_data(self.0.clone(), &t.device()))
+        let (id, _, _) = param.consume();
+        Param::initialized(id, Tensor::from_data(self.0.clone(), self.1))
     }
 }
 
@@ -280,6 +285,11 @@ impl ModuleMapper for SetTo {
 /// batch norm normalises each part by its own statistics (as PyTorch's
 /// `DistributedDataParallel` without `SyncBatchNorm`) and its running statistics become the
 /// parts' average (for equal parts, the whole batch's running mean; tested).
+///
+/// Several `devices` (autodiff devices; the model and the optimizer live on the first) are
+/// burn-train's `MultiDevice` strategy, as the AFT's [`crate::train::step`]: part `i` (built on
+/// `devices[i % n]`, see [`part_device`]) runs on a fork of the parameters there, and its
+/// gradients and running statistics are moved to the first device before they are summed.
 #[allow(clippy::too_many_arguments)]
 pub fn train_step(
     model: MdnVo,
@@ -289,13 +299,15 @@ pub fn train_step(
     cfg: &super::config::MdnTrainConfig,
     lr: f64,
     dropout: &mut Rng,
-    device: &Device,
+    devices: &[Device],
 ) -> (MdnVo, StepLoss) {
+    let main = devices.first().expect("training needs a device");
     // One part: its objective (weighted by its share), gradients, NLL and flow loss (weighted).
     let run = |m: &MdnVo,
                p: MicroBatch,
                (share, flow_share): (f64, f64),
-               rng: &mut Rng|
+               rng: &mut Rng,
+               device: &Device|
      -> (GradientsParams, f64, Option<f64>) {
         let (mix, flow) = m.forward_with_flow(p.pairs, &p.codes, l, Some(rng));
         let y = m.standardise(p.targets, &p.codes);
@@ -313,15 +325,17 @@ pub fn train_step(
             flow_value = Some(f.clone().into_scalar::<f32>() as f64 * flow_share);
             loss = loss + f.mul_scalar(cfg.flow_weight * flow_share);
         }
-        (
-            GradientsParams::from_grads(loss.backward(), m),
-            value * share,
-            flow_value,
-        )
+        let grads = GradientsParams::from_grads(loss.backward(), m);
+        let grads = if device == main {
+            grads
+        } else {
+            grads.to_device(main, m)
+        };
+        (grads, value * share, flow_value)
     };
     if parts.len() == 1 {
         let p = parts.into_iter().next().expect("one part");
-        let (grads, nll, flow) = run(&model, p, (1.0, 1.0), dropout);
+        let (grads, nll, flow) = run(&model, p, (1.0, 1.0), dropout, main);
         return (optim.step(lr, model, grads), StepLoss { nll, flow });
     }
     // Each part's share of the batch: of its pairs, and of the flow loss's covered cells.
@@ -352,8 +366,9 @@ pub fn train_step(
     let work: Vec<(MicroBatch, (f64, f64), u64, MdnVo)> = parts
         .into_iter()
         .zip(shares)
-        .map(|(p, s)| {
-            let mut fork = model.clone().fork(device);
+        .enumerate()
+        .map(|(i, (p, s))| {
+            let mut fork = model.clone().fork(part_device(devices, i));
             // Running statistics of its own: burn's `RunningState` is shared by clones and
             // averages updates per thread, which would make the result depend on which worker
             // ran which part.
@@ -370,16 +385,22 @@ pub fn train_step(
     type Stats = Vec<Option<(Tensor<1>, Tensor<1>)>>;
     let results: Vec<(GradientsParams, f64, Option<f64>, Stats)> = work
         .into_par_iter()
-        .map(|(p, s, seed, fork)| {
-            let (g, v, f) = run(&fork, p, s, &mut Rng::new(seed));
+        .enumerate()
+        .map(|(i, (p, s, seed, fork))| {
+            let device = part_device(devices, i);
+            let (g, v, f) = run(&fork, p, s, &mut Rng::new(seed), device);
             // Read on the thread that updated them (`value_sync` folds in this thread's update).
             let stats = fork
                 .encoder
                 .blocks()
                 .iter()
                 .map(|b| {
-                    b.bn.as_ref()
-                        .map(|bn| (bn.running_mean.value_sync(), bn.running_var.value_sync()))
+                    b.bn.as_ref().map(|bn| {
+                        (
+                            bn.running_mean.value_sync().to_device(main),
+                            bn.running_var.value_sync().to_device(main),
+                        )
+                    })
                 })
                 .collect();
             (g, v, f, stats)
@@ -405,7 +426,9 @@ pub fn train_step(
         });
     }
     let mut model = optim.step(lr, model, acc.grads());
-    let avg = |x: Tensor<1>| SetTo(x.div_scalar(n).into_data());
+    // On the main device: the forks' running statistics were clones of the model's, which burn
+    // shares between clones, so forking one to another device moved the model's too.
+    let avg = |x: Tensor<1>| SetTo(x.div_scalar(n).into_data(), main);
     for (b, sum) in model
         .encoder
         .blocks_mut()
@@ -475,6 +498,34 @@ pub fn train_mdn(
     device: &Device,
     progress: &mut dyn FnMut(MdnProgress<'_>),
 ) -> Result<MdnState> {
+    train_mdn_on(
+        data,
+        cfg,
+        run,
+        resume,
+        init,
+        std::slice::from_ref(device),
+        progress,
+    )
+}
+
+/// [`train_mdn`] on several devices (`aftvo train mdn --devices`): each batch is split into at
+/// least one micro-batch of whole clips per device, built on its device ([`part_device`]), their
+/// gradients and batch-norm running statistics summed on the first, which holds the model,
+/// Adam, validation and checkpoints ([`train_step`]). One device is [`train_mdn`].
+pub fn train_mdn_on(
+    data: &Path,
+    cfg: &MdnConfig,
+    run: &MdnRun,
+    resume: bool,
+    init: Option<&Path>,
+    devices: &[Device],
+    progress: &mut dyn FnMut(MdnProgress<'_>),
+) -> Result<MdnState> {
+    let device = devices.first().ok_or_else(|| NnError::Config {
+        path: None,
+        reason: "training needs at least one device".into(),
+    })?;
     cfg.validate()
         .map_err(|reason| NnError::Config { path: None, reason })?;
     let ds = Dataset::open(data)?;
@@ -557,7 +608,8 @@ pub fn train_mdn(
         }
     };
     let val_streams = if val.is_empty() { &train } else { &val };
-    let train_device = device.clone().autodiff();
+    let train_devices: Vec<Device> = devices.iter().map(|d| d.clone().autodiff()).collect();
+    let train_device = &train_devices[0];
     let mut model = {
         // The backend's random generator is one for the process: seeding it and drawing the
         // initial weights (burn draws them lazily, at a parameter's first use: all of them
@@ -565,7 +617,7 @@ pub fn train_mdn(
         static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
         let _one = INIT.lock().unwrap_or_else(|p| p.into_inner());
         train_device.seed(cfg.train.seed);
-        let model = MdnVo::new(&cfg, &train_device);
+        let model = MdnVo::new(&cfg, train_device);
         model.visit(&mut Materialise);
         model
     }
@@ -615,12 +667,17 @@ pub fn train_mdn(
         let (mut sum, mut pairs, mut flow_sum) = (0.0, 0usize, 0.0);
         let per_epoch = batches.len();
         for (i, chunk) in batches.into_iter().enumerate() {
-            let parts = micro_batch_ranges(chunk.len(), cfg.train.micro_batches)
-                .into_iter()
-                .map(|r| {
-                    MicroBatch::of_clips(&model, &train, &chunk[r], &cfg, with_flow, &train_device)
-                })
-                .collect::<Result<Vec<_>>>()?;
+            let parts = micro_batch_ranges(
+                chunk.len(),
+                cfg.train.micro_batches.max(train_devices.len()),
+            )
+            .into_iter()
+            .enumerate()
+            .map(|(k, r)| {
+                let on = part_device(&train_devices, k);
+                MicroBatch::of_clips(&model, &train, &chunk[r], &cfg, with_flow, on)
+            })
+            .collect::<Result<Vec<_>>>()?;
             let step = (epoch - 1) * per_epoch + i;
             let lr = scheduled_lr(&cfg.train, step, cfg.train.epochs * per_epoch);
             let (next, losses) = train_step(
@@ -631,7 +688,7 @@ pub fn train_mdn(
                 &cfg.train,
                 lr,
                 &mut dropout,
-                &train_device,
+                &train_devices,
             );
             model = next;
             let value = losses.nll;
