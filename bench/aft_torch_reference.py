@@ -8,8 +8,9 @@ random values of the configuration's feature width), the same thread count:
 
 - training step: teacher-forced forward with dropout on, the paper's loss (translation MSE +
   omega × rotation MSE), backward, Adam — windows per second at the configuration's batch size;
-- fusing one window at batch 1 (encoder + every decoder step) with the configuration's decoder
-  (`feedback = "none"`: one pass);
+- fusing one window at batch 1 (encoder + every decoder step) with the decoder in one pass
+  (teacher-forced inputs; aftvo's `fuse_one_pass_ms`, `feedback = "none"`, whatever the
+  configuration's decoder);
 - the paper's autoregressive decoder (`feedback = "outputs"`) as a PyTorch user writes it,
   `nn.TransformerDecoder` re-run over the whole prefix at every step, and a key/value-cached one
   (each layer's self-attention keys and values kept, the memory's cross-attention keys and values
@@ -62,6 +63,12 @@ def window_tensors(m, feature_dim, batch, gen):
     prior = 0.2 * torch.randn(batch, STEPS, 12, generator=gen)
     decoder_in = torch.cat([torch.zeros(batch, 1, 6), targets[:, :-1]], dim=1)
     return features, token_pos, token_camera, token_pad, decoder_in, query_pos, targets, prior
+
+
+def one_pass(ours):
+    """aftvo's one-window time with the decoder in one pass (older binaries: `fuse_ms`, which is
+    the one-pass figure only for configurations without feedback)."""
+    return ours.get("fuse_one_pass_ms", ours["fuse_ms"])
 
 
 def model(m, feature_dim, feedback=None, dropout=0.0):
@@ -207,7 +214,7 @@ def main():
         theirs = torch_side(m, t, ours["features"], a.steps, a.reps)
         rows.append((ours, theirs))
         print(f"round {r + 1}: training aftvo {ours['train_windows_per_s']:.2f} / torch "
-              f"{theirs['train_windows_per_s']:.2f} windows/s; one window aftvo {ours['fuse_ms']:.1f} / torch "
+              f"{theirs['train_windows_per_s']:.2f} windows/s; one window, one pass aftvo {one_pass(ours):.1f} / torch "
               f"{theirs['fuse_ms']:.1f} ms; autoregressive aftvo cached {ours['fuse_autoregressive_cached_ms']:.1f}"
               f" / torch re-run {theirs['rerun_ms']:.1f}, cached {theirs['cached_ms']:.1f} ms", flush=True)
     med = lambda side, key: statistics.median(row[side][key] for row in rows)
@@ -217,8 +224,9 @@ def main():
     tr_a, tr_t = med(0, "train_windows_per_s"), med(1, "train_windows_per_s")
     print(f"training step: aftvo {tr_a:.2f}, PyTorch {tr_t:.2f} windows/s → aftvo time / PyTorch time = "
           f"{tr_t / tr_a:.2f}")
-    fa, ft = med(0, "fuse_ms"), med(1, "fuse_ms")
-    print(f"one window, configuration's decoder: aftvo {fa:.2f} ms, PyTorch {ft:.2f} ms → {fa / ft:.2f}")
+    fa = statistics.median(one_pass(row[0]) for row in rows)
+    ft = med(1, "fuse_ms")
+    print(f"one window, decoder in one pass: aftvo {fa:.2f} ms, PyTorch {ft:.2f} ms → {fa / ft:.2f}")
     ca, rt, ct = med(0, "fuse_autoregressive_cached_ms"), med(1, "rerun_ms"), med(1, "cached_ms")
     print(f"one window, autoregressive decoder: aftvo (cached) {ca:.2f} ms; PyTorch re-run {rt:.2f} ms → "
           f"{ca / rt:.2f}; PyTorch cached {ct:.2f} ms → {ca / ct:.2f}")

@@ -105,6 +105,36 @@ pub fn fuse_window_ms(
     Ok(percentile(&mut times, 0.5))
 }
 
+/// Median time (ms) to encode one window at batch 1 (batching, the encoder, reading the memory
+/// back) over `reps` repetitions after a warm-up: the encoder's share of [`fuse_window_ms`].
+pub fn encode_window_ms(cfg: &AftConfig, reps: usize, device: &Device) -> Result<f64> {
+    device.seed(1);
+    let model = cfg.init(CAMERAS, device);
+    let w = random_windows(cfg, 1, 5);
+    let once = || -> Result<f64> {
+        let t0 = Instant::now();
+        let b = batch(&w, cfg, CAMERAS, device);
+        floats(model.encode(&b))?;
+        Ok(t0.elapsed().as_secs_f64() * 1e3)
+    };
+    once()?;
+    let mut times = (0..reps.max(1))
+        .map(|_| once())
+        .collect::<Result<Vec<_>>>()?;
+    Ok(percentile(&mut times, 0.5))
+}
+
+/// The weights (32-bit floats, MB; biases and norms left out) that one step of the
+/// autoregressive decoder with burn's cache multiplies by its one new row: per decoder layer
+/// the self-attention's four projections, the cross-attention's query and output projections
+/// (its keys and values of the memory are computed once per window) and the feed-forward's two
+/// matrices. Each step reads them all once: matrix–vector products, bound by memory bandwidth.
+pub fn decoder_step_mb(cfg: &AftConfig) -> f64 {
+    let m = &cfg.model;
+    let (d, ff) = (m.d_model as f64, m.d_ff as f64);
+    m.decoder_layers as f64 * (6.0 * d * d + 2.0 * d * ff) * 4.0 / 1e6
+}
+
 /// Latency of each arriving measurement of a stream, ms.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Latency {
@@ -214,11 +244,18 @@ pub struct AftBench {
     pub train_windows_per_s: f64,
     /// Fusing one window with the configuration's decoder, ms (median).
     pub fuse_ms: f64,
+    /// Fusing one window with the decoder in one pass (`feedback = "none"`), ms: the same
+    /// figure as `fuse_ms` for a configuration without feedback.
+    pub fuse_one_pass_ms: f64,
     /// Fusing one window with the paper's autoregressive decoder (`feedback = "outputs"`) and
     /// burn's key/value cache, ms.
     pub fuse_autoregressive_cached_ms: f64,
     /// The same without the cache (the decoder re-run over the prefix at every step), ms.
     pub fuse_autoregressive_uncached_ms: f64,
+    /// Encoding one window alone, ms (median): the encoder's share of the figures above.
+    pub encode_ms: f64,
+    /// The decoder weights each cached autoregressive step reads, MB ([`decoder_step_mb`]).
+    pub decoder_step_mb: f64,
     /// Repetitions of each fusing figure.
     pub fuse_reps: usize,
     /// The matrix products of one window with the one-pass decoder, GFLOP
@@ -279,6 +316,12 @@ pub fn bench_aft(
     let m = &cfg.model;
     let rate = matmul_gflop_per_s(TOKENS, m.d_model, m.d_ff, fuse_reps, device);
     let gflop = window_gflop(cfg, TOKENS, STEPS);
+    let fuse_ms = fuse_window_ms(cfg, None, true, fuse_reps, device)?;
+    let fuse_one_pass_ms = if m.feedback == Feedback::None {
+        fuse_ms
+    } else {
+        fuse_window_ms(cfg, Some(Feedback::None), true, fuse_reps, device)?
+    };
     Ok(AftBench {
         d_model: m.d_model,
         layers: [m.encoder_layers, m.decoder_layers],
@@ -289,7 +332,8 @@ pub fn bench_aft(
         steps: STEPS,
         train_steps,
         train_windows_per_s: train_windows_per_s(cfg, train_steps, device)?,
-        fuse_ms: fuse_window_ms(cfg, None, true, fuse_reps, device)?,
+        fuse_ms,
+        fuse_one_pass_ms,
         fuse_autoregressive_cached_ms: fuse_window_ms(
             cfg,
             Some(Feedback::Outputs),
@@ -304,6 +348,8 @@ pub fn bench_aft(
             fuse_reps,
             device,
         )?,
+        encode_ms: encode_window_ms(cfg, fuse_reps, device)?,
+        decoder_step_mb: decoder_step_mb(cfg),
         fuse_reps,
         window_gflop: gflop,
         matmul_gflop_per_s: rate,
@@ -359,5 +405,17 @@ mod tests {
         let by_hand = (4.0 * 907.3e6 + 4.0 * 298.0e6 + 5.6e6) / 1e9;
         let g = window_gflop(&cfg, 138, 20);
         assert!((g - by_hand).abs() < 0.01, "{g} against {by_hand}");
+    }
+
+    #[test]
+    fn a_paper_size_decoder_step_reads_59_mb_of_weights() {
+        // By hand, 4 layers of d 512, d_ff 2048: 6 · 512² + 2 · 512 · 2048 = 3 670 016 floats
+        // a layer, 14.68 M floats, 58.72 MB.
+        let mb = decoder_step_mb(&AftConfig::paper());
+        assert!((mb - 58.72).abs() < 0.01, "{mb}");
+        // The small configuration (2 layers of d 128, d_ff 512): 2 · (6 · 128² + 2 · 128 · 512)
+        // floats.
+        let small = decoder_step_mb(&AftConfig::small());
+        assert!((small - 2.0 * (6.0 * 16384.0 + 131072.0) * 4.0 / 1e6).abs() < 1e-9);
     }
 }

@@ -273,8 +273,17 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         1e3 * f.batch_size as f64 / f.train_windows_per_s
     );
     println!(
-        "fusing one window (median of {}): {:.2} ms with the configuration's decoder; the paper's autoregressive decoder {:.2} ms cached, {:.2} ms uncached",
-        f.fuse_reps, f.fuse_ms, f.fuse_autoregressive_cached_ms, f.fuse_autoregressive_uncached_ms
+        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms; the paper's autoregressive decoder {:.2} ms cached, {:.2} ms uncached",
+        f.fuse_reps,
+        f.fuse_ms,
+        if cfg.model.feedback == aftvo_nn::config::Feedback::None {
+            "one pass"
+        } else {
+            "autoregressive, cached"
+        },
+        f.fuse_one_pass_ms,
+        f.fuse_autoregressive_cached_ms,
+        f.fuse_autoregressive_uncached_ms
     );
     println!(
         "matrix products of one window (one-pass decoder): {:.2} GFLOP; a [{} × {}] · [{} × {}] product ran at {:.1} GFLOP/s here, so they alone take {:.1} ms",
@@ -285,6 +294,13 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         cfg.model.d_ff,
         f.matmul_gflop_per_s,
         f.window_matmul_ms
+    );
+    println!(
+        "encoding one window alone (the encoder's part of each fusing figure): {:.2} ms; each cached autoregressive step multiplies one row by {:.1} MB of decoder weights ({} steps: {:.2} GB read per window)",
+        f.encode_ms,
+        f.decoder_step_mb,
+        f.steps,
+        f.decoder_step_mb * f.steps as f64 / 1e3
     );
     if let Some((causal, strided)) = &stream {
         for (name, l) in [

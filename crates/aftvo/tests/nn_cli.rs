@@ -331,12 +331,20 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
     for key in [
         "train_windows_per_s",
         "fuse_ms",
+        "fuse_one_pass_ms",
         "fuse_autoregressive_cached_ms",
         "fuse_autoregressive_uncached_ms",
+        "encode_ms",
+        "decoder_step_mb",
     ] {
         let x = v[key].as_f64().unwrap_or_else(|| panic!("{key} in {out}"));
         assert!(x.is_finite() && x > 0.0, "{key} = {x}");
     }
+    // Encoding is a part of fusing a window with its 20 decoder steps.
+    assert!(
+        v["encode_ms"].as_f64() < v["fuse_autoregressive_cached_ms"].as_f64(),
+        "{out}"
+    );
     assert_eq!(v["features"], 39, "{out}");
     assert_eq!(
         (v["tokens"].as_u64(), v["steps"].as_u64()),
@@ -367,7 +375,10 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         "{out}"
     );
     let text = ok(&aftvo(&["bench", "aft", "--config", s(&cfg), "--quick"]));
-    assert!(text.contains("windows/s") && text.contains("p99"), "{text}");
+    assert!(
+        text.contains("windows/s") && text.contains("p99") && text.contains("encoding one window"),
+        "{text}"
+    );
     let err = fails(&aftvo(&[
         "bench",
         "aft",
