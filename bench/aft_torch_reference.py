@@ -14,7 +14,9 @@ random values of the configuration's feature width), the same thread count:
 - the paper's autoregressive decoder (`feedback = "outputs"`) as a PyTorch user writes it,
   `nn.TransformerDecoder` re-run over the whole prefix at every step, and a key/value-cached one
   (each layer's self-attention keys and values kept, the memory's cross-attention keys and values
-  projected once per window), checked against each other.
+  projected once per window), checked against each other; aftvo's figure is its decoder as
+  `aftvo fuse` runs it (`fuse_autoregressive_host_ms`: on cpu the steps on the host, `aftvo_nn::host`),
+  with burn's cache beside it.
 
 Each round runs `aftvo bench aft --json` and then the PyTorch side; the ratios are aftvo's time
 over PyTorch's (below 1: aftvo is faster).
@@ -69,6 +71,12 @@ def one_pass(ours):
     """aftvo's one-window time with the decoder in one pass (older binaries: `fuse_ms`, which is
     the one-pass figure only for configurations without feedback)."""
     return ours.get("fuse_one_pass_ms", ours["fuse_ms"])
+
+
+def autoregressive(ours):
+    """aftvo's autoregressive window as `aftvo fuse` decodes it (on cpu its steps on the host;
+    binaries before that had only burn's cache)."""
+    return ours.get("fuse_autoregressive_host_ms", ours["fuse_autoregressive_cached_ms"])
 
 
 def model(m, feature_dim, feedback=None, dropout=0.0):
@@ -215,7 +223,8 @@ def main():
         rows.append((ours, theirs))
         print(f"round {r + 1}: training aftvo {ours['train_windows_per_s']:.2f} / torch "
               f"{theirs['train_windows_per_s']:.2f} windows/s; one window, one pass aftvo {one_pass(ours):.1f} / torch "
-              f"{theirs['fuse_ms']:.1f} ms; autoregressive aftvo cached {ours['fuse_autoregressive_cached_ms']:.1f}"
+              f"{theirs['fuse_ms']:.1f} ms; autoregressive aftvo {autoregressive(ours):.1f} (burn's cache "
+              f"{ours['fuse_autoregressive_cached_ms']:.1f})"
               f" / torch re-run {theirs['rerun_ms']:.1f}, cached {theirs['cached_ms']:.1f} ms", flush=True)
     med = lambda side, key: statistics.median(row[side][key] for row in rows)
     print(f"aftvo on --device {a.device}, config {a.config} (d_model {m['d_model']}, "
@@ -227,9 +236,10 @@ def main():
     fa = statistics.median(one_pass(row[0]) for row in rows)
     ft = med(1, "fuse_ms")
     print(f"one window, decoder in one pass: aftvo {fa:.2f} ms, PyTorch {ft:.2f} ms → {fa / ft:.2f}")
-    ca, rt, ct = med(0, "fuse_autoregressive_cached_ms"), med(1, "rerun_ms"), med(1, "cached_ms")
-    print(f"one window, autoregressive decoder: aftvo (cached) {ca:.2f} ms; PyTorch re-run {rt:.2f} ms → "
-          f"{ca / rt:.2f}; PyTorch cached {ct:.2f} ms → {ca / ct:.2f}")
+    ca = statistics.median(autoregressive(row[0]) for row in rows)
+    ba, rt, ct = med(0, "fuse_autoregressive_cached_ms"), med(1, "rerun_ms"), med(1, "cached_ms")
+    print(f"one window, autoregressive decoder: aftvo {ca:.2f} ms as aftvo fuse decodes it ({ba:.2f} with "
+          f"burn's cache); PyTorch re-run {rt:.2f} ms → {ca / rt:.2f}; PyTorch cached {ct:.2f} ms → {ca / ct:.2f}")
     ga, gt = med(0, "matmul_gflop_per_s"), med(1, "matmul_gflop_per_s")
     g = rows[0][0]["window_gflop"]
     print(f"matrix products: one window (one-pass decoder) is {g:.2f} GFLOP; a [138 × {m['d_model']}] · "

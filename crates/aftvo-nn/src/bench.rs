@@ -73,14 +73,26 @@ pub fn train_windows_per_s(cfg: &AftConfig, steps: usize, device: &Device) -> Re
     Ok((steps.max(1) * b) as f64 / t0.elapsed().as_secs_f64())
 }
 
+/// How the autoregressive decoder's steps are computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Decoding {
+    /// burn's decoder re-run over the whole prefix at every step (no cache).
+    Rerun,
+    /// burn's decoder with its key/value cache.
+    Cached,
+    /// [`crate::host::HostDecoder`] (what `aftvo fuse` runs on `flex`); burn's cache where it
+    /// does not apply (on other devices, or a decoder without feedback).
+    Host,
+}
+
 /// Median time (ms) to fuse one window at batch 1 — batching, encoder, decoding of every step,
 /// reading the poses back — over `reps` repetitions (after a warm-up), with the configuration's
-/// decoder (`feedback = "none"`: one pass) or, with `feedback` given, another one; `cached`
-/// selects burn's key/value cache for the autoregressive decoder.
+/// decoder (`feedback = "none"`: one pass) or, with `feedback` given, another one; `decoding`
+/// selects how an autoregressive decoder's steps are computed.
 pub fn fuse_window_ms(
     cfg: &AftConfig,
     feedback: Option<Feedback>,
-    cached: bool,
+    decoding: Decoding,
     reps: usize,
     device: &Device,
 ) -> Result<f64> {
@@ -90,11 +102,18 @@ pub fn fuse_window_ms(
     }
     device.seed(1);
     let model = cfg.init(CAMERAS, device);
+    let host = match decoding {
+        Decoding::Host => crate::host::HostDecoder::for_device(&model, device)?,
+        _ => None,
+    };
     let w = random_windows(&cfg, 1, 5);
     let once = || -> Result<f64> {
         let t0 = Instant::now();
         let b = batch(&w, &cfg, CAMERAS, device);
-        let out = floats(model.decode(&b, cached))?;
+        let out = match &host {
+            Some(h) => h.decode(&model, &b)?,
+            None => floats(model.decode(&b, decoding != Decoding::Rerun))?,
+        };
         debug_assert_eq!(out.len(), STEPS * 6);
         Ok(t0.elapsed().as_secs_f64() * 1e3)
     };
@@ -174,8 +193,10 @@ pub fn stream_latency(
             split: Split::Train,
         })?;
     device.seed(1);
+    let model = cfg.init(n, device);
     let fusion = Fusion {
-        model: cfg.init(n, device),
+        host: crate::host::HostDecoder::for_device(&model, device)?,
+        model,
         cfg: cfg.clone(),
         cameras,
         norm: FeatureNorm::identity(cfg.feature_dim()),
@@ -242,13 +263,16 @@ pub struct AftBench {
     pub train_steps: usize,
     /// Training throughput, windows per second.
     pub train_windows_per_s: f64,
-    /// Fusing one window with the configuration's decoder, ms (median).
+    /// Fusing one window with the configuration's decoder as `aftvo fuse` runs it, ms (median).
     pub fuse_ms: f64,
     /// Fusing one window with the decoder in one pass (`feedback = "none"`), ms: the same
     /// figure as `fuse_ms` for a configuration without feedback.
     pub fuse_one_pass_ms: f64,
-    /// Fusing one window with the paper's autoregressive decoder (`feedback = "outputs"`) and
-    /// burn's key/value cache, ms.
+    /// Fusing one window with the paper's autoregressive decoder (`feedback = "outputs"`) as
+    /// `aftvo fuse` decodes it: on `flex` its steps on the host ([`crate::host`]), elsewhere
+    /// with burn's key/value cache, ms.
+    pub fuse_autoregressive_host_ms: f64,
+    /// The same with burn's key/value cache, ms.
     pub fuse_autoregressive_cached_ms: f64,
     /// The same without the cache (the decoder re-run over the prefix at every step), ms.
     pub fuse_autoregressive_uncached_ms: f64,
@@ -316,12 +340,14 @@ pub fn bench_aft(
     let m = &cfg.model;
     let rate = matmul_gflop_per_s(TOKENS, m.d_model, m.d_ff, fuse_reps, device);
     let gflop = window_gflop(cfg, TOKENS, STEPS);
-    let fuse_ms = fuse_window_ms(cfg, None, true, fuse_reps, device)?;
+    let fuse_ms = fuse_window_ms(cfg, None, Decoding::Host, fuse_reps, device)?;
     let fuse_one_pass_ms = if m.feedback == Feedback::None {
         fuse_ms
     } else {
-        fuse_window_ms(cfg, Some(Feedback::None), true, fuse_reps, device)?
+        fuse_window_ms(cfg, Some(Feedback::None), Decoding::Host, fuse_reps, device)?
     };
+    let autoregressive =
+        |decoding| fuse_window_ms(cfg, Some(Feedback::Outputs), decoding, fuse_reps, device);
     Ok(AftBench {
         d_model: m.d_model,
         layers: [m.encoder_layers, m.decoder_layers],
@@ -334,20 +360,9 @@ pub fn bench_aft(
         train_windows_per_s: train_windows_per_s(cfg, train_steps, device)?,
         fuse_ms,
         fuse_one_pass_ms,
-        fuse_autoregressive_cached_ms: fuse_window_ms(
-            cfg,
-            Some(Feedback::Outputs),
-            true,
-            fuse_reps,
-            device,
-        )?,
-        fuse_autoregressive_uncached_ms: fuse_window_ms(
-            cfg,
-            Some(Feedback::Outputs),
-            false,
-            fuse_reps,
-            device,
-        )?,
+        fuse_autoregressive_host_ms: autoregressive(Decoding::Host)?,
+        fuse_autoregressive_cached_ms: autoregressive(Decoding::Cached)?,
+        fuse_autoregressive_uncached_ms: autoregressive(Decoding::Rerun)?,
         encode_ms: encode_window_ms(cfg, fuse_reps, device)?,
         decoder_step_mb: decoder_step_mb(cfg),
         fuse_reps,
@@ -385,7 +400,7 @@ mod tests {
         assert_eq!(w[0].steps(), STEPS);
         assert!(w[0].features.iter().all(|r| r.len() == cfg.feature_dim()));
         let dev = Device::flex();
-        let ms = fuse_window_ms(&cfg, Some(Feedback::Outputs), true, 1, &dev).unwrap();
+        let ms = fuse_window_ms(&cfg, Some(Feedback::Outputs), Decoding::Host, 1, &dev).unwrap();
         assert!(ms.is_finite() && ms > 0.0);
         let wps = train_windows_per_s(&cfg, 1, &dev).unwrap();
         assert!(wps.is_finite() && wps > 0.0);

@@ -109,13 +109,18 @@ pub struct Fusion {
     pub poses: PoseOutput,
     /// Where it runs.
     pub device: Device,
+    /// The model's autoregressive decoder copied for the CPU ([`crate::host`]) where it runs
+    /// on `flex`; `None` decodes with burn's cache.
+    pub host: Option<crate::host::HostDecoder>,
 }
 
 impl Fusion {
     /// Loads the best checkpoint of a run.
     pub fn load(run: &crate::run::RunDir, device: &Device) -> crate::run::Result<Fusion> {
         let (model, cfg, state) = run.load_best(device)?;
+        let host = crate::host::HostDecoder::for_device(&model, device)?;
         Ok(Fusion {
+            host,
             model,
             cfg,
             cameras: state.cameras,
@@ -746,8 +751,10 @@ impl<'a> StreamFuser<'a> {
                 f.cameras.cameras.len(),
                 &f.device,
             );
-            let pred = f.model.decode(&b, true);
-            let data: Vec<f32> = pred.into_data().try_to_vec::<f32>().unwrap_or_default();
+            let data: Vec<f32> = match &f.host {
+                Some(host) => host.decode(&f.model, &b)?,
+                None => crate::reference::floats(f.model.decode(&b, true))?,
+            };
             data.chunks(6)
                 .map(|c| std::array::from_fn(|k| c[k]))
                 .collect()

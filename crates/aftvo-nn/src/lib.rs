@@ -19,6 +19,7 @@ pub mod dropout;
 pub mod error;
 pub mod features;
 pub mod fuse;
+pub mod host;
 pub mod mdn;
 pub mod model;
 pub mod reference;

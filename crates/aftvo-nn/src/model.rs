@@ -151,6 +151,16 @@ impl Aft {
         self
     }
 
+    /// What the decoder steps are fed ([`Feedback`]).
+    pub fn feedback(&self) -> Feedback {
+        self.feedback
+    }
+
+    /// The time encoding of tokens and queries.
+    pub fn time_encoding(&self) -> TimeEncoding {
+        self.time_encoding
+    }
+
     /// Whether the model decodes a correction of the inverse-variance prior.
     pub fn has_prior(&self) -> bool {
         self.prior_embed.is_some()

@@ -17,14 +17,14 @@ pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
         .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))
 }
 
-fn ints(t: Tensor<2, Int>) -> Result<Vec<i64>> {
+pub(crate) fn ints(t: Tensor<2, Int>) -> Result<Vec<i64>> {
     t.into_data()
         .convert::<i64>()
         .try_to_vec::<i64>()
         .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))
 }
 
-fn bools(t: Tensor<2, Bool>) -> Result<Vec<bool>> {
+pub(crate) fn bools(t: Tensor<2, Bool>) -> Result<Vec<bool>> {
     t.into_data()
         .try_to_vec::<bool>()
         .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))

@@ -353,8 +353,10 @@ fn random_fusion(seed: u64) -> (aftvo_core::dataset::SequenceData, aftvo_nn::fus
     let device = Device::flex();
     device.seed(seed);
     let cameras = aftvo_nn::features::CameraSet::of(&ds, &[]).unwrap();
+    let model = cfg.init(cameras.cameras.len(), &device);
     let fusion = aftvo_nn::fuse::Fusion {
-        model: cfg.init(cameras.cameras.len(), &device),
+        host: aftvo_nn::host::HostDecoder::for_device(&model, &device).unwrap(),
+        model,
         norm: aftvo_nn::features::FeatureNorm::identity(cfg.feature_dim()),
         calibration: aftvo_nn::features::Calibration::default(),
         poses: aftvo_nn::fuse::PoseOutput::Steps,

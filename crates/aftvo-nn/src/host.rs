@@ -1,0 +1,577 @@
+//! The autoregressive decoder run on the CPU without burn's per-operation machinery: each step
+//! of the paper's decoder multiplies one new row per window by every decoder weight (58.7 MB at
+//! paper size), matrix–vector products that burn's `flex` backend runs on one core (below its
+//! parallel threshold) and surrounds with the cache's concatenations, the masks and the
+//! re-embedding of the whole prefix. Here the weights are copied once, transposed so that each
+//! output is one contiguous dot product, and every product of a step is split across rayon's
+//! pool; the self-attention keeps its keys and values per window and the cross-attention's keys
+//! and values of the memory are computed once per window (by burn, with the encoder).
+//!
+//! The dot products run on AVX2 + FMA where the CPU has them (detected at run time; the
+//! portable build targets baseline x86-64), with a portable fallback.
+//!
+//! The same arithmetic as [`crate::Aft::decode`] with burn's cache (post-norm layers, ReLU,
+//! softmax attention with the memory's padding masked), in another summation order: the tests
+//! hold the two within float rounding (`tests/host.rs`). A model this does not cover (norm
+//! first, another activation, quiet softmax, no feedback) gets `None` from
+//! [`HostDecoder::new`] and is decoded by burn.
+
+use crate::batch::Batch;
+use crate::config::{Feedback, TimeEncoding};
+use crate::error::Result;
+use crate::model::Aft;
+use crate::reference::{bools, floats, ints};
+use burn::nn::Linear;
+use burn::nn::activation::Activation;
+use burn::nn::transformer::TransformerDecoderLayer;
+use burn::tensor::{Device, Tensor};
+use rayon::prelude::*;
+
+/// burn's layer-norm epsilon (`TransformerDecoderConfig::layer_norm_eps`, 1e-5), which the
+/// model keeps at its default (its `LayerNorm` does not expose it).
+const LAYER_NORM_EPS: f32 = 1e-5;
+
+/// Products smaller than this (multiply-adds) run on the calling thread: splitting them costs
+/// more than it saves.
+const PARALLEL_MIN: usize = 1 << 16;
+
+/// A linear layer `y = x W + b` with `W` stored transposed, `[out][in]`.
+#[derive(Debug, Clone)]
+struct HostLinear {
+    w: Vec<f32>,
+    b: Vec<f32>,
+    inp: usize,
+    out: usize,
+}
+
+impl HostLinear {
+    fn new(l: &Linear) -> Result<HostLinear> {
+        let [inp, out] = l.weight.val().dims();
+        let w = floats(l.weight.val())?;
+        let mut wt = vec![0.0f32; inp * out];
+        for i in 0..inp {
+            for j in 0..out {
+                wt[j * inp + i] = w[i * out + j];
+            }
+        }
+        let b = match &l.bias {
+            Some(b) => floats(b.val())?,
+            None => vec![0.0; out],
+        };
+        Ok(HostLinear { w: wt, b, inp, out })
+    }
+
+    /// Several linear layers of the same input as one (their outputs side by side).
+    fn stack(parts: &[HostLinear]) -> HostLinear {
+        let inp = parts[0].inp;
+        debug_assert!(parts.iter().all(|p| p.inp == inp));
+        HostLinear {
+            w: parts.iter().flat_map(|p| p.w.iter().copied()).collect(),
+            b: parts.iter().flat_map(|p| p.b.iter().copied()).collect(),
+            inp,
+            out: parts.iter().map(|p| p.out).sum(),
+        }
+    }
+
+    /// `y[r] = x[r] W + b` for the `rows` rows of `x` (`[rows][in]`), `y` `[rows][out]`.
+    fn apply(&self, x: &[f32], rows: usize) -> Vec<f32> {
+        debug_assert_eq!(x.len(), rows * self.inp);
+        let mut y = vec![0.0f32; rows * self.out];
+        if rows * self.inp * self.out < PARALLEL_MIN {
+            for (j, (wj, bj)) in self.w.chunks_exact(self.inp).zip(&self.b).enumerate() {
+                for r in 0..rows {
+                    y[r * self.out + j] = bj + dot(wj, &x[r * self.inp..(r + 1) * self.inp]);
+                }
+            }
+            return y;
+        }
+        // Outputs in chunks of ≥ 64 KB of weights, each chunk's results `[j][r]`.
+        let per = (16_384 / self.inp).max(8);
+        let mut yt = vec![0.0f32; rows * self.out];
+        yt.par_chunks_mut(per * rows)
+            .enumerate()
+            .for_each(|(c, chunk)| {
+                let j0 = c * per;
+                for (k, out) in chunk.chunks_exact_mut(rows).enumerate() {
+                    let j = j0 + k;
+                    let wj = &self.w[j * self.inp..(j + 1) * self.inp];
+                    for (r, o) in out.iter_mut().enumerate() {
+                        *o = self.b[j] + dot(wj, &x[r * self.inp..(r + 1) * self.inp]);
+                    }
+                }
+            });
+        for j in 0..self.out {
+            for r in 0..rows {
+                y[r * self.out + j] = yt[j * rows + r];
+            }
+        }
+        y
+    }
+}
+
+/// Whether this CPU has AVX2 and FMA (detected once; the portable build targets baseline
+/// x86-64, whose SSE2 the compiler's vectoriser does not reach on [`dot_portable`]).
+#[cfg(target_arch = "x86_64")]
+static AVX2_FMA: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+});
+
+/// A dot product: AVX2 + FMA where the CPU has them, else [`dot_portable`]. The order of
+/// summation is not a single chain, so it differs from burn's by rounding.
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if *AVX2_FMA {
+        // SAFETY: the CPU has AVX2 and FMA (checked above).
+        return unsafe { dot_avx2(a, b) };
+    }
+    dot_portable(a, b)
+}
+
+/// A dot product in 16 independent lanes (the compiler left it scalar in the test build).
+fn dot_portable(a: &[f32], b: &[f32]) -> f32 {
+    let (ca, ra) = a.as_chunks::<16>();
+    let (cb, rb) = b.as_chunks::<16>();
+    let mut acc = [0.0f32; 16];
+    for (x, y) in ca.iter().zip(cb) {
+        for k in 0..16 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    acc.iter().sum::<f32>() + tail
+}
+
+/// A dot product in four 8-lane FMA accumulators, over blocks of 32 (fixed-size arrays, so that
+/// no load needs a check at run time).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    use std::arch::x86_64::{__m256, _mm256_add_ps, _mm256_fmadd_ps, _mm256_setzero_ps};
+    #[inline(always)]
+    fn load(x: &[f32; 8]) -> __m256 {
+        // SAFETY: `__m256` is eight f32 lanes, the same bits as `[f32; 8]` (a copy by value,
+        // so alignment does not matter; unlike `_mm256_loadu_ps` it carries no debug-build
+        // overlap check, which made this loop several times slower in the test build).
+        unsafe { std::mem::transmute::<[f32; 8], __m256>(*x) }
+    }
+    let (ca, ra) = a.as_chunks::<32>();
+    let (cb, rb) = b.as_chunks::<32>();
+    let mut s = [_mm256_setzero_ps(); 4];
+    for (x, y) in ca.iter().zip(cb) {
+        let (x, y) = (x.as_chunks::<8>().0, y.as_chunks::<8>().0);
+        s[0] = _mm256_fmadd_ps(load(&x[0]), load(&y[0]), s[0]);
+        s[1] = _mm256_fmadd_ps(load(&x[1]), load(&y[1]), s[1]);
+        s[2] = _mm256_fmadd_ps(load(&x[2]), load(&y[2]), s[2]);
+        s[3] = _mm256_fmadd_ps(load(&x[3]), load(&y[3]), s[3]);
+    }
+    let sum = _mm256_add_ps(_mm256_add_ps(s[0], s[1]), _mm256_add_ps(s[2], s[3]));
+    // SAFETY: as in `load`, the other way.
+    let lanes = unsafe { std::mem::transmute::<__m256, [f32; 8]>(sum) };
+    lanes.iter().sum::<f32>() + ra.iter().zip(rb).map(|(x, y)| x * y).sum::<f32>()
+}
+
+/// Layer normalisation over the last dimension (biased variance, as burn's).
+#[derive(Debug, Clone)]
+struct HostNorm {
+    gamma: Vec<f32>,
+    beta: Vec<f32>,
+}
+
+impl HostNorm {
+    fn new(n: &burn::nn::LayerNorm) -> Result<HostNorm> {
+        let gamma = floats(n.gamma.val())?;
+        let beta = match &n.beta {
+            Some(b) => floats(b.val())?,
+            None => vec![0.0; gamma.len()],
+        };
+        Ok(HostNorm { gamma, beta })
+    }
+
+    /// `x ← norm(x + r)` row by row.
+    fn add_norm(&self, x: &mut [f32], r: &[f32]) {
+        let d = self.gamma.len();
+        for (row, res) in x.chunks_exact_mut(d).zip(r.chunks_exact(d)) {
+            for (a, b) in row.iter_mut().zip(res) {
+                *a += b;
+            }
+            let mean = row.iter().sum::<f32>() / d as f32;
+            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+            let inv = 1.0 / (var + LAYER_NORM_EPS).sqrt();
+            for ((v, g), b) in row.iter_mut().zip(&self.gamma).zip(&self.beta) {
+                *v = (*v - mean) * inv * g + b;
+            }
+        }
+    }
+}
+
+/// One decoder layer's weights.
+#[derive(Debug, Clone)]
+struct HostLayer {
+    /// Self-attention query, key and value, side by side (`[3d][d]`).
+    self_qkv: HostLinear,
+    self_out: HostLinear,
+    cross_q: HostLinear,
+    cross_out: HostLinear,
+    ff_inner: HostLinear,
+    ff_outer: HostLinear,
+    norm_1: HostNorm,
+    norm_2: HostNorm,
+    norm_3: HostNorm,
+}
+
+/// The decoder of an [`Aft`] with what its steps need besides the memory: the input
+/// embeddings, the time encoding, the output head and the standardisations.
+#[derive(Debug, Clone)]
+pub struct HostDecoder {
+    d: usize,
+    heads: usize,
+    layers: Vec<HostLayer>,
+    target_embed: HostLinear,
+    prior_embed: Option<HostLinear>,
+    output: HostLinear,
+    /// The positional table `[positions][d]`, absent without time encoding.
+    pe: Option<Vec<f32>>,
+    target_mean: Vec<f32>,
+    target_std: Vec<f32>,
+    residual_mean: Vec<f32>,
+    residual_std: Vec<f32>,
+}
+
+/// Whether this module computes a decoder layer as burn does.
+fn supported(layer: &TransformerDecoderLayer) -> bool {
+    !layer.norm_first
+        && matches!(layer.pwff.activation, Activation::Relu(_))
+        && !layer.self_attn.quiet_softmax
+        && !layer.cross_attn.quiet_softmax
+}
+
+impl HostDecoder {
+    /// The host copy of `model`'s autoregressive decoder, or `None` where burn decodes it: a
+    /// model without feedback (its decoder runs in one pass), or one with layers this module
+    /// does not compute as burn does.
+    pub fn new(model: &Aft) -> Result<Option<HostDecoder>> {
+        if model.feedback() != Feedback::Outputs || !model.decoder.layers.iter().all(supported) {
+            return Ok(None);
+        }
+        let layers = model
+            .decoder
+            .layers
+            .iter()
+            .map(|l| {
+                let (sa, ca) = (&l.self_attn, &l.cross_attn);
+                Ok(HostLayer {
+                    self_qkv: HostLinear::stack(&[
+                        HostLinear::new(&sa.query)?,
+                        HostLinear::new(&sa.key)?,
+                        HostLinear::new(&sa.value)?,
+                    ]),
+                    self_out: HostLinear::new(&sa.output)?,
+                    cross_q: HostLinear::new(&ca.query)?,
+                    cross_out: HostLinear::new(&ca.output)?,
+                    ff_inner: HostLinear::new(&l.pwff.linear_inner)?,
+                    ff_outer: HostLinear::new(&l.pwff.linear_outer)?,
+                    norm_1: HostNorm::new(&l.norm_1)?,
+                    norm_2: HostNorm::new(&l.norm_2)?,
+                    norm_3: HostNorm::new(&l.norm_3)?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let heads = model
+            .decoder
+            .layers
+            .first()
+            .map_or(1, |l| l.self_attn.n_heads);
+        Ok(Some(HostDecoder {
+            d: model.decoder.d_model,
+            heads,
+            layers,
+            target_embed: HostLinear::new(&model.target_embed)?,
+            prior_embed: model
+                .prior_embed
+                .as_ref()
+                .map(HostLinear::new)
+                .transpose()?,
+            output: HostLinear::new(&model.output)?,
+            pe: match model.time_encoding() {
+                TimeEncoding::None => None,
+                _ => Some(floats(model.pe.clone())?),
+            },
+            target_mean: floats(model.target_mean.clone())?,
+            target_std: floats(model.target_std.clone())?,
+            residual_mean: floats(model.residual_mean.clone())?,
+            residual_std: floats(model.residual_std.clone())?,
+        }))
+    }
+
+    /// [`HostDecoder::new`] where the model runs on burn's CPU backend (`flex`), `None` on
+    /// other devices (a GPU decodes its own steps; LibTorch is kept as PyTorch's kernels).
+    pub fn for_device(model: &Aft, device: &Device) -> Result<Option<HostDecoder>> {
+        if *device != Device::flex() {
+            return Ok(None);
+        }
+        HostDecoder::new(model)
+    }
+
+    /// The weights a step reads, MB (32-bit floats, biases and norms included).
+    pub fn step_mb(&self) -> f64 {
+        let floats: usize = self
+            .layers
+            .iter()
+            .map(|l| {
+                [
+                    &l.self_qkv,
+                    &l.self_out,
+                    &l.cross_q,
+                    &l.cross_out,
+                    &l.ff_inner,
+                    &l.ff_outer,
+                ]
+                .iter()
+                .map(|x| x.w.len() + x.b.len())
+                .sum::<usize>()
+            })
+            .sum();
+        floats as f64 * 4.0 / 1e6
+    }
+
+    /// Autoregressive decoding of every window of `batch` from its own outputs, as
+    /// [`Aft::decode`]: the relative poses `[B, U, 6]`, flattened. `model` is the model this
+    /// decoder was copied from (its encoder and cross-attention projections of the memory run
+    /// in burn).
+    pub fn decode(&self, model: &Aft, batch: &Batch) -> Result<Vec<f32>> {
+        let (d, heads) = (self.d, self.heads);
+        let dk = d / heads;
+        let scale = 1.0 / (dk as f32).sqrt();
+        let memory = model.encode(batch);
+        let [b, n, _] = memory.dims();
+        let [_, u] = batch.query_pos.dims();
+        // The cross-attention's keys and values of the memory, every layer: `[L][2][B, N, d]`.
+        let kv: Vec<Tensor<3>> = model
+            .decoder
+            .layers
+            .iter()
+            .flat_map(|l| {
+                [
+                    l.cross_attn.key.forward(memory.clone()),
+                    l.cross_attn.value.forward(memory.clone()),
+                ]
+            })
+            .collect();
+        let kv = floats(Tensor::cat(kv, 0))?;
+        let pad = bools(batch.token_pad.clone())?;
+        let pos = ints(batch.query_pos.clone())?;
+        let prior = floats(batch.prior.clone())?;
+        // Per layer and window, the memory's unpadded keys and values, `[tokens][d]`.
+        let block = b * n * d;
+        let memory_kv: Vec<Vec<(Vec<f32>, Vec<f32>)>> = (0..self.layers.len())
+            .map(|l| {
+                (0..b)
+                    .map(|w| {
+                        let (mut k, mut v) = (Vec::new(), Vec::new());
+                        for t in (0..n).filter(|&t| !pad[w * n + t]) {
+                            let at = (w * n + t) * d;
+                            k.extend_from_slice(&kv[2 * l * block + at..2 * l * block + at + d]);
+                            v.extend_from_slice(
+                                &kv[(2 * l + 1) * block + at..(2 * l + 1) * block + at + d],
+                            );
+                        }
+                        (k, v)
+                    })
+                    .collect()
+            })
+            .collect();
+        // The self-attention's keys and values so far, per layer and window.
+        let mut self_kv: Vec<Vec<(Vec<f32>, Vec<f32>)>> = (0..self.layers.len())
+            .map(|_| {
+                (0..b)
+                    .map(|_| (Vec::with_capacity(u * d), Vec::with_capacity(u * d)))
+                    .collect()
+            })
+            .collect();
+        let mut out = vec![0.0f32; b * u * 6];
+        let mut previous = vec![0.0f32; b * 6];
+        let standardise = |x: &[f32], k: usize| (x[k] - self.target_mean[k]) / self.target_std[k];
+        for step in 0..u {
+            // The step's input embedding: its previous pose, its prior, its query's time.
+            let fed: Vec<f32> = previous
+                .chunks_exact(6)
+                .flat_map(|p| (0..6).map(|k| standardise(p, k)))
+                .collect();
+            let mut x = self.target_embed.apply(&fed, b);
+            if let Some(embed) = &self.prior_embed {
+                let mut p = vec![0.0f32; b * 12];
+                for w in 0..b {
+                    let src = &prior[(w * u + step) * 12..(w * u + step + 1) * 12];
+                    for k in 0..6 {
+                        p[w * 12 + k] = standardise(src, k);
+                        p[w * 12 + 6 + k] = src[6 + k];
+                    }
+                }
+                for (a, e) in x.iter_mut().zip(embed.apply(&p, b)) {
+                    *a += e;
+                }
+            }
+            if let Some(pe) = &self.pe {
+                for w in 0..b {
+                    let at = usize::try_from(pos[w * u + step]).unwrap_or(usize::MAX);
+                    let row = pe.get(at * d..(at + 1) * d).ok_or_else(|| {
+                        crate::NnError::Device(format!(
+                            "query position {} beyond the positional table's {} rows",
+                            pos[w * u + step],
+                            pe.len() / d
+                        ))
+                    })?;
+                    for (a, e) in x[w * d..(w + 1) * d].iter_mut().zip(row) {
+                        *a += e;
+                    }
+                }
+            }
+            for (l, layer) in self.layers.iter().enumerate() {
+                // Self-attention over this window's steps so far (causal by construction).
+                let qkv = layer.self_qkv.apply(&x, b);
+                let mut ctx = vec![0.0f32; b * d];
+                for w in 0..b {
+                    let row = &qkv[w * 3 * d..(w + 1) * 3 * d];
+                    let (keys, values) = &mut self_kv[l][w];
+                    keys.extend_from_slice(&row[d..2 * d]);
+                    values.extend_from_slice(&row[2 * d..]);
+                    attend(
+                        &row[..d],
+                        keys,
+                        values,
+                        heads,
+                        scale,
+                        &mut ctx[w * d..(w + 1) * d],
+                    );
+                }
+                let o = layer.self_out.apply(&ctx, b);
+                layer.norm_1.add_norm(&mut x, &o);
+                // Cross-attention to the window's memory.
+                let q = layer.cross_q.apply(&x, b);
+                for w in 0..b {
+                    let (keys, values) = &memory_kv[l][w];
+                    attend(
+                        &q[w * d..(w + 1) * d],
+                        keys,
+                        values,
+                        heads,
+                        scale,
+                        &mut ctx[w * d..(w + 1) * d],
+                    );
+                }
+                let o = layer.cross_out.apply(&ctx, b);
+                layer.norm_2.add_norm(&mut x, &o);
+                // Feed-forward.
+                let mut h = layer.ff_inner.apply(&x, b);
+                for v in &mut h {
+                    *v = v.max(0.0);
+                }
+                let f = layer.ff_outer.apply(&h, b);
+                layer.norm_3.add_norm(&mut x, &f);
+            }
+            let y = self.output.apply(&x, b);
+            for w in 0..b {
+                let src = &prior[(w * u + step) * 12..(w * u + step) * 12 + 6];
+                for k in 0..6 {
+                    let v = y[w * 6 + k];
+                    let pose = if self.prior_embed.is_some() {
+                        src[k] + v * self.residual_std[k] + self.residual_mean[k]
+                    } else {
+                        v * self.target_std[k] + self.target_mean[k]
+                    };
+                    out[(w * u + step) * 6 + k] = pose;
+                    previous[w * 6 + k] = pose;
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// Scaled dot-product attention of one query row over `keys`/`values` (`[len][d]`), head by
+/// head, into `ctx` (`d`).
+fn attend(q: &[f32], keys: &[f32], values: &[f32], heads: usize, scale: f32, ctx: &mut [f32]) {
+    let d = q.len();
+    let dk = d / heads;
+    let len = keys.len() / d;
+    let mut w = vec![0.0f32; len];
+    for h in 0..heads {
+        let qh = &q[h * dk..(h + 1) * dk];
+        for (t, s) in w.iter_mut().enumerate() {
+            *s = dot(qh, &keys[t * d + h * dk..t * d + (h + 1) * dk]) * scale;
+        }
+        let max = w.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let mut sum = 0.0f32;
+        for s in &mut w {
+            *s = (*s - max).exp();
+            sum += *s;
+        }
+        let c = &mut ctx[h * dk..(h + 1) * dk];
+        c.fill(0.0);
+        for (t, s) in w.iter().enumerate() {
+            let p = s / sum;
+            for (a, v) in c
+                .iter_mut()
+                .zip(&values[t * d + h * dk..t * d + (h + 1) * dk])
+            {
+                *a += p * v;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dot_products_agree_with_a_double_precision_sum_at_every_length() {
+        let mut rng = aftvo_core::rng::Rng::new(9);
+        for n in (0..80).chain([511, 512, 513, 2048]) {
+            let a: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
+            let b: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
+            let exact: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
+            let tol = 1e-5 * (n as f64).max(1.0);
+            assert!(
+                (dot_portable(&a, &b) as f64 - exact).abs() < tol,
+                "portable, n = {n}"
+            );
+            assert!(
+                (dot(&a, &b) as f64 - exact).abs() < tol,
+                "dispatched, n = {n}"
+            );
+            #[cfg(target_arch = "x86_64")]
+            if *AVX2_FMA {
+                // SAFETY: the CPU has AVX2 and FMA.
+                let v = unsafe { dot_avx2(&a, &b) };
+                assert!((v as f64 - exact).abs() < tol, "avx2, n = {n}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_split_product_equals_the_unsplit_one() {
+        let mut rng = aftvo_core::rng::Rng::new(4);
+        // 3 rows × 100 inputs × 700 outputs: above the parallel threshold, uneven chunks.
+        let (inp, out, rows) = (100, 700, 3);
+        let lin = HostLinear {
+            w: (0..inp * out).map(|_| rng.normal() as f32).collect(),
+            b: (0..out).map(|_| rng.normal() as f32).collect(),
+            inp,
+            out,
+        };
+        assert!(rows * inp * out >= PARALLEL_MIN);
+        let x: Vec<f32> = (0..rows * inp).map(|_| rng.normal() as f32).collect();
+        let y = lin.apply(&x, rows);
+        for r in 0..rows {
+            for j in 0..out {
+                let e: f64 = lin.b[j] as f64
+                    + (0..inp)
+                        .map(|i| x[r * inp + i] as f64 * lin.w[j * inp + i] as f64)
+                        .sum::<f64>();
+                assert!((y[r * out + j] as f64 - e).abs() < 1e-3, "row {r} out {j}");
+            }
+        }
+    }
+}

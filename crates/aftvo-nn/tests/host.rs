@@ -1,0 +1,127 @@
+//! The autoregressive decoder on the host (`aftvo_nn::host`) against burn's: the same poses
+//! from the same model and windows, whatever the model's options, padding and step counts.
+
+use aftvo_nn::batch::batch;
+use aftvo_nn::config::{AftConfig, Feedback, Prior, TimeEncoding};
+use aftvo_nn::features::Window;
+use aftvo_nn::host::HostDecoder;
+use burn::nn::LinearConfig;
+use burn::tensor::Device;
+
+/// burn's backend RNG is global to the process: tests that seed it must not interleave.
+static RNG_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn lock() -> std::sync::MutexGuard<'static, ()> {
+    RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn cfg(d: usize, d_ff: usize, heads: usize, layers: usize) -> AftConfig {
+    let mut c = AftConfig::small();
+    c.model.d_model = d;
+    c.model.d_ff = d_ff;
+    c.model.n_heads = heads;
+    c.model.encoder_layers = 1;
+    c.model.decoder_layers = layers;
+    c.model.dropout = 0.0;
+    c.model.max_positions = 256;
+    c.model.prior = Prior::None;
+    c.model.feedback = Feedback::Outputs;
+    c
+}
+
+fn window(dim: usize, n_tokens: usize, n_queries: usize, seed: u64) -> Window {
+    let mut rng = aftvo_core::rng::Rng::new(seed);
+    Window {
+        features: (0..n_tokens)
+            .map(|_| (0..dim).map(|_| rng.normal() as f32).collect())
+            .collect(),
+        token_t_us: (0..n_tokens)
+            .map(|i| 1_000_000 + i as i64 * 25_000)
+            .collect(),
+        token_camera: (0..n_tokens).map(|i| i % 3).collect(),
+        query_t_us: (0..n_queries)
+            .map(|i| 1_000_000 + i as i64 * 100_000)
+            .collect(),
+        targets: None,
+        prior: (1..n_queries)
+            .map(|_| std::array::from_fn(|_| rng.normal() as f32 * 0.3))
+            .collect(),
+    }
+}
+
+/// Decodes three windows of different token and step counts (so that both are padded) with
+/// burn's cache and on the host; returns the largest difference and the largest output.
+fn compare(cfg: &AftConfig, seed: u64) -> (f32, f32) {
+    let device = Device::flex();
+    device.seed(seed);
+    let mut model = cfg.init(3, &device).with_target_norm(
+        &[0.5, 0.0, 0.1, 0.0, 0.01, 0.02],
+        &[0.3, 0.05, 0.1, 0.01, 0.02, 0.04],
+    );
+    if model.has_prior() {
+        // The correction starts at zero (an untrained model is its prior): random weights,
+        // so that the decoder's states reach the output.
+        model.output = LinearConfig::new(cfg.model.d_model, 6).init(&device);
+        model = model.with_residual_norm(&[0.0, 0.1, 0.0, 0.0, 0.0, 0.01], &[0.2; 6]);
+    }
+    let dim = cfg.feature_dim();
+    let windows = [
+        window(dim, 40, 12, seed + 1),
+        window(dim, 23, 7, seed + 2),
+        window(dim, 31, 12, seed + 3),
+    ];
+    let b = batch(&windows, cfg, 3, &device);
+    let burn: Vec<f32> = model.decode(&b, true).into_data().try_to_vec().unwrap();
+    let host = HostDecoder::new(&model)
+        .unwrap()
+        .expect("an autoregressive post-norm ReLU decoder runs on the host");
+    let ours = host.decode(&model, &b).unwrap();
+    assert_eq!(ours.len(), burn.len());
+    let diff = burn
+        .iter()
+        .zip(&ours)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    let scale = burn.iter().map(|a| a.abs()).fold(0.0f32, f32::max);
+    (diff, scale)
+}
+
+#[test]
+fn the_host_decodes_as_burns_cached_decoder() {
+    let _guard = lock();
+    // Tiny; several heads and layers with products split across threads (d_ff 1000: uneven
+    // chunks); with a prior and without time encoding.
+    let mut prior = cfg(32, 64, 4, 2);
+    prior.model.prior = Prior::InverseVariance;
+    let mut untimed = cfg(16, 32, 2, 1);
+    untimed.model.time_encoding = TimeEncoding::None;
+    for (name, c) in [
+        ("tiny", cfg(16, 32, 2, 2)),
+        ("split", cfg(64, 1000, 4, 3)),
+        ("prior", prior),
+        ("untimed", untimed),
+    ] {
+        let (diff, scale) = compare(&c, 5);
+        eprintln!("{name}: max difference {diff:e}, outputs up to {scale}");
+        assert!(scale > 0.05, "{name}: outputs all near zero ({scale})");
+        assert!(
+            diff < 1e-5 * scale.max(1.0),
+            "{name}: host and burn differ by {diff} (outputs up to {scale})"
+        );
+    }
+}
+
+#[test]
+fn a_decoder_without_feedback_is_left_to_burn() {
+    let _guard = lock();
+    let mut c = cfg(16, 32, 2, 1);
+    c.model.feedback = Feedback::None;
+    let model = c.init(3, &Device::flex());
+    assert!(HostDecoder::new(&model).unwrap().is_none());
+    let model = cfg(16, 32, 2, 1).init(3, &Device::flex());
+    assert!(
+        HostDecoder::for_device(&model, &Device::flex())
+            .unwrap()
+            .is_some()
+    );
+}
