@@ -78,10 +78,10 @@ pub fn train_windows_per_s(cfg: &AftConfig, steps: usize, device: &Device) -> Re
 pub enum Decoding {
     /// burn's decoder re-run over the whole prefix at every step (no cache).
     Rerun,
-    /// burn's decoder with its key/value cache.
+    /// burn's decoder: with its key/value cache (autoregressive), its forward pass (one pass).
     Cached,
-    /// [`crate::host::HostDecoder`] (what `aftvo fuse` runs on `flex`); burn's cache where it
-    /// does not apply (on other devices, or a decoder without feedback).
+    /// [`crate::host::HostDecoder`] (what `aftvo fuse` runs on `flex`); burn's decoder on other
+    /// devices.
     Host,
 }
 
@@ -265,9 +265,12 @@ pub struct AftBench {
     pub train_windows_per_s: f64,
     /// Fusing one window with the configuration's decoder as `aftvo fuse` runs it, ms (median).
     pub fuse_ms: f64,
-    /// Fusing one window with the decoder in one pass (`feedback = "none"`), ms: the same
-    /// figure as `fuse_ms` for a configuration without feedback.
+    /// Fusing one window with the decoder in one pass (`feedback = "none"`) as `aftvo fuse`
+    /// runs it (on `flex` on the host, [`crate::host`]), ms: the same figure as `fuse_ms` for a
+    /// configuration without feedback.
     pub fuse_one_pass_ms: f64,
+    /// The same with burn's forward pass, ms.
+    pub fuse_one_pass_burn_ms: f64,
     /// Fusing one window with the paper's autoregressive decoder (`feedback = "outputs"`) as
     /// `aftvo fuse` decodes it: on `flex` its steps on the host ([`crate::host`]), elsewhere
     /// with burn's key/value cache, ms.
@@ -346,6 +349,13 @@ pub fn bench_aft(
     } else {
         fuse_window_ms(cfg, Some(Feedback::None), Decoding::Host, fuse_reps, device)?
     };
+    let fuse_one_pass_burn_ms = fuse_window_ms(
+        cfg,
+        Some(Feedback::None),
+        Decoding::Cached,
+        fuse_reps,
+        device,
+    )?;
     let autoregressive =
         |decoding| fuse_window_ms(cfg, Some(Feedback::Outputs), decoding, fuse_reps, device);
     Ok(AftBench {
@@ -360,6 +370,7 @@ pub fn bench_aft(
         train_windows_per_s: train_windows_per_s(cfg, train_steps, device)?,
         fuse_ms,
         fuse_one_pass_ms,
+        fuse_one_pass_burn_ms,
         fuse_autoregressive_host_ms: autoregressive(Decoding::Host)?,
         fuse_autoregressive_cached_ms: autoregressive(Decoding::Cached)?,
         fuse_autoregressive_uncached_ms: autoregressive(Decoding::Rerun)?,

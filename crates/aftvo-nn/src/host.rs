@@ -1,20 +1,22 @@
-//! The autoregressive decoder run on the CPU without burn's per-operation machinery: each step
-//! of the paper's decoder multiplies one new row per window by every decoder weight (58.7 MB at
-//! paper size), matrix–vector products that burn's `flex` backend runs on one core (below its
-//! parallel threshold) and surrounds with the cache's concatenations, the masks and the
-//! re-embedding of the whole prefix. Here the weights are copied once, transposed so that each
-//! output is one contiguous dot product, and every product of a step is split across rayon's
-//! pool; the self-attention keeps its keys and values per window and the cross-attention's keys
-//! and values of the memory are computed once per window (by burn, with the encoder).
+//! The AFT's decoder run on the CPU without burn's per-operation machinery. Each step of the
+//! paper's autoregressive decoder multiplies one new row per window by every decoder weight
+//! (58.7 MB at paper size): matrix–vector products that burn's `flex` backend runs on one core
+//! (below its parallel threshold) and surrounds with the cache's concatenations, the masks and
+//! the re-embedding of the whole prefix. Here the weights are copied once, transposed so that
+//! each output is one contiguous dot product, and every product is split across rayon's pool;
+//! the self-attention keeps its keys and values per window, and the cross-attention's keys and
+//! values of the memory are computed once per window (by burn, with the encoder). A decoder
+//! without feedback runs all its steps in one such pass (causal, the padded steps masked as
+//! burn's one pass masks them).
 //!
 //! The dot products run on AVX2 + FMA where the CPU has them (detected at run time; the
 //! portable build targets baseline x86-64), with a portable fallback.
 //!
-//! The same arithmetic as [`crate::Aft::decode`] with burn's cache (post-norm layers, ReLU,
-//! softmax attention with the memory's padding masked), in another summation order: the tests
-//! hold the two within float rounding (`tests/host.rs`). A model this does not cover (norm
-//! first, another activation, quiet softmax, no feedback) gets `None` from
-//! [`HostDecoder::new`] and is decoded by burn.
+//! The same arithmetic as [`crate::Aft::decode`] (post-norm layers, ReLU, softmax attention with
+//! the memory's padding masked), in another summation order: the tests hold the two within
+//! float rounding (`tests/host.rs`). A model this does not compute as burn does (norm first,
+//! another activation, quiet softmax) gets `None` from [`HostDecoder::new`] and is decoded by
+//! burn.
 
 use crate::batch::Batch;
 use crate::config::{Feedback, TimeEncoding};
@@ -78,9 +80,11 @@ impl HostLinear {
         debug_assert_eq!(x.len(), rows * self.inp);
         let mut y = vec![0.0f32; rows * self.out];
         if rows * self.inp * self.out < PARALLEL_MIN {
+            let mut col = vec![0.0f32; rows];
             for (j, (wj, bj)) in self.w.chunks_exact(self.inp).zip(&self.b).enumerate() {
-                for r in 0..rows {
-                    y[r * self.out + j] = bj + dot(wj, &x[r * self.inp..(r + 1) * self.inp]);
+                dots(wj, x, &mut col);
+                for (r, v) in col.iter().enumerate() {
+                    y[r * self.out + j] = bj + v;
                 }
             }
             return y;
@@ -94,9 +98,9 @@ impl HostLinear {
                 let j0 = c * per;
                 for (k, out) in chunk.chunks_exact_mut(rows).enumerate() {
                     let j = j0 + k;
-                    let wj = &self.w[j * self.inp..(j + 1) * self.inp];
-                    for (r, o) in out.iter_mut().enumerate() {
-                        *o = self.b[j] + dot(wj, &x[r * self.inp..(r + 1) * self.inp]);
+                    dots(&self.w[j * self.inp..(j + 1) * self.inp], x, out);
+                    for o in out.iter_mut() {
+                        *o += self.b[j];
                     }
                 }
             });
@@ -115,6 +119,26 @@ impl HostLinear {
 static AVX2_FMA: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
     std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
 });
+
+/// `out[r] = w · x[r]` for the rows of `x` (`[out.len()][w.len()]`): four rows at a time
+/// on AVX2 + FMA (each load of `w` feeds four products), else one by one.
+fn dots(w: &[f32], x: &[f32], out: &mut [f32]) {
+    let n = w.len();
+    let mut r = 0;
+    #[cfg(target_arch = "x86_64")]
+    if *AVX2_FMA {
+        while r + 4 <= out.len() {
+            let x4 = &x[r * n..(r + 4) * n];
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            let v = unsafe { dot4_avx2(w, x4) };
+            out[r..r + 4].copy_from_slice(&v);
+            r += 4;
+        }
+    }
+    for (k, o) in out.iter_mut().enumerate().skip(r) {
+        *o = dot(w, &x[k * n..(k + 1) * n]);
+    }
+}
 
 /// A dot product: AVX2 + FMA where the CPU has them, else [`dot_portable`]. The order of
 /// summation is not a single chain, so it differs from burn's by rounding.
@@ -171,6 +195,39 @@ fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
     lanes.iter().sum::<f32>() + ra.iter().zip(rb).map(|(x, y)| x * y).sum::<f32>()
 }
 
+/// The dot products of `w` with four rows (`x4`, `[4][w.len()]`), two blocks of 8 per
+/// iteration into eight accumulators.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn dot4_avx2(w: &[f32], x4: &[f32]) -> [f32; 4] {
+    use std::arch::x86_64::{__m256, _mm256_add_ps, _mm256_fmadd_ps, _mm256_setzero_ps};
+    #[inline(always)]
+    fn load(x: &[f32]) -> __m256 {
+        let a: [f32; 8] = x[..8].try_into().unwrap_or([0.0; 8]);
+        // SAFETY: as in `dot_avx2`'s `load`.
+        unsafe { std::mem::transmute::<[f32; 8], __m256>(a) }
+    }
+    let n = w.len();
+    let rows: [&[f32]; 4] = std::array::from_fn(|r| &x4[r * n..(r + 1) * n]);
+    let mut s = [_mm256_setzero_ps(); 8];
+    let blocks = n / 16;
+    for i in 0..blocks {
+        let at = i * 16;
+        let (w0, w1) = (load(&w[at..]), load(&w[at + 8..]));
+        for r in 0..4 {
+            s[2 * r] = _mm256_fmadd_ps(w0, load(&rows[r][at..]), s[2 * r]);
+            s[2 * r + 1] = _mm256_fmadd_ps(w1, load(&rows[r][at + 8..]), s[2 * r + 1]);
+        }
+    }
+    std::array::from_fn(|r| {
+        let sum = _mm256_add_ps(s[2 * r], s[2 * r + 1]);
+        // SAFETY: as in `dot_avx2`, the other way.
+        let lanes = unsafe { std::mem::transmute::<__m256, [f32; 8]>(sum) };
+        let tail: f32 = (blocks * 16..n).map(|k| w[k] * rows[r][k]).sum();
+        lanes.iter().sum::<f32>() + tail
+    })
+}
+
 /// Layer normalisation over the last dimension (biased variance, as burn's).
 #[derive(Debug, Clone)]
 struct HostNorm {
@@ -224,6 +281,8 @@ struct HostLayer {
 /// embeddings, the time encoding, the output head and the standardisations.
 #[derive(Debug, Clone)]
 pub struct HostDecoder {
+    /// Whether each step is fed the previous pose (decoded a step at a time) or not (one pass).
+    feedback: bool,
     d: usize,
     heads: usize,
     layers: Vec<HostLayer>,
@@ -247,11 +306,10 @@ fn supported(layer: &TransformerDecoderLayer) -> bool {
 }
 
 impl HostDecoder {
-    /// The host copy of `model`'s autoregressive decoder, or `None` where burn decodes it: a
-    /// model without feedback (its decoder runs in one pass), or one with layers this module
+    /// The host copy of `model`'s decoder, or `None` where burn decodes it: layers this module
     /// does not compute as burn does.
     pub fn new(model: &Aft) -> Result<Option<HostDecoder>> {
-        if model.feedback() != Feedback::Outputs || !model.decoder.layers.iter().all(supported) {
+        if !model.decoder.layers.iter().all(supported) {
             return Ok(None);
         }
         let layers = model
@@ -283,6 +341,7 @@ impl HostDecoder {
             .first()
             .map_or(1, |l| l.self_attn.n_heads);
         Ok(Some(HostDecoder {
+            feedback: model.feedback() == Feedback::Outputs,
             d: model.decoder.d_model,
             heads,
             layers,
@@ -335,14 +394,12 @@ impl HostDecoder {
         floats as f64 * 4.0 / 1e6
     }
 
-    /// Autoregressive decoding of every window of `batch` from its own outputs, as
-    /// [`Aft::decode`]: the relative poses `[B, U, 6]`, flattened. `model` is the model this
-    /// decoder was copied from (its encoder and cross-attention projections of the memory run
-    /// in burn).
+    /// Decoding of every window of `batch` as [`Aft::decode`]: autoregressively from its own
+    /// outputs (`feedback = "outputs"`, a step at a time) or every step in one pass (`"none"`):
+    /// the relative poses `[B, U, 6]`, flattened. `model` is the model this decoder was copied
+    /// from (its encoder and the cross-attention's projections of the memory run in burn).
     pub fn decode(&self, model: &Aft, batch: &Batch) -> Result<Vec<f32>> {
-        let (d, heads) = (self.d, self.heads);
-        let dk = d / heads;
-        let scale = 1.0 / (dk as f32).sqrt();
+        let d = self.d;
         let memory = model.encode(batch);
         let [b, n, _] = memory.dims();
         let [_, u] = batch.query_pos.dims();
@@ -364,129 +421,252 @@ impl HostDecoder {
         let prior = floats(batch.prior.clone())?;
         // Per layer and window, the memory's unpadded keys and values, `[tokens][d]`.
         let block = b * n * d;
-        let memory_kv: Vec<Vec<(Vec<f32>, Vec<f32>)>> = (0..self.layers.len())
+        let memory_kv: Vec<Vec<KeysValues>> = (0..self.layers.len())
             .map(|l| {
                 (0..b)
                     .map(|w| {
-                        let (mut k, mut v) = (Vec::new(), Vec::new());
+                        let mut kv_w = KeysValues::default();
                         for t in (0..n).filter(|&t| !pad[w * n + t]) {
                             let at = (w * n + t) * d;
-                            k.extend_from_slice(&kv[2 * l * block + at..2 * l * block + at + d]);
-                            v.extend_from_slice(
+                            kv_w.keys
+                                .extend_from_slice(&kv[2 * l * block + at..2 * l * block + at + d]);
+                            kv_w.values.extend_from_slice(
                                 &kv[(2 * l + 1) * block + at..(2 * l + 1) * block + at + d],
                             );
                         }
-                        (k, v)
+                        kv_w
                     })
                     .collect()
             })
             .collect();
-        // The self-attention's keys and values so far, per layer and window.
-        let mut self_kv: Vec<Vec<(Vec<f32>, Vec<f32>)>> = (0..self.layers.len())
-            .map(|_| {
-                (0..b)
-                    .map(|_| (Vec::with_capacity(u * d), Vec::with_capacity(u * d)))
-                    .collect()
-            })
-            .collect();
+        let mut state = State {
+            memory: memory_kv,
+            steps: vec![vec![KeysValues::default(); b]; self.layers.len()],
+            windows: b,
+            // burn's one pass masks the padded steps as keys (its decoding loop does not).
+            step_pad: if self.feedback {
+                None
+            } else {
+                Some(bools(batch.query_pad.clone())?)
+            },
+        };
+        let inputs = Inputs {
+            pos: &pos,
+            prior: &prior,
+            u,
+        };
         let mut out = vec![0.0f32; b * u * 6];
-        let mut previous = vec![0.0f32; b * 6];
-        let standardise = |x: &[f32], k: usize| (x[k] - self.target_mean[k]) / self.target_std[k];
-        for step in 0..u {
-            // The step's input embedding: its previous pose, its prior, its query's time.
-            let fed: Vec<f32> = previous
-                .chunks_exact(6)
-                .flat_map(|p| (0..6).map(|k| standardise(p, k)))
-                .collect();
-            let mut x = self.target_embed.apply(&fed, b);
-            if let Some(embed) = &self.prior_embed {
-                let mut p = vec![0.0f32; b * 12];
-                for w in 0..b {
-                    let src = &prior[(w * u + step) * 12..(w * u + step + 1) * 12];
-                    for k in 0..6 {
-                        p[w * 12 + k] = standardise(src, k);
-                        p[w * 12 + 6 + k] = src[6 + k];
-                    }
-                }
-                for (a, e) in x.iter_mut().zip(embed.apply(&p, b)) {
-                    *a += e;
+        if !self.feedback {
+            // Every step at once: nothing is fed back.
+            let x = self.embed(&inputs, 0..u, None, b)?;
+            let y = self.run(x, u, &mut state, &inputs, 0..u);
+            for w in 0..b {
+                for s in 0..u {
+                    let row = &y[(w * u + s) * 6..(w * u + s + 1) * 6];
+                    out[(w * u + s) * 6..(w * u + s + 1) * 6].copy_from_slice(row);
                 }
             }
-            if let Some(pe) = &self.pe {
-                for w in 0..b {
-                    let at = usize::try_from(pos[w * u + step]).unwrap_or(usize::MAX);
+            return Ok(out);
+        }
+        let mut previous = vec![0.0f32; b * 6];
+        for step in 0..u {
+            let x = self.embed(&inputs, step..step + 1, Some(&previous), b)?;
+            let y = self.run(x, 1, &mut state, &inputs, step..step + 1);
+            for w in 0..b {
+                out[(w * u + step) * 6..(w * u + step + 1) * 6]
+                    .copy_from_slice(&y[w * 6..(w + 1) * 6]);
+            }
+            previous = y;
+        }
+        Ok(out)
+    }
+
+    /// The decoder's input rows of `steps` of every window (`[B × steps][d]`): the previous
+    /// poses (`fed`, one per window, with feedback), each step's prior and its query's time.
+    fn embed(
+        &self,
+        inputs: &Inputs,
+        steps: std::ops::Range<usize>,
+        fed: Option<&[f32]>,
+        b: usize,
+    ) -> Result<Vec<f32>> {
+        let (d, r, u) = (self.d, steps.len(), inputs.u);
+        let standardise = |x: f32, k: usize| (x - self.target_mean[k]) / self.target_std[k];
+        debug_assert!(
+            fed.is_none() || r == 1,
+            "poses are fed back a step at a time"
+        );
+        let mut x = match fed {
+            Some(previous) => {
+                let z: Vec<f32> = previous
+                    .chunks_exact(6)
+                    .flat_map(|p| (0..6).map(|k| standardise(p[k], k)))
+                    .collect();
+                self.target_embed.apply(&z, b)
+            }
+            // burn's embedding without feedback is zeros (not the embedding of a zero pose).
+            None => vec![0.0f32; b * r * d],
+        };
+        if let Some(embed) = &self.prior_embed {
+            let mut p = vec![0.0f32; b * r * 12];
+            for w in 0..b {
+                for (i, s) in steps.clone().enumerate() {
+                    let src = &inputs.prior[(w * u + s) * 12..(w * u + s + 1) * 12];
+                    let dst = &mut p[(w * r + i) * 12..(w * r + i + 1) * 12];
+                    for k in 0..6 {
+                        dst[k] = standardise(src[k], k);
+                        dst[6 + k] = src[6 + k];
+                    }
+                }
+            }
+            for (a, e) in x.iter_mut().zip(embed.apply(&p, b * r)) {
+                *a += e;
+            }
+        }
+        if let Some(pe) = &self.pe {
+            for w in 0..b {
+                for (i, s) in steps.clone().enumerate() {
+                    let q = inputs.pos[w * u + s];
+                    let at = usize::try_from(q).unwrap_or(usize::MAX);
                     let row = pe.get(at * d..(at + 1) * d).ok_or_else(|| {
                         crate::NnError::Device(format!(
-                            "query position {} beyond the positional table's {} rows",
-                            pos[w * u + step],
+                            "query position {q} beyond the positional table's {} rows",
                             pe.len() / d
                         ))
                     })?;
-                    for (a, e) in x[w * d..(w + 1) * d].iter_mut().zip(row) {
+                    let dst = &mut x[(w * r + i) * d..(w * r + i + 1) * d];
+                    for (a, e) in dst.iter_mut().zip(row) {
                         *a += e;
                     }
                 }
             }
-            for (l, layer) in self.layers.iter().enumerate() {
-                // Self-attention over this window's steps so far (causal by construction).
-                let qkv = layer.self_qkv.apply(&x, b);
-                let mut ctx = vec![0.0f32; b * d];
-                for w in 0..b {
-                    let row = &qkv[w * 3 * d..(w + 1) * 3 * d];
-                    let (keys, values) = &mut self_kv[l][w];
-                    keys.extend_from_slice(&row[d..2 * d]);
-                    values.extend_from_slice(&row[2 * d..]);
-                    attend(
-                        &row[..d],
-                        keys,
-                        values,
-                        heads,
-                        scale,
-                        &mut ctx[w * d..(w + 1) * d],
-                    );
-                }
-                let o = layer.self_out.apply(&ctx, b);
-                layer.norm_1.add_norm(&mut x, &o);
-                // Cross-attention to the window's memory.
-                let q = layer.cross_q.apply(&x, b);
-                for w in 0..b {
-                    let (keys, values) = &memory_kv[l][w];
-                    attend(
-                        &q[w * d..(w + 1) * d],
-                        keys,
-                        values,
-                        heads,
-                        scale,
-                        &mut ctx[w * d..(w + 1) * d],
-                    );
-                }
-                let o = layer.cross_out.apply(&ctx, b);
-                layer.norm_2.add_norm(&mut x, &o);
-                // Feed-forward.
-                let mut h = layer.ff_inner.apply(&x, b);
-                for v in &mut h {
-                    *v = v.max(0.0);
-                }
-                let f = layer.ff_outer.apply(&h, b);
-                layer.norm_3.add_norm(&mut x, &f);
-            }
-            let y = self.output.apply(&x, b);
+        }
+        Ok(x)
+    }
+
+    /// Runs the decoder layers and the output head on `r` new rows per window (`x`, `[B × r][d]`,
+    /// the steps `steps`), each attending to its window's earlier steps and itself: the poses
+    /// `[B × r][6]`.
+    fn run(
+        &self,
+        mut x: Vec<f32>,
+        r: usize,
+        state: &mut State,
+        inputs: &Inputs,
+        steps: std::ops::Range<usize>,
+    ) -> Vec<f32> {
+        let (d, heads, b) = (self.d, self.heads, state.windows);
+        let scale = 1.0 / ((d / heads) as f32).sqrt();
+        let rows = b * r;
+        let mut ctx = vec![0.0f32; rows * d];
+        for (l, layer) in self.layers.iter().enumerate() {
+            // Self-attention over the window's steps so far (causal by construction).
+            let qkv = layer.self_qkv.apply(&x, rows);
             for w in 0..b {
-                let src = &prior[(w * u + step) * 12..(w * u + step) * 12 + 6];
+                let cache = &mut state.steps[l][w];
+                let before = cache.keys.len() / d;
+                for i in 0..r {
+                    let row = &qkv[(w * r + i) * 3 * d..(w * r + i + 1) * 3 * d];
+                    cache.keys.extend_from_slice(&row[d..2 * d]);
+                    cache.values.extend_from_slice(&row[2 * d..]);
+                }
+                for i in 0..r {
+                    let seen = before + i + 1;
+                    let q = &qkv[(w * r + i) * 3 * d..(w * r + i) * 3 * d + d];
+                    let out = &mut ctx[(w * r + i) * d..(w * r + i + 1) * d];
+                    let masked = state
+                        .step_pad
+                        .as_ref()
+                        .map(|p| &p[w * inputs.u..w * inputs.u + seen])
+                        .filter(|m| m.iter().any(|&x| x));
+                    match masked {
+                        None => attend(
+                            q,
+                            &cache.keys[..seen * d],
+                            &cache.values[..seen * d],
+                            heads,
+                            scale,
+                            out,
+                        ),
+                        Some(m) => {
+                            let (mut k, mut v) = (Vec::new(), Vec::new());
+                            for j in (0..seen).filter(|&j| !m[j]) {
+                                k.extend_from_slice(&cache.keys[j * d..(j + 1) * d]);
+                                v.extend_from_slice(&cache.values[j * d..(j + 1) * d]);
+                            }
+                            attend(q, &k, &v, heads, scale, out);
+                        }
+                    }
+                }
+            }
+            let o = layer.self_out.apply(&ctx, rows);
+            layer.norm_1.add_norm(&mut x, &o);
+            // Cross-attention to the window's memory.
+            let q = layer.cross_q.apply(&x, rows);
+            for w in 0..b {
+                let mem = &state.memory[l][w];
+                for i in 0..r {
+                    let at = (w * r + i) * d;
+                    attend(
+                        &q[at..at + d],
+                        &mem.keys,
+                        &mem.values,
+                        heads,
+                        scale,
+                        &mut ctx[at..at + d],
+                    );
+                }
+            }
+            let o = layer.cross_out.apply(&ctx, rows);
+            layer.norm_2.add_norm(&mut x, &o);
+            // Feed-forward.
+            let mut h = layer.ff_inner.apply(&x, rows);
+            for v in &mut h {
+                *v = v.max(0.0);
+            }
+            let f = layer.ff_outer.apply(&h, rows);
+            layer.norm_3.add_norm(&mut x, &f);
+        }
+        let mut y = self.output.apply(&x, rows);
+        let u = inputs.u;
+        for w in 0..b {
+            for (i, s) in steps.clone().enumerate() {
+                let src = &inputs.prior[(w * u + s) * 12..(w * u + s) * 12 + 6];
                 for k in 0..6 {
-                    let v = y[w * 6 + k];
-                    let pose = if self.prior_embed.is_some() {
-                        src[k] + v * self.residual_std[k] + self.residual_mean[k]
+                    let v = &mut y[(w * r + i) * 6 + k];
+                    *v = if self.prior_embed.is_some() {
+                        src[k] + *v * self.residual_std[k] + self.residual_mean[k]
                     } else {
-                        v * self.target_std[k] + self.target_mean[k]
+                        *v * self.target_std[k] + self.target_mean[k]
                     };
-                    out[(w * u + step) * 6 + k] = pose;
-                    previous[w * 6 + k] = pose;
                 }
             }
         }
-        Ok(out)
+        y
     }
+}
+
+/// Keys and values of one window in one layer, `[len][d]` each.
+#[derive(Debug, Clone, Default)]
+struct KeysValues {
+    keys: Vec<f32>,
+    values: Vec<f32>,
+}
+
+/// A decoding's state: per layer and window, the memory's keys and values and the steps' so far.
+struct State {
+    memory: Vec<Vec<KeysValues>>,
+    steps: Vec<Vec<KeysValues>>,
+    windows: usize,
+    /// Padded steps `[B][U]`, masked as keys (one pass only).
+    step_pad: Option<Vec<bool>>,
+}
+
+/// A batch's per-step inputs on the host: query positions `[B][U]`, priors `[B][U][12]`.
+struct Inputs<'a> {
+    pos: &'a [i64],
+    prior: &'a [f32],
+    u: usize,
 }
 
 /// Scaled dot-product attention of one query row over `keys`/`values` (`[len][d]`), head by
@@ -546,6 +726,21 @@ mod tests {
                 // SAFETY: the CPU has AVX2 and FMA.
                 let v = unsafe { dot_avx2(&a, &b) };
                 assert!((v as f64 - exact).abs() < tol, "avx2, n = {n}");
+            }
+        }
+    }
+
+    #[test]
+    fn dots_of_several_rows_are_each_rows_dot() {
+        let mut rng = aftvo_core::rng::Rng::new(5);
+        for (n, rows) in [(16, 4), (37, 9), (512, 20), (5, 3), (100, 1)] {
+            let w: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
+            let x: Vec<f32> = (0..n * rows).map(|_| rng.normal() as f32).collect();
+            let mut out = vec![0.0f32; rows];
+            dots(&w, &x, &mut out);
+            for (r, v) in out.iter().enumerate() {
+                let e: f64 = (0..n).map(|k| w[k] as f64 * x[r * n + k] as f64).sum();
+                assert!((*v as f64 - e).abs() < 1e-4, "n {n} row {r}: {v} vs {e}");
             }
         }
     }

@@ -1,5 +1,6 @@
-//! The autoregressive decoder on the host (`aftvo_nn::host`) against burn's: the same poses
-//! from the same model and windows, whatever the model's options, padding and step counts.
+//! The decoder on the host (`aftvo_nn::host`) against burn's: the same poses from the same model
+//! and windows, autoregressive (burn's cache) or in one pass (burn's forward), whatever the
+//! model's options, padding and step counts.
 
 use aftvo_nn::batch::batch;
 use aftvo_nn::config::{AftConfig, Feedback, Prior, TimeEncoding};
@@ -74,7 +75,7 @@ fn compare(cfg: &AftConfig, seed: u64) -> (f32, f32) {
     let burn: Vec<f32> = model.decode(&b, true).into_data().try_to_vec().unwrap();
     let host = HostDecoder::new(&model)
         .unwrap()
-        .expect("an autoregressive post-norm ReLU decoder runs on the host");
+        .expect("a post-norm ReLU decoder runs on the host");
     let ours = host.decode(&model, &b).unwrap();
     assert_eq!(ours.len(), burn.len());
     let diff = burn
@@ -95,11 +96,19 @@ fn the_host_decodes_as_burns_cached_decoder() {
     prior.model.prior = Prior::InverseVariance;
     let mut untimed = cfg(16, 32, 2, 1);
     untimed.model.time_encoding = TimeEncoding::None;
+    // Without feedback every step is decoded in one pass (burn's forward, the padded steps
+    // masked as keys).
+    let mut one_pass = cfg(32, 200, 4, 2);
+    one_pass.model.feedback = Feedback::None;
+    let mut one_pass_prior = prior.clone();
+    one_pass_prior.model.feedback = Feedback::None;
     for (name, c) in [
         ("tiny", cfg(16, 32, 2, 2)),
         ("split", cfg(64, 1000, 4, 3)),
         ("prior", prior),
         ("untimed", untimed),
+        ("one pass", one_pass),
+        ("one pass with a prior", one_pass_prior),
     ] {
         let (diff, scale) = compare(&c, 5);
         eprintln!("{name}: max difference {diff:e}, outputs up to {scale}");
@@ -112,12 +121,8 @@ fn the_host_decodes_as_burns_cached_decoder() {
 }
 
 #[test]
-fn a_decoder_without_feedback_is_left_to_burn() {
+fn the_host_decodes_on_flex() {
     let _guard = lock();
-    let mut c = cfg(16, 32, 2, 1);
-    c.model.feedback = Feedback::None;
-    let model = c.init(3, &Device::flex());
-    assert!(HostDecoder::new(&model).unwrap().is_none());
     let model = cfg(16, 32, 2, 1).init(3, &Device::flex());
     assert!(
         HostDecoder::for_device(&model, &Device::flex())

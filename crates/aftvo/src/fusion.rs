@@ -273,7 +273,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         1e3 * f.batch_size as f64 / f.train_windows_per_s
     );
     println!(
-        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it (steps on the host on cpu), {:.2} ms with burn's cache, {:.2} ms uncached",
+        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms as aftvo fuse runs it (on the host on cpu), {:.2} ms in burn; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it, {:.2} ms with burn's cache, {:.2} ms uncached",
         f.fuse_reps,
         f.fuse_ms,
         if cfg.model.feedback == aftvo_nn::config::Feedback::None {
@@ -282,6 +282,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             "autoregressive"
         },
         f.fuse_one_pass_ms,
+        f.fuse_one_pass_burn_ms,
         f.fuse_autoregressive_host_ms,
         f.fuse_autoregressive_cached_ms,
         f.fuse_autoregressive_uncached_ms

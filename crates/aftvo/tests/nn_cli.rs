@@ -332,6 +332,7 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         "train_windows_per_s",
         "fuse_ms",
         "fuse_one_pass_ms",
+        "fuse_one_pass_burn_ms",
         "fuse_autoregressive_host_ms",
         "fuse_autoregressive_cached_ms",
         "fuse_autoregressive_uncached_ms",
