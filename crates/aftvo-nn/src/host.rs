@@ -113,8 +113,8 @@ impl HostLinear {
     }
 }
 
-/// Whether this CPU has AVX2 and FMA (detected once; the portable build targets baseline
-/// x86-64, whose SSE2 the compiler's vectoriser does not reach on [`dot_portable`]).
+/// Whether this CPU has AVX2 and FMA (detected once: the portable build targets baseline
+/// x86-64, and the compiler left [`dot_portable`] scalar in the test build).
 #[cfg(target_arch = "x86_64")]
 static AVX2_FMA: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
     std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
@@ -370,28 +370,6 @@ impl HostDecoder {
             return Ok(None);
         }
         HostDecoder::new(model)
-    }
-
-    /// The weights a step reads, MB (32-bit floats, biases and norms included).
-    pub fn step_mb(&self) -> f64 {
-        let floats: usize = self
-            .layers
-            .iter()
-            .map(|l| {
-                [
-                    &l.self_qkv,
-                    &l.self_out,
-                    &l.cross_q,
-                    &l.cross_out,
-                    &l.ff_inner,
-                    &l.ff_outer,
-                ]
-                .iter()
-                .map(|x| x.w.len() + x.b.len())
-                .sum::<usize>()
-            })
-            .sum();
-        floats as f64 * 4.0 / 1e6
     }
 
     /// Decoding of every window of `batch` as [`Aft::decode`]: autoregressively from its own
