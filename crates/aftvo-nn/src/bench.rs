@@ -73,7 +73,7 @@ pub fn train_windows_per_s(cfg: &AftConfig, steps: usize, device: &Device) -> Re
     Ok((steps.max(1) * b) as f64 / t0.elapsed().as_secs_f64())
 }
 
-/// How the autoregressive decoder's steps are computed.
+/// How a window's decoder runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Decoding {
     /// burn's decoder re-run over the whole prefix at every step (no cache).
@@ -88,7 +88,7 @@ pub enum Decoding {
 /// Median time (ms) to fuse one window at batch 1 — batching, encoder, decoding of every step,
 /// reading the poses back — over `reps` repetitions (after a warm-up), with the configuration's
 /// decoder (`feedback = "none"`: one pass) or, with `feedback` given, another one; `decoding`
-/// selects how an autoregressive decoder's steps are computed.
+/// selects how the decoder runs.
 pub fn fuse_window_ms(
     cfg: &AftConfig,
     feedback: Option<Feedback>,

@@ -109,8 +109,8 @@ pub struct Fusion {
     pub poses: PoseOutput,
     /// Where it runs.
     pub device: Device,
-    /// The model's autoregressive decoder copied for the CPU ([`crate::host`]) where it runs
-    /// on `flex`; `None` decodes with burn's cache.
+    /// The model's decoder copied for the CPU ([`crate::host`]) where it runs on `flex`;
+    /// `None` decodes with burn's decoder.
     pub host: Option<crate::host::HostDecoder>,
 }
 

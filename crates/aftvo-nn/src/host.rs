@@ -78,32 +78,25 @@ impl HostLinear {
     /// `y[r] = x[r] W + b` for the `rows` rows of `x` (`[rows][in]`), `y` `[rows][out]`.
     fn apply(&self, x: &[f32], rows: usize) -> Vec<f32> {
         debug_assert_eq!(x.len(), rows * self.inp);
-        let mut y = vec![0.0f32; rows * self.out];
-        if rows * self.inp * self.out < PARALLEL_MIN {
-            let mut col = vec![0.0f32; rows];
-            for (j, (wj, bj)) in self.w.chunks_exact(self.inp).zip(&self.b).enumerate() {
-                dots(wj, x, &mut col);
-                for (r, v) in col.iter().enumerate() {
-                    y[r * self.out + j] = bj + v;
+        // Outputs in chunks of ≥ 64 KB of weights, each chunk's results `[j][r]`; split across
+        // rayon's pool above the threshold.
+        let per = (16_384 / self.inp).max(8);
+        let fill = |(c, chunk): (usize, &mut [f32])| {
+            for (k, out) in chunk.chunks_exact_mut(rows).enumerate() {
+                let j = c * per + k;
+                dots(&self.w[j * self.inp..(j + 1) * self.inp], x, out);
+                for o in out.iter_mut() {
+                    *o += self.b[j];
                 }
             }
-            return y;
-        }
-        // Outputs in chunks of ≥ 64 KB of weights, each chunk's results `[j][r]`.
-        let per = (16_384 / self.inp).max(8);
+        };
         let mut yt = vec![0.0f32; rows * self.out];
-        yt.par_chunks_mut(per * rows)
-            .enumerate()
-            .for_each(|(c, chunk)| {
-                let j0 = c * per;
-                for (k, out) in chunk.chunks_exact_mut(rows).enumerate() {
-                    let j = j0 + k;
-                    dots(&self.w[j * self.inp..(j + 1) * self.inp], x, out);
-                    for o in out.iter_mut() {
-                        *o += self.b[j];
-                    }
-                }
-            });
+        if rows * self.inp * self.out < PARALLEL_MIN {
+            yt.chunks_mut(per * rows).enumerate().for_each(fill);
+        } else {
+            yt.par_chunks_mut(per * rows).enumerate().for_each(fill);
+        }
+        let mut y = vec![0.0f32; rows * self.out];
         for j in 0..self.out {
             for r in 0..rows {
                 y[r * self.out + j] = yt[j * rows + r];
@@ -433,19 +426,12 @@ impl HostDecoder {
             prior: &prior,
             u,
         };
-        let mut out = vec![0.0f32; b * u * 6];
         if !self.feedback {
-            // Every step at once: nothing is fed back.
+            // Every step at once: nothing is fed back. The rows are `[B][U]`, as the output.
             let x = self.embed(&inputs, 0..u, None, b)?;
-            let y = self.run(x, u, &mut state, &inputs, 0..u);
-            for w in 0..b {
-                for s in 0..u {
-                    let row = &y[(w * u + s) * 6..(w * u + s + 1) * 6];
-                    out[(w * u + s) * 6..(w * u + s + 1) * 6].copy_from_slice(row);
-                }
-            }
-            return Ok(out);
+            return Ok(self.run(x, u, &mut state, &inputs, 0..u));
         }
+        let mut out = vec![0.0f32; b * u * 6];
         let mut previous = vec![0.0f32; b * 6];
         for step in 0..u {
             let x = self.embed(&inputs, step..step + 1, Some(&previous), b)?;

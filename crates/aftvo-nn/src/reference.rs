@@ -33,7 +33,7 @@ pub(crate) fn bools(t: Tensor<2, Bool>) -> Result<Vec<bool>> {
 /// A window of `tokens` random tokens of `dim` features (a token every `spacing_us` plus up to
 /// `jitter_us`, cameras in turn) and `queries` query times 0.1 s apart, with random targets and
 /// priors (`0.2 · N(0, 1)`).
-pub(crate) fn random_window(
+pub fn random_window(
     dim: usize,
     (tokens, queries): (usize, usize),
     (spacing_us, jitter_us): (i64, f64),

@@ -4,8 +4,8 @@
 
 use aftvo_nn::batch::batch;
 use aftvo_nn::config::{AftConfig, Feedback, Prior, TimeEncoding};
-use aftvo_nn::features::Window;
 use aftvo_nn::host::HostDecoder;
+use aftvo_nn::reference::random_window;
 use burn::nn::LinearConfig;
 use burn::tensor::Device;
 
@@ -30,26 +30,6 @@ fn cfg(d: usize, d_ff: usize, heads: usize, layers: usize) -> AftConfig {
     c
 }
 
-fn window(dim: usize, n_tokens: usize, n_queries: usize, seed: u64) -> Window {
-    let mut rng = aftvo_core::rng::Rng::new(seed);
-    Window {
-        features: (0..n_tokens)
-            .map(|_| (0..dim).map(|_| rng.normal() as f32).collect())
-            .collect(),
-        token_t_us: (0..n_tokens)
-            .map(|i| 1_000_000 + i as i64 * 25_000)
-            .collect(),
-        token_camera: (0..n_tokens).map(|i| i % 3).collect(),
-        query_t_us: (0..n_queries)
-            .map(|i| 1_000_000 + i as i64 * 100_000)
-            .collect(),
-        targets: None,
-        prior: (1..n_queries)
-            .map(|_| std::array::from_fn(|_| rng.normal() as f32 * 0.3))
-            .collect(),
-    }
-}
-
 /// Decodes three windows of different token and step counts (so that both are padded) with
 /// burn's cache and on the host; returns the largest difference and the largest output.
 fn compare(cfg: &AftConfig, seed: u64) -> (f32, f32) {
@@ -66,11 +46,9 @@ fn compare(cfg: &AftConfig, seed: u64) -> (f32, f32) {
         model = model.with_residual_norm(&[0.0, 0.1, 0.0, 0.0, 0.0, 0.01], &[0.2; 6]);
     }
     let dim = cfg.feature_dim();
-    let windows = [
-        window(dim, 40, 12, seed + 1),
-        window(dim, 23, 7, seed + 2),
-        window(dim, 31, 12, seed + 3),
-    ];
+    let mut rng = aftvo_core::rng::Rng::new(seed);
+    let windows = [(40, 12), (23, 7), (31, 12)]
+        .map(|size| random_window(dim, size, (25_000, 5_000.0), 3, &mut rng));
     let b = batch(&windows, cfg, 3, &device);
     let burn: Vec<f32> = model.decode(&b, true).into_data().try_to_vec().unwrap();
     let host = HostDecoder::new(&model)
