@@ -240,6 +240,10 @@ def main():
     ba, rt, ct = med(0, "fuse_autoregressive_cached_ms"), med(1, "rerun_ms"), med(1, "cached_ms")
     print(f"one window, autoregressive decoder: aftvo {ca:.2f} ms as aftvo fuse decodes it ({ba:.2f} with "
           f"burn's cache); PyTorch re-run {rt:.2f} ms → {ca / rt:.2f}; PyTorch cached {ct:.2f} ms → {ca / ct:.2f}")
+    if all("fuse_autoregressive_host_half_ms" in row[0] for row in rows):
+        ha = med(0, "fuse_autoregressive_host_half_ms")
+        print(f"  with aftvo fuse --half-weights (the steps' weights in half precision, PyTorch's in f32): "
+              f"{ha:.2f} ms → {ha / rt:.2f} of the re-run, {ha / ct:.2f} of the cached")
     ga, gt = med(0, "matmul_gflop_per_s"), med(1, "matmul_gflop_per_s")
     g = rows[0][0]["window_gflop"]
     print(f"matrix products: one window (one-pass decoder) is {g:.2f} GFLOP; a [138 × {m['d_model']}] · "

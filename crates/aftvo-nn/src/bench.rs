@@ -83,6 +83,9 @@ pub enum Decoding {
     /// [`crate::host::HostDecoder`] (what `aftvo fuse` runs on `flex`); burn's decoder on other
     /// devices.
     Host,
+    /// [`Decoding::Host`] with half-precision step weights
+    /// ([`crate::host::HostDecoder::with_half_step_weights`], `aftvo fuse --half-weights`).
+    HostHalf,
 }
 
 /// Median time (ms) to fuse one window at batch 1 — batching, encoder, decoding of every step,
@@ -104,6 +107,8 @@ pub fn fuse_window_ms(
     let model = cfg.init(CAMERAS, device);
     let host = match decoding {
         Decoding::Host => crate::host::HostDecoder::for_device(&model, device)?,
+        Decoding::HostHalf => crate::host::HostDecoder::for_device(&model, device)?
+            .map(crate::host::HostDecoder::with_half_step_weights),
         _ => None,
     };
     let w = random_windows(&cfg, 1, 5);
@@ -175,11 +180,13 @@ pub struct Latency {
 /// untrained model of `cfg` (identity normalisations: the cost does not depend on the weights),
 /// queries at 10 Hz, windows of `window_s`, and times every push. `lag_s`: `Some(0)` is causal
 /// fusion (a window per query as soon as it is covered), `None` windows every half window.
+/// `half`: the host decoder's steps read half-precision weights (`aftvo fuse --half-weights`).
 pub fn stream_latency(
     ds: &Dataset,
     cfg: &AftConfig,
     window_s: f64,
     lag_s: Option<f64>,
+    half: bool,
     device: &Device,
 ) -> Result<Latency> {
     let cameras = CameraSet::of(ds, &[])?;
@@ -194,8 +201,13 @@ pub fn stream_latency(
         })?;
     device.seed(1);
     let model = cfg.init(n, device);
+    let host = crate::host::HostDecoder::for_device(&model, device)?;
     let fusion = Fusion {
-        host: crate::host::HostDecoder::for_device(&model, device)?,
+        host: if half {
+            host.map(crate::host::HostDecoder::with_half_step_weights)
+        } else {
+            host
+        },
         model,
         cfg: cfg.clone(),
         cameras,
@@ -275,6 +287,9 @@ pub struct AftBench {
     /// `aftvo fuse` decodes it: on `flex` its steps on the host ([`crate::host`]), elsewhere
     /// with burn's key/value cache, ms.
     pub fuse_autoregressive_host_ms: f64,
+    /// The same with half-precision step weights on the host (`aftvo fuse --half-weights`;
+    /// burn's cache on other devices), ms.
+    pub fuse_autoregressive_host_half_ms: f64,
     /// The same with burn's key/value cache, ms.
     pub fuse_autoregressive_cached_ms: f64,
     /// The same without the cache (the decoder re-run over the prefix at every step), ms.
@@ -372,6 +387,7 @@ pub fn bench_aft(
         fuse_one_pass_ms,
         fuse_one_pass_burn_ms,
         fuse_autoregressive_host_ms: autoregressive(Decoding::Host)?,
+        fuse_autoregressive_host_half_ms: autoregressive(Decoding::HostHalf)?,
         fuse_autoregressive_cached_ms: autoregressive(Decoding::Cached)?,
         fuse_autoregressive_uncached_ms: autoregressive(Decoding::Rerun)?,
         encode_ms: encode_window_ms(cfg, fuse_reps, device)?,

@@ -115,6 +115,21 @@ pub struct Fusion {
 }
 
 impl Fusion {
+    /// The host decoder's steps read half-precision weights
+    /// ([`crate::host::HostDecoder::with_half_step_weights`]); an error where burn decodes
+    /// (another device than `cpu`, or a decoder the host does not compute).
+    pub fn with_half_step_weights(mut self) -> crate::Result<Fusion> {
+        let host = self.host.take().ok_or_else(|| {
+            crate::NnError::Device(
+                "half-precision step weights are the host decoder's: they need --device cpu \
+                 and a post-norm ReLU decoder (every configuration aftvo ships)"
+                    .into(),
+            )
+        })?;
+        self.host = Some(host.with_half_step_weights());
+        Ok(self)
+    }
+
     /// Loads the best checkpoint of a run.
     pub fn load(run: &crate::run::RunDir, device: &Device) -> crate::run::Result<Fusion> {
         let (model, cfg, state) = run.load_best(device)?;

@@ -9,8 +9,13 @@
 //! without feedback runs all its steps in one such pass (causal, the padded steps masked as
 //! burn's one pass masks them).
 //!
-//! The dot products run on AVX2 + FMA where the CPU has them (detected at run time; the
-//! portable build targets baseline x86-64), with a portable fallback.
+//! Products of one to seven rows (the steps) are dot products over the weights packed in groups
+//! of four outputs, one sequential stream per group ([`pack4`]), on AVX2 + FMA where the CPU has
+//! them (detected at run time; the portable build targets baseline x86-64), with a portable
+//! fallback; from eight rows (the one pass) one `gemm` call, burn's own kernel, on the weights in
+//! burn's order. [`HostDecoder::with_half_step_weights`] keeps the steps' weights in half
+//! precision as well (`aftvo fuse --half-weights`): half the bytes per step, poses within the
+//! weights' rounding of burn's.
 //!
 //! The same arithmetic as [`crate::Aft::decode`] (post-norm layers, ReLU, softmax attention with
 //! the memory's padding masked), in another summation order: the tests hold the two within
@@ -37,13 +42,58 @@ const LAYER_NORM_EPS: f32 = 1e-5;
 /// more than it saves.
 const PARALLEL_MIN: usize = 1 << 16;
 
+/// Products of at least this many rows run as `gemm`'s blocked matrix product (burn's kernel;
+/// the one pass's `B × U` rows); fewer (the autoregressive steps' one row per window) as dot
+/// products, each weight read once per four rows.
+const GEMM_MIN_ROWS: usize = 8;
+
+/// `gemm` products smaller than this (multiply-adds) run on the calling thread: burn-flex's
+/// threshold (192³), below which its rayon split cost more than it saved (the small model's
+/// one pass took up to twice burn's time with the split).
+const GEMM_PARALLEL_MIN: usize = 192 * 192 * 192;
+
 /// A linear layer `y = x W + b` with `W` stored transposed, `[out][in]`.
 #[derive(Debug, Clone)]
 struct HostLinear {
     w: Vec<f32>,
+    /// The same weights as stored by burn, `[in][out]` (for `gemm`, whose kernels read the
+    /// weights in this order without repacking them).
+    w_in_out: Vec<f32>,
     b: Vec<f32>,
     inp: usize,
     out: usize,
+    /// `w` rounded to IEEE half precision (bits), read instead of `w` by the products of few
+    /// rows ([`HostDecoder::with_half_step_weights`]).
+    half: Option<Vec<u16>>,
+    /// The weights the products of few rows read, in groups of four outputs ([`pack4`]):
+    /// `w` or, with `half`, its half-precision bits.
+    packed: Packed,
+}
+
+/// [`HostLinear::packed`].
+#[derive(Debug, Clone)]
+enum Packed {
+    F32(Vec<f32>),
+    Half(Vec<u16>),
+}
+
+/// Rows `[out][inp]` rearranged for [`dot_packed4_avx2`]: per group of four outputs (the last
+/// `out % 4` left out) and block of 16 inputs (the last `inp % 16` left out), the four rows'
+/// 16 values one after the other, so that a group's products read one sequential stream (four
+/// rows read side by side were four short streams, 1–2 KB each, which the hardware
+/// prefetchers hardly follow: measured 6–7 GB/s on one core).
+fn pack4<T: Copy>(rows: &[T], inp: usize, out: usize) -> Vec<T> {
+    let blocks = inp / 16;
+    let mut p = Vec::with_capacity((out / 4) * blocks * 64);
+    for g in 0..out / 4 {
+        for i in 0..blocks {
+            for q in 0..4 {
+                let at = (4 * g + q) * inp + 16 * i;
+                p.extend_from_slice(&rows[at..at + 16]);
+            }
+        }
+    }
+    p
 }
 
 impl HostLinear {
@@ -60,7 +110,47 @@ impl HostLinear {
             Some(b) => floats(b.val())?,
             None => vec![0.0; out],
         };
-        Ok(HostLinear { w: wt, b, inp, out })
+        Ok(HostLinear {
+            packed: Packed::F32(pack4(&wt, inp, out)),
+            w: wt,
+            w_in_out: w,
+            b,
+            inp,
+            out,
+            half: None,
+        })
+    }
+
+    /// The same layer without its half-precision copy.
+    #[cfg(test)]
+    fn without_half(mut self) -> HostLinear {
+        self.half = None;
+        self.repacked()
+    }
+
+    /// A layer of no weights (a placeholder while one is rebuilt).
+    fn empty() -> HostLinear {
+        HostLinear {
+            w: Vec::new(),
+            w_in_out: Vec::new(),
+            b: Vec::new(),
+            inp: 0,
+            out: 0,
+            half: None,
+            packed: Packed::F32(Vec::new()),
+        }
+    }
+
+    /// Keeps a half-precision copy of the weights for the products of few rows.
+    fn with_half(mut self) -> HostLinear {
+        let bits: Vec<u16> = self
+            .w
+            .iter()
+            .map(|&v| half::f16::from_f32(v).to_bits())
+            .collect();
+        self.packed = Packed::Half(pack4(&bits, self.inp, self.out));
+        self.half = Some(bits);
+        self
     }
 
     /// Several linear layers of the same input as one (their outputs side by side).
@@ -69,27 +159,41 @@ impl HostLinear {
         debug_assert!(parts.iter().all(|p| p.inp == inp));
         HostLinear {
             w: parts.iter().flat_map(|p| p.w.iter().copied()).collect(),
+            w_in_out: (0..inp)
+                .flat_map(|i| {
+                    parts
+                        .iter()
+                        .flat_map(move |p| p.w_in_out[i * p.out..(i + 1) * p.out].iter().copied())
+                })
+                .collect(),
             b: parts.iter().flat_map(|p| p.b.iter().copied()).collect(),
             inp,
             out: parts.iter().map(|p| p.out).sum(),
+            half: None,
+            packed: Packed::F32(Vec::new()),
         }
+        .repacked()
     }
 
-    /// `y[r] = x[r] W + b` for the `rows` rows of `x` (`[rows][in]`), `y` `[rows][out]`.
+    /// [`HostLinear::packed`] rebuilt from `w` (f32).
+    fn repacked(mut self) -> HostLinear {
+        self.packed = Packed::F32(pack4(&self.w, self.inp, self.out));
+        self
+    }
+
+    /// `y[r] = x[r] W + b` for the `rows` rows of `x` (`[rows][in]`), `y` `[rows][out]`: as
+    /// one `gemm` product from [`GEMM_MIN_ROWS`] rows, else as dot products split across
+    /// rayon's pool.
     fn apply(&self, x: &[f32], rows: usize) -> Vec<f32> {
         debug_assert_eq!(x.len(), rows * self.inp);
-        // Outputs in chunks of ≥ 64 KB of weights, each chunk's results `[j][r]`; split across
-        // rayon's pool above the threshold.
-        let per = (16_384 / self.inp).max(8);
-        let fill = |(c, chunk): (usize, &mut [f32])| {
-            for (k, out) in chunk.chunks_exact_mut(rows).enumerate() {
-                let j = c * per + k;
-                dots(&self.w[j * self.inp..(j + 1) * self.inp], x, out);
-                for o in out.iter_mut() {
-                    *o += self.b[j];
-                }
-            }
-        };
+        if rows >= GEMM_MIN_ROWS {
+            return self.apply_gemm(x, rows);
+        }
+        // Outputs in chunks of ≥ 64 KB of weights (a multiple of four outputs: the chunks start
+        // at groups of [`pack4`]), each chunk's results `[j][r]`; split across rayon's pool
+        // above the threshold.
+        let per = (16_384 / self.inp).max(8).next_multiple_of(4);
+        let fill = |(c, chunk): (usize, &mut [f32])| self.fill_chunk(c, chunk, x, rows, per);
         let mut yt = vec![0.0f32; rows * self.out];
         if rows * self.inp * self.out < PARALLEL_MIN {
             yt.chunks_mut(per * rows).enumerate().for_each(fill);
@@ -104,6 +208,131 @@ impl HostLinear {
         }
         y
     }
+
+    /// Chunk `c` of a product's outputs (`per` outputs of `rows` rows, `[j][r]`): four weight
+    /// rows at a time ([`HostLinear::dots4`]: one stream from memory, each load of `x` feeding
+    /// four products).
+    fn fill_chunk(&self, c: usize, chunk: &mut [f32], x: &[f32], rows: usize, per: usize) {
+        let inp = self.inp;
+        {
+            let j0 = c * per;
+            let count = chunk.len() / rows;
+            let mut g = 0;
+            while g < count {
+                let k = if g + 4 <= count { 4 } else { 1 };
+                for r in 0..rows {
+                    let xr = &x[r * inp..(r + 1) * inp];
+                    if k == 4 {
+                        let v = self.dots4(j0 + g, xr);
+                        for (q, v) in v.into_iter().enumerate() {
+                            chunk[(g + q) * rows + r] = v;
+                        }
+                    } else {
+                        chunk[g * rows + r] = self.dot1(j0 + g, xr);
+                    }
+                }
+                g += k;
+            }
+            for (q, out) in chunk.chunks_exact_mut(rows).enumerate() {
+                for o in out.iter_mut() {
+                    *o += self.b[j0 + q];
+                }
+            }
+        }
+    }
+}
+
+impl HostLinear {
+    /// The products of output rows `j..j + 4` (`j` a multiple of four) of the weights with `x`
+    /// (one input row), from [`HostLinear::packed`].
+    #[inline]
+    fn dots4(&self, j: usize, x: &[f32]) -> [f32; 4] {
+        debug_assert!(j.is_multiple_of(4) && j + 4 <= self.out);
+        let n = self.inp;
+        let blocks = n / 16;
+        let group = (j / 4) * blocks * 64..(j / 4 + 1) * blocks * 64;
+        // The inputs past the last full block, from the rows.
+        let tail = |q: usize| -> f32 {
+            let row = (j + q) * n;
+            match &self.half {
+                Some(h) => (blocks * 16..n)
+                    .map(|k| half::f16::from_bits(h[row + k]).to_f32() * x[k])
+                    .sum(),
+                None => (blocks * 16..n).map(|k| self.w[row + k] * x[k]).sum(),
+            }
+        };
+        match &self.packed {
+            Packed::Half(p) => {
+                #[cfg(target_arch = "x86_64")]
+                if *AVX2_FMA_F16C {
+                    // SAFETY: the CPU has AVX2, FMA and F16C (checked above).
+                    let v = unsafe { dot_packed4_half_avx2(&p[group], &x[..blocks * 16]) };
+                    return std::array::from_fn(|q| v[q] + tail(q));
+                }
+                let h = self.half.as_deref().unwrap_or_default();
+                std::array::from_fn(|q| dot_half_portable(&h[(j + q) * n..(j + q + 1) * n], x))
+            }
+            Packed::F32(p) => {
+                #[cfg(target_arch = "x86_64")]
+                if *AVX2_FMA {
+                    // SAFETY: the CPU has AVX2 and FMA (checked above).
+                    let v = unsafe { dot_packed4_avx2(&p[group], &x[..blocks * 16]) };
+                    return std::array::from_fn(|q| v[q] + tail(q));
+                }
+                let w = &self.w;
+                std::array::from_fn(|q| dot_portable(&w[(j + q) * n..(j + q + 1) * n], x))
+            }
+        }
+    }
+
+    /// The product of output row `j` of the weights with `x`.
+    #[inline]
+    fn dot1(&self, j: usize, x: &[f32]) -> f32 {
+        let row = j * self.inp..(j + 1) * self.inp;
+        match &self.half {
+            Some(h) => dot_half(&h[row], x),
+            None => dot(&self.w[row], x),
+        }
+    }
+
+    /// [`HostLinear::apply`] as one `gemm` call: `y` starts as the bias rows and gains `x W`.
+    fn apply_gemm(&self, x: &[f32], rows: usize) -> Vec<f32> {
+        let (inp, out) = (self.inp, self.out);
+        assert!(x.len() >= rows * inp && self.w_in_out.len() >= inp * out);
+        let mut y: Vec<f32> = (0..rows).flat_map(|_| self.b.iter().copied()).collect();
+        let parallelism = if rows * inp * out < GEMM_PARALLEL_MIN {
+            gemm::Parallelism::None
+        } else {
+            gemm::Parallelism::Rayon(0)
+        };
+        // SAFETY: `y` is `[rows][out]` (row stride `out`), `x` `[rows][inp]` (row stride
+        // `inp`), `W` `[inp][out]` (row stride `out`): every index gemm reads or writes is
+        // inside its slice (the lengths are asserted above).
+        unsafe {
+            gemm::gemm(
+                rows,
+                out,
+                inp,
+                y.as_mut_ptr(),
+                1,
+                out as isize,
+                true,
+                x.as_ptr(),
+                1,
+                inp as isize,
+                self.w_in_out.as_ptr(),
+                1,
+                out as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            );
+        }
+        y
+    }
 }
 
 /// Whether this CPU has AVX2 and FMA (detected once: the portable build targets baseline
@@ -112,26 +341,6 @@ impl HostLinear {
 static AVX2_FMA: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
     std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
 });
-
-/// `out[r] = w · x[r]` for the rows of `x` (`[out.len()][w.len()]`): four rows at a time
-/// on AVX2 + FMA (each load of `w` feeds four products), else one by one.
-fn dots(w: &[f32], x: &[f32], out: &mut [f32]) {
-    let n = w.len();
-    let mut r = 0;
-    #[cfg(target_arch = "x86_64")]
-    if *AVX2_FMA {
-        while r + 4 <= out.len() {
-            let x4 = &x[r * n..(r + 4) * n];
-            // SAFETY: the CPU has AVX2 and FMA (checked above).
-            let v = unsafe { dot4_avx2(w, x4) };
-            out[r..r + 4].copy_from_slice(&v);
-            r += 4;
-        }
-    }
-    for (k, o) in out.iter_mut().enumerate().skip(r) {
-        *o = dot(w, &x[k * n..(k + 1) * n]);
-    }
-}
 
 /// A dot product: AVX2 + FMA where the CPU has them, else [`dot_portable`]. The order of
 /// summation is not a single chain, so it differs from burn's by rounding.
@@ -188,37 +397,145 @@ fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
     lanes.iter().sum::<f32>() + ra.iter().zip(rb).map(|(x, y)| x * y).sum::<f32>()
 }
 
-/// The dot products of `w` with four rows (`x4`, `[4][w.len()]`), two blocks of 8 per
-/// iteration into eight accumulators.
+/// The dot products of a group of four weight rows packed by [`pack4`] (`p`, `x.len() / 16`
+/// blocks of 64) with `x` (a multiple of 16 long): one sequential stream, each load of `x`
+/// feeding four products, eight accumulators.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn dot4_avx2(w: &[f32], x4: &[f32]) -> [f32; 4] {
+fn dot_packed4_avx2(p: &[f32], x: &[f32]) -> [f32; 4] {
     use std::arch::x86_64::{__m256, _mm256_add_ps, _mm256_fmadd_ps, _mm256_setzero_ps};
     #[inline(always)]
-    fn load(x: &[f32]) -> __m256 {
-        let a: [f32; 8] = x[..8].try_into().unwrap_or([0.0; 8]);
+    fn load(x: &[f32; 8]) -> __m256 {
         // SAFETY: as in `dot_avx2`'s `load`.
-        unsafe { std::mem::transmute::<[f32; 8], __m256>(a) }
+        unsafe { std::mem::transmute::<[f32; 8], __m256>(*x) }
     }
-    let n = w.len();
-    let rows: [&[f32]; 4] = std::array::from_fn(|r| &x4[r * n..(r + 1) * n]);
+    let (blocks, _) = p.as_chunks::<64>();
+    let (xs, _) = x.as_chunks::<16>();
     let mut s = [_mm256_setzero_ps(); 8];
-    let blocks = n / 16;
-    for i in 0..blocks {
-        let at = i * 16;
-        let (w0, w1) = (load(&w[at..]), load(&w[at + 8..]));
-        for r in 0..4 {
-            s[2 * r] = _mm256_fmadd_ps(w0, load(&rows[r][at..]), s[2 * r]);
-            s[2 * r + 1] = _mm256_fmadd_ps(w1, load(&rows[r][at + 8..]), s[2 * r + 1]);
+    for (b, xb) in blocks.iter().zip(xs) {
+        let (w, xb) = (b.as_chunks::<8>().0, xb.as_chunks::<8>().0);
+        let (x0, x1) = (load(&xb[0]), load(&xb[1]));
+        for q in 0..4 {
+            s[2 * q] = _mm256_fmadd_ps(load(&w[2 * q]), x0, s[2 * q]);
+            s[2 * q + 1] = _mm256_fmadd_ps(load(&w[2 * q + 1]), x1, s[2 * q + 1]);
         }
     }
-    std::array::from_fn(|r| {
-        let sum = _mm256_add_ps(s[2 * r], s[2 * r + 1]);
+    std::array::from_fn(|q| {
+        let sum = _mm256_add_ps(s[2 * q], s[2 * q + 1]);
         // SAFETY: as in `dot_avx2`, the other way.
         let lanes = unsafe { std::mem::transmute::<__m256, [f32; 8]>(sum) };
-        let tail: f32 = (blocks * 16..n).map(|k| w[k] * rows[r][k]).sum();
-        lanes.iter().sum::<f32>() + tail
+        lanes.iter().sum::<f32>()
     })
+}
+
+/// [`dot_packed4_avx2`] with half-precision weights, widened by F16C's `vcvtph2ps`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+fn dot_packed4_half_avx2(p: &[u16], x: &[f32]) -> [f32; 4] {
+    use std::arch::x86_64::{
+        __m128i, __m256, _mm256_add_ps, _mm256_cvtph_ps, _mm256_fmadd_ps, _mm256_setzero_ps,
+    };
+    #[inline(always)]
+    fn load(x: &[f32; 8]) -> __m256 {
+        // SAFETY: as in `dot_avx2`'s `load`.
+        unsafe { std::mem::transmute::<[f32; 8], __m256>(*x) }
+    }
+    #[inline(always)]
+    fn load_half(w: &[u16; 8]) -> __m128i {
+        // SAFETY: `__m128i` is 128 bits, the same as `[u16; 8]` (a copy by value).
+        unsafe { std::mem::transmute::<[u16; 8], __m128i>(*w) }
+    }
+    let (blocks, _) = p.as_chunks::<64>();
+    let (xs, _) = x.as_chunks::<16>();
+    let mut s = [_mm256_setzero_ps(); 8];
+    for (b, xb) in blocks.iter().zip(xs) {
+        let (w, xb) = (b.as_chunks::<8>().0, xb.as_chunks::<8>().0);
+        let (x0, x1) = (load(&xb[0]), load(&xb[1]));
+        for q in 0..4 {
+            let (w0, w1) = (
+                _mm256_cvtph_ps(load_half(&w[2 * q])),
+                _mm256_cvtph_ps(load_half(&w[2 * q + 1])),
+            );
+            s[2 * q] = _mm256_fmadd_ps(w0, x0, s[2 * q]);
+            s[2 * q + 1] = _mm256_fmadd_ps(w1, x1, s[2 * q + 1]);
+        }
+    }
+    std::array::from_fn(|q| {
+        let sum = _mm256_add_ps(s[2 * q], s[2 * q + 1]);
+        // SAFETY: as in `dot_avx2`, the other way.
+        let lanes = unsafe { std::mem::transmute::<__m256, [f32; 8]>(sum) };
+        lanes.iter().sum::<f32>()
+    })
+}
+
+/// Whether this CPU converts half-precision floats in vector registers (F16C) beside AVX2 + FMA.
+#[cfg(target_arch = "x86_64")]
+static AVX2_FMA_F16C: std::sync::LazyLock<bool> =
+    std::sync::LazyLock::new(|| *AVX2_FMA && std::arch::is_x86_feature_detected!("f16c"));
+
+/// `w · x` with `w` in half precision (bits), widened to f32 as it is read, the products in f32.
+fn dot_half(w: &[u16], x: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if *AVX2_FMA_F16C {
+        // SAFETY: the CPU has AVX2, FMA and F16C (checked above).
+        return unsafe { dot_half_avx2(w, x) };
+    }
+    dot_half_portable(w, x)
+}
+
+/// [`dot_half`] without vector conversions.
+fn dot_half_portable(w: &[u16], x: &[f32]) -> f32 {
+    let (cw, rw) = w.as_chunks::<16>();
+    let (cx, rx) = x.as_chunks::<16>();
+    let mut acc = [0.0f32; 16];
+    for (a, b) in cw.iter().zip(cx) {
+        for k in 0..16 {
+            acc[k] += half::f16::from_bits(a[k]).to_f32() * b[k];
+        }
+    }
+    let tail: f32 = rw
+        .iter()
+        .zip(rx)
+        .map(|(a, b)| half::f16::from_bits(*a).to_f32() * b)
+        .sum();
+    acc.iter().sum::<f32>() + tail
+}
+
+/// [`dot_avx2`] with half-precision weights, each block of 8 widened by F16C's `vcvtph2ps`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+fn dot_half_avx2(w: &[u16], x: &[f32]) -> f32 {
+    use std::arch::x86_64::{
+        __m128i, __m256, _mm256_add_ps, _mm256_cvtph_ps, _mm256_fmadd_ps, _mm256_setzero_ps,
+    };
+    #[inline(always)]
+    fn load(x: &[f32; 8]) -> __m256 {
+        // SAFETY: as in `dot_avx2`'s `load`.
+        unsafe { std::mem::transmute::<[f32; 8], __m256>(*x) }
+    }
+    #[inline(always)]
+    fn load_half(w: &[u16; 8]) -> __m128i {
+        // SAFETY: `__m128i` is 128 bits, the same as `[u16; 8]` (a copy by value).
+        unsafe { std::mem::transmute::<[u16; 8], __m128i>(*w) }
+    }
+    let (cw, rw) = w.as_chunks::<32>();
+    let (cx, rx) = x.as_chunks::<32>();
+    let mut s = [_mm256_setzero_ps(); 4];
+    for (a, b) in cw.iter().zip(cx) {
+        let (a, b) = (a.as_chunks::<8>().0, b.as_chunks::<8>().0);
+        for k in 0..4 {
+            s[k] = _mm256_fmadd_ps(_mm256_cvtph_ps(load_half(&a[k])), load(&b[k]), s[k]);
+        }
+    }
+    let sum = _mm256_add_ps(_mm256_add_ps(s[0], s[1]), _mm256_add_ps(s[2], s[3]));
+    // SAFETY: as in `dot_avx2`, the other way.
+    let lanes = unsafe { std::mem::transmute::<__m256, [f32; 8]>(sum) };
+    let tail: f32 = rw
+        .iter()
+        .zip(rx)
+        .map(|(a, b)| half::f16::from_bits(*a).to_f32() * b)
+        .sum();
+    lanes.iter().sum::<f32>() + tail
 }
 
 /// Layer normalisation over the last dimension (biased variance, as burn's).
@@ -354,6 +671,34 @@ impl HostDecoder {
             residual_mean: floats(model.residual_mean.clone())?,
             residual_std: floats(model.residual_std.clone())?,
         }))
+    }
+
+    /// The decoder layers' weights also kept in IEEE half precision (11 significant bits, a
+    /// relative rounding of at most 2⁻¹¹), read by the products of fewer than
+    /// [`GEMM_MIN_ROWS`] rows: the autoregressive steps, which are bound by reading every
+    /// weight once per step (58.7 MB at paper size in f32, 29.4 MB in half precision).
+    /// Activations, accumulations and the one pass stay in f32. The poses then differ from
+    /// burn's by the weights' rounding (`tests/host.rs`: up to 8e-4 on outputs up to 1.03), so
+    /// it is a choice (`aftvo fuse --half-weights`), not the default.
+    pub fn with_half_step_weights(mut self) -> HostDecoder {
+        for l in &mut self.layers {
+            for lin in [
+                &mut l.self_qkv,
+                &mut l.self_out,
+                &mut l.cross_q,
+                &mut l.cross_out,
+                &mut l.ff_inner,
+                &mut l.ff_outer,
+            ] {
+                *lin = std::mem::replace(lin, HostLinear::empty()).with_half();
+            }
+        }
+        self
+    }
+
+    /// Whether the steps read half-precision weights ([`HostDecoder::with_half_step_weights`]).
+    pub fn half_step_weights(&self) -> bool {
+        self.layers.iter().any(|l| l.ff_inner.half.is_some())
     }
 
     /// [`HostDecoder::new`] where the model runs on burn's CPU backend (`flex`), `None` on
@@ -669,6 +1014,23 @@ fn attend(q: &[f32], keys: &[f32], values: &[f32], heads: usize, scale: f32, ctx
 mod tests {
     use super::*;
 
+    /// A layer from its transposed weights `[out][in]`.
+    fn transposed(w: Vec<f32>, b: Vec<f32>, inp: usize, out: usize) -> HostLinear {
+        let w_in_out = (0..inp * out)
+            .map(|k| w[(k % out) * inp + k / out])
+            .collect();
+        HostLinear {
+            w,
+            w_in_out,
+            b,
+            inp,
+            out,
+            half: None,
+            packed: Packed::F32(Vec::new()),
+        }
+        .repacked()
+    }
+
     #[test]
     fn dot_products_agree_with_a_double_precision_sum_at_every_length() {
         let mut rng = aftvo_core::rng::Rng::new(9);
@@ -695,16 +1057,104 @@ mod tests {
     }
 
     #[test]
-    fn dots_of_several_rows_are_each_rows_dot() {
+    fn half_precision_dot_products_are_the_products_of_the_rounded_weights() {
+        let mut rng = aftvo_core::rng::Rng::new(11);
+        for n in (0..80).chain([511, 512, 513, 2048]) {
+            let w: Vec<u16> = (0..n)
+                .map(|_| half::f16::from_f64(rng.normal() * 0.1).to_bits())
+                .collect();
+            let x: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
+            let exact: f64 = w
+                .iter()
+                .zip(&x)
+                .map(|(a, b)| half::f16::from_bits(*a).to_f64() * *b as f64)
+                .sum();
+            let tol = 1e-6 * (n as f64).max(1.0);
+            let v = dot_half_portable(&w, &x);
+            assert!((v as f64 - exact).abs() < tol, "portable, n = {n}");
+            #[cfg(target_arch = "x86_64")]
+            if *AVX2_FMA_F16C {
+                // SAFETY: the CPU has AVX2, FMA and F16C.
+                let v = unsafe { dot_half_avx2(&w, &x) };
+                assert!((v as f64 - exact).abs() < tol, "f16c, n = {n}");
+            }
+            let v = dot_half(&w, &x);
+            assert!((v as f64 - exact).abs() < tol, "dispatched, n = {n}");
+        }
+    }
+
+    #[test]
+    fn half_step_weights_round_each_weight_and_leave_many_rows_in_f32() {
+        let mut rng = aftvo_core::rng::Rng::new(12);
+        let (inp, out) = (64, 48);
+        let lin = transposed(
+            (0..inp * out).map(|_| rng.normal() as f32 * 0.1).collect(),
+            (0..out).map(|_| rng.normal() as f32).collect(),
+            inp,
+            out,
+        );
+        let halved = lin.clone().with_half();
+        let x: Vec<f32> = (0..GEMM_MIN_ROWS * inp)
+            .map(|_| rng.normal() as f32)
+            .collect();
+        // One row: the rounded weights' product, not the f32 one.
+        let y = halved.apply(&x[..inp], 1);
+        let full = lin.apply(&x[..inp], 1);
+        let mut moved = 0.0f32;
+        for j in 0..out {
+            let e: f64 = lin.b[j] as f64
+                + (0..inp)
+                    .map(|i| {
+                        let w = half::f16::from_f32(lin.w[j * inp + i]).to_f64();
+                        w * x[i] as f64
+                    })
+                    .sum::<f64>();
+            assert!((y[j] as f64 - e).abs() < 1e-4, "out {j}: {} vs {e}", y[j]);
+            moved = moved.max((y[j] - full[j]).abs());
+        }
+        assert!(moved > 0.0, "the rounding changed nothing");
+        // Many rows: gemm on the f32 weights, as without the copy.
+        assert_eq!(
+            halved.apply(&x, GEMM_MIN_ROWS),
+            lin.apply(&x, GEMM_MIN_ROWS)
+        );
+    }
+
+    #[test]
+    fn four_weight_rows_at_a_time_are_each_rows_dot() {
         let mut rng = aftvo_core::rng::Rng::new(5);
-        for (n, rows) in [(16, 4), (37, 9), (512, 20), (5, 3), (100, 1)] {
-            let w: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
-            let x: Vec<f32> = (0..n * rows).map(|_| rng.normal() as f32).collect();
-            let mut out = vec![0.0f32; rows];
-            dots(&w, &x, &mut out);
-            for (r, v) in out.iter().enumerate() {
-                let e: f64 = (0..n).map(|k| w[k] as f64 * x[r * n + k] as f64).sum();
-                assert!((*v as f64 - e).abs() < 1e-4, "n {n} row {r}: {v} vs {e}");
+        for n in [16, 37, 512, 5, 100, 2048] {
+            let lin = transposed(
+                (0..4 * n).map(|_| rng.normal() as f32).collect(),
+                vec![0.0; 4],
+                n,
+                4,
+            )
+            .with_half();
+            let x: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
+            let half_bits = lin.half.clone().unwrap_or_default();
+            for (name, v, w) in [
+                (
+                    "f32",
+                    lin.clone().without_half().dots4(0, &x),
+                    lin.w.clone(),
+                ),
+                (
+                    "half",
+                    lin.dots4(0, &x),
+                    half_bits
+                        .iter()
+                        .map(|&b| half::f16::from_bits(b).to_f32())
+                        .collect(),
+                ),
+            ] {
+                for (q, v) in v.iter().enumerate() {
+                    let e: f64 = (0..n).map(|k| w[q * n + k] as f64 * x[k] as f64).sum();
+                    assert!(
+                        (*v as f64 - e).abs() < 1e-4,
+                        "{name} n {n} row {q}: {v} vs {e}"
+                    );
+                }
             }
         }
     }
@@ -714,15 +1164,21 @@ mod tests {
         let mut rng = aftvo_core::rng::Rng::new(4);
         // 3 rows × 100 inputs × 700 outputs: above the parallel threshold, uneven chunks.
         let (inp, out, rows) = (100, 700, 3);
-        let lin = HostLinear {
-            w: (0..inp * out).map(|_| rng.normal() as f32).collect(),
-            b: (0..out).map(|_| rng.normal() as f32).collect(),
+        let lin = transposed(
+            (0..inp * out).map(|_| rng.normal() as f32).collect(),
+            (0..out).map(|_| rng.normal() as f32).collect(),
             inp,
             out,
-        };
+        );
         assert!(rows * inp * out >= PARALLEL_MIN);
         let x: Vec<f32> = (0..rows * inp).map(|_| rng.normal() as f32).collect();
         let y = lin.apply(&x, rows);
+        agrees_with_double_precision(&lin, &x, rows, &y);
+    }
+
+    fn agrees_with_double_precision(lin: &HostLinear, x: &[f32], rows: usize, y: &[f32]) {
+        let (inp, out) = (lin.inp, lin.out);
+        assert_eq!(y.len(), rows * out);
         for r in 0..rows {
             for j in 0..out {
                 let e: f64 = lin.b[j] as f64
@@ -730,6 +1186,30 @@ mod tests {
                         .map(|i| x[r * inp + i] as f64 * lin.w[j * inp + i] as f64)
                         .sum::<f64>();
                 assert!((y[r * out + j] as f64 - e).abs() < 1e-3, "row {r} out {j}");
+            }
+        }
+    }
+
+    #[test]
+    fn products_of_many_rows_through_gemm_are_the_product() {
+        let mut rng = aftvo_core::rng::Rng::new(5);
+        // Serial and split across threads, uneven shapes, and the row count at the switch.
+        for (inp, out, rows) in [(7, 5, GEMM_MIN_ROWS), (100, 700, 21), (33, 129, 9)] {
+            let lin = transposed(
+                (0..inp * out).map(|_| rng.normal() as f32).collect(),
+                (0..out).map(|_| rng.normal() as f32).collect(),
+                inp,
+                out,
+            );
+            let x: Vec<f32> = (0..rows * inp).map(|_| rng.normal() as f32).collect();
+            let y = lin.apply(&x, rows);
+            agrees_with_double_precision(&lin, &x, rows, &y);
+            // The dot-product path gives the same rows (within rounding).
+            let dots: Vec<f32> = (0..rows)
+                .flat_map(|r| lin.apply(&x[r * inp..(r + 1) * inp], 1))
+                .collect();
+            for (a, b) in y.iter().zip(&dots) {
+                assert!((a - b).abs() < 1e-4 * b.abs().max(1.0), "{a} against {b}");
             }
         }
     }

@@ -33,6 +33,11 @@ fn cfg(d: usize, d_ff: usize, heads: usize, layers: usize) -> AftConfig {
 /// Decodes three windows of different token and step counts (so that both are padded) with
 /// burn's cache and on the host; returns the largest difference and the largest output.
 fn compare(cfg: &AftConfig, seed: u64) -> (f32, f32) {
+    compare_with(cfg, seed, false)
+}
+
+/// [`compare`], the host's step weights in half precision where `half`.
+fn compare_with(cfg: &AftConfig, seed: u64, half: bool) -> (f32, f32) {
     let device = Device::flex();
     device.seed(seed);
     let mut model = cfg.init(3, &device).with_target_norm(
@@ -54,6 +59,12 @@ fn compare(cfg: &AftConfig, seed: u64) -> (f32, f32) {
     let host = HostDecoder::new(&model)
         .unwrap()
         .expect("a post-norm ReLU decoder runs on the host");
+    let host = if half {
+        host.with_half_step_weights()
+    } else {
+        host
+    };
+    assert_eq!(host.half_step_weights(), half);
     let ours = host.decode(&model, &b).unwrap();
     assert_eq!(ours.len(), burn.len());
     let diff = burn
@@ -95,6 +106,39 @@ fn the_host_decodes_as_burns_cached_decoder() {
             diff < 1e-5 * scale.max(1.0),
             "{name}: host and burn differ by {diff} (outputs up to {scale})"
         );
+    }
+}
+
+#[test]
+fn half_precision_step_weights_move_the_poses_by_their_rounding() {
+    let _guard = lock();
+    // Autoregressive (the steps read the half-precision weights) at two sizes; the one pass
+    // (36 rows: gemm on the f32 weights) is unchanged.
+    let mut one_pass = cfg(32, 200, 4, 2);
+    one_pass.model.feedback = Feedback::None;
+    for (name, c, moves) in [
+        ("tiny", cfg(16, 32, 2, 2), true),
+        ("split", cfg(64, 1000, 4, 3), true),
+        ("one pass", one_pass, false),
+    ] {
+        let (exact, _) = compare(&c, 5);
+        let (diff, scale) = compare_with(&c, 5, true);
+        eprintln!(
+            "{name}, half-precision step weights: max difference {diff:e} (f32: {exact:e}), outputs up to {scale}"
+        );
+        assert!(scale > 0.05, "{name}: outputs all near zero ({scale})");
+        assert!(
+            diff < 2e-3 * scale.max(1.0),
+            "{name}: half-precision weights moved the poses by {diff} (outputs up to {scale})"
+        );
+        if moves {
+            assert!(
+                diff > exact,
+                "{name}: the half-precision weights changed nothing"
+            );
+        } else {
+            assert_eq!(diff, exact, "{name}: the one pass should not read them");
+        }
     }
 }
 

@@ -781,3 +781,23 @@ fn micro_batches_on_threads_step_as_the_whole_batch() {
         }
     }
 }
+
+#[test]
+fn half_precision_step_weights_need_the_host_decoder() {
+    let _guard = lock();
+    let (_, fusion) = random_fusion(3);
+    let fusion = fusion
+        .with_half_step_weights()
+        .expect("flex decodes on the host");
+    assert!(fusion.host.as_ref().is_some_and(|h| h.half_step_weights()));
+    // Without a host decoder (another device, or a decoder the host does not compute) the
+    // choice is refused by name, not ignored.
+    let (_, mut burn_only) = random_fusion(3);
+    burn_only.host = None;
+    let err = burn_only
+        .with_half_step_weights()
+        .err()
+        .expect("no host decoder")
+        .to_string();
+    assert!(err.contains("--device cpu"), "{err}");
+}

@@ -994,6 +994,13 @@ pub struct FuseArgs {
     /// decided (to --out, flushed per measurement).
     #[arg(long, conflicts_with_all = ["data", "measurements"])]
     pub stream: bool,
+    /// Decode autoregressive steps with the decoder's weights rounded to half precision
+    /// (--device cpu): each step reads half the bytes, so the paper-size window takes ~0.7–0.8×
+    /// its time (docs/performance.md); the poses move by the rounding (~1e-3 of their size).
+    /// Activations stay in f32; a decoder without feedback (one pass over its steps) reads the
+    /// f32 weights from 8 steps on; small models gain nothing (their weights fit the cache).
+    #[arg(long)]
+    pub half_weights: bool,
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     pub device: DeviceArg,

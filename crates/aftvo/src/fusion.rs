@@ -81,8 +81,11 @@ fn warn_cameras(
 /// `aftvo fuse`.
 pub fn fuse(a: &FuseArgs) -> Result<()> {
     let dev = aftvo_nn::DeviceKind::from(a.device).device()?;
-    let fusion = Fusion::load(&RunDir::new(&a.run), &dev)
+    let mut fusion = Fusion::load(&RunDir::new(&a.run), &dev)
         .with_context(|| format!("loading the run {}", a.run.display()))?;
+    if a.half_weights {
+        fusion = fusion.with_half_step_weights()?;
+    }
     aftvo_nn::fuse::check_window(a.window_seconds, &fusion.cfg)?;
     if a.stream {
         let queries = Queries::parse(&a.queries, None)?;
@@ -238,9 +241,10 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             aftvo_sim::synth::generate(&opts, &dir, &|| {})?;
             let ds = Dataset::open(&dir)?;
             let w = cfg.train.window_s;
-            let causal = stream_latency(&ds, &cfg, w, Some(0.0), &dev)?;
-            let strided = stream_latency(&ds, &cfg, w, None, &dev)?;
-            Ok((causal, strided))
+            let causal = stream_latency(&ds, &cfg, w, Some(0.0), false, &dev)?;
+            let half = stream_latency(&ds, &cfg, w, Some(0.0), true, &dev)?;
+            let strided = stream_latency(&ds, &cfg, w, None, false, &dev)?;
+            Ok((causal, half, strided))
         })();
         let _ = std::fs::remove_dir_all(&dir);
         Some(result?)
@@ -250,8 +254,9 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
     let peak = peak_rss_mib();
     if a.json {
         let mut v = serde_json::to_value(&figures)?;
-        if let Some((causal, strided)) = &stream {
+        if let Some((causal, half, strided)) = &stream {
             v["stream_causal"] = serde_json::to_value(causal)?;
+            v["stream_causal_half"] = serde_json::to_value(half)?;
             v["stream_strided"] = serde_json::to_value(strided)?;
             v["stream_seconds"] = seconds.into();
         }
@@ -273,7 +278,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         1e3 * f.batch_size as f64 / f.train_windows_per_s
     );
     println!(
-        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms as aftvo fuse runs it (on the host on cpu), {:.2} ms in burn; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it, {:.2} ms with burn's cache, {:.2} ms uncached",
+        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms as aftvo fuse runs it (on the host on cpu), {:.2} ms in burn; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it ({:.2} ms with --half-weights), {:.2} ms with burn's cache, {:.2} ms uncached",
         f.fuse_reps,
         f.fuse_ms,
         if cfg.model.feedback == aftvo_nn::config::Feedback::None {
@@ -284,6 +289,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.fuse_one_pass_ms,
         f.fuse_one_pass_burn_ms,
         f.fuse_autoregressive_host_ms,
+        f.fuse_autoregressive_host_half_ms,
         f.fuse_autoregressive_cached_ms,
         f.fuse_autoregressive_uncached_ms
     );
@@ -304,9 +310,15 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.steps,
         f.decoder_step_mb * f.steps as f64 / 1e3
     );
-    if let Some((causal, strided)) = &stream {
+    if let Some((causal, half, strided)) = &stream {
+        let half_name = if cfg.model.feedback == aftvo_nn::config::Feedback::None {
+            "causal, --half-weights (no feedback: the same decoder)"
+        } else {
+            "causal, --half-weights"
+        };
         for (name, l) in [
             ("causal (a window per query)", causal),
+            (half_name, half),
             ("windows every half window", strided),
         ] {
             println!(

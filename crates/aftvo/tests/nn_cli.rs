@@ -216,6 +216,26 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
         causal, from_file,
         "a causal fusion sees less than the default"
     );
+    // --half-weights: the same stamps, every value within the weights' rounding.
+    let half = fuse_file(
+        run,
+        ms,
+        &dir.join("h.tum"),
+        &["--lag", "0", "--half-weights"],
+    );
+    assert_eq!(half.len(), causal.len());
+    for (h, c) in half.iter().zip(&causal) {
+        let values =
+            |l: &String| -> Vec<f64> { l.split_whitespace().map(|v| v.parse().unwrap()).collect() };
+        let (h, c) = (values(h), values(c));
+        assert_eq!(h[0], c[0], "stamps");
+        for (a, b) in h.iter().zip(&c).skip(1) {
+            assert!(
+                (a - b).abs() <= 1e-3 * b.abs().max(1.0),
+                "{h:?} against {c:?}"
+            );
+        }
+    }
     // --poses: the run's choice is one of the candidates; steps and latest differ causally and
     // stream as they fuse offline; a time constant that is not positive is refused by name.
     let steps = fuse_file(
@@ -334,6 +354,7 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         "fuse_one_pass_ms",
         "fuse_one_pass_burn_ms",
         "fuse_autoregressive_host_ms",
+        "fuse_autoregressive_host_half_ms",
         "fuse_autoregressive_cached_ms",
         "fuse_autoregressive_uncached_ms",
         "encode_ms",
@@ -352,7 +373,7 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         (v["tokens"].as_u64(), v["steps"].as_u64()),
         (Some(138), Some(20))
     );
-    for mode in ["stream_causal", "stream_strided"] {
+    for mode in ["stream_causal", "stream_causal_half", "stream_strided"] {
         let l = &v[mode];
         let pushes = l["pushes"]
             .as_u64()
@@ -371,6 +392,11 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         );
         assert!(p50 <= p99 && p99 <= max && max > 0.0, "{mode}: {l}");
     }
+    // The half-precision weights change the cost, not which pushes decide.
+    assert_eq!(
+        v["stream_causal"]["deciding"], v["stream_causal_half"]["deciding"],
+        "{out}"
+    );
     // Causal fusion decides a query (10 Hz) at a time; half-window strides decide several.
     assert!(
         v["stream_causal"]["deciding"].as_u64() > v["stream_strided"]["deciding"].as_u64(),
