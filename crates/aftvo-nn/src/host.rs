@@ -214,35 +214,31 @@ impl HostLinear {
     /// four products).
     fn fill_chunk(&self, c: usize, chunk: &mut [f32], x: &[f32], rows: usize, per: usize) {
         let inp = self.inp;
-        {
-            let j0 = c * per;
-            let count = chunk.len() / rows;
-            let mut g = 0;
-            while g < count {
-                let k = if g + 4 <= count { 4 } else { 1 };
-                for r in 0..rows {
-                    let xr = &x[r * inp..(r + 1) * inp];
-                    if k == 4 {
-                        let v = self.dots4(j0 + g, xr);
-                        for (q, v) in v.into_iter().enumerate() {
-                            chunk[(g + q) * rows + r] = v;
-                        }
-                    } else {
-                        chunk[g * rows + r] = self.dot1(j0 + g, xr);
+        let j0 = c * per;
+        let count = chunk.len() / rows;
+        let mut g = 0;
+        while g < count {
+            let k = if g + 4 <= count { 4 } else { 1 };
+            for r in 0..rows {
+                let xr = &x[r * inp..(r + 1) * inp];
+                if k == 4 {
+                    let v = self.dots4(j0 + g, xr);
+                    for (q, v) in v.into_iter().enumerate() {
+                        chunk[(g + q) * rows + r] = v;
                     }
+                } else {
+                    chunk[g * rows + r] = self.dot1(j0 + g, xr);
                 }
-                g += k;
             }
-            for (q, out) in chunk.chunks_exact_mut(rows).enumerate() {
-                for o in out.iter_mut() {
-                    *o += self.b[j0 + q];
-                }
+            g += k;
+        }
+        for (q, out) in chunk.chunks_exact_mut(rows).enumerate() {
+            for o in out.iter_mut() {
+                *o += self.b[j0 + q];
             }
         }
     }
-}
 
-impl HostLinear {
     /// The products of output rows `j..j + 4` (`j` a multiple of four) of the weights with `x`
     /// (one input row), from [`HostLinear::packed`].
     #[inline]
