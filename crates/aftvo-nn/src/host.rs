@@ -265,8 +265,7 @@ impl HostLinear {
                     let v = unsafe { dot_packed4_half_avx2(&p[group], &x[..blocks * 16]) };
                     return std::array::from_fn(|q| v[q] + tail(q));
                 }
-                let h = self.half.as_deref().unwrap_or_default();
-                std::array::from_fn(|q| dot_half_portable(&h[(j + q) * n..(j + q + 1) * n], x))
+                self.dots4_portable(j, x)
             }
             Packed::F32(p) => {
                 #[cfg(target_arch = "x86_64")]
@@ -275,10 +274,21 @@ impl HostLinear {
                     let v = unsafe { dot_packed4_avx2(&p[group], &x[..blocks * 16]) };
                     return std::array::from_fn(|q| v[q] + tail(q));
                 }
-                let w = &self.w;
-                std::array::from_fn(|q| dot_portable(&w[(j + q) * n..(j + q + 1) * n], x))
+                self.dots4_portable(j, x)
             }
         }
+    }
+
+    /// [`HostLinear::dots4`] on a CPU without the vector instructions: row by row.
+    fn dots4_portable(&self, j: usize, x: &[f32]) -> [f32; 4] {
+        let n = self.inp;
+        std::array::from_fn(|q| {
+            let row = (j + q) * n..(j + q + 1) * n;
+            match &self.half {
+                Some(h) => dot_half_portable(&h[row], x),
+                None => dot_portable(&self.w[row], x),
+            }
+        })
     }
 
     /// The product of output row `j` of the weights with `x`.
@@ -1129,20 +1139,18 @@ mod tests {
             .with_half();
             let x: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
             let half_bits = lin.half.clone().unwrap_or_default();
+            let f32_lin = lin.clone().without_half();
+            let rounded: Vec<f32> = half_bits
+                .iter()
+                .map(|&b| half::f16::from_bits(b).to_f32())
+                .collect();
+            // The dispatched product (the vector kernels on this CPU) and the fallback of CPUs
+            // without them.
             for (name, v, w) in [
-                (
-                    "f32",
-                    lin.clone().without_half().dots4(0, &x),
-                    lin.w.clone(),
-                ),
-                (
-                    "half",
-                    lin.dots4(0, &x),
-                    half_bits
-                        .iter()
-                        .map(|&b| half::f16::from_bits(b).to_f32())
-                        .collect(),
-                ),
+                ("f32", f32_lin.dots4(0, &x), lin.w.clone()),
+                ("f32 portable", f32_lin.dots4_portable(0, &x), lin.w.clone()),
+                ("half", lin.dots4(0, &x), rounded.clone()),
+                ("half portable", lin.dots4_portable(0, &x), rounded.clone()),
             ] {
                 for (q, v) in v.iter().enumerate() {
                     let e: f64 = (0..n).map(|k| w[q * n + k] as f64 * x[k] as f64).sum();
