@@ -128,21 +128,8 @@ impl HostLinear {
         self.repacked()
     }
 
-    /// A layer of no weights (a placeholder while one is rebuilt).
-    fn empty() -> HostLinear {
-        HostLinear {
-            w: Vec::new(),
-            w_in_out: Vec::new(),
-            b: Vec::new(),
-            inp: 0,
-            out: 0,
-            half: None,
-            packed: Packed::F32(Vec::new()),
-        }
-    }
-
     /// Keeps a half-precision copy of the weights for the products of few rows.
-    fn with_half(mut self) -> HostLinear {
+    fn make_half(&mut self) {
         let bits: Vec<u16> = self
             .w
             .iter()
@@ -150,6 +137,12 @@ impl HostLinear {
             .collect();
         self.packed = Packed::Half(pack4(&bits, self.inp, self.out));
         self.half = Some(bits);
+    }
+
+    /// The same layer with its half-precision copy ([`HostLinear::make_half`]).
+    #[cfg(test)]
+    fn with_half(mut self) -> HostLinear {
+        self.make_half();
         self
     }
 
@@ -374,104 +367,147 @@ fn dot_portable(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 
+/// A weight element the vector kernels widen to eight f32 lanes: `f32` itself, or IEEE half
+/// precision bits (`u16`, by F16C's `vcvtph2ps`).
+#[cfg(target_arch = "x86_64")]
+trait Lanes: Copy {
+    /// Eight weights as f32 lanes.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 (and F16C for `u16`).
+    unsafe fn widen(w: &[Self; 8]) -> std::arch::x86_64::__m256;
+    /// One weight as f32 (the tails).
+    fn to_f32(self) -> f32;
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Lanes for f32 {
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn widen(w: &[f32; 8]) -> std::arch::x86_64::__m256 {
+        lanes(w)
+    }
+    #[inline]
+    fn to_f32(self) -> f32 {
+        self
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Lanes for u16 {
+    #[inline]
+    #[target_feature(enable = "avx2,f16c")]
+    unsafe fn widen(w: &[u16; 8]) -> std::arch::x86_64::__m256 {
+        // SAFETY: `__m128i` is 128 bits, the same as `[u16; 8]` (a copy by value).
+        let h = unsafe { std::mem::transmute::<[u16; 8], std::arch::x86_64::__m128i>(*w) };
+        std::arch::x86_64::_mm256_cvtph_ps(h)
+    }
+    #[inline]
+    fn to_f32(self) -> f32 {
+        half::f16::from_bits(self).to_f32()
+    }
+}
+
+/// Eight f32 as a vector register.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn lanes(x: &[f32; 8]) -> std::arch::x86_64::__m256 {
+    // SAFETY: `__m256` is eight f32 lanes, the same bits as `[f32; 8]` (a copy by value, so
+    // alignment does not matter; unlike `_mm256_loadu_ps` it carries no debug-build overlap
+    // check, which made the loops several times slower in the test build).
+    unsafe { std::mem::transmute::<[f32; 8], std::arch::x86_64::__m256>(*x) }
+}
+
+/// The sum of a vector register's eight lanes.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn lane_sum(v: std::arch::x86_64::__m256) -> f32 {
+    // SAFETY: as in `lanes`, the other way.
+    let l = unsafe { std::mem::transmute::<std::arch::x86_64::__m256, [f32; 8]>(v) };
+    l.iter().sum()
+}
+
 /// A dot product in four 8-lane FMA accumulators, over blocks of 32 (fixed-size arrays, so that
-/// no load needs a check at run time).
+/// no load needs a check at run time); the weights `w` widened as they are read.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA (and F16C for `u16`).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dot_lanes<T: Lanes>(w: &[T], x: &[f32]) -> f32 {
+    use std::arch::x86_64::{_mm256_add_ps, _mm256_fmadd_ps, _mm256_setzero_ps};
+    let (cw, rw) = w.as_chunks::<32>();
+    let (cx, rx) = x.as_chunks::<32>();
+    let mut s = [_mm256_setzero_ps(); 4];
+    for (a, b) in cw.iter().zip(cx) {
+        let (a, b) = (a.as_chunks::<8>().0, b.as_chunks::<8>().0);
+        for k in 0..4 {
+            // SAFETY: the caller's.
+            s[k] = _mm256_fmadd_ps(unsafe { T::widen(&a[k]) }, lanes(&b[k]), s[k]);
+        }
+    }
+    let sum = _mm256_add_ps(_mm256_add_ps(s[0], s[1]), _mm256_add_ps(s[2], s[3]));
+    lane_sum(sum) + rw.iter().zip(rx).map(|(a, b)| a.to_f32() * b).sum::<f32>()
+}
+
+/// A dot product on AVX2 + FMA ([`dot_lanes`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
-    use std::arch::x86_64::{__m256, _mm256_add_ps, _mm256_fmadd_ps, _mm256_setzero_ps};
-    #[inline(always)]
-    fn load(x: &[f32; 8]) -> __m256 {
-        // SAFETY: `__m256` is eight f32 lanes, the same bits as `[f32; 8]` (a copy by value,
-        // so alignment does not matter; unlike `_mm256_loadu_ps` it carries no debug-build
-        // overlap check, which made this loop several times slower in the test build).
-        unsafe { std::mem::transmute::<[f32; 8], __m256>(*x) }
-    }
-    let (ca, ra) = a.as_chunks::<32>();
-    let (cb, rb) = b.as_chunks::<32>();
-    let mut s = [_mm256_setzero_ps(); 4];
-    for (x, y) in ca.iter().zip(cb) {
-        let (x, y) = (x.as_chunks::<8>().0, y.as_chunks::<8>().0);
-        s[0] = _mm256_fmadd_ps(load(&x[0]), load(&y[0]), s[0]);
-        s[1] = _mm256_fmadd_ps(load(&x[1]), load(&y[1]), s[1]);
-        s[2] = _mm256_fmadd_ps(load(&x[2]), load(&y[2]), s[2]);
-        s[3] = _mm256_fmadd_ps(load(&x[3]), load(&y[3]), s[3]);
-    }
-    let sum = _mm256_add_ps(_mm256_add_ps(s[0], s[1]), _mm256_add_ps(s[2], s[3]));
-    // SAFETY: as in `load`, the other way.
-    let lanes = unsafe { std::mem::transmute::<__m256, [f32; 8]>(sum) };
-    lanes.iter().sum::<f32>() + ra.iter().zip(rb).map(|(x, y)| x * y).sum::<f32>()
+    // SAFETY: this function's features are the kernel's.
+    unsafe { dot_lanes(a, b) }
+}
+
+/// [`dot_avx2`] with half-precision weights.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+fn dot_half_avx2(w: &[u16], x: &[f32]) -> f32 {
+    // SAFETY: this function's features are the kernel's.
+    unsafe { dot_lanes(w, x) }
 }
 
 /// The dot products of a group of four weight rows packed by [`pack4`] (`p`, `x.len() / 16`
 /// blocks of 64) with `x` (a multiple of 16 long): one sequential stream, each load of `x`
 /// feeding four products, eight accumulators.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA (and F16C for `u16`).
 #[cfg(target_arch = "x86_64")]
+#[inline]
 #[target_feature(enable = "avx2,fma")]
-fn dot_packed4_avx2(p: &[f32], x: &[f32]) -> [f32; 4] {
-    use std::arch::x86_64::{__m256, _mm256_add_ps, _mm256_fmadd_ps, _mm256_setzero_ps};
-    #[inline(always)]
-    fn load(x: &[f32; 8]) -> __m256 {
-        // SAFETY: as in `dot_avx2`'s `load`.
-        unsafe { std::mem::transmute::<[f32; 8], __m256>(*x) }
-    }
+unsafe fn dot_packed4<T: Lanes>(p: &[T], x: &[f32]) -> [f32; 4] {
+    use std::arch::x86_64::{_mm256_add_ps, _mm256_fmadd_ps, _mm256_setzero_ps};
     let (blocks, _) = p.as_chunks::<64>();
     let (xs, _) = x.as_chunks::<16>();
     let mut s = [_mm256_setzero_ps(); 8];
     for (b, xb) in blocks.iter().zip(xs) {
         let (w, xb) = (b.as_chunks::<8>().0, xb.as_chunks::<8>().0);
-        let (x0, x1) = (load(&xb[0]), load(&xb[1]));
+        let (x0, x1) = (lanes(&xb[0]), lanes(&xb[1]));
         for q in 0..4 {
-            s[2 * q] = _mm256_fmadd_ps(load(&w[2 * q]), x0, s[2 * q]);
-            s[2 * q + 1] = _mm256_fmadd_ps(load(&w[2 * q + 1]), x1, s[2 * q + 1]);
-        }
-    }
-    std::array::from_fn(|q| {
-        let sum = _mm256_add_ps(s[2 * q], s[2 * q + 1]);
-        // SAFETY: as in `dot_avx2`, the other way.
-        let lanes = unsafe { std::mem::transmute::<__m256, [f32; 8]>(sum) };
-        lanes.iter().sum::<f32>()
-    })
-}
-
-/// [`dot_packed4_avx2`] with half-precision weights, widened by F16C's `vcvtph2ps`.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma,f16c")]
-fn dot_packed4_half_avx2(p: &[u16], x: &[f32]) -> [f32; 4] {
-    use std::arch::x86_64::{
-        __m128i, __m256, _mm256_add_ps, _mm256_cvtph_ps, _mm256_fmadd_ps, _mm256_setzero_ps,
-    };
-    #[inline(always)]
-    fn load(x: &[f32; 8]) -> __m256 {
-        // SAFETY: as in `dot_avx2`'s `load`.
-        unsafe { std::mem::transmute::<[f32; 8], __m256>(*x) }
-    }
-    #[inline(always)]
-    fn load_half(w: &[u16; 8]) -> __m128i {
-        // SAFETY: `__m128i` is 128 bits, the same as `[u16; 8]` (a copy by value).
-        unsafe { std::mem::transmute::<[u16; 8], __m128i>(*w) }
-    }
-    let (blocks, _) = p.as_chunks::<64>();
-    let (xs, _) = x.as_chunks::<16>();
-    let mut s = [_mm256_setzero_ps(); 8];
-    for (b, xb) in blocks.iter().zip(xs) {
-        let (w, xb) = (b.as_chunks::<8>().0, xb.as_chunks::<8>().0);
-        let (x0, x1) = (load(&xb[0]), load(&xb[1]));
-        for q in 0..4 {
-            let (w0, w1) = (
-                _mm256_cvtph_ps(load_half(&w[2 * q])),
-                _mm256_cvtph_ps(load_half(&w[2 * q + 1])),
-            );
+            // SAFETY: the caller's.
+            let (w0, w1) = unsafe { (T::widen(&w[2 * q]), T::widen(&w[2 * q + 1])) };
             s[2 * q] = _mm256_fmadd_ps(w0, x0, s[2 * q]);
             s[2 * q + 1] = _mm256_fmadd_ps(w1, x1, s[2 * q + 1]);
         }
     }
-    std::array::from_fn(|q| {
-        let sum = _mm256_add_ps(s[2 * q], s[2 * q + 1]);
-        // SAFETY: as in `dot_avx2`, the other way.
-        let lanes = unsafe { std::mem::transmute::<__m256, [f32; 8]>(sum) };
-        lanes.iter().sum::<f32>()
-    })
+    std::array::from_fn(|q| lane_sum(_mm256_add_ps(s[2 * q], s[2 * q + 1])))
+}
+
+/// [`dot_packed4`] on AVX2 + FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn dot_packed4_avx2(p: &[f32], x: &[f32]) -> [f32; 4] {
+    // SAFETY: this function's features are the kernel's.
+    unsafe { dot_packed4(p, x) }
+}
+
+/// [`dot_packed4_avx2`] with half-precision weights.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+fn dot_packed4_half_avx2(p: &[u16], x: &[f32]) -> [f32; 4] {
+    // SAFETY: this function's features are the kernel's.
+    unsafe { dot_packed4(p, x) }
 }
 
 /// Whether this CPU converts half-precision floats in vector registers (F16C) beside AVX2 + FMA.
@@ -505,43 +541,6 @@ fn dot_half_portable(w: &[u16], x: &[f32]) -> f32 {
         .map(|(a, b)| half::f16::from_bits(*a).to_f32() * b)
         .sum();
     acc.iter().sum::<f32>() + tail
-}
-
-/// [`dot_avx2`] with half-precision weights, each block of 8 widened by F16C's `vcvtph2ps`.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma,f16c")]
-fn dot_half_avx2(w: &[u16], x: &[f32]) -> f32 {
-    use std::arch::x86_64::{
-        __m128i, __m256, _mm256_add_ps, _mm256_cvtph_ps, _mm256_fmadd_ps, _mm256_setzero_ps,
-    };
-    #[inline(always)]
-    fn load(x: &[f32; 8]) -> __m256 {
-        // SAFETY: as in `dot_avx2`'s `load`.
-        unsafe { std::mem::transmute::<[f32; 8], __m256>(*x) }
-    }
-    #[inline(always)]
-    fn load_half(w: &[u16; 8]) -> __m128i {
-        // SAFETY: `__m128i` is 128 bits, the same as `[u16; 8]` (a copy by value).
-        unsafe { std::mem::transmute::<[u16; 8], __m128i>(*w) }
-    }
-    let (cw, rw) = w.as_chunks::<32>();
-    let (cx, rx) = x.as_chunks::<32>();
-    let mut s = [_mm256_setzero_ps(); 4];
-    for (a, b) in cw.iter().zip(cx) {
-        let (a, b) = (a.as_chunks::<8>().0, b.as_chunks::<8>().0);
-        for k in 0..4 {
-            s[k] = _mm256_fmadd_ps(_mm256_cvtph_ps(load_half(&a[k])), load(&b[k]), s[k]);
-        }
-    }
-    let sum = _mm256_add_ps(_mm256_add_ps(s[0], s[1]), _mm256_add_ps(s[2], s[3]));
-    // SAFETY: as in `dot_avx2`, the other way.
-    let lanes = unsafe { std::mem::transmute::<__m256, [f32; 8]>(sum) };
-    let tail: f32 = rw
-        .iter()
-        .zip(rx)
-        .map(|(a, b)| half::f16::from_bits(*a).to_f32() * b)
-        .sum();
-    lanes.iter().sum::<f32>() + tail
 }
 
 /// Layer normalisation over the last dimension (biased variance, as burn's).
@@ -696,7 +695,7 @@ impl HostDecoder {
                 &mut l.ff_inner,
                 &mut l.ff_outer,
             ] {
-                *lin = std::mem::replace(lin, HostLinear::empty()).with_half();
+                lin.make_half();
             }
         }
         self
