@@ -9,8 +9,9 @@ use aftvo_core::measurement::{Measurement, sort_measurements, write_measurements
 use aftvo_nn::Device;
 use aftvo_nn::mdn::MdnConfig;
 use aftvo_nn::mdn::data::{Stream, load_streams};
+use aftvo_nn::mdn::host::HostMdn;
 use aftvo_nn::mdn::model::MdnVo;
-use aftvo_nn::mdn::predict::{MdnEval, PairPrediction, evaluate, predict_stream, stream_norm};
+use aftvo_nn::mdn::predict::{MdnEval, PairPrediction, evaluate, predict_stream_with, stream_norm};
 use aftvo_nn::mdn::train::{MdnProgress, MdnRun, MdnState, train_mdn_on};
 use indicatif::{MultiProgress, ProgressBar};
 use std::path::{Path, PathBuf};
@@ -415,8 +416,16 @@ pub fn predict_dataset(
         for net in &nets.nets {
             let these = load_streams(&one, None, &net.state.cameras, &net.cfg, has_gt)?;
             let t0 = Instant::now();
+            // The host's copy of the network once for all its streams.
+            let host = HostMdn::for_device(&net.model, &net.cfg, dev)?;
             for s in &these {
-                preds.push(predict_stream(&net.model, s, &net.cfg, dev)?);
+                preds.push(predict_stream_with(
+                    &net.model,
+                    host.as_ref(),
+                    s,
+                    &net.cfg,
+                    dev,
+                )?);
                 norms.push(stream_norm(&net.model, &s.camera)?);
             }
             seconds += t0.elapsed().as_secs_f64();

@@ -929,3 +929,172 @@ fn training_on_two_devices_steps_as_one_device() {
         }
     }
 }
+
+/// A network whose batch norms have running statistics, scales and shifts away from their
+/// initial 0, 1, 1, 0 (so that folding them into the weights is tested).
+fn with_random_batch_norms(mut model: aftvo_nn::mdn::MdnVo, seed: u64) -> aftvo_nn::mdn::MdnVo {
+    use burn::module::{Param, RunningState};
+    let mut rng = aftvo_core::rng::Rng::new(seed);
+    let dev = model.head.weight.device();
+    let mut random = |n: usize, lo: f64, hi: f64| -> Tensor<1> {
+        let v: Vec<f32> = (0..n)
+            .map(|_| (lo + (hi - lo) * rng.uniform()) as f32)
+            .collect();
+        Tensor::from_data(TensorData::new(v, [n]), &dev)
+    };
+    for block in model.encoder.blocks_mut() {
+        if let Some(bn) = &mut block.bn {
+            let [c] = bn.gamma.val().dims();
+            bn.gamma = Param::from_tensor(random(c, 0.5, 1.5));
+            bn.beta = Param::from_tensor(random(c, -0.2, 0.2));
+            bn.running_mean = RunningState::new(random(c, -0.1, 0.1));
+            bn.running_var = RunningState::new(random(c, 0.05, 0.3));
+        }
+    }
+    model
+}
+
+#[test]
+fn the_host_encoder_computes_burns_features() {
+    use aftvo_nn::mdn::MdnVo;
+    use aftvo_nn::mdn::host::HostMdn;
+    let dev = Device::flex();
+    let _g = lock();
+    let mut cases = Vec::new();
+    // The CPU configuration (batch norm, the 1 × 1 reduction flattened), and one without batch
+    // norm, pooled, at a size no stride divides.
+    cases.push(MdnConfig::per_camera());
+    let mut pooled = MdnConfig::small();
+    pooled.model.width = 1.0 / 16.0;
+    pooled.model.batch_norm = false;
+    pooled.model.reduce = 0;
+    pooled.model.input = [57, 31];
+    cases.push(pooled);
+    for (i, cfg) in cases.iter().enumerate() {
+        dev.seed(10 + i as u64);
+        let model = with_random_batch_norms(MdnVo::new(cfg, &dev), 20 + i as u64);
+        let host = HostMdn::new(&model, cfg).unwrap().expect("a host encoder");
+        let [w, h] = cfg.model.input;
+        let n = 3;
+        let px: Vec<f32> = (0..n * 6 * (w * h) as usize)
+            .map(|i| ((i as f32) * 0.013).sin() * 0.5)
+            .collect();
+        let burn = floats(model.features(Tensor::from_data(
+            TensorData::new(px.clone(), [n, 6, h as usize, w as usize]),
+            &dev,
+        )));
+        let ours = host.features(&px, n);
+        // Again, on the buffers the first call left (their stale values must all be written).
+        assert_eq!(host.features(&px, n), ours, "case {i}");
+        assert_eq!(ours.len(), burn.len(), "case {i}");
+        assert_eq!(ours.len(), n * host.feature_dim(), "case {i}");
+        let scale = burn.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let worst = max_diff(&ours, &burn);
+        eprintln!("case {i}: max |host − burn| = {worst:.3e}, features up to {scale:.3}");
+        assert!(
+            scale > 1e-3 && worst <= 2e-5 * scale.max(1.0),
+            "case {i}: max |host − burn| = {worst} (features up to {scale})"
+        );
+        // Other running statistics give other features: the host reads them.
+        if cfg.model.batch_norm {
+            let other = with_random_batch_norms(model.clone(), 99);
+            let moved = HostMdn::new(&other, cfg).unwrap().unwrap().features(&px, n);
+            assert!(
+                max_diff(&moved, &burn) > 100.0 * worst.max(1e-6),
+                "case {i}"
+            );
+        }
+    }
+    // FlowNetC's correlation is left to burn.
+    let mut corr = MdnConfig::per_camera();
+    corr.model.correlation = 2;
+    assert!(
+        HostMdn::new(&MdnVo::new(&corr, &dev), &corr)
+            .unwrap()
+            .is_none()
+    );
+}
+
+#[test]
+fn the_host_lstm_and_head_compute_burns_mixtures() {
+    use aftvo_nn::mdn::MdnVo;
+    use aftvo_nn::mdn::host::HostMdn;
+    use aftvo_nn::mdn::model::CameraCode;
+    let dev = Device::flex();
+    let _g = lock();
+    dev.seed(31);
+    let cfg = MdnConfig::per_camera();
+    let model = MdnVo::new(&cfg, &dev)
+        .with_cameras(&[
+            "CAM_A".to_string(),
+            "CAM_B".to_string(),
+            "CAM_C".to_string(),
+        ])
+        .unwrap();
+    let host = HostMdn::new(&model, &cfg).unwrap().expect("a host copy");
+    let rec = host
+        .recurrent
+        .as_ref()
+        .expect("the host computes this LSTM");
+    let (l, d) = (9, cfg.feature_dim());
+    let f: Vec<f32> = (0..l * d)
+        .map(|i| ((i as f32) * 0.071).sin() * 2.0)
+        .collect();
+    let feats = |r: std::ops::Range<usize>| {
+        Tensor::<3>::from_data(
+            TensorData::new(f[r.start * d..r.end * d].to_vec(), [1, r.len(), d]),
+            &dev,
+        )
+    };
+    for code in [
+        CameraCode {
+            slot: 2,
+            mirrored: false,
+        },
+        CameraCode {
+            slot: 0,
+            mirrored: true,
+        },
+    ] {
+        // The whole sequence, and the same carried over two parts (the state passed on).
+        let (burn_mix, _) = model.recurrent(feats(0..l), &[code], None);
+        let (whole, _) = rec.forward(&f, l, code, None);
+        let (first, state) = rec.forward(&f[..4 * d], 4, code, None);
+        let (rest, _) = rec.forward(&f[4 * d..], l - 4, code, Some(state));
+        for (name, burn, ours, parts) in [
+            (
+                "log_w",
+                floats(burn_mix.log_w.clone()),
+                &whole.log_w,
+                [&first.log_w, &rest.log_w],
+            ),
+            (
+                "mu",
+                floats(burn_mix.mu.clone()),
+                &whole.mu,
+                [&first.mu, &rest.mu],
+            ),
+            (
+                "sigma",
+                floats(burn_mix.sigma.clone()),
+                &whole.sigma,
+                [&first.sigma, &rest.sigma],
+            ),
+        ] {
+            let worst = max_diff(ours, &burn);
+            eprintln!("{code:?} {name}: max |host − burn| = {worst:.2e}");
+            assert!(worst <= 1e-5, "{code:?} {name}: {worst}");
+            let carried: Vec<f32> = parts.iter().flat_map(|p| p.iter().copied()).collect();
+            assert!(
+                max_diff(&carried, ours) <= 1e-6,
+                "{code:?} {name}: carried state"
+            );
+        }
+        // Another camera's code gives other mixtures: the host reads it.
+        let other = CameraCode {
+            slot: 1,
+            mirrored: false,
+        };
+        assert!(max_diff(&rec.forward(&f, l, other, None).0.mu, &whole.mu) > 1e-4);
+    }
+}

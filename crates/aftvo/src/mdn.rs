@@ -188,6 +188,26 @@ pub fn bench(a: &BenchMdnArgs) -> Result<()> {
             t.train_pairs_per_s,
             t.predict_pairs_per_s
         );
+        if let (Some(burn), Some(copy)) = (t.predict_burn_pairs_per_s, t.host_copy_ms) {
+            println!(
+                "  prediction on the host {:.1} pairs/s, by burn's forward pass {burn:.1} ({:.2}×); the host's copy of the weights {copy:.1} ms",
+                t.predict_pairs_per_s,
+                t.predict_pairs_per_s / burn
+            );
+            println!("  the host's convolutions, 32 pairs on one thread (best of 5):");
+            for l in &t.host_layers {
+                let direct = l
+                    .direct_ms
+                    .map_or("—".to_string(), |d| format!("{d:.3} ms"));
+                println!(
+                    "    {:<8} {:>7} weights: im2col + gemm {:.3} ms, direct {direct}{}",
+                    l.layer,
+                    l.weights,
+                    l.gemm_ms,
+                    if l.direct { " (used)" } else { "" }
+                );
+            }
+        }
     }
     Ok(())
 }

@@ -501,10 +501,29 @@ fn bench_mdn_prints_throughput_and_names_a_backend_this_build_lacks() {
     // The keys bench/mdn_torch_reference.py reads.
     let out = ok(&aftvo(&[&base[..], &["--json"]].concat()));
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-    for key in ["train_pairs_per_s", "predict_pairs_per_s"] {
+    // On the CPU the host predicts, beside burn's own forward pass, and times its layers.
+    for key in [
+        "train_pairs_per_s",
+        "predict_pairs_per_s",
+        "predict_burn_pairs_per_s",
+        "host_copy_ms",
+    ] {
         let x = v[key].as_f64().unwrap_or_else(|| panic!("{key} in {out}"));
         assert!(x.is_finite() && x > 0.0, "{key} = {x}");
     }
+    let layers = v["host_layers"].as_array().expect("host_layers");
+    assert_eq!(layers.len(), 10, "{out}");
+    assert_eq!(layers[0]["layer"], "conv1");
+    assert!(
+        layers
+            .iter()
+            .all(|l| l["gemm_ms"].as_f64().is_some_and(|t| t > 0.0))
+    );
+    let text = ok(&aftvo(&base));
+    assert!(
+        text.contains("by burn's forward pass") && text.contains("conv6_1"),
+        "{text}"
+    );
     // LibTorch is an opt-in feature: without it the error says how to build it.
     if cfg!(not(feature = "tch")) {
         let r = aftvo(&[&base[..], &["--device", "torch"]].concat());

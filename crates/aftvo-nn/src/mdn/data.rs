@@ -419,20 +419,34 @@ const PLAIN: Clip = Clip {
     flip: false,
 };
 
-/// Stacks frame pairs of the network's input size as `[N, 6, H, W]`.
-fn pairs_tensor<'a>(
+/// Stacks frame pairs of the network's input size as `[N, 6, H, W]`, flattened.
+fn pairs_pixels<'a>(
     pairs: impl ExactSizeIterator<Item = (&'a [u8], &'a [u8])>,
     cfg: &MdnConfig,
-    device: &Device,
-) -> Tensor<4> {
+) -> Vec<f32> {
     let [w, h] = cfg.model.input;
     let hw = (w * h) as usize;
-    let n = pairs.len();
-    let mut px = Vec::with_capacity(n * 6 * hw);
+    let mut px = Vec::with_capacity(pairs.len() * 6 * hw);
     for (a, b) in pairs {
         push_pair(&mut px, a, b, hw, w as usize, &PLAIN);
     }
+    px
+}
+
+/// Stacked pairs `[N, 6, H, W]` (flattened, as [`stream_pair_pixels`]) as a tensor.
+pub fn pixels_tensor(px: Vec<f32>, cfg: &MdnConfig, device: &Device) -> Tensor<4> {
+    let [w, h] = cfg.model.input;
+    let n = px.len() / (6 * (w * h) as usize);
     Tensor::from_data(TensorData::new(px, [n, 6, h as usize, w as usize]), device)
+}
+
+/// The stacked pairs `[len, 6, H, W]` (flattened) of pairs `start..start + len` of one stream.
+pub fn stream_pair_pixels(stream: &Stream, start: usize, len: usize, cfg: &MdnConfig) -> Vec<f32> {
+    let p = &stream.pixels;
+    pairs_pixels(
+        (start..start + len).map(|i| (p[i].as_slice(), p[i + 1].as_slice())),
+        cfg,
+    )
 }
 
 /// The stacked pairs `[len, 6, H, W]` of pairs `start..start + len` of one stream.
@@ -443,15 +457,15 @@ pub fn stream_pairs(
     cfg: &MdnConfig,
     device: &Device,
 ) -> Tensor<4> {
-    let p = &stream.pixels;
-    pairs_tensor(
-        (start..start + len).map(|i| (p[i].as_slice(), p[i + 1].as_slice())),
-        cfg,
-        device,
-    )
+    pixels_tensor(stream_pair_pixels(stream, start, len, cfg), cfg, device)
+}
+
+/// Stacks two RGB frames of the network's input size as one pair `[1, 6, H, W]`, flattened.
+pub fn pair_pixels(a: &[u8], b: &[u8], cfg: &MdnConfig) -> Vec<f32> {
+    pairs_pixels(std::iter::once((a, b)), cfg)
 }
 
 /// Stacks two RGB frames of the network's input size as one pair `[1, 6, H, W]`.
 pub fn pair_tensor(a: &[u8], b: &[u8], cfg: &MdnConfig, device: &Device) -> Tensor<4> {
-    pairs_tensor(std::iter::once((a, b)), cfg, device)
+    pixels_tensor(pair_pixels(a, b, cfg), cfg, device)
 }

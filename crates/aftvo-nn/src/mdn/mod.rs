@@ -2,11 +2,13 @@
 //!
 //! [`config`] (TOML), [`model`] (FlowNetS encoder, LSTM, mixture head, the NLL), [`data`] (frame
 //! pairs of a dataset directory's frame indexes with their ground-truth motion), [`train`]
-//! (resumable training), [`predict`] (Measurements per camera stream), [`import`] (a PyTorch
+//! (resumable training), [`predict`] (Measurements per camera stream), [`host`] (the CNN at
+//! inference on the CPU), [`import`] (a PyTorch
 //! FlowNetS checkpoint into the encoder).
 
 pub mod config;
 pub mod data;
+pub mod host;
 pub mod import;
 pub mod model;
 pub mod predict;

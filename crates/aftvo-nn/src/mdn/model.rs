@@ -392,6 +392,16 @@ impl MdnVo {
         self.components
     }
 
+    /// The floor added to every sigma (`model.sigma_floor`).
+    pub fn sigma_floor(&self) -> f64 {
+        self.sigma_floor
+    }
+
+    /// Slots of the camera code (0: camera-agnostic).
+    pub fn code_slots(&self) -> usize {
+        self.code_slots
+    }
+
     /// The CNN feature `[N, F]` of stacked pairs `[N, 6, H, W]`: conv6_1's map reduced by the
     /// 1×1 convolution and flattened (channel-major), or pooled; with `model.flow_feed`, the
     /// flow head's prediction flattened after it.

@@ -4,7 +4,8 @@
 //! mean-motion baselines, sigma against error, NLL against a single Gaussian).
 
 use super::config::MdnConfig;
-use super::data::{Stream, pair_tensor, stream_pairs};
+use super::data::{Stream, pair_pixels, pixels_tensor, stream_pair_pixels};
+use super::host::{HostMdn, HostMixture, HostState};
 use super::model::{CameraCode, LstmStates, MdnVo, MixtureOut, nll};
 use crate::error::{NnError, Result};
 use crate::reference::floats;
@@ -105,17 +106,24 @@ fn to_measurements(
 }
 
 /// The mixtures `[1, L, …]` of a segment's features `[L, F]`: the LSTM carried along (context
-/// 0), or each pair from a zero state over its last `context` pairs — exactly the carried
-/// outputs for the first `context` pairs, then a batch of sliding windows.
-fn recurrent_with_context(
+/// 0; on the host where `host` computes it), or each pair from a zero state over its last
+/// `context` pairs — exactly the carried outputs for the first `context` pairs, then a batch of
+/// sliding windows.
+pub fn recurrent_with_context(
     model: &MdnVo,
+    host: Option<&HostMdn>,
     f: Tensor<2>,
     code: CameraCode,
     context: usize,
-) -> MixtureOut {
+) -> Result<MixtureOut> {
     let [l, d] = f.dims();
     if context == 0 || l <= context {
-        return model.recurrent(f.reshape([1, l, d]), &[code], None).0;
+        if let Some(rec) = host.and_then(|h| h.recurrent.as_ref()) {
+            let device = f.device();
+            let (mix, _) = rec.forward(&floats(f)?, l, code, None);
+            return Ok(mixture_tensors(mix, l, model.components(), &device));
+        }
+        return Ok(model.recurrent(f.reshape([1, l, d]), &[code], None).0);
     }
     let k = context;
     let n = l - k + 1;
@@ -133,7 +141,7 @@ fn recurrent_with_context(
             .swap_dims(0, 1),
     };
     if k == 1 {
-        return last;
+        return Ok(last);
     }
     // The first k − 1 pairs have fewer than k before them: their windows start at the segment's
     // start, which is the carried state over just those pairs.
@@ -142,20 +150,34 @@ fn recurrent_with_context(
         &[code],
         None,
     );
-    MixtureOut {
+    Ok(MixtureOut {
         log_w: Tensor::cat(vec![head.log_w, last.log_w], 1),
         mu: Tensor::cat(vec![head.mu, last.mu], 1),
         sigma: Tensor::cat(vec![head.sigma, last.sigma], 1),
+    })
+}
+
+/// The host's mixtures of one sequence of `l` pairs as [`MixtureOut`]'s tensors `[1, l, …]`.
+fn mixture_tensors(mix: HostMixture, l: usize, x: usize, device: &Device) -> MixtureOut {
+    MixtureOut {
+        log_w: Tensor::from_data(TensorData::new(mix.log_w, [1, l, x]), device),
+        mu: Tensor::from_data(TensorData::new(mix.mu, [1, l, x, 6]), device),
+        sigma: Tensor::from_data(TensorData::new(mix.sigma, [1, l, x, 6]), device),
     }
 }
 
-/// The CNN features `[n, d]` of the pairs `range`, in chunks of [`CHUNK`] pairs (`pairs(start,
-/// len)` stacks a chunk's frames) that run in parallel on rayon's pool: burn's kernels keep
-/// about one core busy on a chunk, and a pair's feature does not depend on its neighbours.
+/// The CNN features `[n, d]` of the pairs `range`, in chunks of [`CHUNK`] pairs (`pixels(start,
+/// len)` stacks a chunk's frames, `[len, 6, H, W]` flattened) that run in parallel on rayon's
+/// pool: a pair's feature does not depend on its neighbours, and burn's kernels keep about one
+/// core busy on a chunk. With `host` (burn's CPU backend, [`HostMdn::for_device`]) the host
+/// computes them, a chunk per thread; otherwise burn on `device`.
 pub fn chunk_features(
     model: &MdnVo,
+    host: Option<&HostMdn>,
     range: std::ops::Range<usize>,
-    pairs: impl Fn(usize, usize) -> Tensor<4> + Sync,
+    pixels: impl Fn(usize, usize) -> Vec<f32> + Sync,
+    cfg: &MdnConfig,
+    device: &Device,
 ) -> Tensor<2> {
     use rayon::prelude::*;
     let chunks: Vec<(usize, usize)> = range
@@ -163,17 +185,43 @@ pub fn chunk_features(
         .step_by(CHUNK)
         .map(|s| (s, CHUNK.min(range.end - s)))
         .collect();
-    let feats: Vec<Tensor<2>> = chunks
-        .into_par_iter()
-        .map(|(s, len)| model.features(pairs(s, len)))
-        .collect();
-    Tensor::cat(feats, 0)
+    match host {
+        Some(host) => {
+            let feats: Vec<Vec<f32>> = chunks
+                .into_par_iter()
+                .map(|(s, len)| host.features(&pixels(s, len), len))
+                .collect();
+            let d = host.feature_dim();
+            let n = range.len();
+            Tensor::from_data(TensorData::new(feats.concat(), [n, d]), device)
+        }
+        None => {
+            let feats: Vec<Tensor<2>> = chunks
+                .into_par_iter()
+                .map(|(s, len)| model.features(pixels_tensor(pixels(s, len), cfg, device)))
+                .collect();
+            Tensor::cat(feats, 0)
+        }
+    }
 }
 
 /// Predicts every valid pair of a stream: segments between invalid pairs (intervals over a
 /// minute) start from a zero LSTM state, which is carried within a segment.
 pub fn predict_stream(
     model: &MdnVo,
+    stream: &Stream,
+    cfg: &MdnConfig,
+    device: &Device,
+) -> Result<Vec<PairPrediction>> {
+    let host = HostMdn::for_device(model, cfg, device)?;
+    predict_stream_with(model, host.as_ref(), stream, cfg, device)
+}
+
+/// [`predict_stream`] with the host's copy of the encoder made once for many streams
+/// ([`HostMdn::for_device`]; None: burn computes the features).
+pub fn predict_stream_with(
+    model: &MdnVo,
+    host: Option<&HostMdn>,
     stream: &Stream,
     cfg: &MdnConfig,
     device: &Device,
@@ -193,10 +241,15 @@ pub fn predict_stream(
             end += 1;
         }
         // Segment i..end: features in chunks, then the LSTM over the whole segment.
-        let f = chunk_features(model, i..end, |s, len| {
-            stream_pairs(stream, s, len, cfg, device)
-        });
-        let mix = recurrent_with_context(model, f, code, cfg.model.context);
+        let f = chunk_features(
+            model,
+            host,
+            i..end,
+            |s, len| stream_pair_pixels(stream, s, len, cfg),
+            cfg,
+            device,
+        );
+        let mix = recurrent_with_context(model, host, f, code, cfg.model.context)?;
         let l = end - i;
         let times: Vec<(i64, i64)> = (i..end)
             .map(|p| (stream.t_us[p], stream.t_us[p + 1]))
@@ -233,12 +286,15 @@ pub fn predict_stream(
 pub struct MdnStream<'a> {
     model: &'a MdnVo,
     cfg: &'a MdnConfig,
+    host: Option<HostMdn>,
     device: Device,
     camera: String,
     code: CameraCode,
     norm: Norm,
     prev: Option<(i64, Vec<u8>)>,
     state: Option<LstmStates>,
+    /// The state where the host computes the LSTM.
+    host_state: Option<Vec<HostState>>,
     recent: VecDeque<Tensor<2>>,
 }
 
@@ -254,12 +310,14 @@ impl<'a> MdnStream<'a> {
         Ok(MdnStream {
             model,
             cfg,
+            host: HostMdn::for_device(model, cfg, device)?,
             device: device.clone(),
             camera: camera.to_string(),
             code,
             norm: camera_norm(model, code)?,
             prev: None,
             state: None,
+            host_state: None,
             recent: VecDeque::new(),
         })
     }
@@ -279,12 +337,25 @@ impl<'a> MdnStream<'a> {
         }
         let out = match self.prev.take() {
             Some((t0, a)) if t_us > t0 && t_us - t0 <= aftvo_core::measurement::MAX_INTERVAL_US => {
-                let f = self
-                    .model
-                    .features(pair_tensor(&a, &rgb, self.cfg, &self.device));
-                let [_, d] = f.dims();
+                let px = pair_pixels(&a, &rgb, self.cfg);
                 let k = self.cfg.model.context;
-                let mix = if k == 0 {
+                let host_feature = self.host.as_ref().map(|host| host.features(&px, 1));
+                let f = match (&self.host, host_feature.as_ref()) {
+                    (Some(host), Some(f)) => Tensor::from_data(
+                        TensorData::new(f.clone(), [1, host.feature_dim()]),
+                        &self.device,
+                    ),
+                    _ => self
+                        .model
+                        .features(pixels_tensor(px, self.cfg, &self.device)),
+                };
+                let [_, d] = f.dims();
+                let host_rec = self.host.as_ref().and_then(|h| h.recurrent.as_ref());
+                let mix = if let (0, Some(rec), Some(feat)) = (k, host_rec, host_feature) {
+                    let (mix, state) = rec.forward(&feat, 1, self.code, self.host_state.take());
+                    self.host_state = Some(state);
+                    mixture_tensors(mix, 1, self.model.components(), &self.device)
+                } else if k == 0 {
                     let (mix, state) =
                         self.model
                             .recurrent(f.reshape([1, 1, d]), &[self.code], self.state.take());
@@ -312,6 +383,7 @@ impl<'a> MdnStream<'a> {
             }
             _ => {
                 self.state = None;
+                self.host_state = None;
                 self.recent.clear();
                 None
             }

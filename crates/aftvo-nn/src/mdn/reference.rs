@@ -157,8 +157,18 @@ impl burn::module::ModuleMapper for GradOf<'_> {
 pub struct Throughput {
     /// Training: frame pairs per second (batch of `batch_size` clips × `clip_len` pairs, Adam).
     pub train_pairs_per_s: f64,
-    /// Prediction: frame pairs per second (encoder in chunks of 32, LSTM over the stream).
+    /// Prediction: frame pairs per second (encoder in chunks of 32, LSTM over the stream), as
+    /// `predict_stream` computes it (on the host where the device is burn's CPU backend).
     pub predict_pairs_per_s: f64,
+    /// The same prediction by burn's own forward pass, where the host computes it (None
+    /// elsewhere).
+    pub predict_burn_pairs_per_s: Option<f64>,
+    /// Milliseconds to copy the model's weights for the host ([`super::host::HostMdn::new`]),
+    /// once per predicted stream (None: the host does not compute).
+    pub host_copy_ms: Option<f64>,
+    /// The host encoder's convolutions on one chunk of 32 pairs, one thread, by both methods
+    /// (empty where the host does not compute the encoder).
+    pub host_layers: Vec<super::host::LayerTime>,
     /// Training steps timed.
     pub train_steps: usize,
     /// Pairs predicted.
@@ -222,21 +232,43 @@ pub fn throughput(
     let train = (steps * b * l) as f64 / t0.elapsed().as_secs_f64();
     let inf = model.valid();
     let frames = random(6 * h * w * super::predict::CHUNK);
+    // As `predict_stream`: chunks of the stream's pairs in parallel, then the LSTM; the host's
+    // copy of the weights (made once per stream there) is timed apart.
     let t0 = std::time::Instant::now();
-    // As `predict_stream`: chunks of the stream's pairs in parallel, then the LSTM.
-    let f = super::predict::chunk_features(&inf, 0..pairs, |_, n| {
-        Tensor::from_data(
-            TensorData::new(frames[..n * 6 * h * w].to_vec(), [n, 6, h, w]),
+    let host = super::host::HostMdn::for_device(&inf, cfg, device)?;
+    let host_copy_ms = host.as_ref().map(|_| t0.elapsed().as_secs_f64() * 1e3);
+    let predict_with = |host: Option<&super::host::HostMdn>| -> Result<f64> {
+        let t0 = std::time::Instant::now();
+        let f = super::predict::chunk_features(
+            &inf,
+            host,
+            0..pairs,
+            |_, n| frames[..n * 6 * h * w].to_vec(),
+            cfg,
             device,
-        )
-    });
-    let [n, d] = f.dims();
-    let (mix, _) = inf.recurrent(f.reshape([1, n, d]), &[CameraCode::default()], None);
-    let _ = floats(mix.log_w)?;
-    let predict = pairs as f64 / t0.elapsed().as_secs_f64();
+        );
+        let mix = super::predict::recurrent_with_context(
+            &inf,
+            host,
+            f,
+            CameraCode::default(),
+            cfg.model.context,
+        )?;
+        let _ = floats(mix.log_w)?;
+        Ok(pairs as f64 / t0.elapsed().as_secs_f64())
+    };
+    let predict = predict_with(host.as_ref())?;
+    let predict_burn = host.as_ref().map(|_| predict_with(None)).transpose()?;
+    let host_layers = host
+        .as_ref()
+        .map(|h| h.layer_times(&frames, super::predict::CHUNK, 5))
+        .unwrap_or_default();
     Ok(Throughput {
         train_pairs_per_s: train,
         predict_pairs_per_s: predict,
+        predict_burn_pairs_per_s: predict_burn,
+        host_copy_ms,
+        host_layers,
         train_steps: steps,
         predict_pairs: pairs,
     })

@@ -15,9 +15,10 @@ use super::data::{
     Stream, attach_flow, clip_batch, clip_flow_batch, clip_starts, load_streams, random_clips,
     target_norm,
 };
+use super::host::HostMdn;
 use super::model::CameraCode;
 use super::model::{MdnVo, flow_loss, mean_sq_error, nll};
-use super::predict::predict_stream;
+use super::predict::predict_stream_with;
 use crate::error::{NnError, Result};
 use crate::run::RunDir;
 use aftvo_core::dataset::{Dataset, Split};
@@ -453,9 +454,10 @@ pub fn stream_nll(
     use rayon::prelude::*;
     // The streams in parallel (each one's chunks are too): a few short streams alone leave a
     // core idle.
+    let host = HostMdn::for_device(model, cfg, device)?;
     let per_stream = streams
         .par_iter()
-        .map(|s| predict_stream(model, s, cfg, device))
+        .map(|s| predict_stream_with(model, host.as_ref(), s, cfg, device))
         .collect::<Result<Vec<_>>>()?;
     let (mut sum, mut n) = (0.0, 0usize);
     for v in per_stream.iter().flatten().filter_map(|p| p.nll) {

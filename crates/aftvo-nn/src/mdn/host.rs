@@ -1,0 +1,937 @@
+//! MDN-VO's CNN at inference on the CPU without burn's per-operation machinery.
+//!
+//! burn's `flex` backend computes each convolution as im2col and a `gemm` product of the
+//! weights `[C_out, k²·C_in]` by the columns `[k²·C_in, H·W]`, image by image: the product's
+//! rows are the 16–256 output channels, so `gemm` runs its narrowest kernel (one vector of
+//! rows), and batch norm and LeakyReLU follow as two more passes over each map. Here the maps
+//! are kept channels-last (`[N][H][W][C]`), so that a product's rows are the output pixels (many,
+//! `gemm`'s widest kernel) and its columns the output channels; the columns are built a block of
+//! rows at a time (a quarter of a megabyte, so that they stay in the core's cache while `gemm`
+//! reads them); batch norm's running statistics are folded into the weights and the bias once;
+//! and the bias and LeakyReLU are applied to each block of output as soon as it is computed.
+//!
+//! The same arithmetic as [`MdnVo::features`] at inference (batch norm with its running
+//! statistics) in another summation order: `tests/mdn.rs` holds the two within float rounding.
+//! Networks this does not compute (FlowNetC's correlation, the flow head fed to the LSTM,
+//! padding other than the symmetric `(k − 1) / 2`) get `None` from [`HostMdn::new`] and
+//! keep burn's forward pass.
+
+use super::config::{FLOWNETS_LAYERS, MdnConfig};
+use super::model::{ConvBlock, MdnVo};
+use crate::error::Result;
+use crate::reference::floats;
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::Conv2d;
+use burn::tensor::Device;
+
+/// LeakyReLU's negative slope (FlowNetS's 0.1, as [`ConvBlock`]'s).
+const LEAKY_SLOPE: f32 = 0.1;
+
+/// Floats of im2col columns per block of output rows: 256 KB, within a core's L2 cache beside
+/// `gemm`'s packed weights.
+const BLOCK_FLOATS: usize = 64 * 1024;
+
+/// Fewest output rows per block (a multiple of 64, the rows of `gemm`'s widest AVX-512 kernel):
+/// `gemm` packs the weights again for every product, so the deep layers' wide columns (up to
+/// 2304 values) still get products of many rows.
+const BLOCK_MIN_ROWS: usize = 256;
+
+/// A convolution with batch norm folded in, weights `[k·k·C_in][C_out]` (row `(ky·k + kx)·C_in
+/// + c`), then LeakyReLU if `leaky`.
+#[derive(Debug, Clone)]
+struct HostConv {
+    k: usize,
+    stride: usize,
+    pad: usize,
+    cin: usize,
+    cout: usize,
+    w: Vec<f32>,
+    b: Vec<f32>,
+    leaky: bool,
+}
+
+impl HostConv {
+    /// The host form of `conv` followed by `bn` (running statistics) and LeakyReLU if `leaky`;
+    /// `None` for a convolution this module does not compute (groups, dilation, non-square or
+    /// asymmetric padding).
+    fn new(
+        conv: &Conv2d,
+        bn: Option<&burn::nn::BatchNorm>,
+        leaky: bool,
+    ) -> Result<Option<HostConv>> {
+        let [cout, cin, k, k2] = conv.weight.val().dims();
+        let pad = match conv.padding {
+            PaddingConfig2d::Valid => 0,
+            PaddingConfig2d::Explicit(a, b, c, d) if a == b && b == c && c == d => a,
+            _ => return Ok(None),
+        };
+        if k != k2
+            || conv.groups != 1
+            || conv.dilation != [1, 1]
+            || conv.stride[0] != conv.stride[1]
+        {
+            return Ok(None);
+        }
+        let weight = floats(conv.weight.val())?; // [cout][cin][k][k]
+        let mut bias = match &conv.bias {
+            Some(b) => floats(b.val())?,
+            None => vec![0.0; cout],
+        };
+        let mut scale = vec![1.0f32; cout];
+        if let Some(bn) = bn {
+            let gamma = floats(bn.gamma.val())?;
+            let beta = floats(bn.beta.val())?;
+            let mean = floats(bn.running_mean.value())?;
+            let var = floats(bn.running_var.value())?;
+            for o in 0..cout {
+                let s = gamma[o] / (var[o] + bn.epsilon as f32).sqrt();
+                scale[o] = s;
+                bias[o] = (bias[o] - mean[o]) * s + beta[o];
+            }
+        }
+        let mut w = vec![0.0f32; k * k * cin * cout];
+        for o in 0..cout {
+            for c in 0..cin {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        w[((ky * k + kx) * cin + c) * cout + o] =
+                            weight[((o * cin + c) * k + ky) * k + kx] * scale[o];
+                    }
+                }
+            }
+        }
+        Ok(Some(HostConv {
+            k,
+            stride: conv.stride[0],
+            pad,
+            cin,
+            cout,
+            w,
+            b: bias,
+            leaky,
+        }))
+    }
+
+    /// A FlowNetS block (convolution, batch norm, LeakyReLU).
+    fn block(block: &ConvBlock) -> Result<Option<HostConv>> {
+        HostConv::new(&block.conv, block.bn.as_ref(), true)
+    }
+
+    /// The output map's size for an input of `h × w`.
+    fn out_size(&self, h: usize, w: usize) -> (usize, usize) {
+        let o = |n: usize| (n + 2 * self.pad - self.k) / self.stride + 1;
+        (o(h), o(w))
+    }
+
+    /// The convolution of `n` channels-last maps `x` (`[n][h][w][cin]`): `[n][ho][wo][cout]`
+    /// and its size, on the calling thread.
+    fn forward(&self, x: &[f32], n: usize, h: usize, w: usize) -> (Vec<f32>, usize, usize) {
+        assert_eq!(x.len(), n * h * w * self.cin, "input map size");
+        let (ho, wo) = self.out_size(h, w);
+        let y = if self.direct() {
+            self.forward_direct(x, n, h, w, ho, wo)
+        } else {
+            self.forward_gemm(x, n, h, w, ho, wo)
+        };
+        (y, ho, wo)
+    }
+
+    /// The convolution as im2col and `gemm`, a block of output rows at a time.
+    fn forward_gemm(
+        &self,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        ho: usize,
+        wo: usize,
+    ) -> Vec<f32> {
+        let (cin, cout, k) = (self.cin, self.cout, self.k);
+        let rows = n * ho * wo;
+        let kk = k * k * cin;
+        // Every value is written: by `gemm` (which does not read it) or the tiles.
+        let mut y = scratch(rows * cout);
+        // A 1 × 1 convolution of stride 1 reads its input as the product's rows.
+        let direct = k == 1 && self.stride == 1 && self.pad == 0;
+        let block = (BLOCK_FLOATS / kk)
+            .max(BLOCK_MIN_ROWS)
+            .next_multiple_of(64)
+            .min(rows.max(1));
+        let mut col = if direct {
+            Vec::new()
+        } else {
+            // im2col writes every value of the rows it fills.
+            scratch(block * kk)
+        };
+        for r0 in (0..rows).step_by(block) {
+            let m = block.min(rows - r0);
+            let lhs: &[f32] = if direct {
+                &x[r0 * cin..(r0 + m) * cin]
+            } else {
+                self.im2col(x, h, w, ho, wo, r0, &mut col[..m * kk]);
+                &col[..m * kk]
+            };
+            let out = &mut y[r0 * cout..(r0 + m) * cout];
+            // SAFETY: `out` is `[m][cout]` (row stride `cout`), `lhs` `[m][kk]` (row stride
+            // `kk`), `self.w` `[kk][cout]` (row stride `cout`): every index gemm reads or
+            // writes is inside its slice, whose lengths are these products.
+            unsafe {
+                gemm::gemm(
+                    m,
+                    cout,
+                    kk,
+                    out.as_mut_ptr(),
+                    1,
+                    cout as isize,
+                    false,
+                    lhs.as_ptr(),
+                    1,
+                    kk as isize,
+                    self.w.as_ptr(),
+                    1,
+                    cout as isize,
+                    0.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
+            }
+            for row in out.chunks_exact_mut(cout) {
+                self.epilogue(row);
+            }
+        }
+        recycle(col);
+        y
+    }
+
+    /// `row ← LeakyReLU(row + b)` (or without LeakyReLU).
+    fn epilogue(&self, row: &mut [f32]) {
+        for (v, b) in row.iter_mut().zip(&self.b) {
+            let z = *v + b;
+            *v = if self.leaky && z < 0.0 {
+                z * LEAKY_SLOPE
+            } else {
+                z
+            };
+        }
+    }
+
+    /// Whether this convolution runs as [`HostConv::forward_direct`] (no im2col): the output
+    /// channels in whole vectors of 16 and the weights within a core's L2 cache.
+    fn direct(&self) -> bool {
+        self.cout.is_multiple_of(LANES) && self.w.len() <= DIRECT_MAX_WEIGHTS && *AVX512
+    }
+
+    /// The convolution computed directly on a zero-padded copy of the input: tiles of
+    /// [`TILE`] output pixels × 16 output channels accumulated in registers over the kernel's
+    /// `k·k·C_in` weights, each weight vector read once per tile ([`direct_tile`]).
+    fn forward_direct(
+        &self,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+        ho: usize,
+        wo: usize,
+    ) -> Vec<f32> {
+        let (cin, cout, k, s, p) = (self.cin, self.cout, self.k, self.stride, self.pad);
+        let (hp, wp) = (h + 2 * p, w + 2 * p);
+        let mut xp = buffer(n * hp * wp * cin);
+        for img in 0..n {
+            for y in 0..h {
+                let src = ((img * h + y) * w) * cin;
+                let dst = ((img * hp + y + p) * wp + p) * cin;
+                xp[dst..dst + w * cin].copy_from_slice(&x[src..src + w * cin]);
+            }
+        }
+        let rows = n * ho * wo;
+        // Every value is written: by `gemm` (which does not read it) or the tiles.
+        let mut y = scratch(rows * cout);
+        let at = |row: usize| {
+            let img = row / (ho * wo);
+            let oy = (row / wo) % ho;
+            let ox = row % wo;
+            ((img * hp + oy * s) * wp + ox * s) * cin
+        };
+        let geometry = Geometry {
+            k,
+            cin,
+            cout,
+            row_stride: wp * cin,
+        };
+        for r0 in (0..rows).step_by(TILE) {
+            let m = TILE.min(rows - r0);
+            // A partial tile repeats its last pixel; only its `m` rows are stored.
+            let offs: [usize; TILE] = std::array::from_fn(|j| at(r0 + j.min(m - 1)));
+            for g in 0..cout / LANES {
+                let mut acc = [[0.0f32; LANES]; TILE];
+                // SAFETY: the AVX-512 kernel runs only where `AVX512` detected the features;
+                // every offset plus the kernel's reach (`(k − 1)·row_stride + k·cin`) lies
+                // inside the padded map `xp`, and the weights are `[k·k·cin][cout]`.
+                unsafe { direct_tile_avx512(&xp, &offs, &self.w, g, &geometry, &mut acc) };
+                for (j, a) in acc.iter().enumerate().take(m) {
+                    let out =
+                        &mut y[(r0 + j) * cout + g * LANES..(r0 + j) * cout + (g + 1) * LANES];
+                    out.copy_from_slice(a);
+                }
+            }
+        }
+        recycle(xp);
+        for row in y.chunks_exact_mut(cout) {
+            self.epilogue(row);
+        }
+        y
+    }
+
+    /// The im2col rows `r0..` (as many as `col` holds, `k·k·cin` each) of channels-last maps
+    /// `x` of `h × w`: output pixel `(image, oy, ox)`'s receptive field, `(ky, kx, c)` order,
+    /// zero beyond the border.
+    #[allow(clippy::too_many_arguments)]
+    fn im2col(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        ho: usize,
+        wo: usize,
+        r0: usize,
+        col: &mut [f32],
+    ) {
+        let (k, cin, s) = (self.k, self.cin, self.stride);
+        let p = self.pad as isize;
+        let run = k * cin;
+        for (r, dst) in col.chunks_exact_mut(k * run).enumerate() {
+            let row = r0 + r;
+            let img = row / (ho * wo);
+            let oy = (row / wo) % ho;
+            let ox = row % wo;
+            let ix0 = (ox * s) as isize - p;
+            // The kernel columns inside the map: ix0 + kx ∈ [0, w).
+            let lo = (-ix0).clamp(0, k as isize) as usize;
+            let hi = (w as isize - ix0).clamp(lo as isize, k as isize) as usize;
+            for (ky, seg) in dst.chunks_exact_mut(run).enumerate() {
+                let iy = (oy * s + ky) as isize - p;
+                if iy < 0 || iy >= h as isize {
+                    seg.fill(0.0);
+                    continue;
+                }
+                seg[..lo * cin].fill(0.0);
+                seg[hi * cin..].fill(0.0);
+                if hi > lo {
+                    let at = ((img * h + iy as usize) * w + (ix0 + lo as isize) as usize) * cin;
+                    copy_short(&mut seg[lo * cin..hi * cin], &x[at..]);
+                }
+            }
+        }
+    }
+}
+
+thread_local! {
+    /// Buffers of earlier maps, kept for the next ones: each map in a fresh allocation was
+    /// mapped and zeroed page by page by the kernel (page faults, a tenth of the encoder's time).
+    static POOL: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Buffers a thread keeps ([`POOL`]): the maps and columns of one convolution.
+const POOL_BUFFERS: usize = 6;
+
+/// A zeroed buffer of `len` floats, from the thread's pool where it has one.
+fn buffer(len: usize) -> Vec<f32> {
+    let mut v = POOL.with(|p| p.borrow_mut().pop()).unwrap_or_default();
+    v.clear();
+    v.resize(len, 0.0);
+    v
+}
+
+/// A buffer of `len` floats whose values are those an earlier map left (or zeros), for a
+/// caller that writes every one: the zeroing that [`buffer`] costs was 3 % of the encoder's
+/// time.
+fn scratch(len: usize) -> Vec<f32> {
+    let mut v = POOL.with(|p| p.borrow_mut().pop()).unwrap_or_default();
+    if v.len() >= len {
+        v.truncate(len);
+    } else {
+        v.resize(len, 0.0);
+    }
+    v
+}
+
+/// Returns a buffer to the thread's pool.
+fn recycle(v: Vec<f32>) {
+    POOL.with(|p| {
+        let mut p = p.borrow_mut();
+        if p.len() < POOL_BUFFERS {
+            p.push(v);
+        }
+    });
+}
+
+/// A map returned to the pool when dropped.
+struct Recycled(Vec<f32>);
+
+impl std::ops::Deref for Recycled {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        &self.0
+    }
+}
+
+impl Drop for Recycled {
+    fn drop(&mut self) {
+        recycle(std::mem::take(&mut self.0));
+    }
+}
+
+/// Output channels per vector of the direct kernel (one AVX-512 register).
+const LANES: usize = 16;
+
+/// Output pixels per tile of the direct kernel: 8 accumulators of 16 channels.
+const TILE: usize = 8;
+
+/// Largest weight count (`k·k·C_in·C_out`) computed by the direct kernel. Measured per layer
+/// (`aftvo bench mdn`, 32 pairs of the `camera` configuration on one core): conv1
+/// (4704 weights, 6 input channels) took 5.5 ms directly against 6.8 by im2col and `gemm`;
+/// from conv2 (12 800) on `gemm` was faster (3.0 against 3.5 ms, and 30–45 % on the deeper
+/// layers).
+const DIRECT_MAX_WEIGHTS: usize = 8 * 1024;
+
+/// Whether this CPU has AVX-512F (detected once; the portable build targets baseline x86-64).
+static AVX512: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+});
+
+/// The shape [`direct_tile`] reads.
+struct Geometry {
+    k: usize,
+    cin: usize,
+    cout: usize,
+    /// Floats per row of the padded input map.
+    row_stride: usize,
+}
+
+/// One tile of the direct convolution: `acc[j][l] = Σ x[offs[j] + ky·row_stride + kx·cin + c]
+/// · w[(ky·k + kx)·cin + c][16·g + l]`, on AVX-512: 8 accumulator registers, each weight vector
+/// loaded once per tile and each input value broadcast.
+///
+/// # Safety
+/// The CPU must have AVX-512F. Every `offs[j] + (k − 1)·row_stride + k·cin` must be within
+/// `xp`, and `w` must hold `k·k·cin` rows of `cout ≥ 16·(g + 1)` weights (asserted).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn direct_tile_avx512(
+    xp: &[f32],
+    offs: &[usize; TILE],
+    w: &[f32],
+    g: usize,
+    geo: &Geometry,
+    acc: &mut [[f32; LANES]; TILE],
+) {
+    use std::arch::x86_64::*;
+    let (k, cin, cout) = (geo.k, geo.cin, geo.cout);
+    let reach = (k - 1) * geo.row_stride + k * cin;
+    assert!(
+        offs.iter().all(|&o| o + reach <= xp.len()),
+        "tile inside the map"
+    );
+    assert!(
+        w.len() >= k * k * cin * cout && cout >= LANES * (g + 1),
+        "weights"
+    );
+    let mut a = [_mm512_setzero_ps(); TILE];
+    let xp = xp.as_ptr();
+    let wg = unsafe { w.as_ptr().add(g * LANES) };
+    for ky in 0..k {
+        for kx in 0..k {
+            let xo = ky * geo.row_stride + kx * cin;
+            let wr = unsafe { wg.add((ky * k + kx) * cin * cout) };
+            let xs: [*const f32; TILE] = std::array::from_fn(|j| unsafe { xp.add(offs[j] + xo) });
+            for c in 0..cin {
+                // SAFETY: within `w` and the tile's reach in `xp` (asserted above).
+                let wv = unsafe { _mm512_loadu_ps(wr.add(c * cout)) };
+                for j in 0..TILE {
+                    let x = unsafe { *xs[j].add(c) };
+                    a[j] = _mm512_fmadd_ps(_mm512_set1_ps(x), wv, a[j]);
+                }
+            }
+        }
+    }
+    for j in 0..TILE {
+        // SAFETY: `acc[j]` holds 16 floats.
+        unsafe { _mm512_storeu_ps(acc[j].as_mut_ptr(), a[j]) };
+    }
+}
+
+/// Elsewhere [`AVX512`] is false and the direct kernel never runs.
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn direct_tile_avx512(
+    _: &[f32],
+    _: &[usize; TILE],
+    _: &[f32],
+    _: usize,
+    _: &Geometry,
+    _: &mut [[f32; LANES]; TILE],
+) {
+    unreachable!("the direct kernel is AVX-512's")
+}
+
+/// How conv6_1's map becomes the feature.
+#[derive(Debug, Clone)]
+enum Reduce {
+    /// A 1 × 1 convolution and LeakyReLU, flattened channel-major (`model.reduce > 0`).
+    Conv(HostConv),
+    /// The mean over the map's cells.
+    Pool,
+}
+
+/// One convolution's time in [`HostMdn::layer_times`].
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LayerTime {
+    /// FlowNetS's name of the layer.
+    pub layer: &'static str,
+    /// Weights `k·k·C_in·C_out`.
+    pub weights: usize,
+    /// Milliseconds by im2col and `gemm`.
+    pub gemm_ms: f64,
+    /// Milliseconds by the direct kernel (None: not computable, or no AVX-512).
+    pub direct_ms: Option<f64>,
+    /// Whether [`HostMdn::features`] runs it directly.
+    pub direct: bool,
+}
+
+/// MDN-VO at inference on the host: the encoder (FlowNetS conv1 … conv6_1 and the reduction to
+/// the feature) and, where this module computes it as burn does, the recurrent part.
+#[derive(Debug, Clone)]
+pub struct HostMdn {
+    convs: Vec<HostConv>,
+    reduce: Reduce,
+    /// The input size `[width, height]`.
+    input: [usize; 2],
+    /// The LSTM and the mixture head (None: burn computes them).
+    pub recurrent: Option<HostRecurrent>,
+}
+
+impl HostMdn {
+    /// The host copy of `model`'s encoder at the configuration's input size, or `None` where
+    /// burn computes the features: FlowNetC's correlation, the flow head fed to the LSTM,
+    /// convolutions this module does not compute.
+    pub fn new(model: &MdnVo, cfg: &MdnConfig) -> Result<Option<HostMdn>> {
+        if model.encoder.correlation > 0 || cfg.model.flow_feed {
+            return Ok(None);
+        }
+        let mut convs = Vec::with_capacity(10);
+        for block in model.encoder.blocks() {
+            match HostConv::block(block)? {
+                Some(c) => convs.push(c),
+                None => return Ok(None),
+            }
+        }
+        let reduce = match &model.reduce {
+            Some(conv) => match HostConv::new(conv, None, true)? {
+                Some(c) => Reduce::Conv(c),
+                None => return Ok(None),
+            },
+            None => Reduce::Pool,
+        };
+        let [w, h] = cfg.model.input;
+        Ok(Some(HostMdn {
+            convs,
+            reduce,
+            input: [w as usize, h as usize],
+            recurrent: HostRecurrent::new(model)?,
+        }))
+    }
+
+    /// [`HostMdn::new`] where the model runs on burn's CPU backend (`flex`); `None` on
+    /// other devices (a GPU and LibTorch keep their own kernels).
+    pub fn for_device(model: &MdnVo, cfg: &MdnConfig, device: &Device) -> Result<Option<HostMdn>> {
+        if *device != Device::flex() {
+            return Ok(None);
+        }
+        HostMdn::new(model, cfg)
+    }
+
+    /// The feature's length (as [`MdnVo::features`]'s).
+    pub fn feature_dim(&self) -> usize {
+        let [mut w, mut h] = self.input;
+        for c in &self.convs {
+            (h, w) = c.out_size(h, w);
+        }
+        match &self.reduce {
+            Reduce::Conv(c) => c.cout * h * w,
+            Reduce::Pool => self.convs.last().map_or(0, |c| c.cout),
+        }
+    }
+
+    /// Each convolution's time on `n` stacked pairs (as [`HostMdn::features`]'s input) by both
+    /// methods, best of `reps`, on the calling thread (`aftvo bench mdn`).
+    pub fn layer_times(&self, pairs: &[f32], n: usize, reps: usize) -> Vec<LayerTime> {
+        let [w, h] = self.input;
+        let c0 = self.convs.first().map_or(6, |c| c.cin);
+        let mut x = vec![0.0f32; n * c0 * h * w];
+        for i in 0..n {
+            for c in 0..c0 {
+                for p in 0..h * w {
+                    x[(i * h * w + p) * c0 + c] = pairs[(i * c0 + c) * h * w + p];
+                }
+            }
+        }
+        let time = |f: &dyn Fn()| {
+            (0..reps.max(1))
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    f();
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let (mut h, mut w) = (h, w);
+        let mut out = Vec::with_capacity(self.convs.len());
+        for (conv, layer) in self.convs.iter().zip(FLOWNETS_LAYERS) {
+            let (ho, wo) = conv.out_size(h, w);
+            let gemm_ms = time(&|| {
+                recycle(std::hint::black_box(conv.forward_gemm(&x, n, h, w, ho, wo)));
+            });
+            let direct_ms = (conv.cout.is_multiple_of(LANES) && *AVX512).then(|| {
+                time(&|| {
+                    recycle(std::hint::black_box(
+                        conv.forward_direct(&x, n, h, w, ho, wo),
+                    ));
+                })
+            });
+            out.push(LayerTime {
+                layer: layer.0,
+                weights: conv.w.len(),
+                gemm_ms,
+                direct_ms,
+                direct: conv.direct(),
+            });
+            (x, h, w) = conv.forward(&x, n, h, w);
+        }
+        out
+    }
+
+    /// The features `[n][F]` (row-major, as [`MdnVo::features`]) of `n` stacked pairs `pairs`
+    /// (`[n][6][H][W]`, as burn's input), on the calling thread.
+    pub fn features(&self, pairs: &[f32], n: usize) -> Vec<f32> {
+        let [w, h] = self.input;
+        let c0 = self.convs.first().map_or(6, |c| c.cin);
+        assert_eq!(pairs.len(), n * c0 * h * w, "stacked pairs [n, 6, H, W]");
+        // Channels first → channels last.
+        let mut x = buffer(pairs.len());
+        for i in 0..n {
+            let src = &pairs[i * c0 * h * w..(i + 1) * c0 * h * w];
+            let dst = &mut x[i * c0 * h * w..(i + 1) * c0 * h * w];
+            for c in 0..c0 {
+                for (p, v) in src[c * h * w..(c + 1) * h * w].iter().enumerate() {
+                    dst[p * c0 + c] = *v;
+                }
+            }
+        }
+        let (mut h, mut w) = (h, w);
+        for conv in &self.convs {
+            let y;
+            (y, h, w) = conv.forward(&x, n, h, w);
+            recycle(std::mem::replace(&mut x, y));
+        }
+        let f = match &self.reduce {
+            Reduce::Conv(conv) => {
+                let (r, h, w) = conv.forward(&x, n, h, w);
+                let c = conv.cout;
+                let r = Recycled(r);
+                // Channels last → flattened channel-major, as burn's `[N, C, H, W]` reshape.
+                let mut f = vec![0.0f32; r.len()];
+                for i in 0..n {
+                    for p in 0..h * w {
+                        for ch in 0..c {
+                            f[(i * c + ch) * h * w + p] = r[(i * h * w + p) * c + ch];
+                        }
+                    }
+                }
+                f
+            }
+            Reduce::Pool => {
+                let c = self.convs.last().map_or(0, |c| c.cout);
+                let cells = (h * w) as f32;
+                let mut f = vec![0.0f32; n * c];
+                for i in 0..n {
+                    for p in 0..h * w {
+                        for ch in 0..c {
+                            f[i * c + ch] += x[(i * h * w + p) * c + ch];
+                        }
+                    }
+                }
+                f.iter_mut().for_each(|v| *v /= cells);
+                f
+            }
+        };
+        recycle(x);
+        f
+    }
+}
+
+/// `dst.copy_from_slice(&src[..dst.len()])` for the short runs of im2col (42–2304 floats) in
+/// fixed blocks of 8, which the compiler inlines as vector moves: a `memmove` call per run was
+/// a tenth of the encoder's time.
+fn copy_short(dst: &mut [f32], src: &[f32]) {
+    let src = &src[..dst.len()];
+    let mut d = dst.chunks_exact_mut(8);
+    let mut s = src.chunks_exact(8);
+    for (a, b) in (&mut d).zip(&mut s) {
+        let b: &[f32; 8] = b.try_into().expect("8 floats");
+        a.copy_from_slice(b);
+    }
+    for (a, b) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *a = *b;
+    }
+}
+
+/// One LSTM layer on the host: the four gates' input weights `[d_in][4h]` and hidden weights
+/// `[h][4h]` side by side (input, forget, output, cell), their two biases summed.
+#[derive(Debug, Clone)]
+struct HostLstm {
+    d_in: usize,
+    h: usize,
+    wx: Vec<f32>,
+    wh: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl HostLstm {
+    /// The host copy of `lstm`, or `None` for an LSTM this module does not compute as burn
+    /// does (reversed, clipped, coupled gates, other activations, sequence-first).
+    fn new(lstm: &burn::nn::Lstm) -> Result<Option<HostLstm>> {
+        use burn::nn::activation::Activation;
+        let standard = lstm.batch_first
+            && !lstm.reverse
+            && lstm.clip.is_none()
+            && !lstm.input_forget
+            && matches!(lstm.gate_activation, Activation::Sigmoid(_))
+            && matches!(lstm.cell_activation, Activation::Tanh(_))
+            && matches!(lstm.hidden_activation, Activation::Tanh(_));
+        let Some(forget) = lstm.forget_gate.as_ref().filter(|_| standard) else {
+            return Ok(None);
+        };
+        let gates = [&lstm.input_gate, forget, &lstm.output_gate, &lstm.cell_gate];
+        let h = lstm.d_hidden;
+        let [d_in, _] = lstm.input_gate.input_transform.weight.val().dims();
+        let (mut wx, mut wh, mut b) = (
+            vec![0.0f32; d_in * 4 * h],
+            vec![0.0f32; h * 4 * h],
+            vec![0.0f32; 4 * h],
+        );
+        for (q, gate) in gates.iter().enumerate() {
+            // burn's Linear stores [in][out].
+            let gx = floats(gate.input_transform.weight.val())?;
+            let gh = floats(gate.hidden_transform.weight.val())?;
+            for i in 0..d_in {
+                wx[i * 4 * h + q * h..i * 4 * h + (q + 1) * h]
+                    .copy_from_slice(&gx[i * h..(i + 1) * h]);
+            }
+            for i in 0..h {
+                wh[i * 4 * h + q * h..i * 4 * h + (q + 1) * h]
+                    .copy_from_slice(&gh[i * h..(i + 1) * h]);
+            }
+            for lin in [&gate.input_transform, &gate.hidden_transform] {
+                if let Some(bias) = &lin.bias {
+                    for (a, v) in b[q * h..(q + 1) * h].iter_mut().zip(floats(bias.val())?) {
+                        *a += v;
+                    }
+                }
+            }
+        }
+        Ok(Some(HostLstm { d_in, h, wx, wh, b }))
+    }
+
+    /// The hidden states `[l][h]` of the sequence `x` (`[l][d_in]`) from `state` (cell, hidden;
+    /// zeros if None), and the last state.
+    fn forward(&self, x: &[f32], state: Option<HostState>) -> (Vec<f32>, HostState) {
+        let (h, g4) = (self.h, 4 * self.h);
+        let l = x.len() / self.d_in;
+        // Every step's input projection in one product.
+        let mut gates = vec![0.0f32; l * g4];
+        product(x, &self.wx, &mut gates, l, self.d_in, g4);
+        let (mut c, mut hid) = state.unwrap_or_else(|| (vec![0.0; h], vec![0.0; h]));
+        let mut out = vec![0.0f32; l * h];
+        for t in 0..l {
+            let g = &mut gates[t * g4..(t + 1) * g4];
+            for (a, b) in g.iter_mut().zip(&self.b) {
+                *a += b;
+            }
+            for (i, &hv) in hid.iter().enumerate() {
+                for (a, w) in g.iter_mut().zip(&self.wh[i * g4..(i + 1) * g4]) {
+                    *a += hv * w;
+                }
+            }
+            for j in 0..h {
+                let i = sigmoid(g[j]);
+                let f = sigmoid(g[h + j]);
+                let o = sigmoid(g[2 * h + j]);
+                let cand = g[3 * h + j].tanh();
+                c[j] = f * c[j] + i * cand;
+                hid[j] = o * c[j].tanh();
+            }
+            out[t * h..(t + 1) * h].copy_from_slice(&hid);
+        }
+        (out, (c, hid))
+    }
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// `y = x W` for `x` `[m][k]`, `W` `[k][n]`, `y` `[m][n]` (row-major), on rayon's pool when
+/// large.
+fn product(x: &[f32], w: &[f32], y: &mut [f32], m: usize, k: usize, n: usize) {
+    assert!(
+        x.len() >= m * k && w.len() >= k * n && y.len() >= m * n,
+        "product shapes"
+    );
+    let parallelism = if m * k * n >= 192 * 192 * 192 {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the three matrices are row-major with the asserted lengths.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            y.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            x.as_ptr(),
+            1,
+            k as isize,
+            w.as_ptr(),
+            1,
+            n as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// An LSTM layer's state on the host: cell and hidden, `h` values each.
+pub type HostState = (Vec<f32>, Vec<f32>);
+
+/// MDN-VO's recurrent part on the host: the stacked LSTM and the mixture head.
+#[derive(Debug, Clone)]
+pub struct HostRecurrent {
+    layers: Vec<HostLstm>,
+    head_w: Vec<f32>,
+    head_b: Vec<f32>,
+    components: usize,
+    sigma_floor: f32,
+    code_slots: usize,
+}
+
+/// A mixture per pair on the host, standardised, row-major as [`super::model::MixtureOut`]'s
+/// tensors: log-weights `[l][X]`, means and sigmas `[l][X][6]`.
+#[derive(Debug, Clone)]
+pub struct HostMixture {
+    /// Log mixture weights (log-softmax).
+    pub log_w: Vec<f32>,
+    /// Means.
+    pub mu: Vec<f32>,
+    /// Standard deviations (`softplus + floor`).
+    pub sigma: Vec<f32>,
+}
+
+impl HostRecurrent {
+    /// The host copy of `model`'s LSTM and head, `None` where burn computes them (an LSTM this
+    /// module does not compute as burn does).
+    pub fn new(model: &MdnVo) -> Result<Option<HostRecurrent>> {
+        let mut layers = Vec::with_capacity(model.lstm.len());
+        for l in &model.lstm {
+            match HostLstm::new(l)? {
+                Some(h) => layers.push(h),
+                None => return Ok(None),
+            }
+        }
+        Ok(Some(HostRecurrent {
+            layers,
+            head_w: floats(model.head.weight.val())?,
+            head_b: match &model.head.bias {
+                Some(b) => floats(b.val())?,
+                None => vec![0.0; 13 * model.components()],
+            },
+            components: model.components(),
+            sigma_floor: model.sigma_floor() as f32,
+            code_slots: model.code_slots(),
+        }))
+    }
+
+    /// The mixtures of one sequence's features `[l][F]` of the camera `code` (not mirrored) from
+    /// `states` (zeros if None), as [`MdnVo::recurrent`]; and the new states.
+    pub fn forward(
+        &self,
+        features: &[f32],
+        l: usize,
+        code: super::model::CameraCode,
+        states: Option<Vec<HostState>>,
+    ) -> (HostMixture, Vec<HostState>) {
+        let d = features.len() / l.max(1);
+        let mut x = if self.code_slots > 0 {
+            let dc = d + self.code_slots + 1;
+            let mut x = vec![0.0f32; l * dc];
+            for t in 0..l {
+                x[t * dc..t * dc + d].copy_from_slice(&features[t * d..(t + 1) * d]);
+                x[t * dc + d + code.slot] = 1.0;
+                if code.mirrored {
+                    x[t * dc + d + self.code_slots] = 1.0;
+                }
+            }
+            x
+        } else {
+            features.to_vec()
+        };
+        let mut states = states.map(|s| s.into_iter());
+        let mut out_states = Vec::with_capacity(self.layers.len());
+        for layer in &self.layers {
+            let (y, s) = layer.forward(&x, states.as_mut().and_then(|s| s.next()));
+            out_states.push(s);
+            x = y;
+        }
+        let xn = self.components;
+        let width = 13 * xn;
+        let hidden = self.layers.last().map_or(d, |l| l.h);
+        let mut out = vec![0.0f32; l * width];
+        product(&x, &self.head_w, &mut out, l, hidden, width);
+        let mut mix = HostMixture {
+            log_w: Vec::with_capacity(l * xn),
+            mu: Vec::with_capacity(l * xn * 6),
+            sigma: Vec::with_capacity(l * xn * 6),
+        };
+        for row in out.chunks_exact_mut(width) {
+            for (v, b) in row.iter_mut().zip(&self.head_b) {
+                *v += b;
+            }
+            let logits = &row[..xn];
+            let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let lse = m + logits.iter().map(|v| (v - m).exp()).sum::<f32>().ln();
+            mix.log_w.extend(logits.iter().map(|v| v - lse));
+            mix.mu.extend_from_slice(&row[xn..7 * xn]);
+            mix.sigma.extend(row[7 * xn..].iter().map(|&v| {
+                let sp = if v > 20.0 { v } else { v.exp().ln_1p() };
+                sp + self.sigma_floor
+            }));
+        }
+        (mix, out_states)
+    }
+}
