@@ -115,7 +115,22 @@ def torch_side(cfg, steps, pairs):
         f = torch.cat(feats).unsqueeze(0)
         net.head(net.lstm(f)[0])
     predict = pairs / (time.perf_counter() - t0)
-    return train, predict
+    # Streaming one camera: each arriving frame stacked with the previous one, its feature, one
+    # LSTM step from the carried state, the head (aftvo's `MdnStream::push`; the camera code's
+    # few inputs left out).
+    times, state = [], None
+    prev = torch.rand(3, h, w) - 0.45
+    with torch.no_grad():
+        for _ in range(101):
+            frame = torch.rand(3, h, w) - 0.45
+            t0 = time.perf_counter()
+            f = net.features(torch.cat([prev, frame]).unsqueeze(0)).unsqueeze(0)
+            out, state = net.lstm(f, state)
+            net.head(out)
+            times.append((time.perf_counter() - t0) * 1e3)
+            prev = frame
+    times = sorted(times[1:])
+    return train, predict, times[len(times) // 2]
 
 
 def main():
@@ -138,16 +153,20 @@ def main():
                               "--pairs", str(a.pairs), "--device", a.device], check=True, capture_output=True,
                              text=True, env={**os.environ, "OMP_NUM_THREADS": str(a.threads)}).stdout
         ours = json.loads(out)
-        tt, tp = torch_side(cfg, a.steps, a.pairs)
-        rows.append((ours["train_pairs_per_s"], tt, ours["predict_pairs_per_s"], tp))
+        tt, tp, ts = torch_side(cfg, a.steps, a.pairs)
+        rows.append((ours["train_pairs_per_s"], tt, ours["predict_pairs_per_s"], tp,
+                     ours["stream_frame"]["p50_ms"], ts))
         print(f"round {r + 1}: training aftvo {rows[-1][0]:.1f} / torch {tt:.1f} pairs/s; "
-              f"prediction aftvo {rows[-1][2]:.1f} / torch {tp:.1f} pairs/s")
+              f"prediction aftvo {rows[-1][2]:.1f} / torch {tp:.1f} pairs/s; "
+              f"streaming p50 aftvo {rows[-1][4]:.2f} / torch {ts:.2f} ms per frame")
     med = lambda i: sorted(x[i] for x in rows)[len(rows) // 2]
     print(f"aftvo on --device {a.device}, {a.rounds} rounds")
     print(f"median: training aftvo {med(0):.1f}, PyTorch {torch.__version__} {med(1):.1f} pairs/s "
           f"→ aftvo time / PyTorch time = {med(1) / med(0):.2f}")
     print(f"median: prediction aftvo {med(2):.1f}, PyTorch {med(3):.1f} pairs/s "
           f"→ aftvo time / PyTorch time = {med(3) / med(2):.2f}")
+    print(f"median: streaming p50 aftvo {med(4):.2f}, PyTorch {med(5):.2f} ms per frame "
+          f"→ aftvo time / PyTorch time = {med(4) / med(5):.2f}")
 
 
 if __name__ == "__main__":

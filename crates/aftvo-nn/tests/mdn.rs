@@ -1098,3 +1098,168 @@ fn the_host_lstm_and_head_compute_burns_mixtures() {
         assert!(max_diff(&rec.forward(&f, l, other, None).0.mu, &whole.mu) > 1e-4);
     }
 }
+
+#[test]
+fn the_host_encoder_trains_as_burns_features_and_gradients() {
+    use aftvo_nn::mdn::MdnVo;
+    use aftvo_nn::mdn::host_train::TrainNet;
+    let _g = lock();
+    let ad = Device::flex().autodiff();
+    let mut plain = MdnConfig::per_camera();
+    plain.model.batch_norm = false;
+    plain.model.input = [57, 31];
+    for (case, cfg) in [MdnConfig::per_camera(), plain].iter().enumerate() {
+        ad.seed(40 + case as u64);
+        let model = with_random_batch_norms(MdnVo::new(cfg, &ad), 50 + case as u64);
+        let net = TrainNet::new(&model)
+            .unwrap()
+            .expect("a trainable host encoder");
+        let [w, h] = cfg.model.input;
+        let (w, h, n) = (w as usize, h as usize, 5);
+        let px: Vec<f32> = (0..n * 6 * h * w)
+            .map(|i| ((i as f32) * 0.029).sin() * 0.5)
+            .collect();
+        let pairs = Tensor::<4>::from_data(TensorData::new(px.clone(), [n, 6, h, w]), &ad);
+        let f = model.features(pairs);
+        let [_, d] = f.dims();
+        // A loss whose gradient on the features is a fixed pattern.
+        let r: Vec<f32> = (0..n * d).map(|i| ((i as f32) * 0.37).cos()).collect();
+        let rt = Tensor::<2>::from_data(TensorData::new(r.clone(), [n, d]), &ad);
+        let grads = (f.clone() * rt).sum().backward();
+        let (ours, cache) = net.forward(&px, n, h, w);
+        let burn_f = floats(f);
+        let scale = burn_f.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let worst = max_diff(&ours, &burn_f);
+        eprintln!("case {case}: features max |host − burn| = {worst:.2e} of {scale:.2}");
+        assert!(
+            worst <= 2e-5 * scale.max(1.0),
+            "case {case}: features {worst}"
+        );
+        let g = net.backward(cache, &r);
+        // Every parameter of the encoder and the reduction has its gradient, as burn's.
+        let mut expected = Vec::new();
+        for b in model.encoder.blocks() {
+            expected.push((
+                b.conv.weight.id,
+                floats(b.conv.weight.grad(&grads).unwrap()),
+            ));
+            if let Some(bias) = &b.conv.bias {
+                expected.push((bias.id, floats(bias.grad(&grads).unwrap())));
+            }
+            if let Some(bn) = &b.bn {
+                expected.push((bn.gamma.id, floats(bn.gamma.grad(&grads).unwrap())));
+                expected.push((bn.beta.id, floats(bn.beta.grad(&grads).unwrap())));
+            }
+        }
+        let red = model.reduce.as_ref().unwrap();
+        expected.push((red.weight.id, floats(red.weight.grad(&grads).unwrap())));
+        expected.push((
+            red.bias.as_ref().unwrap().id,
+            floats(red.bias.as_ref().unwrap().grad(&grads).unwrap()),
+        ));
+        assert_eq!(g.tensors.len(), expected.len(), "case {case}");
+        let mut rel = 0.0f32;
+        for (id, want) in &expected {
+            let (_, got, shape) = g
+                .tensors
+                .iter()
+                .find(|(i, _, _)| i == id)
+                .expect("a gradient");
+            assert_eq!(shape.iter().product::<usize>(), want.len());
+            let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let worst = max_diff(got, want);
+            rel = rel.max(worst / scale);
+            assert!(
+                scale > 0.0 && worst <= 1e-4 * scale,
+                "case {case}: gradient {id:?} max |host − burn| = {worst} of {scale}"
+            );
+        }
+        eprintln!(
+            "case {case}: {} gradients, max |host − burn| / max |burn| = {rel:.2e}",
+            expected.len()
+        );
+    }
+}
+
+#[test]
+fn a_training_step_on_the_host_encoder_is_burns_step() {
+    use aftvo_nn::mdn::MdnVo;
+    use aftvo_nn::mdn::model::CameraCode;
+    use aftvo_nn::mdn::train::{MicroBatch, train_step};
+    let _g = lock();
+    let ad = Device::flex().autodiff();
+    let mut cfg = MdnConfig::per_camera();
+    cfg.model.input = [48, 27];
+    let [w, h] = cfg.model.input;
+    let (w, h, b, l) = (w as usize, h as usize, 4, 3);
+    let px: Vec<f32> = (0..b * l * 6 * h * w)
+        .map(|i| ((i as f32) * 0.011).sin() * 0.5)
+        .collect();
+    let y: Vec<f32> = (0..b * l * 6).map(|i| ((i as f32) * 0.3).cos()).collect();
+    let batch = || {
+        (0..2)
+            .map(|part| {
+                let (c0, c1) = (part * b / 2, (part + 1) * b / 2);
+                MicroBatch {
+                    pairs: Tensor::from_data(
+                        TensorData::new(
+                            px[c0 * l * 6 * h * w..c1 * l * 6 * h * w].to_vec(),
+                            [(c1 - c0) * l, 6, h, w],
+                        ),
+                        &ad,
+                    ),
+                    targets: Tensor::from_data(
+                        TensorData::new(y[c0 * l * 6..c1 * l * 6].to_vec(), [c1 - c0, l, 6]),
+                        &ad,
+                    ),
+                    codes: vec![CameraCode::default(); c1 - c0],
+                    flow: None,
+                }
+            })
+            .collect::<Vec<_>>()
+    };
+    let mut out = Vec::new();
+    for host in [true, false] {
+        let mut train = cfg.train.clone();
+        train.host_encoder = host;
+        ad.seed(7);
+        let mut model = MdnVo::new(&cfg, &ad);
+        let mut optim = burn::optim::AdamConfig::new().init();
+        let mut rng = aftvo_core::rng::Rng::new(3);
+        let mut losses = Vec::new();
+        for _ in 0..3 {
+            let (m, loss) = train_step(
+                model,
+                &mut optim,
+                batch(),
+                l,
+                &train,
+                1e-3,
+                &mut rng,
+                std::slice::from_ref(&ad),
+            );
+            model = m;
+            losses.push(loss.nll);
+        }
+        let bn = model.encoder.conv3.bn.as_ref().unwrap();
+        out.push((
+            losses,
+            floats(bn.running_mean.value()),
+            floats(bn.running_var.value()),
+        ));
+    }
+    let (host, burn) = (&out[0], &out[1]);
+    eprintln!("losses host {:?} burn {:?}", host.0, burn.0);
+    for (a, b) in host.0.iter().zip(&burn.0) {
+        assert!(
+            (a - b).abs() <= 1e-3 * b.abs().max(1.0),
+            "NLL {a} against {b}"
+        );
+    }
+    // The losses move over the steps (the parameters are updated on both paths).
+    assert!((host.0[2] - host.0[0]).abs() > 1e-3, "{:?}", host.0);
+    let (dm, dv) = (max_diff(&host.1, &burn.1), max_diff(&host.2, &burn.2));
+    eprintln!("conv3 running mean / var: max |host − burn| = {dm:.2e} / {dv:.2e}");
+    assert!(dm <= 1e-4 && dv <= 1e-4, "running statistics {dm} {dv}");
+    assert!(host.1.iter().any(|v| v.abs() > 1e-3), "running mean moved");
+}

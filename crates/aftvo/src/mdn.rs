@@ -194,6 +194,12 @@ pub fn bench(a: &BenchMdnArgs) -> Result<()> {
                 t.predict_pairs_per_s,
                 t.predict_pairs_per_s / burn
             );
+            if let Some(b) = &t.stream_frame_burn {
+                println!(
+                    "  streaming one camera frame by frame: p50 {:.2} ms, p99 {:.2} ms on the host; p50 {:.2} ms, p99 {:.2} ms by burn",
+                    t.stream_frame.p50_ms, t.stream_frame.p99_ms, b.p50_ms, b.p99_ms
+                );
+            }
             println!("  the host's convolutions, 32 pairs on one thread (best of 5):");
             for l in &t.host_layers {
                 let direct = l

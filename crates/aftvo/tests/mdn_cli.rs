@@ -511,6 +511,13 @@ fn bench_mdn_prints_throughput_and_names_a_backend_this_build_lacks() {
         let x = v[key].as_f64().unwrap_or_else(|| panic!("{key} in {out}"));
         assert!(x.is_finite() && x > 0.0, "{key} = {x}");
     }
+    for key in ["stream_frame", "stream_frame_burn"] {
+        let p99 = v[key]["p99_ms"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key} in {out}"));
+        assert!(p99.is_finite() && p99 > 0.0, "{key}.p99_ms = {p99}");
+        assert_eq!(v[key]["frames"], 100, "{key}");
+    }
     let layers = v["host_layers"].as_array().expect("host_layers");
     assert_eq!(layers.len(), 10, "{out}");
     assert_eq!(layers[0]["layer"], "conv1");

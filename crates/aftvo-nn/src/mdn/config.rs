@@ -124,6 +124,13 @@ pub struct MdnTrainConfig {
     /// epochs and after the last; 1: every epoch. A long training saves the time of the others
     /// (a third of a `flow` epoch's on 15 validation drives).
     pub validate_every: usize,
+    /// On burn's CPU backend, the encoder's forward and backward passes run on the host
+    /// ([`host_train`](super::host_train): channels-last maps, whole-batch `gemm` products),
+    /// burn the LSTM, the head and the loss. false: burn's own passes throughout (as before
+    /// 2026-12-21). The two agree within float rounding (`tests/mdn.rs`). Other devices, and
+    /// networks the host does not compute (FlowNetC's correlation, the flow head, pooling),
+    /// always use burn's.
+    pub host_encoder: bool,
 }
 
 impl Default for MdnTrainConfig {
@@ -145,6 +152,7 @@ impl Default for MdnTrainConfig {
             flow_weight: 0.0,
             micro_batches: 2,
             validate_every: 1,
+            host_encoder: true,
         }
     }
 }

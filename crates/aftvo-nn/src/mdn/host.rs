@@ -1,20 +1,26 @@
-//! MDN-VO's CNN at inference on the CPU without burn's per-operation machinery.
+//! MDN-VO at inference on the CPU without burn's per-operation machinery.
 //!
-//! burn's `flex` backend computes each convolution as im2col and a `gemm` product of the
-//! weights `[C_out, k²·C_in]` by the columns `[k²·C_in, H·W]`, image by image: the product's
-//! rows are the 16–256 output channels, so `gemm` runs its narrowest kernel (one vector of
-//! rows), and batch norm and LeakyReLU follow as two more passes over each map. Here the maps
-//! are kept channels-last (`[N][H][W][C]`), so that a product's rows are the output pixels (many,
-//! `gemm`'s widest kernel) and its columns the output channels; the columns are built a block of
-//! rows at a time (a quarter of a megabyte, so that they stay in the core's cache while `gemm`
-//! reads them); batch norm's running statistics are folded into the weights and the bias once;
-//! and the bias and LeakyReLU are applied to each block of output as soon as it is computed.
+//! burn's `flex` backend computes each convolution image by image (`burn_flex::ops::conv`): it
+//! converts the input to channels-last, flattens the weights again, builds im2col columns for
+//! tiles of up to 512 output pixels of one image and multiplies them by the weights with `gemm`,
+//! then writes the result back channels-first; batch norm and LeakyReLU follow as two more
+//! passes over the map. The deep layers' maps have 2–15 pixels per image, so their products have
+//! 2–15 columns. Here the maps stay channels-last (`[N][H][W][C]`) from layer to layer; a
+//! convolution's im2col rows cover every image of the chunk, a block of rows at a time (a
+//! quarter of a megabyte, so that they stay in the core's cache while `gemm` reads them), one
+//! product per block; the weights are flattened once, with batch norm's running statistics
+//! folded into them and the bias; the bias and LeakyReLU are applied to each block of output as
+//! soon as it is computed; the maps' buffers are kept per thread. conv1 (6 input channels, the
+//! largest im2col) is computed directly, without im2col, by an AVX-512 kernel where the CPU has
+//! it (`DIRECT_MAX_WEIGHTS`). The LSTM and the mixture head run here too ([`HostRecurrent`]):
+//! every step's input projection in one product, then the steps.
 //!
 //! The same arithmetic as [`MdnVo::features`] at inference (batch norm with its running
-//! statistics) in another summation order: `tests/mdn.rs` holds the two within float rounding.
-//! Networks this does not compute (FlowNetC's correlation, the flow head fed to the LSTM,
-//! padding other than the symmetric `(k − 1) / 2`) get `None` from [`HostMdn::new`] and
-//! keep burn's forward pass.
+//! statistics) and [`MdnVo::recurrent`], in another summation order: `tests/mdn.rs` holds the
+//! two within float rounding. Networks this does not compute (FlowNetC's correlation, the flow
+//! head fed to the LSTM, padding other than the symmetric `(k − 1) / 2`) get `None` from
+//! [`HostMdn::new`] and keep burn's forward pass; an LSTM burn computes otherwise (reversed,
+//! clipped, coupled gates) keeps burn's recurrent part. Training stays in burn.
 
 use super::config::{FLOWNETS_LAYERS, MdnConfig};
 use super::model::{ConvBlock, MdnVo};
@@ -29,32 +35,32 @@ const LEAKY_SLOPE: f32 = 0.1;
 
 /// Floats of im2col columns per block of output rows: 256 KB, within a core's L2 cache beside
 /// `gemm`'s packed weights.
-const BLOCK_FLOATS: usize = 64 * 1024;
+pub(super) const BLOCK_FLOATS: usize = 64 * 1024;
 
 /// Fewest output rows per block (a multiple of 64, the rows of `gemm`'s widest AVX-512 kernel):
 /// `gemm` packs the weights again for every product, so the deep layers' wide columns (up to
 /// 2304 values) still get products of many rows.
-const BLOCK_MIN_ROWS: usize = 256;
+pub(super) const BLOCK_MIN_ROWS: usize = 256;
 
 /// A convolution with batch norm folded in, weights `[k·k·C_in][C_out]` (row `(ky·k + kx)·C_in
 /// + c`), then LeakyReLU if `leaky`.
 #[derive(Debug, Clone)]
-struct HostConv {
-    k: usize,
-    stride: usize,
-    pad: usize,
-    cin: usize,
-    cout: usize,
-    w: Vec<f32>,
-    b: Vec<f32>,
-    leaky: bool,
+pub(super) struct HostConv {
+    pub(super) k: usize,
+    pub(super) stride: usize,
+    pub(super) pad: usize,
+    pub(super) cin: usize,
+    pub(super) cout: usize,
+    pub(super) w: Vec<f32>,
+    pub(super) b: Vec<f32>,
+    pub(super) leaky: bool,
 }
 
 impl HostConv {
     /// The host form of `conv` followed by `bn` (running statistics) and LeakyReLU if `leaky`;
     /// `None` for a convolution this module does not compute (groups, dilation, non-square or
     /// asymmetric padding).
-    fn new(
+    pub(super) fn new(
         conv: &Conv2d,
         bn: Option<&burn::nn::BatchNorm>,
         leaky: bool,
@@ -118,14 +124,20 @@ impl HostConv {
     }
 
     /// The output map's size for an input of `h × w`.
-    fn out_size(&self, h: usize, w: usize) -> (usize, usize) {
+    pub(super) fn out_size(&self, h: usize, w: usize) -> (usize, usize) {
         let o = |n: usize| (n + 2 * self.pad - self.k) / self.stride + 1;
         (o(h), o(w))
     }
 
     /// The convolution of `n` channels-last maps `x` (`[n][h][w][cin]`): `[n][ho][wo][cout]`
     /// and its size, on the calling thread.
-    fn forward(&self, x: &[f32], n: usize, h: usize, w: usize) -> (Vec<f32>, usize, usize) {
+    pub(super) fn forward(
+        &self,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+    ) -> (Vec<f32>, usize, usize) {
         assert_eq!(x.len(), n * h * w * self.cin, "input map size");
         let (ho, wo) = self.out_size(h, w);
         let y = if self.direct() {
@@ -289,7 +301,7 @@ impl HostConv {
     /// `x` of `h × w`: output pixel `(image, oy, ox)`'s receptive field, `(ky, kx, c)` order,
     /// zero beyond the border.
     #[allow(clippy::too_many_arguments)]
-    fn im2col(
+    pub(super) fn im2col(
         &self,
         x: &[f32],
         h: usize,
@@ -338,7 +350,7 @@ thread_local! {
 const POOL_BUFFERS: usize = 6;
 
 /// A zeroed buffer of `len` floats, from the thread's pool where it has one.
-fn buffer(len: usize) -> Vec<f32> {
+pub(super) fn buffer(len: usize) -> Vec<f32> {
     let mut v = POOL.with(|p| p.borrow_mut().pop()).unwrap_or_default();
     v.clear();
     v.resize(len, 0.0);
@@ -348,7 +360,7 @@ fn buffer(len: usize) -> Vec<f32> {
 /// A buffer of `len` floats whose values are those an earlier map left (or zeros), for a
 /// caller that writes every one: the zeroing that [`buffer`] costs was 3 % of the encoder's
 /// time.
-fn scratch(len: usize) -> Vec<f32> {
+pub(super) fn scratch(len: usize) -> Vec<f32> {
     let mut v = POOL.with(|p| p.borrow_mut().pop()).unwrap_or_default();
     if v.len() >= len {
         v.truncate(len);
@@ -359,7 +371,7 @@ fn scratch(len: usize) -> Vec<f32> {
 }
 
 /// Returns a buffer to the thread's pool.
-fn recycle(v: Vec<f32>) {
+pub(super) fn recycle(v: Vec<f32>) {
     POOL.with(|p| {
         let mut p = p.borrow_mut();
         if p.len() < POOL_BUFFERS {
@@ -390,11 +402,11 @@ const LANES: usize = 16;
 /// Output pixels per tile of the direct kernel: 8 accumulators of 16 channels.
 const TILE: usize = 8;
 
-/// Largest weight count (`k·k·C_in·C_out`) computed by the direct kernel. Measured per layer
-/// (`aftvo bench mdn`, 32 pairs of the `camera` configuration on one core): conv1
-/// (4704 weights, 6 input channels) took 5.5 ms directly against 6.8 by im2col and `gemm`;
-/// from conv2 (12 800) on `gemm` was faster (3.0 against 3.5 ms, and 30–45 % on the deeper
-/// layers).
+/// Largest weight count (`k·k·C_in·C_out`) computed by the direct kernel: conv1 of the CPU
+/// configurations. Measured per layer (`aftvo bench mdn --config camera`, 32 pairs on one core,
+/// five runs): conv1 (4704 weights, 6 input channels, whose im2col is the largest) took 3.7–4.0
+/// ms directly against 5.0–5.5 by im2col and `gemm`; conv2 (12 800) came out either way by up
+/// to 15 % from run to run, and `gemm` was 5–45 % faster on the deeper layers.
 const DIRECT_MAX_WEIGHTS: usize = 8 * 1024;
 
 /// Whether this CPU has AVX-512F (detected once; the portable build targets baseline x86-64).

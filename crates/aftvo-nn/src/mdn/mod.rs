@@ -9,6 +9,7 @@
 pub mod config;
 pub mod data;
 pub mod host;
+pub mod host_train;
 pub mod import;
 pub mod model;
 pub mod predict;

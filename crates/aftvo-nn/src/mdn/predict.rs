@@ -322,6 +322,13 @@ impl<'a> MdnStream<'a> {
         })
     }
 
+    /// The same stream computed by burn's forward pass even on its CPU backend, where
+    /// [`MdnStream::new`] computes on the host (`aftvo bench mdn`'s comparison).
+    pub fn on_burn(mut self) -> Self {
+        self.host = None;
+        self
+    }
+
     /// The next frame (`rgb` at the input size); the Measurement from the previous frame to
     /// this one, if there was one within a minute (otherwise the state starts again).
     pub fn push(&mut self, t_us: i64, rgb: Vec<u8>) -> Result<Option<Measurement>> {

@@ -169,10 +169,69 @@ pub struct Throughput {
     /// The host encoder's convolutions on one chunk of 32 pairs, one thread, by both methods
     /// (empty where the host does not compute the encoder).
     pub host_layers: Vec<super::host::LayerTime>,
+    /// Each frame's time from its arrival to its Measurement, streaming one camera frame by
+    /// frame (`MdnStream`, the LSTM state carried), as `aftvo` computes it on this device.
+    pub stream_frame: FrameLatency,
+    /// The same by burn's forward pass, where the host computes the stream (None elsewhere).
+    pub stream_frame_burn: Option<FrameLatency>,
     /// Training steps timed.
     pub train_steps: usize,
     /// Pairs predicted.
     pub predict_pairs: usize,
+}
+
+/// Frames streamed by [`throughput`]'s latency measurement.
+const STREAM_FRAMES: usize = 100;
+
+/// Per-frame latency of a streamed camera, ms.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FrameLatency {
+    /// Median over the frames after the first.
+    pub p50_ms: f64,
+    /// 99th percentile.
+    pub p99_ms: f64,
+    /// The longest.
+    pub max_ms: f64,
+    /// Frames timed.
+    pub frames: usize,
+}
+
+/// Streams `frames` random frames of the configuration's input size through `model` one at a
+/// time (20 Hz) and times each push after the first.
+fn frame_latency(
+    model: &MdnVo,
+    cfg: &MdnConfig,
+    frames: usize,
+    burn: bool,
+    device: &Device,
+) -> Result<FrameLatency> {
+    let model = model.clone().with_cameras(&["CAM".to_string()])?;
+    let mut stream = super::predict::MdnStream::new(&model, cfg, "CAM", device)?;
+    if burn {
+        stream = stream.on_burn();
+    }
+    let [w, h] = cfg.model.input;
+    let mut rng = aftvo_core::rng::Rng::new(5);
+    let mut times = Vec::with_capacity(frames);
+    for i in 0..=frames {
+        let rgb: Vec<u8> = (0..(w * h * 3) as usize)
+            .map(|_| (rng.uniform() * 255.0) as u8)
+            .collect();
+        let t0 = std::time::Instant::now();
+        let m = stream.push(i as i64 * 50_000, rgb)?;
+        let dt = t0.elapsed().as_secs_f64() * 1e3;
+        if i > 0 {
+            debug_assert!(m.is_some());
+            times.push(dt);
+        }
+    }
+    let n = times.len();
+    Ok(FrameLatency {
+        p50_ms: crate::bench::percentile(&mut times, 0.5),
+        p99_ms: crate::bench::percentile(&mut times, 0.99),
+        max_ms: times.iter().copied().fold(0.0, f64::max),
+        frames: n,
+    })
 }
 
 /// Times `steps` training steps (after one warm-up) and the prediction of `pairs` pairs.
@@ -263,7 +322,14 @@ pub fn throughput(
         .as_ref()
         .map(|h| h.layer_times(&frames, super::predict::CHUNK, 5))
         .unwrap_or_default();
+    let stream_frame = frame_latency(&inf, cfg, STREAM_FRAMES, false, device)?;
+    let stream_frame_burn = host
+        .as_ref()
+        .map(|_| frame_latency(&inf, cfg, STREAM_FRAMES, true, device))
+        .transpose()?;
     Ok(Throughput {
+        stream_frame,
+        stream_frame_burn,
         train_pairs_per_s: train,
         predict_pairs_per_s: predict,
         predict_burn_pairs_per_s: predict_burn,

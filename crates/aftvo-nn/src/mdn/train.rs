@@ -16,10 +16,12 @@ use super::data::{
     target_norm,
 };
 use super::host::HostMdn;
+use super::host_train::TrainNet;
 use super::model::CameraCode;
 use super::model::{MdnVo, flow_loss, mean_sq_error, nll};
 use super::predict::predict_stream_with;
 use crate::error::{NnError, Result};
+use crate::reference::floats;
 use crate::run::RunDir;
 use aftvo_core::dataset::{Dataset, Split};
 use aftvo_core::formats::write_atomic;
@@ -303,14 +305,41 @@ pub fn train_step(
     devices: &[Device],
 ) -> (MdnVo, StepLoss) {
     let main = devices.first().expect("training needs a device");
-    // One part: its objective (weighted by its share), gradients, NLL and flow loss (weighted).
+    // The encoder's forward and backward passes on the host where the step runs on `flex`
+    // (this step's weights, shared by every part on it).
+    let host = if cfg.host_encoder {
+        TrainNet::for_device(&model, main).expect("the encoder's weights are f32")
+    } else {
+        None
+    };
+    // One part: its objective (weighted by its share), gradients, NLL and flow loss (weighted),
+    // and, where the host ran its encoder, the batch norms' running statistics after it.
     let run = |m: &MdnVo,
                p: MicroBatch,
                (share, flow_share): (f64, f64),
                rng: &mut Rng,
                device: &Device|
-     -> (GradientsParams, f64, Option<f64>) {
-        let (mix, flow) = m.forward_with_flow(p.pairs, &p.codes, l, Some(rng));
+     -> (GradientsParams, f64, Option<f64>, Option<Stats>) {
+        let net = host
+            .as_ref()
+            .filter(|_| *device == Device::flex().autodiff());
+        let (mix, flow, host_pass) = match net {
+            Some(net) => {
+                let [n, _, h, w] = p.pairs.dims();
+                let px = floats(p.pairs).expect("f32 pairs");
+                let (f, cache) = net.forward(&px, n, h, w);
+                let d = f.len() / n.max(1);
+                let feat =
+                    Tensor::<2>::from_data(TensorData::new(f, [n, d]), device).require_grad();
+                let x = feat.clone().reshape([p.codes.len(), l, d]);
+                let mix = m.recurrent_dropout(x, &p.codes, None, Some(rng)).0;
+                (mix, None, Some((net, feat, cache)))
+            }
+            None => {
+                let (mix, flow) = m.forward_with_flow(p.pairs, &p.codes, l, Some(rng));
+                (mix, flow, None)
+            }
+        };
         let y = m.standardise(p.targets, &p.codes);
         let nll_mean = nll(&mix, y.clone()).mean();
         let value = nll_mean.clone().into_scalar::<f32>() as f64;
@@ -326,18 +355,43 @@ pub fn train_step(
             flow_value = Some(f.clone().into_scalar::<f32>() as f64 * flow_share);
             loss = loss + f.mul_scalar(cfg.flow_weight * flow_share);
         }
-        let grads = GradientsParams::from_grads(loss.backward(), m);
+        let mut grads = loss.backward();
+        let mut stats = None;
+        let host_grads = host_pass.map(|(net, feat, cache)| {
+            let df = feat
+                .grad_remove(&mut grads)
+                .expect("the features' gradient");
+            let inner = df.device();
+            let df = floats(df).expect("f32 gradient");
+            stats = Some(running_stats(m, &cache.stats, main));
+            (net.backward(cache, &df), inner)
+        });
+        let mut grads = GradientsParams::from_grads(grads, m);
+        if let Some((g, inner)) = host_grads {
+            for (id, v, shape) in g.tensors {
+                match shape.len() {
+                    1 => grads
+                        .register::<1>(id, Tensor::from_data(TensorData::new(v, shape), &inner)),
+                    _ => grads
+                        .register::<4>(id, Tensor::from_data(TensorData::new(v, shape), &inner)),
+                }
+            }
+        }
         let grads = if device == main {
             grads
         } else {
             grads.to_device(main, m)
         };
-        (grads, value * share, flow_value)
+        (grads, value * share, flow_value, stats)
     };
     if parts.len() == 1 {
         let p = parts.into_iter().next().expect("one part");
-        let (grads, nll, flow) = run(&model, p, (1.0, 1.0), dropout, main);
-        return (optim.step(lr, model, grads), StepLoss { nll, flow });
+        let (grads, nll, flow, stats) = run(&model, p, (1.0, 1.0), dropout, main);
+        let mut model = optim.step(lr, model, grads);
+        if let Some(stats) = stats {
+            set_running_stats(&mut model, stats, 1.0, main);
+        }
+        return (model, StepLoss { nll, flow });
     }
     // Each part's share of the batch: of its pairs, and of the flow loss's covered cells.
     let total_pairs: usize = parts.iter().map(|p| p.codes.len() * l).sum();
@@ -382,28 +436,27 @@ pub fn train_step(
             (p, s, dropout.next_u64(), fork)
         })
         .collect();
-    // Each convolution's batch-norm running mean and variance after a part's pass.
-    type Stats = Vec<Option<(Tensor<1>, Tensor<1>)>>;
     let results: Vec<(GradientsParams, f64, Option<f64>, Stats)> = work
         .into_par_iter()
         .enumerate()
         .map(|(i, (p, s, seed, fork))| {
             let device = part_device(devices, i);
-            let (g, v, f) = run(&fork, p, s, &mut Rng::new(seed), device);
+            let (g, v, f, host_stats) = run(&fork, p, s, &mut Rng::new(seed), device);
             // Read on the thread that updated them (`value_sync` folds in this thread's update).
-            let stats = fork
-                .encoder
-                .blocks()
-                .iter()
-                .map(|b| {
-                    b.bn.as_ref().map(|bn| {
-                        (
-                            bn.running_mean.value_sync().to_device(main),
-                            bn.running_var.value_sync().to_device(main),
-                        )
+            let stats = host_stats.unwrap_or_else(|| {
+                fork.encoder
+                    .blocks()
+                    .iter()
+                    .map(|b| {
+                        b.bn.as_ref().map(|bn| {
+                            (
+                                bn.running_mean.value_sync().to_device(main),
+                                bn.running_var.value_sync().to_device(main),
+                            )
+                        })
                     })
-                })
-                .collect();
+                    .collect()
+            });
             (g, v, f, stats)
         })
         .collect();
@@ -429,19 +482,51 @@ pub fn train_step(
     let mut model = optim.step(lr, model, acc.grads());
     // On the main device: the forks' running statistics were clones of the model's, which burn
     // shares between clones, so forking one to another device moved the model's too.
-    let avg = |x: Tensor<1>| SetTo(x.div_scalar(n).into_data(), main);
-    for (b, sum) in model
+    set_running_stats(&mut model, sums.unwrap_or_default(), n, main);
+    (model, StepLoss { nll, flow })
+}
+
+/// Each convolution's batch-norm running mean and variance (None without batch norm).
+type Stats = Vec<Option<(Tensor<1>, Tensor<1>)>>;
+
+/// The running statistics burn's `BatchNorm` would hold after a training pass of `model` whose
+/// batches had the statistics `batch` (the host's encoder: mean and biased variance per
+/// channel): `(1 − momentum) · running + momentum · batch`, on `main`.
+fn running_stats(model: &MdnVo, batch: &[Option<(Vec<f32>, Vec<f32>)>], main: &Device) -> Stats {
+    model
         .encoder
-        .blocks_mut()
-        .into_iter()
-        .zip(sums.unwrap_or_default())
-    {
+        .blocks()
+        .iter()
+        .zip(batch)
+        .map(|(b, s)| match (&b.bn, s) {
+            (Some(bn), Some((mean, var))) => {
+                let m = bn.momentum;
+                let c = mean.len();
+                let update = |running: Tensor<1>, v: &[f32]| {
+                    running.to_device(main).mul_scalar(1.0 - m).add(
+                        Tensor::<1>::from_data(TensorData::new(v.to_vec(), [c]), main)
+                            .mul_scalar(m),
+                    )
+                };
+                Some((
+                    update(bn.running_mean.value(), mean),
+                    update(bn.running_var.value(), var),
+                ))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+/// Sets every batch norm's running statistics of `model` to `sums / n`.
+fn set_running_stats(model: &mut MdnVo, sums: Stats, n: f32, main: &Device) {
+    let avg = |x: Tensor<1>| SetTo(x.div_scalar(n).into_data(), main);
+    for (b, sum) in model.encoder.blocks_mut().into_iter().zip(sums) {
         if let (Some(bn), Some((m, v))) = (&mut b.bn, sum) {
             bn.running_mean = bn.running_mean.clone().map(&mut avg(m));
             bn.running_var = bn.running_var.clone().map(&mut avg(v));
         }
     }
-    (model, StepLoss { nll, flow })
 }
 
 /// Mean NLL per pair of the streams, predicted as at inference.

@@ -1,0 +1,639 @@
+//! MDN-VO's CNN trained on the CPU without burn's per-operation machinery: the forward pass of
+//! [`super::host`] in training mode (batch norm with the batch's statistics) and its backward
+//! pass written out, for burn's `flex` backend, whose convolutions run image by image.
+//!
+//! A training step ([`super::train::train_step`]) runs the encoder here, hands the features to
+//! burn as a leaf that requires its gradient, lets burn run the LSTM, the head, the loss and its
+//! backward pass, and runs the encoder's backward pass here from the features' gradient. The
+//! encoder's gradients join burn's in the step's `GradientsParams` under the parameters' ids,
+//! so Adam, gradient accumulation over micro-batches and the checkpoints are burn's as before;
+//! batch norm's running statistics are updated as burn's `BatchNorm` updates them (momentum,
+//! the batch's biased variance).
+//!
+//! Per convolution, channels-last maps `[rows][C]` (rows = images × pixels):
+//! - forward: `z = conv(a)`, with batch norm `x̂ = (z − μ) / √(σ² + ε)`, `y = γ x̂ + β` (without
+//!   it `y = z + b`), `a' = LeakyReLU(y)`;
+//! - backward from `da'`: `dy = da' · (1 if y > 0 else 0.1)`; `dγ = Σ dy x̂`, `dβ = Σ dy`,
+//!   `dz = (1/σ̂)(dx̂ − mean(dx̂) − x̂ · mean(dx̂ x̂))` with `dx̂ = γ dy`; `dW = im2col(a)ᵀ dz`
+//!   and `da = col2im(dz Wᵀ)`, both `gemm` products a block of rows at a time.
+//!
+//! `tests/mdn.rs` holds its gradients and its step to burn's within float rounding. Networks
+//! this does not compute ([`TrainNet::new`]: FlowNetC's correlation, the flow head, pooling
+//! instead of the 1 × 1 reduction) and other devices keep burn's own pass.
+
+use super::host::{BLOCK_FLOATS, BLOCK_MIN_ROWS, HostConv, buffer, recycle, scratch};
+use super::model::MdnVo;
+use crate::error::Result;
+use crate::reference::floats;
+use burn::module::ParamId;
+use burn::tensor::Device;
+use rayon::prelude::*;
+
+/// LeakyReLU's negative slope (FlowNetS's 0.1).
+const SLOPE: f32 = 0.1;
+
+/// Batch norm of one convolution.
+#[derive(Debug, Clone)]
+struct TrainBn {
+    gamma: Vec<f32>,
+    beta: Vec<f32>,
+    eps: f32,
+    gamma_id: ParamId,
+    beta_id: ParamId,
+}
+
+/// One convolution (weights `[k·k·C_in][C_out]`, its bias in `conv.b` or zeros) with its batch
+/// norm and the ids of its parameters.
+#[derive(Debug, Clone)]
+struct TrainLayer {
+    conv: HostConv,
+    bn: Option<TrainBn>,
+    weight_id: ParamId,
+    bias_id: Option<ParamId>,
+}
+
+/// MDN-VO's encoder in a trainable host form: the weights of one training step.
+#[derive(Debug, Clone)]
+pub struct TrainNet {
+    layers: Vec<TrainLayer>,
+    /// The 1 × 1 reduction (with its bias), then LeakyReLU.
+    reduce: TrainLayer,
+}
+
+/// What the backward pass needs of one forward pass.
+#[derive(Debug)]
+pub struct Cache {
+    n: usize,
+    /// Each convolution's input map (channels-last), the reduction's last.
+    inputs: Vec<Vec<f32>>,
+    /// Each input's size `(h, w)`.
+    sizes: Vec<(usize, usize)>,
+    /// Per convolution: `x̂` with batch norm, `y` without; the reduction's `y` last.
+    pre: Vec<Vec<f32>>,
+    /// Per convolution with batch norm: `1 / √(σ² + ε)` per channel.
+    inv_std: Vec<Vec<f32>>,
+    /// Per convolution with batch norm: the batch's mean and biased variance per channel.
+    pub stats: Vec<Option<(Vec<f32>, Vec<f32>)>>,
+}
+
+/// The encoder's gradients of one backward pass, in burn's layouts, by parameter id.
+#[derive(Debug, Default)]
+pub struct TrainGrads {
+    /// `(id, values, shape)`: convolution weights `[C_out, C_in, k, k]`, biases, γ and β.
+    pub tensors: Vec<(ParamId, Vec<f32>, Vec<usize>)>,
+}
+
+impl TrainLayer {
+    fn new(
+        conv: &burn::nn::conv::Conv2d,
+        bn: Option<&burn::nn::BatchNorm>,
+    ) -> Result<Option<TrainLayer>> {
+        let Some(host) = HostConv::new(conv, None, false)? else {
+            return Ok(None);
+        };
+        let bn = match bn {
+            Some(bn) => Some(TrainBn {
+                gamma: floats(bn.gamma.val())?,
+                beta: floats(bn.beta.val())?,
+                eps: bn.epsilon as f32,
+                gamma_id: bn.gamma.id,
+                beta_id: bn.beta.id,
+            }),
+            None => None,
+        };
+        Ok(Some(TrainLayer {
+            conv: host,
+            bn,
+            weight_id: conv.weight.id,
+            bias_id: conv.bias.as_ref().map(|b| b.id),
+        }))
+    }
+
+    /// Forward over `n` images (`[n][h][w][cin]`): the output map, `x̂` or `y`, `1/σ̂` and the
+    /// batch's statistics (with batch norm).
+    #[allow(clippy::type_complexity)]
+    fn forward(
+        &self,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>, Option<(Vec<f32>, Vec<f32>)>) {
+        let c = self.conv.cout;
+        let (z, ho, wo) = par_forward(&self.conv, x, n, h, w);
+        let rows = n * ho * wo;
+        let mut out = vec![0.0f32; rows * c];
+        match &self.bn {
+            Some(bn) => {
+                // The batch's mean and biased variance per channel (f64 sums).
+                let mut mean = vec![0.0f64; c];
+                for row in z.chunks_exact(c) {
+                    for (m, v) in mean.iter_mut().zip(row) {
+                        *m += *v as f64;
+                    }
+                }
+                mean.iter_mut().for_each(|m| *m /= rows as f64);
+                let mut var = vec![0.0f64; c];
+                for row in z.chunks_exact(c) {
+                    for ((s, v), m) in var.iter_mut().zip(row).zip(&mean) {
+                        let d = *v as f64 - m;
+                        *s += d * d;
+                    }
+                }
+                var.iter_mut().for_each(|s| *s /= rows as f64);
+                let inv: Vec<f32> = var
+                    .iter()
+                    .map(|v| (1.0 / (v + bn.eps as f64).sqrt()) as f32)
+                    .collect();
+                let meanf: Vec<f32> = mean.iter().map(|&m| m as f32).collect();
+                let mut xhat = z;
+                for (row, o) in xhat.chunks_exact_mut(c).zip(out.chunks_exact_mut(c)) {
+                    for ch in 0..c {
+                        let xh = (row[ch] - meanf[ch]) * inv[ch];
+                        row[ch] = xh;
+                        let y = bn.gamma[ch] * xh + bn.beta[ch];
+                        o[ch] = if y < 0.0 { y * SLOPE } else { y };
+                    }
+                }
+                let stats = (meanf, var.iter().map(|&v| v as f32).collect());
+                (out, xhat, inv, Some(stats))
+            }
+            None => {
+                for (y, o) in z.iter().zip(out.iter_mut()) {
+                    *o = if *y < 0.0 { y * SLOPE } else { *y };
+                }
+                (out, z, Vec::new(), None)
+            }
+        }
+    }
+
+    /// Backward from `dout` (the output map's gradient, `[rows][cout]`, consumed): the input's
+    /// gradient (None for the first layer) and the parameters' gradients appended to `grads`.
+    #[allow(clippy::too_many_arguments)]
+    fn backward(
+        &self,
+        mut d: Vec<f32>,
+        x: &[f32],
+        pre: &[f32],
+        inv: &[f32],
+        n: usize,
+        (h, w): (usize, usize),
+        input_grad: bool,
+        grads: &mut TrainGrads,
+    ) -> Option<Vec<f32>> {
+        let c = self.conv.cout;
+        let rows = d.len() / c;
+        match &self.bn {
+            Some(bn) => {
+                // dy, then dγ, dβ and dz in place.
+                let (mut dg, mut db, mut sdx, mut sdxx) = (
+                    vec![0.0f64; c],
+                    vec![0.0f64; c],
+                    vec![0.0f64; c],
+                    vec![0.0f64; c],
+                );
+                for (dr, xr) in d.chunks_exact_mut(c).zip(pre.chunks_exact(c)) {
+                    for ch in 0..c {
+                        let y = bn.gamma[ch] * xr[ch] + bn.beta[ch];
+                        let dy = if y > 0.0 { dr[ch] } else { dr[ch] * SLOPE };
+                        dg[ch] += (dy * xr[ch]) as f64;
+                        db[ch] += dy as f64;
+                        let dx = dy * bn.gamma[ch];
+                        sdx[ch] += dx as f64;
+                        sdxx[ch] += (dx * xr[ch]) as f64;
+                        dr[ch] = dx;
+                    }
+                }
+                let mdx: Vec<f32> = sdx.iter().map(|s| (s / rows as f64) as f32).collect();
+                let mdxx: Vec<f32> = sdxx.iter().map(|s| (s / rows as f64) as f32).collect();
+                for (dr, xr) in d.chunks_exact_mut(c).zip(pre.chunks_exact(c)) {
+                    for ch in 0..c {
+                        dr[ch] = inv[ch] * (dr[ch] - mdx[ch] - xr[ch] * mdxx[ch]);
+                    }
+                }
+                let as_f32 = |v: Vec<f64>| v.into_iter().map(|x| x as f32).collect::<Vec<_>>();
+                grads.tensors.push((bn.gamma_id, as_f32(dg), vec![c]));
+                grads.tensors.push((bn.beta_id, as_f32(db), vec![c]));
+            }
+            None => {
+                let mut db = vec![0.0f64; c];
+                for (dr, yr) in d.chunks_exact_mut(c).zip(pre.chunks_exact(c)) {
+                    for ch in 0..c {
+                        if yr[ch] <= 0.0 {
+                            dr[ch] *= SLOPE;
+                        }
+                        db[ch] += dr[ch] as f64;
+                    }
+                }
+                if let Some(id) = self.bias_id {
+                    grads
+                        .tensors
+                        .push((id, db.into_iter().map(|v| v as f32).collect(), vec![c]));
+                }
+            }
+        }
+        let (dw, dx) = par_conv_backward(&self.conv, x, &d, n, h, w, input_grad);
+        recycle(d);
+        let conv = &self.conv;
+        let (k, cin) = (conv.k, conv.cin);
+        // [k·k·cin][cout] → burn's [cout][cin][k][k].
+        let mut wb = vec![0.0f32; dw.len()];
+        for o in 0..c {
+            for ci in 0..cin {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        wb[((o * cin + ci) * k + ky) * k + kx] =
+                            dw[((ky * k + kx) * cin + ci) * c + o];
+                    }
+                }
+            }
+        }
+        grads.tensors.push((self.weight_id, wb, vec![c, cin, k, k]));
+        dx
+    }
+}
+
+/// [`HostConv::forward`] with the images split across rayon's pool.
+fn par_forward(
+    conv: &HostConv,
+    x: &[f32],
+    n: usize,
+    h: usize,
+    w: usize,
+) -> (Vec<f32>, usize, usize) {
+    let parts = rayon::current_num_threads().min(n).max(1);
+    let (ho, wo) = conv.out_size(h, w);
+    if parts == 1 {
+        return conv.forward(x, n, h, w);
+    }
+    let per = n.div_ceil(parts);
+    let inl = h * w * conv.cin;
+    let outs: Vec<Vec<f32>> = (0..n)
+        .step_by(per)
+        .collect::<Vec<_>>()
+        .into_par_iter()
+        .map(|i0| {
+            let m = per.min(n - i0);
+            conv.forward(&x[i0 * inl..(i0 + m) * inl], m, h, w).0
+        })
+        .collect();
+    let mut y = Vec::with_capacity(n * ho * wo * conv.cout);
+    for o in outs {
+        y.extend_from_slice(&o);
+        recycle(o);
+    }
+    (y, ho, wo)
+}
+
+/// `dst (+)= lhs · rhs` (`m × k` by `k × n`), each matrix by its row and column strides.
+#[allow(clippy::too_many_arguments)]
+fn product(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    (drs, dcs): (usize, usize),
+    accumulate: bool,
+    lhs: &[f32],
+    (lrs, lcs): (usize, usize),
+    rhs: &[f32],
+    (rrs, rcs): (usize, usize),
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let last = |rs: usize, cs: usize, r: usize, c: usize| (r - 1) * rs + (c - 1) * cs;
+    assert!(last(drs, dcs, m, n) < dst.len(), "product: destination");
+    if k > 0 {
+        assert!(last(lrs, lcs, m, k) < lhs.len(), "product: left");
+        assert!(last(rrs, rcs, k, n) < rhs.len(), "product: right");
+    }
+    // SAFETY: every index gemm reads or writes is within its slice (asserted above).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            dcs as isize,
+            drs as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lcs as isize,
+            lrs as isize,
+            rhs.as_ptr(),
+            rcs as isize,
+            rrs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// The backward products of one convolution over `n` images (`x` its input, `dz` its output's
+/// gradient before the activation): `dW` (`[k·k·cin][cout]`) and, if `input_grad`, `dx`. The
+/// images are split across rayon's pool; the parts' `dW` are summed in order.
+#[allow(clippy::too_many_arguments)]
+fn par_conv_backward(
+    conv: &HostConv,
+    x: &[f32],
+    dz: &[f32],
+    n: usize,
+    h: usize,
+    w: usize,
+    input_grad: bool,
+) -> (Vec<f32>, Option<Vec<f32>>) {
+    let (ho, wo) = conv.out_size(h, w);
+    let parts = rayon::current_num_threads().min(n).max(1);
+    let per = n.div_ceil(parts);
+    let (inl, outl) = (h * w * conv.cin, ho * wo * conv.cout);
+    let results: Vec<(Vec<f32>, Option<Vec<f32>>)> = (0..n)
+        .step_by(per)
+        .collect::<Vec<_>>()
+        .into_par_iter()
+        .map(|i0| {
+            let m = per.min(n - i0);
+            conv_backward(
+                conv,
+                &x[i0 * inl..(i0 + m) * inl],
+                &dz[i0 * outl..(i0 + m) * outl],
+                m,
+                h,
+                w,
+                input_grad,
+            )
+        })
+        .collect();
+    let mut dw = vec![0.0f32; conv.w.len()];
+    let mut dx = input_grad.then(|| Vec::with_capacity(n * inl));
+    for (pw, px) in results {
+        for (a, b) in dw.iter_mut().zip(&pw) {
+            *a += b;
+        }
+        if let (Some(dx), Some(px)) = (dx.as_mut(), px) {
+            dx.extend_from_slice(&px);
+            recycle(px);
+        }
+        recycle(pw);
+    }
+    (dw, dx)
+}
+
+/// [`par_conv_backward`] for one part of the images, on the calling thread.
+fn conv_backward(
+    conv: &HostConv,
+    x: &[f32],
+    dz: &[f32],
+    n: usize,
+    h: usize,
+    w: usize,
+    input_grad: bool,
+) -> (Vec<f32>, Option<Vec<f32>>) {
+    let (cin, cout, k) = (conv.cin, conv.cout, conv.k);
+    let (ho, wo) = conv.out_size(h, w);
+    let rows = n * ho * wo;
+    let kk = k * k * cin;
+    let mut dw = buffer(kk * cout);
+    let mut dx = input_grad.then(|| buffer(n * h * w * cin));
+    let direct = k == 1 && conv.stride == 1 && conv.pad == 0;
+    let block = (BLOCK_FLOATS / kk)
+        .max(BLOCK_MIN_ROWS)
+        .next_multiple_of(64)
+        .min(rows.max(1));
+    let mut col = if direct {
+        Vec::new()
+    } else {
+        scratch(block * kk)
+    };
+    let mut dcol = if input_grad && !direct {
+        scratch(block * kk)
+    } else {
+        Vec::new()
+    };
+    for r0 in (0..rows).step_by(block) {
+        let m = block.min(rows - r0);
+        let dzb = &dz[r0 * cout..(r0 + m) * cout];
+        let lhs: &[f32] = if direct {
+            &x[r0 * cin..(r0 + m) * cin]
+        } else {
+            conv.im2col(x, h, w, ho, wo, r0, &mut col[..m * kk]);
+            &col[..m * kk]
+        };
+        // dW (kk × cout) += colᵀ (kk × m) · dz (m × cout).
+        product(
+            kk,
+            cout,
+            m,
+            &mut dw,
+            (cout, 1),
+            true,
+            lhs,
+            (1, kk),
+            dzb,
+            (cout, 1),
+        );
+        if let Some(dx) = dx.as_mut() {
+            if direct {
+                // dx (m × cin) = dz (m × cout) · Wᵀ (cout × cin).
+                let out = &mut dx[r0 * cin..(r0 + m) * cin];
+                product(
+                    m,
+                    cin,
+                    cout,
+                    out,
+                    (cin, 1),
+                    false,
+                    dzb,
+                    (cout, 1),
+                    &conv.w,
+                    (1, cout),
+                );
+            } else {
+                let dc = &mut dcol[..m * kk];
+                product(
+                    m,
+                    kk,
+                    cout,
+                    dc,
+                    (kk, 1),
+                    false,
+                    dzb,
+                    (cout, 1),
+                    &conv.w,
+                    (1, cout),
+                );
+                col2im(conv, dc, dx, h, w, ho, wo, r0);
+            }
+        }
+    }
+    recycle(col);
+    recycle(dcol);
+    (dw, dx)
+}
+
+/// Adds the im2col rows `r0..` (`dcol`, `k·k·cin` each) back into the map `dx` (`[n][h][w][cin]`):
+/// the transpose of [`HostConv::im2col`].
+#[allow(clippy::too_many_arguments)]
+fn col2im(
+    conv: &HostConv,
+    dcol: &[f32],
+    dx: &mut [f32],
+    h: usize,
+    w: usize,
+    ho: usize,
+    wo: usize,
+    r0: usize,
+) {
+    let (k, cin, s) = (conv.k, conv.cin, conv.stride);
+    let p = conv.pad as isize;
+    let run = k * cin;
+    for (r, src) in dcol.chunks_exact(k * run).enumerate() {
+        let row = r0 + r;
+        let img = row / (ho * wo);
+        let oy = (row / wo) % ho;
+        let ox = row % wo;
+        let ix0 = (ox * s) as isize - p;
+        let lo = (-ix0).clamp(0, k as isize) as usize;
+        let hi = (w as isize - ix0).clamp(lo as isize, k as isize) as usize;
+        for (ky, seg) in src.chunks_exact(run).enumerate() {
+            let iy = (oy * s + ky) as isize - p;
+            if iy < 0 || iy >= h as isize || hi <= lo {
+                continue;
+            }
+            let at = ((img * h + iy as usize) * w + (ix0 + lo as isize) as usize) * cin;
+            for (a, b) in dx[at..at + (hi - lo) * cin]
+                .iter_mut()
+                .zip(&seg[lo * cin..hi * cin])
+            {
+                *a += b;
+            }
+        }
+    }
+}
+
+impl TrainNet {
+    /// The trainable host copy of `model`'s encoder (this step's weights), or `None` where
+    /// burn trains it: FlowNetC's correlation, a flow head, pooling instead of the reduction,
+    /// convolutions the host does not compute.
+    pub fn new(model: &MdnVo) -> Result<Option<TrainNet>> {
+        if model.encoder.correlation > 0 || model.flow_head.is_some() {
+            return Ok(None);
+        }
+        let Some(reduce) = &model.reduce else {
+            return Ok(None);
+        };
+        let mut layers = Vec::with_capacity(10);
+        for b in model.encoder.blocks() {
+            match TrainLayer::new(&b.conv, b.bn.as_ref())? {
+                Some(l) => layers.push(l),
+                None => return Ok(None),
+            }
+        }
+        let Some(reduce) = TrainLayer::new(reduce, None)? else {
+            return Ok(None);
+        };
+        Ok(Some(TrainNet { layers, reduce }))
+    }
+
+    /// [`TrainNet::new`] where the model trains on burn's CPU backend (`flex` with autodiff).
+    pub fn for_device(model: &MdnVo, device: &Device) -> Result<Option<TrainNet>> {
+        if *device != Device::flex().autodiff() {
+            return Ok(None);
+        }
+        TrainNet::new(model)
+    }
+
+    /// The features `[n][F]` (as [`MdnVo::features`] in training: batch norm with the batch's
+    /// statistics) of `n` stacked pairs (`[n][6][h][w]`), and what the backward pass needs.
+    pub fn forward(&self, pairs: &[f32], n: usize, h: usize, w: usize) -> (Vec<f32>, Cache) {
+        let c0 = self.layers.first().map_or(6, |l| l.conv.cin);
+        assert_eq!(pairs.len(), n * c0 * h * w, "stacked pairs [n, 6, H, W]");
+        let mut x = vec![0.0f32; pairs.len()];
+        for i in 0..n {
+            for c in 0..c0 {
+                for (p, v) in pairs[(i * c0 + c) * h * w..(i * c0 + c + 1) * h * w]
+                    .iter()
+                    .enumerate()
+                {
+                    x[(i * h * w + p) * c0 + c] = *v;
+                }
+            }
+        }
+        let mut cache = Cache {
+            n,
+            inputs: Vec::with_capacity(11),
+            sizes: Vec::with_capacity(11),
+            pre: Vec::with_capacity(11),
+            inv_std: Vec::with_capacity(11),
+            stats: Vec::with_capacity(10),
+        };
+        let (mut h, mut w) = (h, w);
+        let encoder = self.layers.len();
+        for (i, layer) in self.layers.iter().chain([&self.reduce]).enumerate() {
+            let (y, pre, inv, stats) = layer.forward(&x, n, h, w);
+            cache.sizes.push((h, w));
+            (h, w) = layer.conv.out_size(h, w);
+            cache.inputs.push(std::mem::replace(&mut x, y));
+            cache.pre.push(pre);
+            cache.inv_std.push(inv);
+            if i < encoder {
+                cache.stats.push(stats);
+            }
+        }
+        // Channels last → flattened channel-major.
+        let c = self.reduce.conv.cout;
+        let hw = h * w;
+        let mut f = vec![0.0f32; x.len()];
+        for i in 0..n {
+            for p in 0..hw {
+                for ch in 0..c {
+                    f[(i * c + ch) * hw + p] = x[(i * hw + p) * c + ch];
+                }
+            }
+        }
+        (f, cache)
+    }
+
+    /// The encoder's gradients from the features' gradient `df` (`[n][F]`).
+    pub fn backward(&self, cache: Cache, df: &[f32]) -> TrainGrads {
+        let n = cache.n;
+        let c = self.reduce.conv.cout;
+        let (h6, w6) = *cache.sizes.last().expect("the reduction's input");
+        let hw = h6 * w6;
+        let mut d = buffer(n * hw * c);
+        for i in 0..n {
+            for p in 0..hw {
+                for ch in 0..c {
+                    d[(i * hw + p) * c + ch] = df[(i * c + ch) * hw + p];
+                }
+            }
+        }
+        let mut grads = TrainGrads::default();
+        let all: Vec<&TrainLayer> = self
+            .layers
+            .iter()
+            .chain(std::iter::once(&self.reduce))
+            .collect();
+        for (i, layer) in all.iter().enumerate().rev() {
+            let dx = layer.backward(
+                d,
+                &cache.inputs[i],
+                &cache.pre[i],
+                &cache.inv_std[i],
+                n,
+                cache.sizes[i],
+                i > 0,
+                &mut grads,
+            );
+            match dx {
+                Some(dx) => d = dx,
+                None => break,
+            }
+        }
+        grads
+    }
+}
