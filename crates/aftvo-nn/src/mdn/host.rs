@@ -95,14 +95,14 @@ impl HostConv {
                 bias[o] = (bias[o] - mean[o]) * s + beta[o];
             }
         }
+        // burn's [cout][cin][k][k] → [k·k·cin][cout]: burn's row o holds, for each c, its k²
+        // values; value (c, kidx) goes to row kidx·cin + c, column o.
         let mut w = vec![0.0f32; k * k * cin * cout];
-        for o in 0..cout {
-            for c in 0..cin {
-                for ky in 0..k {
-                    for kx in 0..k {
-                        w[((ky * k + kx) * cin + c) * cout + o] =
-                            weight[((o * cin + c) * k + ky) * k + kx] * scale[o];
-                    }
+        let k2 = k * k;
+        for (o, (src, s)) in weight.chunks_exact(cin * k2).zip(&scale).enumerate() {
+            for (c, taps) in src.chunks_exact(k2).enumerate() {
+                for (dst, v) in w[c * cout + o..].iter_mut().step_by(cin * cout).zip(taps) {
+                    *dst = v * s;
                 }
             }
         }
@@ -347,11 +347,27 @@ thread_local! {
 }
 
 /// Buffers a thread keeps ([`POOL`]): the maps and columns of one convolution.
-const POOL_BUFFERS: usize = 6;
+/// Enough for a training pass's maps (three per layer, kept until its backward pass).
+const POOL_BUFFERS: usize = 48;
+
+/// The pool's smallest buffer of at least `len` floats, else its largest (or a new one).
+fn take(len: usize) -> Vec<f32> {
+    POOL.with(|p| {
+        let mut p = p.borrow_mut();
+        let fit = p
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.len() >= len)
+            .min_by_key(|(_, v)| v.len())
+            .or_else(|| p.iter().enumerate().max_by_key(|(_, v)| v.len()))
+            .map(|(i, _)| i);
+        fit.map(|i| p.swap_remove(i)).unwrap_or_default()
+    })
+}
 
 /// A zeroed buffer of `len` floats, from the thread's pool where it has one.
 pub(super) fn buffer(len: usize) -> Vec<f32> {
-    let mut v = POOL.with(|p| p.borrow_mut().pop()).unwrap_or_default();
+    let mut v = take(len);
     v.clear();
     v.resize(len, 0.0);
     v
@@ -361,7 +377,7 @@ pub(super) fn buffer(len: usize) -> Vec<f32> {
 /// caller that writes every one: the zeroing that [`buffer`] costs was 3 % of the encoder's
 /// time.
 pub(super) fn scratch(len: usize) -> Vec<f32> {
-    let mut v = POOL.with(|p| p.borrow_mut().pop()).unwrap_or_default();
+    let mut v = take(len);
     if v.len() >= len {
         v.truncate(len);
     } else {

@@ -122,40 +122,39 @@ impl TrainLayer {
         let c = self.conv.cout;
         let (z, ho, wo) = par_forward(&self.conv, x, n, h, w);
         let rows = n * ho * wo;
-        let mut out = vec![0.0f32; rows * c];
+        // Every value is written below.
+        let mut out = scratch(rows * c);
         match &self.bn {
             Some(bn) => {
-                // The batch's mean and biased variance per channel (f64 sums).
-                let mut mean = vec![0.0f64; c];
-                for row in z.chunks_exact(c) {
-                    for (m, v) in mean.iter_mut().zip(row) {
-                        *m += *v as f64;
-                    }
-                }
-                mean.iter_mut().for_each(|m| *m /= rows as f64);
-                let mut var = vec![0.0f64; c];
-                for row in z.chunks_exact(c) {
-                    for ((s, v), m) in var.iter_mut().zip(row).zip(&mean) {
-                        let d = *v as f64 - m;
-                        *s += d * d;
-                    }
-                }
-                var.iter_mut().for_each(|s| *s /= rows as f64);
+                // The batch's mean and biased variance per channel.
+                let mean: Vec<f32> = channel_sums(&z, c)
+                    .into_iter()
+                    .map(|s| (s / rows as f64) as f32)
+                    .collect();
+                let var: Vec<f64> = centered_square_sums(&z, &mean)
+                    .into_iter()
+                    .map(|s| s / rows as f64)
+                    .collect();
                 let inv: Vec<f32> = var
                     .iter()
                     .map(|v| (1.0 / (v + bn.eps as f64).sqrt()) as f32)
                     .collect();
-                let meanf: Vec<f32> = mean.iter().map(|&m| m as f32).collect();
                 let mut xhat = z;
                 for (row, o) in xhat.chunks_exact_mut(c).zip(out.chunks_exact_mut(c)) {
-                    for ch in 0..c {
-                        let xh = (row[ch] - meanf[ch]) * inv[ch];
-                        row[ch] = xh;
-                        let y = bn.gamma[ch] * xh + bn.beta[ch];
-                        o[ch] = if y < 0.0 { y * SLOPE } else { y };
+                    for ((((x, o), m), s), (g, b)) in row
+                        .iter_mut()
+                        .zip(o.iter_mut())
+                        .zip(&mean)
+                        .zip(&inv)
+                        .zip(bn.gamma.iter().zip(&bn.beta))
+                    {
+                        let xh = (*x - m) * s;
+                        *x = xh;
+                        let y = g * xh + b;
+                        *o = if y < 0.0 { y * SLOPE } else { y };
                     }
                 }
-                let stats = (meanf, var.iter().map(|&v| v as f32).collect());
+                let stats = (mean, var.iter().map(|&v| v as f32).collect());
                 (out, xhat, inv, Some(stats))
             }
             None => {
@@ -185,30 +184,33 @@ impl TrainLayer {
         let rows = d.len() / c;
         match &self.bn {
             Some(bn) => {
-                // dy, then dγ, dβ and dz in place.
-                let (mut dg, mut db, mut sdx, mut sdxx) = (
-                    vec![0.0f64; c],
-                    vec![0.0f64; c],
-                    vec![0.0f64; c],
-                    vec![0.0f64; c],
-                );
+                // dy through LeakyReLU (y = γ x̂ + β), in place (a select, vectorised).
                 for (dr, xr) in d.chunks_exact_mut(c).zip(pre.chunks_exact(c)) {
-                    for ch in 0..c {
-                        let y = bn.gamma[ch] * xr[ch] + bn.beta[ch];
-                        let dy = if y > 0.0 { dr[ch] } else { dr[ch] * SLOPE };
-                        dg[ch] += (dy * xr[ch]) as f64;
-                        db[ch] += dy as f64;
-                        let dx = dy * bn.gamma[ch];
-                        sdx[ch] += dx as f64;
-                        sdxx[ch] += (dx * xr[ch]) as f64;
-                        dr[ch] = dx;
+                    for ((dv, x), (g, b)) in
+                        dr.iter_mut().zip(xr).zip(bn.gamma.iter().zip(&bn.beta))
+                    {
+                        *dv *= if g * x + b > 0.0 { 1.0 } else { SLOPE };
                     }
                 }
-                let mdx: Vec<f32> = sdx.iter().map(|s| (s / rows as f64) as f32).collect();
-                let mdxx: Vec<f32> = sdxx.iter().map(|s| (s / rows as f64) as f32).collect();
+                // dβ = Σ dy, dγ = Σ dy x̂; with dx̂ = γ dy: mean(dx̂) = γ dβ / N,
+                // mean(dx̂ x̂) = γ dγ / N.
+                let db = channel_sums(&d, c);
+                let dg = channel_pair_sums(&d, pre, c);
+                let mdx: Vec<f32> = (0..c)
+                    .map(|ch| (bn.gamma[ch] as f64 * db[ch] / rows as f64) as f32)
+                    .collect();
+                let mdxx: Vec<f32> = (0..c)
+                    .map(|ch| (bn.gamma[ch] as f64 * dg[ch] / rows as f64) as f32)
+                    .collect();
                 for (dr, xr) in d.chunks_exact_mut(c).zip(pre.chunks_exact(c)) {
-                    for ch in 0..c {
-                        dr[ch] = inv[ch] * (dr[ch] - mdx[ch] - xr[ch] * mdxx[ch]);
+                    for ((((dv, x), g), s), (m1, m2)) in dr
+                        .iter_mut()
+                        .zip(xr)
+                        .zip(&bn.gamma)
+                        .zip(inv)
+                        .zip(mdx.iter().zip(&mdxx))
+                    {
+                        *dv = s * (g * *dv - m1 - x * m2);
                     }
                 }
                 let as_f32 = |v: Vec<f64>| v.into_iter().map(|x| x as f32).collect::<Vec<_>>();
@@ -216,15 +218,10 @@ impl TrainLayer {
                 grads.tensors.push((bn.beta_id, as_f32(db), vec![c]));
             }
             None => {
-                let mut db = vec![0.0f64; c];
-                for (dr, yr) in d.chunks_exact_mut(c).zip(pre.chunks_exact(c)) {
-                    for ch in 0..c {
-                        if yr[ch] <= 0.0 {
-                            dr[ch] *= SLOPE;
-                        }
-                        db[ch] += dr[ch] as f64;
-                    }
+                for (dv, y) in d.iter_mut().zip(pre) {
+                    *dv *= if *y > 0.0 { 1.0 } else { SLOPE };
                 }
+                let db = channel_sums(&d, c);
                 if let Some(id) = self.bias_id {
                     grads
                         .tensors
@@ -236,21 +233,78 @@ impl TrainLayer {
         recycle(d);
         let conv = &self.conv;
         let (k, cin) = (conv.k, conv.cin);
-        // [k·k·cin][cout] → burn's [cout][cin][k][k].
+        // [k·k·cin][cout] → burn's [cout][cin][k][k]: row (kidx, ci) of dW is column
+        // ci·k² + kidx of burn's, every cin·k² values.
         let mut wb = vec![0.0f32; dw.len()];
-        for o in 0..c {
-            for ci in 0..cin {
-                for ky in 0..k {
-                    for kx in 0..k {
-                        wb[((o * cin + ci) * k + ky) * k + kx] =
-                            dw[((ky * k + kx) * cin + ci) * c + o];
-                    }
-                }
+        let (k2, stride) = (k * k, cin * k * k);
+        for (r, row) in dw.chunks_exact(c).enumerate() {
+            let (kidx, ci) = (r / cin, r % cin);
+            for (dst, v) in wb[ci * k2 + kidx..].iter_mut().step_by(stride).zip(row) {
+                *dst = *v;
             }
         }
         grads.tensors.push((self.weight_id, wb, vec![c, cin, k, k]));
         dx
     }
+}
+
+/// Rows of a map summed in f32 per block before the f64 total (accurate and vectorised).
+const SUM_BLOCK: usize = 256;
+
+/// Per channel, `Σ_rows x[row][ch]` of a map `[rows][c]`.
+fn channel_sums(x: &[f32], c: usize) -> Vec<f64> {
+    let mut total = vec![0.0f64; c];
+    let mut part = vec![0.0f32; c];
+    for block in x.chunks(SUM_BLOCK * c) {
+        part.fill(0.0);
+        for row in block.chunks_exact(c) {
+            for (p, v) in part.iter_mut().zip(row) {
+                *p += v;
+            }
+        }
+        for (t, p) in total.iter_mut().zip(&part) {
+            *t += *p as f64;
+        }
+    }
+    total
+}
+
+/// Per channel, `Σ_rows (x[row][ch] − mean[ch])²`.
+fn centered_square_sums(x: &[f32], mean: &[f32]) -> Vec<f64> {
+    let c = mean.len();
+    let mut total = vec![0.0f64; c];
+    let mut part = vec![0.0f32; c];
+    for block in x.chunks(SUM_BLOCK * c) {
+        part.fill(0.0);
+        for row in block.chunks_exact(c) {
+            for ((p, v), m) in part.iter_mut().zip(row).zip(mean) {
+                let d = v - m;
+                *p += d * d;
+            }
+        }
+        for (t, p) in total.iter_mut().zip(&part) {
+            *t += *p as f64;
+        }
+    }
+    total
+}
+
+/// Per channel, `Σ_rows a[row][ch] · b[row][ch]`.
+fn channel_pair_sums(a: &[f32], b: &[f32], c: usize) -> Vec<f64> {
+    let mut total = vec![0.0f64; c];
+    let mut part = vec![0.0f32; c];
+    for (ba, bb) in a.chunks(SUM_BLOCK * c).zip(b.chunks(SUM_BLOCK * c)) {
+        part.fill(0.0);
+        for (ra, rb) in ba.chunks_exact(c).zip(bb.chunks_exact(c)) {
+            for ((p, x), y) in part.iter_mut().zip(ra).zip(rb) {
+                *p += x * y;
+            }
+        }
+        for (t, p) in total.iter_mut().zip(&part) {
+            *t += *p as f64;
+        }
+    }
+    total
 }
 
 /// [`HostConv::forward`] with the images split across rayon's pool.
@@ -277,9 +331,11 @@ fn par_forward(
             conv.forward(&x[i0 * inl..(i0 + m) * inl], m, h, w).0
         })
         .collect();
-    let mut y = Vec::with_capacity(n * ho * wo * conv.cout);
+    let mut y = scratch(n * ho * wo * conv.cout);
+    let mut at = 0;
     for o in outs {
-        y.extend_from_slice(&o);
+        y[at..at + o.len()].copy_from_slice(&o);
+        at += o.len();
         recycle(o);
     }
     (y, ho, wo)
@@ -397,7 +453,8 @@ fn conv_backward(
     let (ho, wo) = conv.out_size(h, w);
     let rows = n * ho * wo;
     let kk = k * k * cin;
-    let mut dw = buffer(kk * cout);
+    // Written by the first block's product (which does not read it), added to by the others.
+    let mut dw = scratch(kk * cout);
     let mut dx = input_grad.then(|| buffer(n * h * w * cin));
     let direct = k == 1 && conv.stride == 1 && conv.pad == 0;
     let block = (BLOCK_FLOATS / kk)
@@ -430,7 +487,7 @@ fn conv_backward(
             m,
             &mut dw,
             (cout, 1),
-            true,
+            r0 > 0,
             lhs,
             (1, kk),
             dzb,
@@ -552,7 +609,8 @@ impl TrainNet {
     pub fn forward(&self, pairs: &[f32], n: usize, h: usize, w: usize) -> (Vec<f32>, Cache) {
         let c0 = self.layers.first().map_or(6, |l| l.conv.cin);
         assert_eq!(pairs.len(), n * c0 * h * w, "stacked pairs [n, 6, H, W]");
-        let mut x = vec![0.0f32; pairs.len()];
+        // Every value is written below.
+        let mut x = scratch(pairs.len());
         for i in 0..n {
             for c in 0..c0 {
                 for (p, v) in pairs[(i * c0 + c) * h * w..(i * c0 + c + 1) * h * w]
@@ -595,6 +653,7 @@ impl TrainNet {
                 }
             }
         }
+        recycle(x);
         (f, cache)
     }
 
@@ -633,6 +692,10 @@ impl TrainNet {
                 Some(dx) => d = dx,
                 None => break,
             }
+        }
+        // The pass's maps back to this thread's pool, for the next pass.
+        for v in cache.inputs.into_iter().chain(cache.pre) {
+            recycle(v);
         }
         grads
     }
