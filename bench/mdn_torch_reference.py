@@ -6,7 +6,10 @@ optional batch norm, the 1×1 reduction flattened or global pooling, a stacked L
 head and NLL), written as a PyTorch user would: `nn.Conv2d`/`nn.LSTM`, Adam, dropout on in
 training; same shapes (batch × clip pairs at the input size), same thread count. Each round
 runs `aftvo bench mdn --json` and then the PyTorch side; the ratios are aftvo's time over
-PyTorch's (below 1: aftvo is faster).
+PyTorch's (below 1: aftvo is faster). Three workloads: a training step, the prediction of a
+stream's pairs (encoder in chunks of 32, then the LSTM), and one camera streamed frame by frame
+(each frame's pair encoded, one LSTM step from the carried state, the head: the median time
+per frame).
 
     cargo build --release -p aftvo
     ~/.cache/aftvo/torch-venv/bin/python bench/mdn_torch_reference.py --aftvo target/release/aftvo --threads 2
