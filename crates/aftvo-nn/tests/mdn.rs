@@ -1218,8 +1218,7 @@ fn a_training_step_on_the_host_encoder_is_burns_step() {
             })
             .collect::<Vec<_>>()
     };
-    let mut out = Vec::new();
-    for host in [true, false] {
+    let run = |host: bool| {
         let mut train = cfg.train.clone();
         train.host_encoder = host;
         ad.seed(7);
@@ -1242,11 +1241,23 @@ fn a_training_step_on_the_host_encoder_is_burns_step() {
             losses.push(loss.nll);
         }
         let bn = model.encoder.conv3.bn.as_ref().unwrap();
-        out.push((
+        (
             losses,
             floats(bn.running_mean.value()),
             floats(bn.running_var.value()),
-        ));
+        )
+    };
+    let out = [run(true), run(false)];
+    // The host's result does not depend on the thread count (its parts are fixed).
+    for threads in [1, 3] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let again = pool.install(|| run(true));
+        assert_eq!(again.0, out[0].0, "losses on {threads} threads");
+        assert_eq!(again.1, out[0].1, "running mean on {threads} threads");
+        assert_eq!(again.2, out[0].2, "running variance on {threads} threads");
     }
     let (host, burn) = (&out[0], &out[1]);
     eprintln!("losses host {:?} burn {:?}", host.0, burn.0);

@@ -98,9 +98,9 @@ impl HostConv {
         // burn's [cout][cin][k][k] → [k·k·cin][cout]: burn's row o holds, for each c, its k²
         // values; value (c, kidx) goes to row kidx·cin + c, column o.
         let mut w = vec![0.0f32; k * k * cin * cout];
-        let k2 = k * k;
-        for (o, (src, s)) in weight.chunks_exact(cin * k2).zip(&scale).enumerate() {
-            for (c, taps) in src.chunks_exact(k2).enumerate() {
+        let area = k * k;
+        for (o, (src, s)) in weight.chunks_exact(cin * area).zip(&scale).enumerate() {
+            for (c, taps) in src.chunks_exact(area).enumerate() {
                 for (dst, v) in w[c * cout + o..].iter_mut().step_by(cin * cout).zip(taps) {
                     *dst = v * s;
                 }

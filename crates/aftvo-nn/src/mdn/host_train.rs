@@ -17,6 +17,10 @@
 //!   `dz = (1/σ̂)(dx̂ − mean(dx̂) − x̂ · mean(dx̂ x̂))` with `dx̂ = γ dy`; `dW = im2col(a)ᵀ dz`
 //!   and `da = col2im(dz Wᵀ)`, both `gemm` products a block of rows at a time.
 //!
+//! Each convolution's images are split across rayon's pool in parts of a fixed number of
+//! output rows (`PART_ROWS`), their weight gradients summed in order: the result does not
+//! depend on the thread count (`tests/mdn.rs` runs it on 1 and 3 threads).
+//!
 //! `tests/mdn.rs` holds its gradients and its step to burn's within float rounding. Networks
 //! this does not compute ([`TrainNet::new`]: FlowNetC's correlation, the flow head, pooling
 //! instead of the 1 × 1 reduction) and other devices keep burn's own pass.
@@ -307,6 +311,17 @@ fn channel_pair_sums(a: &[f32], b: &[f32], c: usize) -> Vec<f64> {
     total
 }
 
+/// Output rows (images × output pixels) per part of a convolution's images split across
+/// rayon's pool: enough for efficient products, and fixed, so that the parts — whose weight
+/// gradients are summed in order — and hence the result do not depend on the thread count
+/// (as `train.micro_batches` promises).
+const PART_ROWS: usize = 2048;
+
+/// Images per part for output maps of `pixels` pixels ([`PART_ROWS`]).
+fn part_images(pixels: usize) -> usize {
+    (PART_ROWS / pixels.max(1)).max(1)
+}
+
 /// [`HostConv::forward`] with the images split across rayon's pool.
 fn par_forward(
     conv: &HostConv,
@@ -315,12 +330,11 @@ fn par_forward(
     h: usize,
     w: usize,
 ) -> (Vec<f32>, usize, usize) {
-    let parts = rayon::current_num_threads().min(n).max(1);
     let (ho, wo) = conv.out_size(h, w);
-    if parts == 1 {
+    let per = part_images(ho * wo);
+    if per >= n {
         return conv.forward(x, n, h, w);
     }
-    let per = n.div_ceil(parts);
     let inl = h * w * conv.cin;
     let outs: Vec<Vec<f32>> = (0..n)
         .step_by(per)
@@ -404,8 +418,7 @@ fn par_conv_backward(
     input_grad: bool,
 ) -> (Vec<f32>, Option<Vec<f32>>) {
     let (ho, wo) = conv.out_size(h, w);
-    let parts = rayon::current_num_threads().min(n).max(1);
-    let per = n.div_ceil(parts);
+    let per = part_images(ho * wo);
     let (inl, outl) = (h * w * conv.cin, ho * wo * conv.cout);
     let results: Vec<(Vec<f32>, Option<Vec<f32>>)> = (0..n)
         .step_by(per)
@@ -461,6 +474,9 @@ fn conv_backward(
         .max(BLOCK_MIN_ROWS)
         .next_multiple_of(64)
         .min(rows.max(1));
+    if rows == 0 {
+        dw.fill(0.0);
+    }
     let mut col = if direct {
         Vec::new()
     } else {

@@ -346,44 +346,53 @@ impl<'a> MdnStream<'a> {
             Some((t0, a)) if t_us > t0 && t_us - t0 <= aftvo_core::measurement::MAX_INTERVAL_US => {
                 let px = pair_pixels(&a, &rgb, self.cfg);
                 let k = self.cfg.model.context;
-                let host_feature = self.host.as_ref().map(|host| host.features(&px, 1));
-                let f = match (&self.host, host_feature.as_ref()) {
-                    (Some(host), Some(f)) => Tensor::from_data(
-                        TensorData::new(f.clone(), [1, host.feature_dim()]),
-                        &self.device,
-                    ),
-                    _ => self
-                        .model
-                        .features(pixels_tensor(px, self.cfg, &self.device)),
-                };
-                let [_, d] = f.dims();
                 let host_rec = self.host.as_ref().and_then(|h| h.recurrent.as_ref());
-                let mix = if let (0, Some(rec), Some(feat)) = (k, host_rec, host_feature) {
-                    let (mix, state) = rec.forward(&feat, 1, self.code, self.host_state.take());
-                    self.host_state = Some(state);
-                    mixture_tensors(mix, 1, self.model.components(), &self.device)
-                } else if k == 0 {
-                    let (mix, state) =
-                        self.model
-                            .recurrent(f.reshape([1, 1, d]), &[self.code], self.state.take());
-                    self.state = Some(state);
-                    mix
-                } else {
-                    self.recent.push_back(f);
-                    if self.recent.len() > k {
-                        self.recent.pop_front();
+                let mix = match (&self.host, host_rec) {
+                    // Everything on the host.
+                    (Some(host), Some(rec)) if k == 0 => {
+                        let feat = host.features(&px, 1);
+                        let (mix, state) = rec.forward(&feat, 1, self.code, self.host_state.take());
+                        self.host_state = Some(state);
+                        mixture_tensors(mix, 1, self.model.components(), &self.device)
                     }
-                    let l = self.recent.len();
-                    let (mix, _) = self.model.recurrent(
-                        Tensor::cat(self.recent.iter().cloned().collect(), 0).reshape([1, l, d]),
-                        &[self.code],
-                        None,
-                    );
-                    let x = self.model.components();
-                    MixtureOut {
-                        log_w: mix.log_w.slice([0..1, l - 1..l, 0..x]),
-                        mu: mix.mu.slice([0..1, l - 1..l, 0..x, 0..6]),
-                        sigma: mix.sigma.slice([0..1, l - 1..l, 0..x, 0..6]),
+                    _ => {
+                        let f = match &self.host {
+                            Some(host) => Tensor::from_data(
+                                TensorData::new(host.features(&px, 1), [1, host.feature_dim()]),
+                                &self.device,
+                            ),
+                            None => self
+                                .model
+                                .features(pixels_tensor(px, self.cfg, &self.device)),
+                        };
+                        let [_, d] = f.dims();
+                        if k == 0 {
+                            let (mix, state) = self.model.recurrent(
+                                f.reshape([1, 1, d]),
+                                &[self.code],
+                                self.state.take(),
+                            );
+                            self.state = Some(state);
+                            mix
+                        } else {
+                            self.recent.push_back(f);
+                            if self.recent.len() > k {
+                                self.recent.pop_front();
+                            }
+                            let l = self.recent.len();
+                            let (mix, _) = self.model.recurrent(
+                                Tensor::cat(self.recent.iter().cloned().collect(), 0)
+                                    .reshape([1, l, d]),
+                                &[self.code],
+                                None,
+                            );
+                            let x = self.model.components();
+                            MixtureOut {
+                                log_w: mix.log_w.slice([0..1, l - 1..l, 0..x]),
+                                mu: mix.mu.slice([0..1, l - 1..l, 0..x, 0..6]),
+                                sigma: mix.sigma.slice([0..1, l - 1..l, 0..x, 0..6]),
+                            }
+                        }
                     }
                 };
                 to_measurements(self.model, &self.norm, &mix, &self.camera, &[(t0, t_us)])?.pop()
