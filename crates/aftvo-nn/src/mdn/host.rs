@@ -35,12 +35,12 @@ const LEAKY_SLOPE: f32 = 0.1;
 
 /// Floats of im2col columns per block of output rows: 256 KB, within a core's L2 cache beside
 /// `gemm`'s packed weights.
-pub(super) const BLOCK_FLOATS: usize = 64 * 1024;
+const BLOCK_FLOATS: usize = 64 * 1024;
 
 /// Fewest output rows per block (a multiple of 64, the rows of `gemm`'s widest AVX-512 kernel):
 /// `gemm` packs the weights again for every product, so the deep layers' wide columns (up to
 /// 2304 values) still get products of many rows.
-pub(super) const BLOCK_MIN_ROWS: usize = 256;
+const BLOCK_MIN_ROWS: usize = 256;
 
 /// A convolution with batch norm folded in, weights `[k·k·C_in][C_out]` (row `(ky·k + kx)·C_in
 /// + c`), then LeakyReLU if `leaky`.
@@ -163,12 +163,7 @@ impl HostConv {
         let kk = k * k * cin;
         // Every value is written: by `gemm` (which does not read it) or the tiles.
         let mut y = scratch(rows * cout);
-        // A 1 × 1 convolution of stride 1 reads its input as the product's rows.
-        let direct = k == 1 && self.stride == 1 && self.pad == 0;
-        let block = (BLOCK_FLOATS / kk)
-            .max(BLOCK_MIN_ROWS)
-            .next_multiple_of(64)
-            .min(rows.max(1));
+        let (direct, block) = self.blocking(rows);
         let mut col = if direct {
             Vec::new()
         } else {
@@ -184,38 +179,37 @@ impl HostConv {
                 &col[..m * kk]
             };
             let out = &mut y[r0 * cout..(r0 + m) * cout];
-            // SAFETY: `out` is `[m][cout]` (row stride `cout`), `lhs` `[m][kk]` (row stride
-            // `kk`), `self.w` `[kk][cout]` (row stride `cout`): every index gemm reads or
-            // writes is inside its slice, whose lengths are these products.
-            unsafe {
-                gemm::gemm(
-                    m,
-                    cout,
-                    kk,
-                    out.as_mut_ptr(),
-                    1,
-                    cout as isize,
-                    false,
-                    lhs.as_ptr(),
-                    1,
-                    kk as isize,
-                    self.w.as_ptr(),
-                    1,
-                    cout as isize,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
-            }
+            product(
+                m,
+                cout,
+                kk,
+                out,
+                (cout, 1),
+                false,
+                lhs,
+                (kk, 1),
+                &self.w,
+                (cout, 1),
+                gemm::Parallelism::None,
+            );
             for row in out.chunks_exact_mut(cout) {
                 self.epilogue(row);
             }
         }
         recycle(col);
         y
+    }
+
+    /// How the products over `rows` output rows are cut: whether the input is read as the
+    /// product's rows without im2col (a 1 × 1 convolution of stride 1), and the rows per block.
+    pub(super) fn blocking(&self, rows: usize) -> (bool, usize) {
+        let direct = self.k == 1 && self.stride == 1 && self.pad == 0;
+        let kk = self.k * self.k * self.cin;
+        let block = (BLOCK_FLOATS / kk)
+            .max(BLOCK_MIN_ROWS)
+            .next_multiple_of(64)
+            .min(rows.max(1));
+        (direct, block)
     }
 
     /// `row ← LeakyReLU(row + b)` (or without LeakyReLU).
@@ -311,32 +305,46 @@ impl HostConv {
         r0: usize,
         col: &mut [f32],
     ) {
-        let (k, cin, s) = (self.k, self.cin, self.stride);
-        let p = self.pad as isize;
-        let run = k * cin;
-        for (r, dst) in col.chunks_exact_mut(k * run).enumerate() {
-            let row = r0 + r;
-            let img = row / (ho * wo);
-            let oy = (row / wo) % ho;
-            let ox = row % wo;
-            let ix0 = (ox * s) as isize - p;
-            // The kernel columns inside the map: ix0 + kx ∈ [0, w).
-            let lo = (-ix0).clamp(0, k as isize) as usize;
-            let hi = (w as isize - ix0).clamp(lo as isize, k as isize) as usize;
-            for (ky, seg) in dst.chunks_exact_mut(run).enumerate() {
-                let iy = (oy * s + ky) as isize - p;
-                if iy < 0 || iy >= h as isize {
-                    seg.fill(0.0);
-                    continue;
-                }
-                seg[..lo * cin].fill(0.0);
-                seg[hi * cin..].fill(0.0);
-                if hi > lo {
-                    let at = ((img * h + iy as usize) * w + (ix0 + lo as isize) as usize) * cin;
-                    copy_short(&mut seg[lo * cin..hi * cin], &x[at..]);
+        let run = self.k * self.cin;
+        for (r, dst) in col.chunks_exact_mut(self.k * run).enumerate() {
+            let (lo, hi, rows) = self.receptive((h, w), (ho, wo), r0 + r);
+            for (seg, at) in dst.chunks_exact_mut(run).zip(rows) {
+                match at {
+                    Some(at) => {
+                        seg[..lo * self.cin].fill(0.0);
+                        seg[hi * self.cin..].fill(0.0);
+                        copy_short(&mut seg[lo * self.cin..hi * self.cin], &x[at..]);
+                    }
+                    None => seg.fill(0.0),
                 }
             }
         }
+    }
+
+    /// Output row `row`'s receptive field (image, oy, ox) in channels-last maps of `h × w`
+    /// (output `ho × wo`): the kernel columns `lo..hi` inside the map and, per kernel row, the
+    /// offset of its column `lo` in the map (None where that row is outside the map, or no
+    /// column is inside). im2col's rows and col2im's, their transpose.
+    pub(super) fn receptive(
+        &self,
+        (h, w): (usize, usize),
+        (ho, wo): (usize, usize),
+        row: usize,
+    ) -> (usize, usize, impl Iterator<Item = Option<usize>>) {
+        let (k, cin, s) = (self.k, self.cin, self.stride);
+        let p = self.pad as isize;
+        let img = row / (ho * wo);
+        let oy = (row / wo) % ho;
+        let ix0 = ((row % wo) * s) as isize - p;
+        // The kernel columns inside the map: ix0 + kx ∈ [0, w).
+        let lo = (-ix0).clamp(0, k as isize) as usize;
+        let hi = (w as isize - ix0).clamp(lo as isize, k as isize) as usize;
+        let rows = (0..k).map(move |ky| {
+            let iy = (oy * s + ky) as isize - p;
+            (iy >= 0 && iy < h as isize && hi > lo)
+                .then(|| ((img * h + iy as usize) * w + (ix0 + lo as isize) as usize) * cin)
+        });
+        (lo, hi, rows)
     }
 }
 
@@ -394,6 +402,23 @@ pub(super) fn recycle(v: Vec<f32>) {
             p.push(v);
         }
     });
+}
+
+/// Each of `n` images `[a][b]` (row-major, one after the other) transposed to `[b][a]`:
+/// channels-first pairs to channels-last maps (`a` channels, `b` pixels), and channels-last
+/// maps to burn's flattened channel-major features and back. The result comes from the
+/// thread's pool.
+pub(super) fn transpose_images(x: &[f32], n: usize, a: usize, b: usize) -> Vec<f32> {
+    assert_eq!(x.len(), n * a * b, "{n} images of {a} × {b}");
+    let mut y = scratch(x.len());
+    for (src, dst) in x.chunks_exact(a * b).zip(y.chunks_exact_mut(a * b)) {
+        for (i, row) in src.chunks_exact(b).enumerate() {
+            for (d, v) in dst[i..].iter_mut().step_by(a).zip(row) {
+                *d = *v;
+            }
+        }
+    }
+    y
 }
 
 /// A map returned to the pool when dropped.
@@ -604,14 +629,7 @@ impl HostMdn {
     pub fn layer_times(&self, pairs: &[f32], n: usize, reps: usize) -> Vec<LayerTime> {
         let [w, h] = self.input;
         let c0 = self.convs.first().map_or(6, |c| c.cin);
-        let mut x = vec![0.0f32; n * c0 * h * w];
-        for i in 0..n {
-            for c in 0..c0 {
-                for p in 0..h * w {
-                    x[(i * h * w + p) * c0 + c] = pairs[(i * c0 + c) * h * w + p];
-                }
-            }
-        }
+        let mut x = transpose_images(pairs, n, c0, h * w);
         let time = |f: &dyn Fn()| {
             (0..reps.max(1))
                 .map(|_| {
@@ -653,17 +671,7 @@ impl HostMdn {
         let [w, h] = self.input;
         let c0 = self.convs.first().map_or(6, |c| c.cin);
         assert_eq!(pairs.len(), n * c0 * h * w, "stacked pairs [n, 6, H, W]");
-        // Channels first → channels last.
-        let mut x = buffer(pairs.len());
-        for i in 0..n {
-            let src = &pairs[i * c0 * h * w..(i + 1) * c0 * h * w];
-            let dst = &mut x[i * c0 * h * w..(i + 1) * c0 * h * w];
-            for c in 0..c0 {
-                for (p, v) in src[c * h * w..(c + 1) * h * w].iter().enumerate() {
-                    dst[p * c0 + c] = *v;
-                }
-            }
-        }
+        let mut x = transpose_images(pairs, n, c0, h * w);
         let (mut h, mut w) = (h, w);
         for conv in &self.convs {
             let y;
@@ -675,16 +683,8 @@ impl HostMdn {
                 let (r, h, w) = conv.forward(&x, n, h, w);
                 let c = conv.cout;
                 let r = Recycled(r);
-                // Channels last → flattened channel-major, as burn's `[N, C, H, W]` reshape.
-                let mut f = vec![0.0f32; r.len()];
-                for i in 0..n {
-                    for p in 0..h * w {
-                        for ch in 0..c {
-                            f[(i * c + ch) * h * w + p] = r[(i * h * w + p) * c + ch];
-                        }
-                    }
-                }
-                f
+                // Flattened channel-major, as burn's `[N, C, H, W]` reshape.
+                transpose_images(&r, n, h * w, c)
             }
             Reduce::Pool => {
                 let c = self.convs.last().map_or(0, |c| c.cout);
@@ -786,7 +786,7 @@ impl HostLstm {
         let l = x.len() / self.d_in;
         // Every step's input projection in one product.
         let mut gates = vec![0.0f32; l * g4];
-        product(x, &self.wx, &mut gates, l, self.d_in, g4);
+        product_rows(x, &self.wx, &mut gates, l, self.d_in, g4);
         let (mut c, mut hid) = state.unwrap_or_else(|| (vec![0.0; h], vec![0.0; h]));
         let mut out = vec![0.0f32; l * h];
         for t in 0..l {
@@ -817,35 +817,48 @@ fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
-/// `y = x W` for `x` `[m][k]`, `W` `[k][n]`, `y` `[m][n]` (row-major), on rayon's pool when
-/// large.
-fn product(x: &[f32], w: &[f32], y: &mut [f32], m: usize, k: usize, n: usize) {
-    assert!(
-        x.len() >= m * k && w.len() >= k * n && y.len() >= m * n,
-        "product shapes"
-    );
-    let parallelism = if m * k * n >= 192 * 192 * 192 {
-        gemm::Parallelism::Rayon(0)
-    } else {
-        gemm::Parallelism::None
-    };
-    // SAFETY: the three matrices are row-major with the asserted lengths.
+/// `dst (+)= lhs · rhs` (`m × k` by `k × n`), each matrix by its row and column strides: the
+/// one `gemm` call of the host's convolutions, their backward passes and the LSTM.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn product(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    (drs, dcs): (usize, usize),
+    accumulate: bool,
+    lhs: &[f32],
+    (lrs, lcs): (usize, usize),
+    rhs: &[f32],
+    (rrs, rcs): (usize, usize),
+    parallelism: gemm::Parallelism,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let last = |rs: usize, cs: usize, r: usize, c: usize| (r - 1) * rs + (c - 1) * cs;
+    assert!(last(drs, dcs, m, n) < dst.len(), "product: destination");
+    if k > 0 {
+        assert!(last(lrs, lcs, m, k) < lhs.len(), "product: left");
+        assert!(last(rrs, rcs, k, n) < rhs.len(), "product: right");
+    }
+    // SAFETY: every index gemm reads or writes is within its slice (asserted above).
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            y.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            x.as_ptr(),
-            1,
-            k as isize,
-            w.as_ptr(),
-            1,
-            n as isize,
-            0.0,
+            dst.as_mut_ptr(),
+            dcs as isize,
+            drs as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lcs as isize,
+            lrs as isize,
+            rhs.as_ptr(),
+            rcs as isize,
+            rrs as isize,
+            1.0,
             1.0,
             false,
             false,
@@ -853,6 +866,16 @@ fn product(x: &[f32], w: &[f32], y: &mut [f32], m: usize, k: usize, n: usize) {
             parallelism,
         );
     }
+}
+
+/// `y = x W` for row-major `x` `[m][k]`, `W` `[k][n]`, `y` `[m][n]`, on rayon's pool when large.
+fn product_rows(x: &[f32], w: &[f32], y: &mut [f32], m: usize, k: usize, n: usize) {
+    let parallelism = if m * k * n >= 192 * 192 * 192 {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    };
+    product(m, n, k, y, (n, 1), false, x, (k, 1), w, (n, 1), parallelism);
 }
 
 /// An LSTM layer's state on the host: cell and hidden, `h` values each.
@@ -940,7 +963,7 @@ impl HostRecurrent {
         let width = 13 * xn;
         let hidden = self.layers.last().map_or(d, |l| l.h);
         let mut out = vec![0.0f32; l * width];
-        product(&x, &self.head_w, &mut out, l, hidden, width);
+        product_rows(&x, &self.head_w, &mut out, l, hidden, width);
         let mut mix = HostMixture {
             log_w: Vec::with_capacity(l * xn),
             mu: Vec::with_capacity(l * xn * 6),

@@ -25,7 +25,7 @@
 //! this does not compute ([`TrainNet::new`]: FlowNetC's correlation, the flow head, pooling
 //! instead of the 1 × 1 reduction) and other devices keep burn's own pass.
 
-use super::host::{BLOCK_FLOATS, BLOCK_MIN_ROWS, HostConv, buffer, recycle, scratch};
+use super::host::{HostConv, buffer, product, recycle, scratch, transpose_images};
 use super::model::MdnVo;
 use crate::error::Result;
 use crate::reference::floats;
@@ -135,10 +135,15 @@ impl TrainLayer {
                     .into_iter()
                     .map(|s| (s / rows as f64) as f32)
                     .collect();
-                let var: Vec<f64> = centered_square_sums(&z, &mean)
-                    .into_iter()
-                    .map(|s| s / rows as f64)
-                    .collect();
+                let var: Vec<f64> = blocked_sums(rows, c, |r, part| {
+                    for ((p, v), m) in part.iter_mut().zip(&z[r * c..(r + 1) * c]).zip(&mean) {
+                        let d = v - m;
+                        *p += d * d;
+                    }
+                })
+                .into_iter()
+                .map(|s| s / rows as f64)
+                .collect();
                 let inv: Vec<f32> = var
                     .iter()
                     .map(|v| (1.0 / (v + bn.eps as f64).sqrt()) as f32)
@@ -199,7 +204,12 @@ impl TrainLayer {
                 // dβ = Σ dy, dγ = Σ dy x̂; with dx̂ = γ dy: mean(dx̂) = γ dβ / N,
                 // mean(dx̂ x̂) = γ dγ / N.
                 let db = channel_sums(&d, c);
-                let dg = channel_pair_sums(&d, pre, c);
+                let dg = blocked_sums(rows, c, |r, part| {
+                    let (dr, xr) = (&d[r * c..(r + 1) * c], &pre[r * c..(r + 1) * c]);
+                    for ((p, a), b) in part.iter_mut().zip(dr).zip(xr) {
+                        *p += a * b;
+                    }
+                });
                 let mdx: Vec<f32> = (0..c)
                     .map(|ch| (bn.gamma[ch] as f64 * db[ch] / rows as f64) as f32)
                     .collect();
@@ -255,60 +265,30 @@ impl TrainLayer {
 /// Rows of a map summed in f32 per block before the f64 total (accurate and vectorised).
 const SUM_BLOCK: usize = 256;
 
+/// Per channel, the sum over the `rows` rows of what `add(row, part)` adds to each channel of
+/// `part`, summed in f32 per block of [`SUM_BLOCK`] rows before the f64 total.
+fn blocked_sums(rows: usize, c: usize, mut add: impl FnMut(usize, &mut [f32])) -> Vec<f64> {
+    let mut total = vec![0.0f64; c];
+    let mut part = vec![0.0f32; c];
+    for b0 in (0..rows).step_by(SUM_BLOCK) {
+        part.fill(0.0);
+        for r in b0..(b0 + SUM_BLOCK).min(rows) {
+            add(r, &mut part);
+        }
+        for (t, p) in total.iter_mut().zip(&part) {
+            *t += *p as f64;
+        }
+    }
+    total
+}
+
 /// Per channel, `Σ_rows x[row][ch]` of a map `[rows][c]`.
 fn channel_sums(x: &[f32], c: usize) -> Vec<f64> {
-    let mut total = vec![0.0f64; c];
-    let mut part = vec![0.0f32; c];
-    for block in x.chunks(SUM_BLOCK * c) {
-        part.fill(0.0);
-        for row in block.chunks_exact(c) {
-            for (p, v) in part.iter_mut().zip(row) {
-                *p += v;
-            }
+    blocked_sums(x.len() / c, c, |r, part| {
+        for (p, v) in part.iter_mut().zip(&x[r * c..(r + 1) * c]) {
+            *p += v;
         }
-        for (t, p) in total.iter_mut().zip(&part) {
-            *t += *p as f64;
-        }
-    }
-    total
-}
-
-/// Per channel, `Σ_rows (x[row][ch] − mean[ch])²`.
-fn centered_square_sums(x: &[f32], mean: &[f32]) -> Vec<f64> {
-    let c = mean.len();
-    let mut total = vec![0.0f64; c];
-    let mut part = vec![0.0f32; c];
-    for block in x.chunks(SUM_BLOCK * c) {
-        part.fill(0.0);
-        for row in block.chunks_exact(c) {
-            for ((p, v), m) in part.iter_mut().zip(row).zip(mean) {
-                let d = v - m;
-                *p += d * d;
-            }
-        }
-        for (t, p) in total.iter_mut().zip(&part) {
-            *t += *p as f64;
-        }
-    }
-    total
-}
-
-/// Per channel, `Σ_rows a[row][ch] · b[row][ch]`.
-fn channel_pair_sums(a: &[f32], b: &[f32], c: usize) -> Vec<f64> {
-    let mut total = vec![0.0f64; c];
-    let mut part = vec![0.0f32; c];
-    for (ba, bb) in a.chunks(SUM_BLOCK * c).zip(b.chunks(SUM_BLOCK * c)) {
-        part.fill(0.0);
-        for (ra, rb) in ba.chunks_exact(c).zip(bb.chunks_exact(c)) {
-            for ((p, x), y) in part.iter_mut().zip(ra).zip(rb) {
-                *p += x * y;
-            }
-        }
-        for (t, p) in total.iter_mut().zip(&part) {
-            *t += *p as f64;
-        }
-    }
-    total
+    })
 }
 
 /// Output rows (images × output pixels) per part of a convolution's images split across
@@ -353,55 +333,6 @@ fn par_forward(
         recycle(o);
     }
     (y, ho, wo)
-}
-
-/// `dst (+)= lhs · rhs` (`m × k` by `k × n`), each matrix by its row and column strides.
-#[allow(clippy::too_many_arguments)]
-fn product(
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: &mut [f32],
-    (drs, dcs): (usize, usize),
-    accumulate: bool,
-    lhs: &[f32],
-    (lrs, lcs): (usize, usize),
-    rhs: &[f32],
-    (rrs, rcs): (usize, usize),
-) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    let last = |rs: usize, cs: usize, r: usize, c: usize| (r - 1) * rs + (c - 1) * cs;
-    assert!(last(drs, dcs, m, n) < dst.len(), "product: destination");
-    if k > 0 {
-        assert!(last(lrs, lcs, m, k) < lhs.len(), "product: left");
-        assert!(last(rrs, rcs, k, n) < rhs.len(), "product: right");
-    }
-    // SAFETY: every index gemm reads or writes is within its slice (asserted above).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            dcs as isize,
-            drs as isize,
-            accumulate,
-            lhs.as_ptr(),
-            lcs as isize,
-            lrs as isize,
-            rhs.as_ptr(),
-            rcs as isize,
-            rrs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
 }
 
 /// The backward products of one convolution over `n` images (`x` its input, `dz` its output's
@@ -469,11 +400,7 @@ fn conv_backward(
     // Written by the first block's product (which does not read it), added to by the others.
     let mut dw = scratch(kk * cout);
     let mut dx = input_grad.then(|| buffer(n * h * w * cin));
-    let direct = k == 1 && conv.stride == 1 && conv.pad == 0;
-    let block = (BLOCK_FLOATS / kk)
-        .max(BLOCK_MIN_ROWS)
-        .next_multiple_of(64)
-        .min(rows.max(1));
+    let (direct, block) = conv.blocking(rows);
     if rows == 0 {
         dw.fill(0.0);
     }
@@ -508,6 +435,7 @@ fn conv_backward(
             (1, kk),
             dzb,
             (cout, 1),
+            gemm::Parallelism::None,
         );
         if let Some(dx) = dx.as_mut() {
             if direct {
@@ -524,6 +452,7 @@ fn conv_backward(
                     (cout, 1),
                     &conv.w,
                     (1, cout),
+                    gemm::Parallelism::None,
                 );
             } else {
                 let dc = &mut dcol[..m * kk];
@@ -538,6 +467,7 @@ fn conv_backward(
                     (cout, 1),
                     &conv.w,
                     (1, cout),
+                    gemm::Parallelism::None,
                 );
                 col2im(conv, dc, dx, h, w, ho, wo, r0);
             }
@@ -561,28 +491,18 @@ fn col2im(
     wo: usize,
     r0: usize,
 ) {
-    let (k, cin, s) = (conv.k, conv.cin, conv.stride);
-    let p = conv.pad as isize;
-    let run = k * cin;
-    for (r, src) in dcol.chunks_exact(k * run).enumerate() {
-        let row = r0 + r;
-        let img = row / (ho * wo);
-        let oy = (row / wo) % ho;
-        let ox = row % wo;
-        let ix0 = (ox * s) as isize - p;
-        let lo = (-ix0).clamp(0, k as isize) as usize;
-        let hi = (w as isize - ix0).clamp(lo as isize, k as isize) as usize;
-        for (ky, seg) in src.chunks_exact(run).enumerate() {
-            let iy = (oy * s + ky) as isize - p;
-            if iy < 0 || iy >= h as isize || hi <= lo {
-                continue;
-            }
-            let at = ((img * h + iy as usize) * w + (ix0 + lo as isize) as usize) * cin;
-            for (a, b) in dx[at..at + (hi - lo) * cin]
-                .iter_mut()
-                .zip(&seg[lo * cin..hi * cin])
-            {
-                *a += b;
+    let cin = conv.cin;
+    let run = conv.k * cin;
+    for (r, src) in dcol.chunks_exact(conv.k * run).enumerate() {
+        let (lo, hi, rows) = conv.receptive((h, w), (ho, wo), r0 + r);
+        for (seg, at) in src.chunks_exact(run).zip(rows) {
+            if let Some(at) = at {
+                for (a, b) in dx[at..at + (hi - lo) * cin]
+                    .iter_mut()
+                    .zip(&seg[lo * cin..hi * cin])
+                {
+                    *a += b;
+                }
             }
         }
     }
@@ -626,17 +546,7 @@ impl TrainNet {
         let c0 = self.layers.first().map_or(6, |l| l.conv.cin);
         assert_eq!(pairs.len(), n * c0 * h * w, "stacked pairs [n, 6, H, W]");
         // Every value is written below.
-        let mut x = scratch(pairs.len());
-        for i in 0..n {
-            for c in 0..c0 {
-                for (p, v) in pairs[(i * c0 + c) * h * w..(i * c0 + c + 1) * h * w]
-                    .iter()
-                    .enumerate()
-                {
-                    x[(i * h * w + p) * c0 + c] = *v;
-                }
-            }
-        }
+        let mut x = transpose_images(pairs, n, c0, h * w);
         let mut cache = Cache {
             n,
             inputs: Vec::with_capacity(11),
@@ -658,17 +568,8 @@ impl TrainNet {
                 cache.stats.push(stats);
             }
         }
-        // Channels last → flattened channel-major.
-        let c = self.reduce.conv.cout;
-        let hw = h * w;
-        let mut f = vec![0.0f32; x.len()];
-        for i in 0..n {
-            for p in 0..hw {
-                for ch in 0..c {
-                    f[(i * c + ch) * hw + p] = x[(i * hw + p) * c + ch];
-                }
-            }
-        }
+        // Flattened channel-major, as burn's `[N, C, H, W]` reshape.
+        let f = transpose_images(&x, n, h * w, self.reduce.conv.cout);
         recycle(x);
         (f, cache)
     }
@@ -679,14 +580,7 @@ impl TrainNet {
         let c = self.reduce.conv.cout;
         let (h6, w6) = *cache.sizes.last().expect("the reduction's input");
         let hw = h6 * w6;
-        let mut d = buffer(n * hw * c);
-        for i in 0..n {
-            for p in 0..hw {
-                for ch in 0..c {
-                    d[(i * hw + p) * c + ch] = df[(i * c + ch) * hw + p];
-                }
-            }
-        }
+        let mut d = transpose_images(df, n, c, hw);
         let mut grads = TrainGrads::default();
         let all: Vec<&TrainLayer> = self
             .layers
