@@ -10,6 +10,7 @@
 
 #![warn(missing_docs)]
 
+pub mod adam;
 pub mod batch;
 pub mod bench;
 pub mod config;

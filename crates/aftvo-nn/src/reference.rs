@@ -12,8 +12,9 @@ use std::path::Path;
 
 /// A tensor's values on the host.
 pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
+    // Without a copy where the tensor held the only reference to its buffer.
     t.into_data()
-        .try_to_vec::<f32>()
+        .try_into_vec::<f32>()
         .map_err(|e| NnError::Device(format!("reading a tensor: {e:?}")))
 }
 

@@ -15,7 +15,7 @@ use crate::run::{EpochRow, RunDir, RunState};
 use aftvo_core::dataset::{Dataset, Split};
 use aftvo_core::rng::Rng;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use rayon::prelude::*;
 use std::path::Path;
@@ -44,13 +44,10 @@ pub enum Progress<'a> {
     EpochEnd(&'a EpochRow),
 }
 
-/// Adam with the configuration's betas and epsilon.
+/// Adam with the configuration's betas and epsilon ([`crate::adam::FusedAdam`]: burn's
+/// arithmetic in one pass per parameter on the CPU).
 pub fn adam(cfg: &AftConfig) -> ModuleOptimizer {
-    AdamConfig::new()
-        .with_beta_1(cfg.train.beta1)
-        .with_beta_2(cfg.train.beta2)
-        .with_epsilon(cfg.train.epsilon)
-        .init()
+    crate::adam::FusedAdam::new(cfg.train.beta1, cfg.train.beta2, cfg.train.epsilon).init()
 }
 
 /// One optimisation step on the windows `chunk`: the paper's loss (+ the drift term), backward,

@@ -29,6 +29,7 @@ use crate::reference::floats;
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
 use burn::tensor::Device;
+use rayon::prelude::*;
 
 /// LeakyReLU's negative slope (FlowNetS's 0.1, as [`ConvBlock`]'s).
 const LEAKY_SLOPE: f32 = 0.1;
@@ -41,6 +42,58 @@ const BLOCK_FLOATS: usize = 64 * 1024;
 /// `gemm` packs the weights again for every product, so the deep layers' wide columns (up to
 /// 2304 values) still get products of many rows.
 const BLOCK_MIN_ROWS: usize = 256;
+
+/// Output channels per block of the layout conversions: one cache line of a host-layout row,
+/// sixteen burn rows read side by side.
+const LAYOUT_BLOCK: usize = 16;
+
+/// burn's convolution weights `[cout][cin][area]` (area = k·k taps), each output's scaled by
+/// `scale[o]`, in the host's layout `[area·cin][cout]` (row `tap·cin + c`).
+///
+/// Blocked by [`LAYOUT_BLOCK`] outputs: each destination row's block is one cache line,
+/// and the block's source rows are read in order (a value at a time they were read, or
+/// written, a whole row apart: 10 ms for `camera`'s 1.5 M weights, once per training step).
+pub(super) fn host_layout(
+    weight: &[f32],
+    cout: usize,
+    cin: usize,
+    area: usize,
+    scale: &[f32],
+) -> Vec<f32> {
+    assert_eq!(weight.len(), cout * cin * area, "weights [cout][cin][area]");
+    let mut w = vec![0.0f32; weight.len()];
+    for o0 in (0..cout).step_by(LAYOUT_BLOCK) {
+        let o1 = (o0 + LAYOUT_BLOCK).min(cout);
+        for c in 0..cin {
+            for t in 0..area {
+                let row = (t * cin + c) * cout;
+                for (o, dst) in (o0..o1).zip(&mut w[row + o0..row + o1]) {
+                    *dst = weight[(o * cin + c) * area + t] * scale[o];
+                }
+            }
+        }
+    }
+    w
+}
+
+/// The host's layout `[area·cin][cout]` back in burn's `[cout][cin][area]` (the inverse of
+/// [`host_layout`] without the scale; the weight gradients).
+pub(super) fn burn_layout(w: &[f32], cout: usize, cin: usize, area: usize) -> Vec<f32> {
+    assert_eq!(w.len(), cout * cin * area, "weights [area·cin][cout]");
+    let mut out = vec![0.0f32; w.len()];
+    for o0 in (0..cout).step_by(LAYOUT_BLOCK) {
+        let o1 = (o0 + LAYOUT_BLOCK).min(cout);
+        for c in 0..cin {
+            for t in 0..area {
+                let row = (t * cin + c) * cout;
+                for (o, v) in (o0..o1).zip(&w[row + o0..row + o1]) {
+                    out[(o * cin + c) * area + t] = *v;
+                }
+            }
+        }
+    }
+    out
+}
 
 /// A convolution with batch norm folded in, weights `[k·k·C_in][C_out]` (row `(ky·k + kx)·C_in
 /// + c`), then LeakyReLU if `leaky`.
@@ -95,17 +148,7 @@ impl HostConv {
                 bias[o] = (bias[o] - mean[o]) * s + beta[o];
             }
         }
-        // burn's [cout][cin][k][k] → [k·k·cin][cout]: burn's row o holds, for each c, its k²
-        // values; value (c, kidx) goes to row kidx·cin + c, column o.
-        let mut w = vec![0.0f32; k * k * cin * cout];
-        let area = k * k;
-        for (o, (src, s)) in weight.chunks_exact(cin * area).zip(&scale).enumerate() {
-            for (c, taps) in src.chunks_exact(area).enumerate() {
-                for (dst, v) in w[c * cout + o..].iter_mut().step_by(cin * cout).zip(taps) {
-                    *dst = v * s;
-                }
-            }
-        }
+        let w = host_layout(&weight, cout, cin, k * k, &scale);
         Ok(Some(HostConv {
             k,
             stride: conv.stride[0],
@@ -138,17 +181,28 @@ impl HostConv {
         h: usize,
         w: usize,
     ) -> (Vec<f32>, usize, usize) {
-        assert_eq!(x.len(), n * h * w * self.cin, "input map size");
         let (ho, wo) = self.out_size(h, w);
-        let y = if self.direct() {
-            self.forward_direct(x, n, h, w, ho, wo)
-        } else {
-            self.forward_gemm(x, n, h, w, ho, wo)
-        };
+        // Every value is written.
+        let mut y = scratch(n * ho * wo * self.cout);
+        self.forward_into(x, n, h, w, &mut y);
         (y, ho, wo)
     }
 
-    /// The convolution as im2col and `gemm`, a block of output rows at a time.
+    /// [`HostConv::forward`] into `y` (`[n][ho][wo][cout]`, every value written).
+    pub(super) fn forward_into(&self, x: &[f32], n: usize, h: usize, w: usize, y: &mut [f32]) {
+        assert_eq!(x.len(), n * h * w * self.cin, "input map size");
+        let (ho, wo) = self.out_size(h, w);
+        assert_eq!(y.len(), n * ho * wo * self.cout, "output map size");
+        if self.direct() {
+            self.forward_direct(x, n, h, w, ho, wo, y)
+        } else {
+            self.forward_gemm(x, n, h, w, ho, wo, y)
+        }
+    }
+
+    /// The convolution as im2col and `gemm`, a block of output rows at a time, into `y` (every
+    /// value written by `gemm`, which does not read it).
+    #[allow(clippy::too_many_arguments)]
     fn forward_gemm(
         &self,
         x: &[f32],
@@ -157,12 +211,11 @@ impl HostConv {
         w: usize,
         ho: usize,
         wo: usize,
-    ) -> Vec<f32> {
+        y: &mut [f32],
+    ) {
         let (cin, cout, k) = (self.cin, self.cout, self.k);
         let rows = n * ho * wo;
         let kk = k * k * cin;
-        // Every value is written: by `gemm` (which does not read it) or the tiles.
-        let mut y = scratch(rows * cout);
         let (direct, block) = self.blocking(rows);
         let mut col = if direct {
             Vec::new()
@@ -197,7 +250,6 @@ impl HostConv {
             }
         }
         recycle(col);
-        y
     }
 
     /// How the products over `rows` output rows are cut: whether the input is read as the
@@ -232,7 +284,9 @@ impl HostConv {
 
     /// The convolution computed directly on a zero-padded copy of the input: tiles of
     /// [`TILE`] output pixels × 16 output channels accumulated in registers over the kernel's
-    /// `k·k·C_in` weights, each weight vector read once per tile ([`direct_tile`]).
+    /// `k·k·C_in` weights, each weight vector read once per tile ([`direct_tile`]), into `y`
+    /// (every value written).
+    #[allow(clippy::too_many_arguments)]
     fn forward_direct(
         &self,
         x: &[f32],
@@ -241,7 +295,8 @@ impl HostConv {
         w: usize,
         ho: usize,
         wo: usize,
-    ) -> Vec<f32> {
+        y: &mut [f32],
+    ) {
         let (cin, cout, k, s, p) = (self.cin, self.cout, self.k, self.stride, self.pad);
         let (hp, wp) = (h + 2 * p, w + 2 * p);
         let mut xp = buffer(n * hp * wp * cin);
@@ -253,8 +308,6 @@ impl HostConv {
             }
         }
         let rows = n * ho * wo;
-        // Every value is written: by `gemm` (which does not read it) or the tiles.
-        let mut y = scratch(rows * cout);
         let at = |row: usize| {
             let img = row / (ho * wo);
             let oy = (row / wo) % ho;
@@ -288,7 +341,6 @@ impl HostConv {
         for row in y.chunks_exact_mut(cout) {
             self.epilogue(row);
         }
-        y
     }
 
     /// The im2col rows `r0..` (as many as `col` holds, `k·k·cin` each) of channels-last maps
@@ -580,13 +632,18 @@ impl HostMdn {
         if model.encoder.correlation > 0 || cfg.model.flow_feed {
             return Ok(None);
         }
-        let mut convs = Vec::with_capacity(10);
-        for block in model.encoder.blocks() {
-            match HostConv::block(block)? {
-                Some(c) => convs.push(c),
-                None => return Ok(None),
-            }
-        }
+        // The layers' weights copied in parallel, after burn has drawn any lazy parameter's
+        // initial value in the module's order.
+        burn::module::Module::visit(model, &mut super::train::Materialise);
+        let Some(convs) = model
+            .encoder
+            .blocks()
+            .into_par_iter()
+            .map(HostConv::block)
+            .collect::<Result<Option<Vec<HostConv>>>>()?
+        else {
+            return Ok(None);
+        };
         let reduce = match &model.reduce {
             Some(conv) => match HostConv::new(conv, None, true)? {
                 Some(c) => Reduce::Conv(c),
@@ -643,14 +700,17 @@ impl HostMdn {
         let mut out = Vec::with_capacity(self.convs.len());
         for (conv, layer) in self.convs.iter().zip(FLOWNETS_LAYERS) {
             let (ho, wo) = conv.out_size(h, w);
+            let len = n * ho * wo * conv.cout;
             let gemm_ms = time(&|| {
-                recycle(std::hint::black_box(conv.forward_gemm(&x, n, h, w, ho, wo)));
+                let mut y = scratch(len);
+                conv.forward_gemm(&x, n, h, w, ho, wo, &mut y);
+                recycle(std::hint::black_box(y));
             });
             let direct_ms = (conv.cout.is_multiple_of(LANES) && *AVX512).then(|| {
                 time(&|| {
-                    recycle(std::hint::black_box(
-                        conv.forward_direct(&x, n, h, w, ho, wo),
-                    ));
+                    let mut y = scratch(len);
+                    conv.forward_direct(&x, n, h, w, ho, wo, &mut y);
+                    recycle(std::hint::black_box(y));
                 })
             });
             out.push(LayerTime {

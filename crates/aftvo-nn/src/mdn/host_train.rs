@@ -25,7 +25,7 @@
 //! this does not compute ([`TrainNet::new`]: FlowNetC's correlation, the flow head, pooling
 //! instead of the 1 × 1 reduction) and other devices keep burn's own pass.
 
-use super::host::{HostConv, buffer, product, recycle, scratch, transpose_images};
+use super::host::{HostConv, buffer, burn_layout, product, recycle, scratch, transpose_images};
 use super::model::MdnVo;
 use crate::error::Result;
 use crate::reference::floats;
@@ -247,16 +247,8 @@ impl TrainLayer {
         recycle(d);
         let conv = &self.conv;
         let (k, cin) = (conv.k, conv.cin);
-        // [k·k·cin][cout] → burn's [cout][cin][k][k]: row (kidx, ci) of dW is column
-        // ci·k² + kidx of burn's, every cin·k² values.
-        let mut wb = vec![0.0f32; dw.len()];
-        let (k2, stride) = (k * k, cin * k * k);
-        for (r, row) in dw.chunks_exact(c).enumerate() {
-            let (kidx, ci) = (r / cin, r % cin);
-            for (dst, v) in wb[ci * k2 + kidx..].iter_mut().step_by(stride).zip(row) {
-                *dst = *v;
-            }
-        }
+        let wb = burn_layout(&dw, c, cin, k * k);
+        recycle(dw);
         grads.tensors.push((self.weight_id, wb, vec![c, cin, k, k]));
         dx
     }
@@ -315,23 +307,12 @@ fn par_forward(
     if per >= n {
         return conv.forward(x, n, h, w);
     }
-    let inl = h * w * conv.cin;
-    let outs: Vec<Vec<f32>> = (0..n)
-        .step_by(per)
-        .collect::<Vec<_>>()
-        .into_par_iter()
-        .map(|i0| {
-            let m = per.min(n - i0);
-            conv.forward(&x[i0 * inl..(i0 + m) * inl], m, h, w).0
-        })
-        .collect();
-    let mut y = scratch(n * ho * wo * conv.cout);
-    let mut at = 0;
-    for o in outs {
-        y[at..at + o.len()].copy_from_slice(&o);
-        at += o.len();
-        recycle(o);
-    }
+    let (inl, outl) = (h * w * conv.cin, ho * wo * conv.cout);
+    // Every value is written, each part's into its own rows.
+    let mut y = scratch(n * outl);
+    y.par_chunks_mut(per * outl)
+        .zip(x.par_chunks(per * inl))
+        .for_each(|(y, x)| conv.forward_into(x, x.len() / inl, h, w, y));
     (y, ho, wo)
 }
 
@@ -351,39 +332,31 @@ fn par_conv_backward(
     let (ho, wo) = conv.out_size(h, w);
     let per = part_images(ho * wo);
     let (inl, outl) = (h * w * conv.cin, ho * wo * conv.cout);
-    let results: Vec<(Vec<f32>, Option<Vec<f32>>)> = (0..n)
-        .step_by(per)
-        .collect::<Vec<_>>()
-        .into_par_iter()
-        .map(|i0| {
-            let m = per.min(n - i0);
-            conv_backward(
-                conv,
-                &x[i0 * inl..(i0 + m) * inl],
-                &dz[i0 * outl..(i0 + m) * outl],
-                m,
-                h,
-                w,
-                input_grad,
-            )
-        })
+    // Zeros, each part's rows written or added to by its own task.
+    let mut dx = input_grad.then(|| buffer(n * inl));
+    let mut parts: Vec<Option<&mut [f32]>> = match dx.as_mut() {
+        Some(dx) => dx.chunks_mut(per * inl).map(Some).collect(),
+        None => (0..n.div_ceil(per)).map(|_| None).collect(),
+    };
+    let dws: Vec<Vec<f32>> = parts
+        .par_iter_mut()
+        .zip(x.par_chunks(per * inl).zip(dz.par_chunks(per * outl)))
+        .map(|(dx, (x, dz))| conv_backward(conv, x, dz, x.len() / inl, h, w, dx.as_deref_mut()))
         .collect();
-    let mut dw = vec![0.0f32; conv.w.len()];
-    let mut dx = input_grad.then(|| Vec::with_capacity(n * inl));
-    for (pw, px) in results {
+    // The parts' dW summed in order (the first as it is: 0 + a = a).
+    let mut dws = dws.into_iter();
+    let mut dw = dws.next().unwrap_or_else(|| vec![0.0; conv.w.len()]);
+    for pw in dws {
         for (a, b) in dw.iter_mut().zip(&pw) {
             *a += b;
-        }
-        if let (Some(dx), Some(px)) = (dx.as_mut(), px) {
-            dx.extend_from_slice(&px);
-            recycle(px);
         }
         recycle(pw);
     }
     (dw, dx)
 }
 
-/// [`par_conv_backward`] for one part of the images, on the calling thread.
+/// [`par_conv_backward`] for one part of the images, on the calling thread: its `dW` and, into
+/// `dx` (zeros) if given, its input gradient.
 fn conv_backward(
     conv: &HostConv,
     x: &[f32],
@@ -391,15 +364,15 @@ fn conv_backward(
     n: usize,
     h: usize,
     w: usize,
-    input_grad: bool,
-) -> (Vec<f32>, Option<Vec<f32>>) {
+    mut dx: Option<&mut [f32]>,
+) -> Vec<f32> {
     let (cin, cout, k) = (conv.cin, conv.cout, conv.k);
     let (ho, wo) = conv.out_size(h, w);
     let rows = n * ho * wo;
     let kk = k * k * cin;
     // Written by the first block's product (which does not read it), added to by the others.
     let mut dw = scratch(kk * cout);
-    let mut dx = input_grad.then(|| buffer(n * h * w * cin));
+    let input_grad = dx.is_some();
     let (direct, block) = conv.blocking(rows);
     if rows == 0 {
         dw.fill(0.0);
@@ -475,7 +448,7 @@ fn conv_backward(
     }
     recycle(col);
     recycle(dcol);
-    (dw, dx)
+    dw
 }
 
 /// Adds the im2col rows `r0..` (`dcol`, `k·k·cin` each) back into the map `dx` (`[n][h][w][cin]`):
@@ -519,17 +492,24 @@ impl TrainNet {
         let Some(reduce) = &model.reduce else {
             return Ok(None);
         };
-        let mut layers = Vec::with_capacity(10);
-        for b in model.encoder.blocks() {
-            match TrainLayer::new(&b.conv, b.bn.as_ref())? {
-                Some(l) => layers.push(l),
-                None => return Ok(None),
-            }
-        }
-        let Some(reduce) = TrainLayer::new(reduce, None)? else {
+        // The layers' weights copied in parallel (once per training step), after burn has
+        // drawn any lazy parameter's initial value in the module's order (drawn on the
+        // threads, they would depend on which ran first).
+        burn::module::Module::visit(model, &mut super::train::Materialise);
+        let blocks = model.encoder.blocks();
+        let convs: Vec<_> = blocks
+            .iter()
+            .map(|b| (&b.conv, b.bn.as_ref()))
+            .chain([(reduce, None)])
+            .collect();
+        let mut layers = convs
+            .into_par_iter()
+            .map(|(conv, bn)| TrainLayer::new(conv, bn))
+            .collect::<Result<Option<Vec<TrainLayer>>>>()?;
+        let Some(reduce) = layers.as_mut().and_then(|l| l.pop()) else {
             return Ok(None);
         };
-        Ok(Some(TrainNet { layers, reduce }))
+        Ok(layers.map(|layers| TrainNet { layers, reduce }))
     }
 
     /// [`TrainNet::new`] where the model trains on burn's CPU backend (`flex` with autodiff).

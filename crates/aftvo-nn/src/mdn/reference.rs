@@ -241,11 +241,10 @@ pub fn throughput(
     pairs: usize,
     device: &Device,
 ) -> Result<Throughput> {
-    use burn::optim::AdamConfig;
     let ad = device.clone().autodiff();
     ad.seed(1);
     let mut model = MdnVo::new(cfg, &ad);
-    let mut optim = AdamConfig::new().init();
+    let mut optim = super::train::adam(&cfg.train);
     let (b, l) = (cfg.train.batch_size, cfg.train.clip_len);
     let [w, h] = cfg.model.input;
     let (w, h) = (w as usize, h as usize);

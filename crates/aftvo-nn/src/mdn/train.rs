@@ -27,7 +27,7 @@ use aftvo_core::dataset::{Dataset, Split};
 use aftvo_core::formats::write_atomic;
 use aftvo_core::rng::Rng;
 use burn::module::{Module, ModuleMapper, Param, RunningState};
-use burn::optim::{AdamConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -274,6 +274,12 @@ impl ModuleMapper for SetTo<'_> {
         let (id, _, _) = param.consume();
         Param::initialized(id, Tensor::from_data(self.0.clone(), self.1))
     }
+}
+
+/// Adam with the configuration's betas and burn's epsilon (1e-5), fused on the CPU
+/// ([`crate::adam::FusedAdam`]).
+pub fn adam(cfg: &super::config::MdnTrainConfig) -> ModuleOptimizer {
+    crate::adam::FusedAdam::new(cfg.beta1 as f32, cfg.beta2 as f32, 1e-5).init()
 }
 
 /// One optimisation step of MDN-VO on a batch split into `parts` (whole clips of `l` pairs
@@ -725,10 +731,7 @@ pub fn train_mdn_on(
         }
         model.encoder = super::import::load_flownets(model.encoder, p)?;
     }
-    let mut optim: ModuleOptimizer = AdamConfig::new()
-        .with_beta_1(cfg.train.beta1 as f32)
-        .with_beta_2(cfg.train.beta2 as f32)
-        .init();
+    let mut optim = adam(&cfg.train);
     if !state.history.is_empty() {
         (model, optim) = run.run.load_last(model, optim, state.history.len())?;
     }
