@@ -554,18 +554,20 @@ unsafe fn direct_tile_avx512(
     let mut a = [_mm512_setzero_ps(); TILE];
     let xp = xp.as_ptr();
     let wg = unsafe { w.as_ptr().add(g * LANES) };
+    // A kernel row's taps and channels are `k·cin` consecutive floats of the channels-last
+    // input and `k·cin` consecutive rows of the weights: one loop over them (`q = kx·cin + c`,
+    // the order of a loop over kx, then c).
+    let run = k * cin;
     for ky in 0..k {
-        for kx in 0..k {
-            let xo = ky * geo.row_stride + kx * cin;
-            let wr = unsafe { wg.add((ky * k + kx) * cin * cout) };
-            let xs: [*const f32; TILE] = std::array::from_fn(|j| unsafe { xp.add(offs[j] + xo) });
-            for c in 0..cin {
-                // SAFETY: within `w` and the tile's reach in `xp` (asserted above).
-                let wv = unsafe { _mm512_loadu_ps(wr.add(c * cout)) };
-                for j in 0..TILE {
-                    let x = unsafe { *xs[j].add(c) };
-                    a[j] = _mm512_fmadd_ps(_mm512_set1_ps(x), wv, a[j]);
-                }
+        let xo = ky * geo.row_stride;
+        let wr = unsafe { wg.add(ky * run * cout) };
+        let xs: [*const f32; TILE] = std::array::from_fn(|j| unsafe { xp.add(offs[j] + xo) });
+        for q in 0..run {
+            // SAFETY: within `w` and the tile's reach in `xp` (asserted above).
+            let wv = unsafe { _mm512_loadu_ps(wr.add(q * cout)) };
+            for j in 0..TILE {
+                let x = unsafe { *xs[j].add(q) };
+                a[j] = _mm512_fmadd_ps(_mm512_set1_ps(x), wv, a[j]);
             }
         }
     }
