@@ -47,12 +47,29 @@ const BLOCK_MIN_ROWS: usize = 256;
 /// sixteen burn rows read side by side.
 const LAYOUT_BLOCK: usize = 16;
 
-/// burn's convolution weights `[cout][cin][area]` (area = k·k taps), each output's scaled by
-/// `scale[o]`, in the host's layout `[area·cin][cout]` (row `tap·cin + c`).
+/// Calls `f(host, burn, o)` for every weight of a `cout × cin × area` convolution (area = k·k
+/// taps): its index in the host's layout `[area·cin][cout]` (row `tap·cin + c`), its index in
+/// burn's `[cout][cin][area]`, and its output channel.
 ///
-/// Blocked by [`LAYOUT_BLOCK`] outputs: each destination row's block is one cache line,
-/// and the block's source rows are read in order (a value at a time they were read, or
-/// written, a whole row apart: 10 ms for `camera`'s 1.5 M weights, once per training step).
+/// Blocked by [`LAYOUT_BLOCK`] outputs: each host-layout row's block is one cache line, and
+/// the block's burn rows are visited in order (a value at a time, a whole row apart, the
+/// copy of `camera`'s 1.5 M weights took 10 ms, once per training step).
+fn layout_pairs(cout: usize, cin: usize, area: usize, mut f: impl FnMut(usize, usize, usize)) {
+    for o0 in (0..cout).step_by(LAYOUT_BLOCK) {
+        let o1 = (o0 + LAYOUT_BLOCK).min(cout);
+        for c in 0..cin {
+            for t in 0..area {
+                let row = (t * cin + c) * cout;
+                for o in o0..o1 {
+                    f(row + o, (o * cin + c) * area + t, o);
+                }
+            }
+        }
+    }
+}
+
+/// burn's convolution weights `[cout][cin][area]`, each output's scaled by `scale[o]`, in the
+/// host's layout `[area·cin][cout]`.
 pub(super) fn host_layout(
     weight: &[f32],
     cout: usize,
@@ -62,17 +79,7 @@ pub(super) fn host_layout(
 ) -> Vec<f32> {
     assert_eq!(weight.len(), cout * cin * area, "weights [cout][cin][area]");
     let mut w = vec![0.0f32; weight.len()];
-    for o0 in (0..cout).step_by(LAYOUT_BLOCK) {
-        let o1 = (o0 + LAYOUT_BLOCK).min(cout);
-        for c in 0..cin {
-            for t in 0..area {
-                let row = (t * cin + c) * cout;
-                for (o, dst) in (o0..o1).zip(&mut w[row + o0..row + o1]) {
-                    *dst = weight[(o * cin + c) * area + t] * scale[o];
-                }
-            }
-        }
-    }
+    layout_pairs(cout, cin, area, |h, b, o| w[h] = weight[b] * scale[o]);
     w
 }
 
@@ -81,17 +88,7 @@ pub(super) fn host_layout(
 pub(super) fn burn_layout(w: &[f32], cout: usize, cin: usize, area: usize) -> Vec<f32> {
     assert_eq!(w.len(), cout * cin * area, "weights [area·cin][cout]");
     let mut out = vec![0.0f32; w.len()];
-    for o0 in (0..cout).step_by(LAYOUT_BLOCK) {
-        let o1 = (o0 + LAYOUT_BLOCK).min(cout);
-        for c in 0..cin {
-            for t in 0..area {
-                let row = (t * cin + c) * cout;
-                for (o, v) in (o0..o1).zip(&w[row + o0..row + o1]) {
-                    out[(o * cin + c) * area + t] = *v;
-                }
-            }
-        }
-    }
+    layout_pairs(cout, cin, area, |h, b, _| out[b] = w[h]);
     out
 }
 
