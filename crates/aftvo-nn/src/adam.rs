@@ -49,6 +49,13 @@ impl FusedAdam {
     pub fn init(self) -> ModuleOptimizer {
         ModuleOptimizer::from(self)
     }
+
+    /// Whether the update of an f32 parameter on `device` runs fused. burn hands an optimizer
+    /// a parameter without its autodiff wrapper (`Tensor::inner`), so a model trained on
+    /// `Device::flex().autodiff()` has its parameters on `Device::flex()`.
+    pub fn fuses(device: &Device) -> bool {
+        *device == Device::flex()
+    }
 }
 
 impl std::fmt::Debug for FusedAdam {
@@ -71,7 +78,7 @@ impl Optimizer for FusedAdam {
         grad: Tensor<D>,
         state: Option<Self::State<D>>,
     ) -> (Tensor<D>, Option<Self::State<D>>) {
-        let host = tensor.device() == Device::flex()
+        let host = FusedAdam::fuses(&tensor.device())
             && tensor.dtype() == DType::F32
             && grad.dtype() == DType::F32
             && state.as_ref().is_none_or(|s| {

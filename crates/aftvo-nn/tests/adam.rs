@@ -69,6 +69,9 @@ fn max_rel_diff(a: &[f32], b: &[f32]) -> f32 {
 #[test]
 fn fused_adam_steps_as_burns_adam() {
     let device = Device::flex().autodiff();
+    // The parameters reach the optimizer on the device where the update runs fused.
+    let inner = layer(&device).weight.val().inner().device();
+    assert!(FusedAdam::fuses(&inner), "{inner:?}");
     let start = values(&layer(&device));
     let burn_adam = || AdamConfig::new().with_beta_1(0.8).with_beta_2(0.99).init();
     let fused = || FusedAdam::new(0.8, 0.99, 1e-5).init();
