@@ -9,6 +9,7 @@
 //! it hands the step to burn's `Adam`. Its state is burn's [`AdamState`], so its checkpoints are
 //! burn's Adam's and either loads the other's (`tests/adam.rs`).
 
+use crate::reference::floats;
 use burn::optim::{
     Adam, AdamConfig, AdamState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer,
 };
@@ -56,70 +57,7 @@ impl FusedAdam {
     pub fn fuses(device: &Device) -> bool {
         *device == Device::flex()
     }
-}
 
-impl std::fmt::Debug for FusedAdam {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("FusedAdam")
-            .field("beta_1", &self.beta_1)
-            .field("beta_2", &self.beta_2)
-            .field("epsilon", &self.epsilon)
-            .finish()
-    }
-}
-
-impl Optimizer for FusedAdam {
-    type State<const D: usize> = AdamState<D>;
-
-    fn step<const D: usize>(
-        &self,
-        lr: LearningRate,
-        tensor: Tensor<D>,
-        grad: Tensor<D>,
-        state: Option<Self::State<D>>,
-    ) -> (Tensor<D>, Option<Self::State<D>>) {
-        let host = FusedAdam::fuses(&tensor.device())
-            && tensor.dtype() == DType::F32
-            && grad.dtype() == DType::F32
-            && state.as_ref().is_none_or(|s| {
-                s.momentum.max_moment_2.is_none()
-                    && s.momentum.moment_1.dtype() == DType::F32
-                    && s.momentum.moment_2.dtype() == DType::F32
-            });
-        if !host {
-            return self.burn.step(lr, tensor, grad, state);
-        }
-        let device = tensor.device();
-        let shape = tensor.shape();
-        let read = |t: Tensor<D>| -> Vec<f32> {
-            t.into_data()
-                .try_into_vec::<f32>()
-                .expect("an f32 tensor on the CPU")
-        };
-        let mut p = read(tensor);
-        let g = read(grad);
-        let (time, mut m, mut v) = match state {
-            Some(s) => (
-                s.momentum.time + 1,
-                read(s.momentum.moment_1),
-                read(s.momentum.moment_2),
-            ),
-            None => (1, vec![0.0f32; p.len()], vec![0.0f32; p.len()]),
-        };
-        self.update(lr, time, &mut p, &g, &mut m, &mut v);
-        let tensor = |values: Vec<f32>| {
-            Tensor::<D>::from_data(TensorData::new(values, shape.clone()), &device)
-        };
-        let momentum = AdaptiveMomentumState::new(time, tensor(m), tensor(v));
-        (tensor(p), Some(AdamState::new(momentum)))
-    }
-
-    fn to_device<const D: usize>(state: Self::State<D>, device: &Device) -> Self::State<D> {
-        <Adam as Optimizer>::to_device(state, device)
-    }
-}
-
-impl FusedAdam {
     /// burn's `AdaptiveMomentum::transform` and `Adam::step` on the values, in their order of
     /// operations. On the first step burn sets the moments to `(1 − β) g` and `(1 − β) g²`:
     /// the same floats as the update from zero moments (`0 · β + x = x` exactly).
@@ -157,5 +95,62 @@ impl FusedAdam {
                 .zip(v.par_chunks_mut(CHUNK))
                 .for_each(run);
         }
+    }
+}
+
+impl std::fmt::Debug for FusedAdam {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FusedAdam")
+            .field("beta_1", &self.beta_1)
+            .field("beta_2", &self.beta_2)
+            .field("epsilon", &self.epsilon)
+            .finish()
+    }
+}
+
+impl Optimizer for FusedAdam {
+    type State<const D: usize> = AdamState<D>;
+
+    fn step<const D: usize>(
+        &self,
+        lr: LearningRate,
+        tensor: Tensor<D>,
+        grad: Tensor<D>,
+        state: Option<Self::State<D>>,
+    ) -> (Tensor<D>, Option<Self::State<D>>) {
+        let device = tensor.device();
+        let host = FusedAdam::fuses(&device)
+            && tensor.dtype() == DType::F32
+            && grad.dtype() == DType::F32
+            && state.as_ref().is_none_or(|s| {
+                s.momentum.max_moment_2.is_none()
+                    && s.momentum.moment_1.dtype() == DType::F32
+                    && s.momentum.moment_2.dtype() == DType::F32
+            });
+        if !host {
+            return self.burn.step(lr, tensor, grad, state);
+        }
+        let shape = tensor.shape();
+        let read = |t: Tensor<D>| floats(t).expect("an f32 tensor on the CPU");
+        let mut p = read(tensor);
+        let g = read(grad);
+        let (time, mut m, mut v) = match state {
+            Some(s) => (
+                s.momentum.time + 1,
+                read(s.momentum.moment_1),
+                read(s.momentum.moment_2),
+            ),
+            None => (1, vec![0.0f32; p.len()], vec![0.0f32; p.len()]),
+        };
+        self.update(lr, time, &mut p, &g, &mut m, &mut v);
+        let tensor = |values: Vec<f32>| {
+            Tensor::<D>::from_data(TensorData::new(values, shape.clone()), &device)
+        };
+        let momentum = AdaptiveMomentumState::new(time, tensor(m), tensor(v));
+        (tensor(p), Some(AdamState::new(momentum)))
+    }
+
+    fn to_device<const D: usize>(state: Self::State<D>, device: &Device) -> Self::State<D> {
+        <Adam as Optimizer>::to_device(state, device)
     }
 }
