@@ -6,10 +6,19 @@ use burn::nn::{Linear, LinearConfig};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 
-/// A linear layer large enough (300 × 70 weights) for the fused update's parallel chunks.
+/// A linear layer large enough (300 × 70 weights) for the fused update's parallel chunks, drawn
+/// with seed 7. The device's generator is shared by the tests' threads, and burn draws a
+/// parameter at its first use: both happen under one lock.
 fn layer(device: &Device) -> Linear {
+    static RNG_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _g = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     device.seed(7);
-    LinearConfig::new(300, 70).init(device)
+    let layer = LinearConfig::new(300, 70).init(device);
+    let _ = layer.weight.val();
+    if let Some(b) = &layer.bias {
+        let _ = b.val();
+    }
+    layer
 }
 
 /// The gradients of a loss of `model` that changes with `step` (so that the moments move).

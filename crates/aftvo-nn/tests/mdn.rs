@@ -15,6 +15,10 @@ use aftvo_sim::synth::{Preset, SynthOptions, generate};
 use burn::tensor::{Device, Tensor, TensorData};
 use std::path::{Path, PathBuf};
 
+/// Held by every test that draws from the flex device's random numbers (a network's initial
+/// weights among them): the device's generator is the process's, shared by the tests' threads,
+/// and a draw between another test's `seed` and its network's first use changed that network
+/// (seen once in CI: `micro_batches_take_the_whole_batchs_step` 0.31 off).
 static RNG_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn lock() -> std::sync::MutexGuard<'static, ()> {
@@ -47,6 +51,7 @@ fn fixture_input(dev: &Device) -> Tensor<4> {
 
 #[test]
 fn pytorch_flownets_checkpoints_load_and_match_pytorch_outputs() {
+    let _g = lock();
     let doc: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(data_dir().join("flownets_tiny.json")).unwrap(),
     )
@@ -86,6 +91,7 @@ fn pytorch_flownets_checkpoints_load_and_match_pytorch_outputs() {
 
 #[test]
 fn a_mismatched_checkpoint_is_an_error_that_names_the_key() {
+    let _g = lock();
     let dev = Device::flex();
     // Width ×1/16 against a ×1/32 checkpoint: shapes differ.
     let mut wide = fixture_cfg(false);
@@ -391,6 +397,7 @@ fn the_model_fits_the_motion_of_its_training_frames() {
 
 #[test]
 fn the_camera_code_tells_cameras_apart_and_unknown_cameras_are_named() {
+    let _g = lock();
     use aftvo_nn::mdn::model::{CameraCode, MdnVo};
     let dev = Device::flex();
     dev.seed(3);
