@@ -11,8 +11,8 @@
 //! product per block; the weights are flattened once, with batch norm's running statistics
 //! folded into them and the bias; the bias and LeakyReLU are applied to each block of output as
 //! soon as it is computed; the maps' buffers are kept per thread. conv1 (6 input channels, the
-//! largest im2col) is computed directly, without im2col, by an AVX-512 kernel where the CPU has
-//! it (`DIRECT_MAX_WEIGHTS`). The LSTM and the mixture head run here too ([`HostRecurrent`]):
+//! largest im2col) and conv2 are computed directly, without im2col, by an AVX-512 kernel where
+//! the CPU has it (`DIRECT_MAX_WEIGHTS`). The LSTM and the mixture head run here too ([`HostRecurrent`]):
 //! every step's input projection in one product, then the steps.
 //!
 //! The same arithmetic as [`MdnVo::features`] at inference (batch norm with its running
@@ -280,9 +280,10 @@ impl HostConv {
     }
 
     /// The convolution computed directly on a zero-padded copy of the input: tiles of
-    /// [`TILE`] output pixels × 16 output channels accumulated in registers over the kernel's
-    /// `k·k·C_in` weights, each weight vector read once per tile ([`direct_tile`]), into `y`
-    /// (every value written).
+    /// [`TILE`] output pixels × 16 output channels (× 32 where they come in multiples of 32)
+    /// accumulated in registers over the kernel's `k·k·C_in` weights, each weight vector read
+    /// once per tile ([`direct_tile_avx512`]), bias and LeakyReLU applied as each tile is
+    /// stored, into `y` (every value written).
     #[allow(clippy::too_many_arguments)]
     fn forward_direct(
         &self,
@@ -304,40 +305,27 @@ impl HostConv {
                 xp[dst..dst + w * cin].copy_from_slice(&x[src..src + w * cin]);
             }
         }
-        let rows = n * ho * wo;
-        let at = |row: usize| {
-            let img = row / (ho * wo);
-            let oy = (row / wo) % ho;
-            let ox = row % wo;
-            ((img * hp + oy * s) * wp + ox * s) * cin
-        };
+        // Each output pixel's receptive field: the offset of its first value in `xp`.
+        let mut at = Vec::with_capacity(n * ho * wo);
+        for img in 0..n {
+            for oy in 0..ho {
+                let row = (img * hp + oy * s) * wp;
+                at.extend((0..wo).map(|ox| (row + ox * s) * cin));
+            }
+        }
         let geometry = Geometry {
             k,
             cin,
             cout,
             row_stride: wp * cin,
         };
-        for r0 in (0..rows).step_by(TILE) {
-            let m = TILE.min(rows - r0);
-            // A partial tile repeats its last pixel; only its `m` rows are stored.
-            let offs: [usize; TILE] = std::array::from_fn(|j| at(r0 + j.min(m - 1)));
-            for g in 0..cout / LANES {
-                let mut acc = [[0.0f32; LANES]; TILE];
-                // SAFETY: the AVX-512 kernel runs only where `AVX512` detected the features;
-                // every offset plus the kernel's reach (`(k − 1)·row_stride + k·cin`) lies
-                // inside the padded map `xp`, and the weights are `[k·k·cin][cout]`.
-                unsafe { direct_tile_avx512(&xp, &offs, &self.w, g, &geometry, &mut acc) };
-                for (j, a) in acc.iter().enumerate().take(m) {
-                    let out =
-                        &mut y[(r0 + j) * cout + g * LANES..(r0 + j) * cout + (g + 1) * LANES];
-                    out.copy_from_slice(a);
-                }
-            }
+        let epilogue = |row: &mut [f32]| self.epilogue(row);
+        if cout.is_multiple_of(2 * LANES) {
+            direct_tiles::<TILE, 2>(&xp, &self.w, &geometry, &at, &epilogue, y);
+        } else {
+            direct_tiles::<TILE, 1>(&xp, &self.w, &geometry, &at, &epilogue, y);
         }
         recycle(xp);
-        for row in y.chunks_exact_mut(cout) {
-            self.epilogue(row);
-        }
     }
 
     /// The im2col rows `r0..` (as many as `col` holds, `k·k·cin` each) of channels-last maps
@@ -492,12 +480,14 @@ const LANES: usize = 16;
 /// Output pixels per tile of the direct kernel: 8 accumulators of 16 channels.
 const TILE: usize = 8;
 
-/// Largest weight count (`k·k·C_in·C_out`) computed by the direct kernel: conv1 of the CPU
-/// configurations. Measured per layer (`aftvo bench mdn --config camera`, 32 pairs on one core,
-/// five runs): conv1 (4704 weights, 6 input channels, whose im2col is the largest) took 3.7–4.0
-/// ms directly against 5.0–5.5 by im2col and `gemm`; conv2 (12 800) came out either way by up
-/// to 15 % from run to run, and `gemm` was 5–45 % faster on the deeper layers.
-const DIRECT_MAX_WEIGHTS: usize = 8 * 1024;
+/// Largest weight count (`k·k·C_in·C_out`) computed by the direct kernel: conv1 and conv2 of the
+/// CPU configurations. Measured per layer (`aftvo bench mdn`, 32 pairs on one core, best of
+/// five): conv1 (4704 weights, 6 input channels, whose im2col is the largest) took 0.57–0.88 of
+/// im2col and `gemm`'s time at 80 × 45 and 0.63–0.73 at 160 × 90 (2026-12-22); conv2 (12 800,
+/// 32 output channels: two vectors per tile) 0.85–1.08, median 0.90, over six runs of both
+/// sizes (with one vector per tile it had been 1.03–1.08); `gemm` was 5–45 % faster on the
+/// deeper layers.
+const DIRECT_MAX_WEIGHTS: usize = 16 * 1024;
 
 /// Whether this CPU has AVX-512F (detected once; the portable build targets baseline x86-64).
 static AVX512: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
@@ -511,7 +501,48 @@ static AVX512: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
     }
 });
 
-/// The shape [`direct_tile`] reads.
+/// The direct convolution's tiles over the output pixels whose receptive fields start at
+/// `at` in the padded map `xp`: `T` pixels × `G` vectors of 16 output channels each, into `y`
+/// (`[pixels][cout]`, every value written), `epilogue` applied to each pixel's row of channels
+/// once the tile has written it.
+fn direct_tiles<const T: usize, const G: usize>(
+    xp: &[f32],
+    w: &[f32],
+    geo: &Geometry,
+    at: &[usize],
+    epilogue: &dyn Fn(&mut [f32]),
+    y: &mut [f32],
+) {
+    let (rows, cout) = (at.len(), geo.cout);
+    assert!(
+        cout.is_multiple_of(G * LANES),
+        "whole groups of output channels"
+    );
+    assert_eq!(y.len(), rows * cout, "output map size");
+    for r0 in (0..rows).step_by(T) {
+        let m = T.min(rows - r0);
+        // A partial tile repeats its last pixel; only its `m` rows are stored.
+        let offs: [usize; T] = std::array::from_fn(|j| at[r0 + j.min(m - 1)]);
+        for g in 0..cout / (G * LANES) {
+            let mut acc = [[[0.0f32; LANES]; G]; T];
+            // SAFETY: the AVX-512 kernel runs only where `AVX512` detected the features;
+            // every offset plus the kernel's reach (`(k − 1)·row_stride + k·cin`) lies
+            // inside the padded map `xp`, and the weights are `[k·k·cin][cout]`.
+            unsafe { direct_tile_avx512::<T, G>(xp, &offs, w, g, geo, &mut acc) };
+            for (j, a) in acc.iter().enumerate().take(m) {
+                let c0 = (r0 + j) * cout + g * G * LANES;
+                for (v, a) in a.iter().enumerate() {
+                    y[c0 + v * LANES..c0 + (v + 1) * LANES].copy_from_slice(a);
+                }
+            }
+        }
+        for row in y[r0 * cout..(r0 + m) * cout].chunks_exact_mut(cout) {
+            epilogue(row);
+        }
+    }
+}
+
+/// The shape [`direct_tile_avx512`] reads.
 struct Geometry {
     k: usize,
     cin: usize,
@@ -520,22 +551,23 @@ struct Geometry {
     row_stride: usize,
 }
 
-/// One tile of the direct convolution: `acc[j][l] = Σ x[offs[j] + ky·row_stride + kx·cin + c]
-/// · w[(ky·k + kx)·cin + c][16·g + l]`, on AVX-512: 8 accumulator registers, each weight vector
-/// loaded once per tile and each input value broadcast.
+/// One tile of the direct convolution: `acc[j][v][l] = Σ x[offs[j] + ky·row_stride + kx·cin +
+/// c] · w[(ky·k + kx)·cin + c][16·(G·g + v) + l]`, on AVX-512: `8·G` accumulator registers, each
+/// weight vector loaded once per tile and each input value broadcast once for its `G` vectors
+/// (8 FMAs per 9 loads at `G = 1`, 16 per 10 at `G = 2`).
 ///
 /// # Safety
 /// The CPU must have AVX-512F. Every `offs[j] + (k − 1)·row_stride + k·cin` must be within
-/// `xp`, and `w` must hold `k·k·cin` rows of `cout ≥ 16·(g + 1)` weights (asserted).
+/// `xp`, and `w` must hold `k·k·cin` rows of `cout ≥ 16·G·(g + 1)` weights (asserted).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn direct_tile_avx512(
+unsafe fn direct_tile_avx512<const T: usize, const G: usize>(
     xp: &[f32],
-    offs: &[usize; TILE],
+    offs: &[usize; T],
     w: &[f32],
     g: usize,
     geo: &Geometry,
-    acc: &mut [[f32; LANES]; TILE],
+    acc: &mut [[[f32; LANES]; G]; T],
 ) {
     use std::arch::x86_64::*;
     let (k, cin, cout) = (geo.k, geo.cin, geo.cout);
@@ -545,12 +577,12 @@ unsafe fn direct_tile_avx512(
         "tile inside the map"
     );
     assert!(
-        w.len() >= k * k * cin * cout && cout >= LANES * (g + 1),
+        w.len() >= k * k * cin * cout && cout >= G * LANES * (g + 1),
         "weights"
     );
-    let mut a = [_mm512_setzero_ps(); TILE];
+    let mut a = [[_mm512_setzero_ps(); G]; T];
     let xp = xp.as_ptr();
-    let wg = unsafe { w.as_ptr().add(g * LANES) };
+    let wg = unsafe { w.as_ptr().add(g * G * LANES) };
     // A kernel row's taps and channels are `k·cin` consecutive floats of the channels-last
     // input and `k·cin` consecutive rows of the weights: one loop over them (`q = kx·cin + c`,
     // the order of a loop over kx, then c).
@@ -558,31 +590,38 @@ unsafe fn direct_tile_avx512(
     for ky in 0..k {
         let xo = ky * geo.row_stride;
         let wr = unsafe { wg.add(ky * run * cout) };
-        let xs: [*const f32; TILE] = std::array::from_fn(|j| unsafe { xp.add(offs[j] + xo) });
+        let xs: [*const f32; T] = std::array::from_fn(|j| unsafe { xp.add(offs[j] + xo) });
         for q in 0..run {
             // SAFETY: within `w` and the tile's reach in `xp` (asserted above).
-            let wv = unsafe { _mm512_loadu_ps(wr.add(q * cout)) };
-            for j in 0..TILE {
-                let x = unsafe { *xs[j].add(q) };
-                a[j] = _mm512_fmadd_ps(_mm512_set1_ps(x), wv, a[j]);
+            let mut wv = [_mm512_setzero_ps(); G];
+            for (v, wv) in wv.iter_mut().enumerate() {
+                *wv = unsafe { _mm512_loadu_ps(wr.add(q * cout + v * LANES)) };
+            }
+            for j in 0..T {
+                let x = _mm512_set1_ps(unsafe { *xs[j].add(q) });
+                for v in 0..G {
+                    a[j][v] = _mm512_fmadd_ps(x, wv[v], a[j][v]);
+                }
             }
         }
     }
-    for j in 0..TILE {
-        // SAFETY: `acc[j]` holds 16 floats.
-        unsafe { _mm512_storeu_ps(acc[j].as_mut_ptr(), a[j]) };
+    for j in 0..T {
+        for v in 0..G {
+            // SAFETY: `acc[j][v]` holds 16 floats.
+            unsafe { _mm512_storeu_ps(acc[j][v].as_mut_ptr(), a[j][v]) };
+        }
     }
 }
 
 /// Elsewhere [`AVX512`] is false and the direct kernel never runs.
 #[cfg(not(target_arch = "x86_64"))]
-unsafe fn direct_tile_avx512(
+unsafe fn direct_tile_avx512<const T: usize, const G: usize>(
     _: &[f32],
-    _: &[usize; TILE],
+    _: &[usize; T],
     _: &[f32],
     _: usize,
     _: &Geometry,
-    _: &mut [[f32; LANES]; TILE],
+    _: &mut [[[f32; LANES]; G]; T],
 ) {
     unreachable!("the direct kernel is AVX-512's")
 }
@@ -1043,5 +1082,68 @@ impl HostRecurrent {
             }));
         }
         (mix, out_states)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A convolution of random weights (`[k·k·cin][cout]`) and biases.
+    fn conv(k: usize, stride: usize, pad: usize, cin: usize, cout: usize) -> HostConv {
+        let r = |i: usize, f: f32| (i as f32 * f).sin() * 0.3;
+        HostConv {
+            k,
+            stride,
+            pad,
+            cin,
+            cout,
+            w: (0..k * k * cin * cout).map(|i| r(i, 0.37)).collect(),
+            b: (0..cout).map(|i| r(i, 1.3)).collect(),
+            leaky: true,
+        }
+    }
+
+    /// The direct kernel (one and two vectors of output channels per tile) computes im2col and
+    /// `gemm`'s convolution: kernels of 3, 5 and 7, strides 1 and 2, pixel counts no tile of 8
+    /// divides.
+    #[test]
+    fn the_direct_kernel_is_the_im2col_product() {
+        if !*AVX512 {
+            eprintln!("skipped: this CPU has no AVX-512 (the direct kernel never runs)");
+            return;
+        }
+        for (k, s, p, cin, cout, h, w) in [
+            (7, 2, 3, 6, 16, 19, 23),
+            (5, 2, 2, 16, 32, 13, 17),
+            (3, 1, 1, 32, 64, 7, 9),
+            (3, 2, 1, 24, 48, 6, 11),
+            (3, 1, 1, 8, 16, 5, 3),
+        ] {
+            let c = conv(k, s, p, cin, cout);
+            let n = 2;
+            let x: Vec<f32> = (0..n * h * w * cin)
+                .map(|i| ((i as f32) * 0.011).cos())
+                .collect();
+            let (ho, wo) = c.out_size(h, w);
+            let mut by_gemm = vec![f32::NAN; n * ho * wo * cout];
+            let mut direct = vec![f32::NAN; n * ho * wo * cout];
+            c.forward_gemm(&x, n, h, w, ho, wo, &mut by_gemm);
+            c.forward_direct(&x, n, h, w, ho, wo, &mut direct);
+            assert!(
+                direct.iter().all(|v| v.is_finite()),
+                "k {k} stride {s}: every output written"
+            );
+            let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let worst = by_gemm
+                .iter()
+                .zip(&direct)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(
+                scale > 0.1 && worst <= 1e-5 * scale,
+                "k {k} stride {s} cin {cin} cout {cout}: {worst} off (outputs up to {scale})"
+            );
+        }
     }
 }
