@@ -17,8 +17,11 @@ use nalgebra::Vector6;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
-/// Frame pairs per encoder batch at inference.
-pub const CHUNK: usize = 32;
+/// Frame pairs per encoder batch at inference, a batch per thread. Two threads' chunks of 32
+/// pairs at 160 × 90 (11 MB of input, as much again padded, 7 MB out of conv1 each) overflow
+/// the 32 MB L3 cache together: in a fast hour (2026-12-22) chunks of 8 predicted 1.5–1.6× the
+/// pairs per second of chunks of 32 at 160 × 90 and 1.3× at 80 × 45 (docs/performance.md).
+pub const CHUNK: usize = 8;
 
 /// One predicted pair.
 #[derive(Debug, Clone)]

@@ -157,7 +157,7 @@ impl burn::module::ModuleMapper for GradOf<'_> {
 pub struct Throughput {
     /// Training: frame pairs per second (batch of `batch_size` clips × `clip_len` pairs, Adam).
     pub train_pairs_per_s: f64,
-    /// Prediction: frame pairs per second (encoder in chunks of 32, LSTM over the stream), as
+    /// Prediction: frame pairs per second (encoder in chunks of [`super::predict::CHUNK`] pairs, LSTM over the stream), as
     /// `predict_stream` computes it (on the host where the device is burn's CPU backend).
     pub predict_pairs_per_s: f64,
     /// The same prediction by burn's own forward pass, where the host computes it (None
@@ -166,7 +166,7 @@ pub struct Throughput {
     /// Milliseconds to copy the model's weights for the host ([`super::host::HostMdn::new`]),
     /// once per predicted stream (None: the host does not compute).
     pub host_copy_ms: Option<f64>,
-    /// The host encoder's convolutions on one chunk of 32 pairs, one thread, by both methods
+    /// The host encoder's convolutions on 32 pairs, one thread, by both methods
     /// (empty where the host does not compute the encoder).
     pub host_layers: Vec<super::host::LayerTime>,
     /// Each frame's time from its arrival to its Measurement, streaming one camera frame by
@@ -179,6 +179,10 @@ pub struct Throughput {
     /// Pairs predicted.
     pub predict_pairs: usize,
 }
+
+/// Pairs of [`throughput`]'s per-layer times ([`super::host::HostMdn::layer_times`]): 32, as the
+/// figures in docs/performance.md.
+const LAYER_PAIRS: usize = 32;
 
 /// Frames streamed by [`throughput`]'s latency measurement.
 const STREAM_FRAMES: usize = 100;
@@ -289,7 +293,7 @@ pub fn throughput(
     }
     let train = (steps * b * l) as f64 / t0.elapsed().as_secs_f64();
     let inf = model.valid();
-    let frames = random(6 * h * w * super::predict::CHUNK);
+    let frames = random(6 * h * w * LAYER_PAIRS.max(super::predict::CHUNK));
     // As `predict_stream`: chunks of the stream's pairs in parallel, then the LSTM; the host's
     // copy of the weights (made once per stream there) is timed apart.
     let t0 = std::time::Instant::now();
@@ -319,7 +323,7 @@ pub fn throughput(
     let predict_burn = host.as_ref().map(|_| predict_with(None)).transpose()?;
     let host_layers = host
         .as_ref()
-        .map(|h| h.layer_times(&frames, super::predict::CHUNK, 5))
+        .map(|h| h.layer_times(&frames, LAYER_PAIRS, 5))
         .unwrap_or_default();
     let stream_frame = frame_latency(&inf, cfg, STREAM_FRAMES, false, device)?;
     let stream_frame_burn = host
