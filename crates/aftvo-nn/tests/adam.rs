@@ -14,10 +14,7 @@ fn layer(device: &Device) -> Linear {
     let _g = RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     device.seed(7);
     let layer = LinearConfig::new(300, 70).init(device);
-    let _ = layer.weight.val();
-    if let Some(b) = &layer.bias {
-        let _ = b.val();
-    }
+    burn::module::Module::visit(&layer, &mut aftvo_nn::mdn::train::Materialise);
     layer
 }
 

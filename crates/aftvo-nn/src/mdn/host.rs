@@ -12,8 +12,8 @@
 //! folded into them and the bias; the bias and LeakyReLU are applied to each block of output as
 //! soon as it is computed; the maps' buffers are kept per thread. conv1 (6 input channels, the
 //! largest im2col) and conv2 are computed directly, without im2col, by an AVX-512 kernel where
-//! the CPU has it (`DIRECT_MAX_WEIGHTS`). The LSTM and the mixture head run here too ([`HostRecurrent`]):
-//! every step's input projection in one product, then the steps.
+//! the CPU has it (`DIRECT_MAX_WEIGHTS`). The LSTM and the mixture head run here too
+//! ([`HostRecurrent`]): every step's input projection in one product, then the steps.
 //!
 //! The same arithmetic as [`MdnVo::features`] at inference (batch norm with its running
 //! statistics) and [`MdnVo::recurrent`], in another summation order: `tests/mdn.rs` holds the
@@ -319,13 +319,52 @@ impl HostConv {
             cout,
             row_stride: wp * cin,
         };
-        let epilogue = |row: &mut [f32]| self.epilogue(row);
         if cout.is_multiple_of(2 * LANES) {
-            direct_tiles::<TILE, 2>(&xp, &self.w, &geometry, &at, &epilogue, y);
+            self.direct_tiles::<2>(&xp, &geometry, &at, y);
         } else {
-            direct_tiles::<TILE, 1>(&xp, &self.w, &geometry, &at, &epilogue, y);
+            self.direct_tiles::<1>(&xp, &geometry, &at, y);
         }
         recycle(xp);
+    }
+
+    /// The direct convolution's tiles over the output pixels whose receptive fields start at
+    /// `at` in the padded map `xp`: [`TILE`] pixels × `G` vectors of 16 output channels each,
+    /// into `y` (`[pixels][cout]`, every value written), the epilogue applied to each pixel's
+    /// row of channels once the tile has written it.
+    fn direct_tiles<const G: usize>(
+        &self,
+        xp: &[f32],
+        geo: &Geometry,
+        at: &[usize],
+        y: &mut [f32],
+    ) {
+        let (rows, cout) = (at.len(), self.cout);
+        assert!(
+            cout.is_multiple_of(G * LANES),
+            "whole groups of output channels"
+        );
+        assert_eq!(y.len(), rows * cout, "output map size");
+        for r0 in (0..rows).step_by(TILE) {
+            let m = TILE.min(rows - r0);
+            // A partial tile repeats its last pixel; only its `m` rows are stored.
+            let offs: [usize; TILE] = std::array::from_fn(|j| at[r0 + j.min(m - 1)]);
+            for g in 0..cout / (G * LANES) {
+                let mut acc = [[[0.0f32; LANES]; G]; TILE];
+                // SAFETY: the AVX-512 kernel runs only where `AVX512` detected the features;
+                // every offset plus the kernel's reach (`(k − 1)·row_stride + k·cin`) lies
+                // inside the padded map `xp`, and the weights are `[k·k·cin][cout]`.
+                unsafe { direct_tile_avx512::<G>(xp, &offs, &self.w, g, geo, &mut acc) };
+                for (j, a) in acc.iter().enumerate().take(m) {
+                    let c0 = (r0 + j) * cout + g * G * LANES;
+                    for (v, a) in a.iter().enumerate() {
+                        y[c0 + v * LANES..c0 + (v + 1) * LANES].copy_from_slice(a);
+                    }
+                }
+            }
+            for row in y[r0 * cout..(r0 + m) * cout].chunks_exact_mut(cout) {
+                self.epilogue(row);
+            }
+        }
     }
 
     /// The im2col rows `r0..` (as many as `col` holds, `k·k·cin` each) of channels-last maps
@@ -501,47 +540,6 @@ static AVX512: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
     }
 });
 
-/// The direct convolution's tiles over the output pixels whose receptive fields start at
-/// `at` in the padded map `xp`: `T` pixels × `G` vectors of 16 output channels each, into `y`
-/// (`[pixels][cout]`, every value written), `epilogue` applied to each pixel's row of channels
-/// once the tile has written it.
-fn direct_tiles<const T: usize, const G: usize>(
-    xp: &[f32],
-    w: &[f32],
-    geo: &Geometry,
-    at: &[usize],
-    epilogue: &dyn Fn(&mut [f32]),
-    y: &mut [f32],
-) {
-    let (rows, cout) = (at.len(), geo.cout);
-    assert!(
-        cout.is_multiple_of(G * LANES),
-        "whole groups of output channels"
-    );
-    assert_eq!(y.len(), rows * cout, "output map size");
-    for r0 in (0..rows).step_by(T) {
-        let m = T.min(rows - r0);
-        // A partial tile repeats its last pixel; only its `m` rows are stored.
-        let offs: [usize; T] = std::array::from_fn(|j| at[r0 + j.min(m - 1)]);
-        for g in 0..cout / (G * LANES) {
-            let mut acc = [[[0.0f32; LANES]; G]; T];
-            // SAFETY: the AVX-512 kernel runs only where `AVX512` detected the features;
-            // every offset plus the kernel's reach (`(k − 1)·row_stride + k·cin`) lies
-            // inside the padded map `xp`, and the weights are `[k·k·cin][cout]`.
-            unsafe { direct_tile_avx512::<T, G>(xp, &offs, w, g, geo, &mut acc) };
-            for (j, a) in acc.iter().enumerate().take(m) {
-                let c0 = (r0 + j) * cout + g * G * LANES;
-                for (v, a) in a.iter().enumerate() {
-                    y[c0 + v * LANES..c0 + (v + 1) * LANES].copy_from_slice(a);
-                }
-            }
-        }
-        for row in y[r0 * cout..(r0 + m) * cout].chunks_exact_mut(cout) {
-            epilogue(row);
-        }
-    }
-}
-
 /// The shape [`direct_tile_avx512`] reads.
 struct Geometry {
     k: usize,
@@ -561,13 +559,13 @@ struct Geometry {
 /// `xp`, and `w` must hold `k·k·cin` rows of `cout ≥ 16·G·(g + 1)` weights (asserted).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn direct_tile_avx512<const T: usize, const G: usize>(
+unsafe fn direct_tile_avx512<const G: usize>(
     xp: &[f32],
-    offs: &[usize; T],
+    offs: &[usize; TILE],
     w: &[f32],
     g: usize,
     geo: &Geometry,
-    acc: &mut [[[f32; LANES]; G]; T],
+    acc: &mut [[[f32; LANES]; G]; TILE],
 ) {
     use std::arch::x86_64::*;
     let (k, cin, cout) = (geo.k, geo.cin, geo.cout);
@@ -580,7 +578,7 @@ unsafe fn direct_tile_avx512<const T: usize, const G: usize>(
         w.len() >= k * k * cin * cout && cout >= G * LANES * (g + 1),
         "weights"
     );
-    let mut a = [[_mm512_setzero_ps(); G]; T];
+    let mut a = [[_mm512_setzero_ps(); G]; TILE];
     let xp = xp.as_ptr();
     let wg = unsafe { w.as_ptr().add(g * G * LANES) };
     // A kernel row's taps and channels are `k·cin` consecutive floats of the channels-last
@@ -590,14 +588,14 @@ unsafe fn direct_tile_avx512<const T: usize, const G: usize>(
     for ky in 0..k {
         let xo = ky * geo.row_stride;
         let wr = unsafe { wg.add(ky * run * cout) };
-        let xs: [*const f32; T] = std::array::from_fn(|j| unsafe { xp.add(offs[j] + xo) });
+        let xs: [*const f32; TILE] = std::array::from_fn(|j| unsafe { xp.add(offs[j] + xo) });
         for q in 0..run {
             // SAFETY: within `w` and the tile's reach in `xp` (asserted above).
             let mut wv = [_mm512_setzero_ps(); G];
             for (v, wv) in wv.iter_mut().enumerate() {
                 *wv = unsafe { _mm512_loadu_ps(wr.add(q * cout + v * LANES)) };
             }
-            for j in 0..T {
+            for j in 0..TILE {
                 let x = _mm512_set1_ps(unsafe { *xs[j].add(q) });
                 for v in 0..G {
                     a[j][v] = _mm512_fmadd_ps(x, wv[v], a[j][v]);
@@ -605,7 +603,7 @@ unsafe fn direct_tile_avx512<const T: usize, const G: usize>(
             }
         }
     }
-    for j in 0..T {
+    for j in 0..TILE {
         for v in 0..G {
             // SAFETY: `acc[j][v]` holds 16 floats.
             unsafe { _mm512_storeu_ps(acc[j][v].as_mut_ptr(), a[j][v]) };
@@ -615,13 +613,13 @@ unsafe fn direct_tile_avx512<const T: usize, const G: usize>(
 
 /// Elsewhere [`AVX512`] is false and the direct kernel never runs.
 #[cfg(not(target_arch = "x86_64"))]
-unsafe fn direct_tile_avx512<const T: usize, const G: usize>(
+unsafe fn direct_tile_avx512<const G: usize>(
     _: &[f32],
-    _: &[usize; T],
+    _: &[usize; TILE],
     _: &[f32],
     _: usize,
     _: &Geometry,
-    _: &mut [[[f32; LANES]; G]; T],
+    _: &mut [[[f32; LANES]; G]; TILE],
 ) {
     unreachable!("the direct kernel is AVX-512's")
 }

@@ -157,8 +157,9 @@ impl burn::module::ModuleMapper for GradOf<'_> {
 pub struct Throughput {
     /// Training: frame pairs per second (batch of `batch_size` clips × `clip_len` pairs, Adam).
     pub train_pairs_per_s: f64,
-    /// Prediction: frame pairs per second (encoder in chunks of [`super::predict::CHUNK`] pairs, LSTM over the stream), as
-    /// `predict_stream` computes it (on the host where the device is burn's CPU backend).
+    /// Prediction: frame pairs per second (encoder in chunks of [`super::predict::CHUNK`]
+    /// pairs, LSTM over the stream), as `predict_stream` computes it (on the host where the
+    /// device is burn's CPU backend).
     pub predict_pairs_per_s: f64,
     /// The same prediction by burn's own forward pass, where the host computes it (None
     /// elsewhere).
