@@ -214,6 +214,24 @@ pub fn bench(a: &BenchMdnArgs) -> Result<()> {
                 );
             }
         }
+        if !t.train_layers.is_empty() {
+            let (f, b): (f64, f64) = t.train_layers.iter().fold((0.0, 0.0), |(f, b), l| {
+                (f + l.forward_ms, b + l.backward_ms)
+            });
+            println!(
+                "  the host's training passes, a micro-batch of {} pairs on one thread (best of 3): forward {f:.1} ms, backward {b:.1} ms",
+                t.train_layer_pairs
+            );
+            for l in &t.train_layers {
+                let direct = l
+                    .weight_grad_direct_ms
+                    .map_or(String::new(), |d| format!(", direct {d:.3} ms (not used)"));
+                println!(
+                    "    {:<8} forward {:7.3} ms, backward {:7.3} ms; dW alone: im2col + gemm {:.3} ms{direct}",
+                    l.layer, l.forward_ms, l.backward_ms, l.weight_grad_ms
+                );
+            }
+        }
     }
     Ok(())
 }

@@ -526,9 +526,19 @@ fn bench_mdn_prints_throughput_and_names_a_backend_this_build_lacks() {
             .iter()
             .all(|l| l["gemm_ms"].as_f64().is_some_and(|t| t > 0.0))
     );
+    let train = v["train_layers"].as_array().expect("train_layers");
+    assert_eq!(train.len(), 11, "{out}");
+    assert_eq!(train[10]["layer"], "reduce");
+    assert!(train.iter().all(|l| {
+        ["forward_ms", "backward_ms", "weight_grad_ms"]
+            .iter()
+            .all(|k| l[k].as_f64().is_some_and(|t| t > 0.0))
+    }));
     let text = ok(&aftvo(&base));
     assert!(
-        text.contains("by burn's forward pass") && text.contains("conv6_1"),
+        text.contains("by burn's forward pass")
+            && text.contains("conv6_1")
+            && text.contains("the host's training passes"),
         "{text}"
     );
     // LibTorch is an opt-in feature: without it the error says how to build it.

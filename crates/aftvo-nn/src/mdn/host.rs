@@ -12,8 +12,11 @@
 //! folded into them and the bias; the bias and LeakyReLU are applied to each block of output as
 //! soon as it is computed; the maps' buffers are kept per thread. conv1 (6 input channels, the
 //! largest im2col) and conv2 are computed directly, without im2col, by an AVX-512 kernel where
-//! the CPU has it (`DIRECT_MAX_WEIGHTS`). The LSTM and the mixture head run here too
-//! ([`HostRecurrent`]): every step's input projection in one product, then the steps.
+//! the CPU has it (`DIRECT_MAX_WEIGHTS`). Its AVX2 version (`Simd`) and a direct weight-gradient
+//! kernel (`HostConv::weight_grad_direct`) are timed beside im2col and `gemm` by `aftvo bench
+//! mdn` and tested against them, and not used (not faster where measured). The LSTM and the
+//! mixture head run here too ([`HostRecurrent`]): every step's input projection in one
+//! product, then the steps.
 //!
 //! The same arithmetic as [`MdnVo::features`] at inference (batch norm with its running
 //! statistics) and [`MdnVo::recurrent`], in another summation order: `tests/mdn.rs` holds the
@@ -190,8 +193,8 @@ impl HostConv {
         assert_eq!(x.len(), n * h * w * self.cin, "input map size");
         let (ho, wo) = self.out_size(h, w);
         assert_eq!(y.len(), n * ho * wo * self.cout, "output map size");
-        if self.direct() {
-            self.forward_direct(x, n, h, w, ho, wo, y)
+        if let Some(simd) = self.direct() {
+            self.forward_direct(simd, x, n, h, w, ho, wo, y)
         } else {
             self.forward_gemm(x, n, h, w, ho, wo, y)
         }
@@ -273,20 +276,37 @@ impl HostConv {
         }
     }
 
-    /// Whether this convolution runs as [`HostConv::forward_direct`] (no im2col): the output
-    /// channels in whole vectors of 16 and the weights within a core's L2 cache.
-    fn direct(&self) -> bool {
-        self.cout.is_multiple_of(LANES) && self.w.len() <= DIRECT_MAX_WEIGHTS && *AVX512
+    /// Whether the direct kernels compute this convolution, and on which instructions: a CPU
+    /// with AVX-512 or AVX2 ([`Simd::best`]), the output channels in whole vectors of 16, the
+    /// weights up to [`DIRECT_MAX_WEIGHTS`], a kernel larger than 1 × 1 (whose products read the
+    /// input without im2col anyway).
+    fn direct_kernel(&self) -> Option<Simd> {
+        Simd::best().filter(|_| {
+            self.cout.is_multiple_of(LANES) && self.w.len() <= DIRECT_MAX_WEIGHTS && self.k > 1
+        })
+    }
+
+    /// Whether this convolution runs as [`HostConv::forward_direct`] (no im2col): where the
+    /// direct kernels compute it on AVX-512. On AVX2 (2026-12-22, AMD EPYC without AVX-512,
+    /// `aftvo bench mdn` at 80 × 45 and 160 × 90) conv1's direct kernel took 0.64–0.91 of im2col
+    /// and `gemm`'s time per layer in one hour (32 pairs on one core, best of five; conv2
+    /// 1.23–1.37) and 1.50–1.77 in the next (the same binaries; `gemm`'s own time within 25 %),
+    /// and the whole prediction (chunks of 8 pairs on both cores) was slower with it: 0.86–0.94
+    /// of the throughput in four paired runs of 4096 pairs, 0.84–1.19 in four of 2048.
+    fn direct(&self) -> Option<Simd> {
+        self.direct_kernel().filter(|&simd| simd == Simd::Avx512)
     }
 
     /// The convolution computed directly on a zero-padded copy of the input: tiles of
     /// [`TILE`] output pixels × 16 output channels (× 32 where they come in multiples of 32)
     /// accumulated in registers over the kernel's `k·k·C_in` weights, each weight vector read
-    /// once per tile ([`direct_tile_avx512`]), bias and LeakyReLU applied as each tile is
-    /// stored, into `y` (every value written).
+    /// once per tile ([`direct_tile_avx512`], [`direct_tile_avx2`]), bias and LeakyReLU applied
+    /// as each tile is stored, into `y` (every value written). `simd` must be one of
+    /// [`Simd::available`].
     #[allow(clippy::too_many_arguments)]
     fn forward_direct(
         &self,
+        simd: Simd,
         x: &[f32],
         n: usize,
         h: usize,
@@ -295,9 +315,31 @@ impl HostConv {
         wo: usize,
         y: &mut [f32],
     ) {
+        let (xp, at, geometry) = self.padded(x, n, (h, w), (ho, wo), 0);
+        match simd {
+            Simd::Avx512 if self.cout.is_multiple_of(2 * LANES) => {
+                self.direct_tiles::<2, TILE>(simd, &xp, &geometry, &at, y)
+            }
+            Simd::Avx512 => self.direct_tiles::<1, TILE>(simd, &xp, &geometry, &at, y),
+            Simd::Avx2 => self.direct_tiles::<1, AVX2_TILE>(simd, &xp, &geometry, &at, y),
+        }
+        recycle(xp);
+    }
+
+    /// A zero-padded copy of the `n` channels-last maps `x` (`[n][h + 2p][w + 2p][cin]`, then
+    /// `slack` zeros), each output pixel's receptive field as the offset of its first value in
+    /// it, and the geometry the direct kernels read.
+    fn padded(
+        &self,
+        x: &[f32],
+        n: usize,
+        (h, w): (usize, usize),
+        (ho, wo): (usize, usize),
+        slack: usize,
+    ) -> (Vec<f32>, Vec<usize>, Geometry) {
         let (cin, cout, k, s, p) = (self.cin, self.cout, self.k, self.stride, self.pad);
         let (hp, wp) = (h + 2 * p, w + 2 * p);
-        let mut xp = buffer(n * hp * wp * cin);
+        let mut xp = buffer(n * hp * wp * cin + slack);
         for img in 0..n {
             for y in 0..h {
                 let src = ((img * h + y) * w) * cin;
@@ -305,7 +347,6 @@ impl HostConv {
                 xp[dst..dst + w * cin].copy_from_slice(&x[src..src + w * cin]);
             }
         }
-        // Each output pixel's receptive field: the offset of its first value in `xp`.
         let mut at = Vec::with_capacity(n * ho * wo);
         for img in 0..n {
             for oy in 0..ho {
@@ -319,10 +360,112 @@ impl HostConv {
             cout,
             row_stride: wp * cin,
         };
-        if cout.is_multiple_of(2 * LANES) {
-            self.direct_tiles::<2>(&xp, &geometry, &at, y);
-        } else {
-            self.direct_tiles::<1>(&xp, &geometry, &at, y);
+        (xp, at, geometry)
+    }
+
+    /// Whether [`HostConv::weight_grad_direct`] computes this convolution's weight gradient:
+    /// where the direct kernels compute it ([`HostConv::direct_kernel`], AVX2 included).
+    pub(super) fn weight_grad_is_direct(&self) -> bool {
+        self.direct_kernel().is_some()
+    }
+
+    /// The weight gradient `dW[(ky·k + kx)·cin + c][o] = Σ_p x[p's field + (ky, kx, c)] ·
+    /// dz[p][o]` of `n` images (`x` channels-last `[n][h][w][cin]`, `dz` `[pixels][cout]`)
+    /// into `dw` (`[k·k·cin][cout]`, every value written), without im2col: blocks of
+    /// [`DW_PIXELS`] output pixels, and per block each kernel row's `k·cin` consecutive input
+    /// values in runs of `Q` accumulated against the pixels' `dz` rows in registers
+    /// ([`weight_grad_tile_avx512`], [`weight_grad_tile_avx2`]). Only where
+    /// [`HostConv::weight_grad_is_direct`].
+    pub(super) fn weight_grad_direct(
+        &self,
+        x: &[f32],
+        n: usize,
+        (h, w): (usize, usize),
+        dz: &[f32],
+        dw: &mut [f32],
+    ) {
+        let simd = self
+            .direct_kernel()
+            .expect("a weight gradient the direct kernels compute");
+        self.weight_grad_direct_on(simd, x, n, (h, w), dz, dw);
+    }
+
+    /// [`HostConv::weight_grad_direct`] on `simd` (one of [`Simd::available`]).
+    fn weight_grad_direct_on(
+        &self,
+        simd: Simd,
+        x: &[f32],
+        n: usize,
+        (h, w): (usize, usize),
+        dz: &[f32],
+        dw: &mut [f32],
+    ) {
+        match simd {
+            Simd::Avx512 if self.cout.is_multiple_of(2 * LANES) => {
+                self.weight_grad_tiles::<2, 10>(simd, x, n, (h, w), dz, dw)
+            }
+            Simd::Avx512 => self.weight_grad_tiles::<1, 21>(simd, x, n, (h, w), dz, dw),
+            // 16 of AVX2's registers: 12 accumulators (6 rows × two halves of 16 channels).
+            Simd::Avx2 => self.weight_grad_tiles::<1, 6>(simd, x, n, (h, w), dz, dw),
+        }
+    }
+
+    /// [`HostConv::weight_grad_direct`] in tiles of `Q` weight rows × `G` vectors of outputs.
+    fn weight_grad_tiles<const G: usize, const Q: usize>(
+        &self,
+        simd: Simd,
+        x: &[f32],
+        n: usize,
+        (h, w): (usize, usize),
+        dz: &[f32],
+        dw: &mut [f32],
+    ) {
+        let (ho, wo) = self.out_size(h, w);
+        let (cout, run) = (self.cout, self.k * self.cin);
+        assert!(
+            Simd::available().contains(&simd) && cout.is_multiple_of(G * LANES),
+            "a CPU with the instructions, whole groups of output channels"
+        );
+        assert_eq!(dz.len(), n * ho * wo * cout, "output gradient size");
+        assert_eq!(dw.len(), self.w.len(), "weight gradient size");
+        // A run's last tile reads up to `Q − 1` values past the run (its rows are not stored):
+        // past the map's end, the slack.
+        let (xp, at, geo) = self.padded(x, n, (h, w), (ho, wo), Q);
+        dw.fill(0.0);
+        for (pix, dzb) in at.chunks(DW_PIXELS).zip(dz.chunks(DW_PIXELS * cout)) {
+            for ky in 0..self.k {
+                for q0 in (0..run).step_by(Q) {
+                    let rows = Q.min(run - q0);
+                    for g in 0..cout / (G * LANES) {
+                        let mut acc = [[[0.0f32; LANES]; G]; Q];
+                        let xo = ky * geo.row_stride + q0;
+                        // SAFETY: each kernel runs only where the CPU has its instructions
+                        // (asserted above: `Simd::available`); every field's offset plus
+                        // `(k − 1)·row_stride + run + Q` lies inside `xp` (its slack), `dzb`
+                        // holds a row of `cout` per pixel.
+                        unsafe {
+                            match simd {
+                                Simd::Avx512 => weight_grad_tile_avx512::<G, Q>(
+                                    &xp, pix, xo, dzb, cout, g, &mut acc,
+                                ),
+                                Simd::Avx2 => weight_grad_tile_avx2::<G, Q>(
+                                    &xp, pix, xo, dzb, cout, g, &mut acc,
+                                ),
+                            }
+                        };
+                        for (i, a) in acc.iter().enumerate().take(rows) {
+                            let r0 = (ky * run + q0 + i) * cout + g * G * LANES;
+                            for (v, a) in a.iter().enumerate() {
+                                for (d, a) in
+                                    dw[r0 + v * LANES..r0 + (v + 1) * LANES].iter_mut().zip(a)
+                                {
+                                    *d += a;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
         }
         recycle(xp);
     }
@@ -331,8 +474,9 @@ impl HostConv {
     /// `at` in the padded map `xp`: [`TILE`] pixels × `G` vectors of 16 output channels each,
     /// into `y` (`[pixels][cout]`, every value written), the epilogue applied to each pixel's
     /// row of channels once the tile has written it.
-    fn direct_tiles<const G: usize>(
+    fn direct_tiles<const G: usize, const T: usize>(
         &self,
+        simd: Simd,
         xp: &[f32],
         geo: &Geometry,
         at: &[usize],
@@ -340,20 +484,29 @@ impl HostConv {
     ) {
         let (rows, cout) = (at.len(), self.cout);
         assert!(
-            cout.is_multiple_of(G * LANES),
-            "whole groups of output channels"
+            Simd::available().contains(&simd) && cout.is_multiple_of(G * LANES),
+            "a CPU with the instructions, whole groups of output channels"
         );
         assert_eq!(y.len(), rows * cout, "output map size");
-        for r0 in (0..rows).step_by(TILE) {
-            let m = TILE.min(rows - r0);
+        for r0 in (0..rows).step_by(T) {
+            let m = T.min(rows - r0);
             // A partial tile repeats its last pixel; only its `m` rows are stored.
-            let offs: [usize; TILE] = std::array::from_fn(|j| at[r0 + j.min(m - 1)]);
+            let offs: [usize; T] = std::array::from_fn(|j| at[r0 + j.min(m - 1)]);
             for g in 0..cout / (G * LANES) {
-                let mut acc = [[[0.0f32; LANES]; G]; TILE];
-                // SAFETY: the AVX-512 kernel runs only where `AVX512` detected the features;
-                // every offset plus the kernel's reach (`(k − 1)·row_stride + k·cin`) lies
-                // inside the padded map `xp`, and the weights are `[k·k·cin][cout]`.
-                unsafe { direct_tile_avx512::<G>(xp, &offs, &self.w, g, geo, &mut acc) };
+                let mut acc = [[[0.0f32; LANES]; G]; T];
+                // SAFETY: each kernel runs only where the CPU has its instructions (asserted
+                // above); every offset plus the kernel's reach (`(k − 1)·row_stride + k·cin`)
+                // lies inside the padded map `xp`, and the weights are `[k·k·cin][cout]`.
+                unsafe {
+                    match simd {
+                        Simd::Avx512 => {
+                            direct_tile_avx512::<G, T>(xp, &offs, &self.w, g, geo, &mut acc)
+                        }
+                        Simd::Avx2 => {
+                            direct_tile_avx2::<G, T>(xp, &offs, &self.w, g, geo, &mut acc)
+                        }
+                    }
+                };
                 for (j, a) in acc.iter().enumerate().take(m) {
                     let c0 = (r0 + j) * cout + g * G * LANES;
                     for (v, a) in a.iter().enumerate() {
@@ -519,8 +672,12 @@ const LANES: usize = 16;
 /// Output pixels per tile of the direct kernel: 8 accumulators of 16 channels.
 const TILE: usize = 8;
 
-/// Largest weight count (`k·k·C_in·C_out`) computed by the direct kernel: conv1 and conv2 of the
-/// CPU configurations. Measured per layer (`aftvo bench mdn`, 32 pairs on one core, best of
+/// Output pixels per tile of the AVX2 direct kernel: 6 × 2 registers of 8 channels, 12 of its
+/// 16 registers.
+const AVX2_TILE: usize = 6;
+
+/// Largest weight count (`k·k·C_in·C_out`) computed by the direct kernels (forward on AVX-512
+/// only, [`HostConv::direct`]): conv1 and conv2 of the CPU configurations. Measured per layer (`aftvo bench mdn`, 32 pairs on one core, best of
 /// five): conv1 (4704 weights, 6 input channels, whose im2col is the largest) took 0.57–0.88 of
 /// im2col and `gemm`'s time at 80 × 45 and 0.63–0.73 at 160 × 90 (2026-12-22); conv2 (12 800,
 /// 32 output channels: two vectors per tile) 0.85–1.08, median 0.90, over six runs of both
@@ -528,15 +685,46 @@ const TILE: usize = 8;
 /// deeper layers.
 const DIRECT_MAX_WEIGHTS: usize = 16 * 1024;
 
-/// Whether this CPU has AVX-512F (detected once; the portable build targets baseline x86-64).
-static AVX512: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
+/// The vector instructions of the direct kernels ([`HostConv::forward_direct`],
+/// [`HostConv::weight_grad_direct`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Simd {
+    /// AVX-512F: a vector of 16 output channels in one register.
+    Avx512,
+    /// AVX2 and FMA: a vector of 16 channels in two registers.
+    Avx2,
+}
+
+impl Simd {
+    /// Those this CPU has, widest first (detected once; the portable build targets baseline
+    /// x86-64).
+    fn available() -> &'static [Simd] {
+        &SIMD_AVAILABLE
+    }
+
+    /// The widest this CPU has: the direct kernels' (None: neither, no direct kernel).
+    fn best() -> Option<Simd> {
+        Simd::available().first().copied()
+    }
+}
+
+/// [`Simd::available`], detected once.
+static SIMD_AVAILABLE: std::sync::LazyLock<Vec<Simd>> = std::sync::LazyLock::new(|| {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx512f")
+        let mut found = Vec::new();
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            found.push(Simd::Avx512);
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            found.push(Simd::Avx2);
+        }
+        found
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        false
+        Vec::new()
     }
 });
 
@@ -559,13 +747,13 @@ struct Geometry {
 /// `xp`, and `w` must hold `k·k·cin` rows of `cout ≥ 16·G·(g + 1)` weights (asserted).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn direct_tile_avx512<const G: usize>(
+unsafe fn direct_tile_avx512<const G: usize, const T: usize>(
     xp: &[f32],
-    offs: &[usize; TILE],
+    offs: &[usize; T],
     w: &[f32],
     g: usize,
     geo: &Geometry,
-    acc: &mut [[[f32; LANES]; G]; TILE],
+    acc: &mut [[[f32; LANES]; G]; T],
 ) {
     use std::arch::x86_64::*;
     let (k, cin, cout) = (geo.k, geo.cin, geo.cout);
@@ -578,7 +766,7 @@ unsafe fn direct_tile_avx512<const G: usize>(
         w.len() >= k * k * cin * cout && cout >= G * LANES * (g + 1),
         "weights"
     );
-    let mut a = [[_mm512_setzero_ps(); G]; TILE];
+    let mut a = [[_mm512_setzero_ps(); G]; T];
     let xp = xp.as_ptr();
     let wg = unsafe { w.as_ptr().add(g * G * LANES) };
     // A kernel row's taps and channels are `k·cin` consecutive floats of the channels-last
@@ -588,14 +776,14 @@ unsafe fn direct_tile_avx512<const G: usize>(
     for ky in 0..k {
         let xo = ky * geo.row_stride;
         let wr = unsafe { wg.add(ky * run * cout) };
-        let xs: [*const f32; TILE] = std::array::from_fn(|j| unsafe { xp.add(offs[j] + xo) });
+        let xs: [*const f32; T] = std::array::from_fn(|j| unsafe { xp.add(offs[j] + xo) });
         for q in 0..run {
             // SAFETY: within `w` and the tile's reach in `xp` (asserted above).
             let mut wv = [_mm512_setzero_ps(); G];
             for (v, wv) in wv.iter_mut().enumerate() {
                 *wv = unsafe { _mm512_loadu_ps(wr.add(q * cout + v * LANES)) };
             }
-            for j in 0..TILE {
+            for j in 0..T {
                 let x = _mm512_set1_ps(unsafe { *xs[j].add(q) });
                 for v in 0..G {
                     a[j][v] = _mm512_fmadd_ps(x, wv[v], a[j][v]);
@@ -603,7 +791,7 @@ unsafe fn direct_tile_avx512<const G: usize>(
             }
         }
     }
-    for j in 0..TILE {
+    for j in 0..T {
         for v in 0..G {
             // SAFETY: `acc[j][v]` holds 16 floats.
             unsafe { _mm512_storeu_ps(acc[j][v].as_mut_ptr(), a[j][v]) };
@@ -611,17 +799,228 @@ unsafe fn direct_tile_avx512<const G: usize>(
     }
 }
 
-/// Elsewhere [`AVX512`] is false and the direct kernel never runs.
+/// Output pixels per block of [`HostConv::weight_grad_direct`]: their `dz` rows (4 KB per 16
+/// channels) stay in L1 while every tile of weight rows reads them.
+const DW_PIXELS: usize = 256;
+
+/// One tile of the direct weight gradient: `acc[i][v][l] = Σ_j xp[pix[j] + xo + i] ·
+/// dz[j][16·(G·g + v) + l]` for `i < Q`, on AVX-512: `Q·G` accumulator registers, each pixel's
+/// `G` gradient vectors loaded once and each input value broadcast once for them.
+///
+/// # Safety
+/// The CPU must have AVX-512F. Every `pix[j] + xo + Q` must be within `xp`, and `dz` must hold
+/// `pix.len()` rows of `cout ≥ 16·G·(g + 1)` values (asserted).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn weight_grad_tile_avx512<const G: usize, const Q: usize>(
+    xp: &[f32],
+    pix: &[usize],
+    xo: usize,
+    dz: &[f32],
+    cout: usize,
+    g: usize,
+    acc: &mut [[[f32; LANES]; G]; Q],
+) {
+    use std::arch::x86_64::*;
+    assert!(
+        pix.iter().all(|&o| o + xo + Q <= xp.len()),
+        "tile inside the map"
+    );
+    assert!(
+        dz.len() >= pix.len() * cout && cout >= G * LANES * (g + 1),
+        "output gradients"
+    );
+    let mut a = [[_mm512_setzero_ps(); G]; Q];
+    let (xp, dz) = (xp.as_ptr(), unsafe { dz.as_ptr().add(g * G * LANES) });
+    for (j, &o) in pix.iter().enumerate() {
+        // SAFETY: within `dz` and the tile's reach in `xp` (asserted above).
+        let mut d = [_mm512_setzero_ps(); G];
+        for (v, d) in d.iter_mut().enumerate() {
+            *d = unsafe { _mm512_loadu_ps(dz.add(j * cout + v * LANES)) };
+        }
+        let xr = unsafe { xp.add(o + xo) };
+        for (i, a) in a.iter_mut().enumerate() {
+            let x = _mm512_set1_ps(unsafe { *xr.add(i) });
+            for v in 0..G {
+                a[v] = _mm512_fmadd_ps(x, d[v], a[v]);
+            }
+        }
+    }
+    for i in 0..Q {
+        for v in 0..G {
+            // SAFETY: `acc[i][v]` holds 16 floats.
+            unsafe { _mm512_storeu_ps(acc[i][v].as_mut_ptr(), a[i][v]) };
+        }
+    }
+}
+
+/// Elsewhere [`Simd::available`] is empty and the direct kernels never run.
 #[cfg(not(target_arch = "x86_64"))]
-unsafe fn direct_tile_avx512<const G: usize>(
+unsafe fn weight_grad_tile_avx512<const G: usize, const Q: usize>(
     _: &[f32],
-    _: &[usize; TILE],
+    _: &[usize],
+    _: usize,
+    _: &[f32],
+    _: usize,
+    _: usize,
+    _: &mut [[[f32; LANES]; G]; Q],
+) {
+    unreachable!("the direct kernels are x86-64's")
+}
+
+/// Elsewhere [`Simd::available`] is empty and the direct kernels never run.
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn direct_tile_avx512<const G: usize, const T: usize>(
+    _: &[f32],
+    _: &[usize; T],
     _: &[f32],
     _: usize,
     _: &Geometry,
-    _: &mut [[[f32; LANES]; G]; TILE],
+    _: &mut [[[f32; LANES]; G]; T],
 ) {
-    unreachable!("the direct kernel is AVX-512's")
+    unreachable!("the direct kernels are x86-64's")
+}
+
+/// [`direct_tile_avx512`] on AVX2 + FMA: each vector of 16 output channels as two registers of
+/// 8, the tile's `T` pixels × 2 registers accumulated at once (12 at `T = 6`, as it runs: 2
+/// weight loads and 6 broadcasts per input value for 12 FMAs), one pass over the weights per
+/// vector.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA. The bounds of [`direct_tile_avx512`] (asserted).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn direct_tile_avx2<const G: usize, const T: usize>(
+    xp: &[f32],
+    offs: &[usize; T],
+    w: &[f32],
+    g: usize,
+    geo: &Geometry,
+    acc: &mut [[[f32; LANES]; G]; T],
+) {
+    use std::arch::x86_64::*;
+    let (k, cin, cout) = (geo.k, geo.cin, geo.cout);
+    let reach = (k - 1) * geo.row_stride + k * cin;
+    assert!(
+        offs.iter().all(|&o| o + reach <= xp.len()),
+        "tile inside the map"
+    );
+    assert!(
+        w.len() >= k * k * cin * cout && cout >= G * LANES * (g + 1),
+        "weights"
+    );
+    let xp = xp.as_ptr();
+    let run = k * cin;
+    for v in 0..G {
+        let wg = unsafe { w.as_ptr().add((g * G + v) * LANES) };
+        let mut a = [[_mm256_setzero_ps(); 2]; T];
+        for ky in 0..k {
+            let xo = ky * geo.row_stride;
+            let wr = unsafe { wg.add(ky * run * cout) };
+            let xs: [*const f32; T] = std::array::from_fn(|j| unsafe { xp.add(offs[j] + xo) });
+            for q in 0..run {
+                // SAFETY: within `w` and the tile's reach in `xp` (asserted above).
+                let w0 = unsafe { _mm256_loadu_ps(wr.add(q * cout)) };
+                let w1 = unsafe { _mm256_loadu_ps(wr.add(q * cout + 8)) };
+                for j in 0..T {
+                    let x = _mm256_set1_ps(unsafe { *xs[j].add(q) });
+                    a[j][0] = _mm256_fmadd_ps(x, w0, a[j][0]);
+                    a[j][1] = _mm256_fmadd_ps(x, w1, a[j][1]);
+                }
+            }
+        }
+        for (out, a) in acc.iter_mut().zip(&a) {
+            let out = &mut out[v];
+            // SAFETY: `out` holds 16 floats.
+            unsafe {
+                _mm256_storeu_ps(out.as_mut_ptr(), a[0]);
+                _mm256_storeu_ps(out.as_mut_ptr().add(8), a[1]);
+            }
+        }
+    }
+}
+
+/// [`weight_grad_tile_avx512`] on AVX2 + FMA, each vector of 16 output channels as two
+/// registers of 8: `2·G·Q` accumulators (12 at `G = 1`, `Q = 6`, as it runs), per pixel `2·G`
+/// gradient loads and `Q` broadcasts for `2·G·Q` FMAs.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA. The bounds of [`weight_grad_tile_avx512`] (asserted).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn weight_grad_tile_avx2<const G: usize, const Q: usize>(
+    xp: &[f32],
+    pix: &[usize],
+    xo: usize,
+    dz: &[f32],
+    cout: usize,
+    g: usize,
+    acc: &mut [[[f32; LANES]; G]; Q],
+) {
+    use std::arch::x86_64::*;
+    assert!(
+        pix.iter().all(|&o| o + xo + Q <= xp.len()),
+        "tile inside the map"
+    );
+    assert!(
+        dz.len() >= pix.len() * cout && cout >= G * LANES * (g + 1),
+        "output gradients"
+    );
+    let mut a = [[[_mm256_setzero_ps(); 2]; G]; Q];
+    let (xp, dz) = (xp.as_ptr(), unsafe { dz.as_ptr().add(g * G * LANES) });
+    for (j, &o) in pix.iter().enumerate() {
+        // SAFETY: within `dz` and the tile's reach in `xp` (asserted above).
+        let mut d = [[_mm256_setzero_ps(); 2]; G];
+        for (v, d) in d.iter_mut().enumerate() {
+            for (half, d) in d.iter_mut().enumerate() {
+                *d = unsafe { _mm256_loadu_ps(dz.add(j * cout + v * LANES + half * 8)) };
+            }
+        }
+        let xr = unsafe { xp.add(o + xo) };
+        for (i, a) in a.iter_mut().enumerate() {
+            let x = _mm256_set1_ps(unsafe { *xr.add(i) });
+            for v in 0..G {
+                a[v][0] = _mm256_fmadd_ps(x, d[v][0], a[v][0]);
+                a[v][1] = _mm256_fmadd_ps(x, d[v][1], a[v][1]);
+            }
+        }
+    }
+    for i in 0..Q {
+        for v in 0..G {
+            // SAFETY: `acc[i][v]` holds 16 floats.
+            unsafe {
+                _mm256_storeu_ps(acc[i][v].as_mut_ptr(), a[i][v][0]);
+                _mm256_storeu_ps(acc[i][v].as_mut_ptr().add(8), a[i][v][1]);
+            }
+        }
+    }
+}
+
+/// Elsewhere [`Simd::available`] is empty and the direct kernels never run.
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn weight_grad_tile_avx2<const G: usize, const Q: usize>(
+    _: &[f32],
+    _: &[usize],
+    _: usize,
+    _: &[f32],
+    _: usize,
+    _: usize,
+    _: &mut [[[f32; LANES]; G]; Q],
+) {
+    unreachable!("the direct kernels are x86-64's")
+}
+
+/// Elsewhere [`Simd::available`] is empty and the direct kernels never run.
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn direct_tile_avx2<const G: usize, const T: usize>(
+    _: &[f32],
+    _: &[usize; T],
+    _: &[f32],
+    _: usize,
+    _: &Geometry,
+    _: &mut [[[f32; LANES]; G]; T],
+) {
+    unreachable!("the direct kernels are x86-64's")
 }
 
 /// How conv6_1's map becomes the feature.
@@ -642,7 +1041,7 @@ pub struct LayerTime {
     pub weights: usize,
     /// Milliseconds by im2col and `gemm`.
     pub gemm_ms: f64,
-    /// Milliseconds by the direct kernel (None: not computable, or no AVX-512).
+    /// Milliseconds by the direct kernel (None: not computable, or neither AVX-512 nor AVX2).
     pub direct_ms: Option<f64>,
     /// Whether [`HostMdn::features`] runs it directly.
     pub direct: bool,
@@ -742,19 +1141,21 @@ impl HostMdn {
                 conv.forward_gemm(&x, n, h, w, ho, wo, &mut y);
                 recycle(std::hint::black_box(y));
             });
-            let direct_ms = (conv.cout.is_multiple_of(LANES) && *AVX512).then(|| {
-                time(&|| {
-                    let mut y = scratch(len);
-                    conv.forward_direct(&x, n, h, w, ho, wo, &mut y);
-                    recycle(std::hint::black_box(y));
-                })
-            });
+            let direct_ms = Simd::best()
+                .filter(|_| conv.cout.is_multiple_of(LANES))
+                .map(|simd| {
+                    time(&|| {
+                        let mut y = scratch(len);
+                        conv.forward_direct(simd, &x, n, h, w, ho, wo, &mut y);
+                        recycle(std::hint::black_box(y));
+                    })
+                });
             out.push(LayerTime {
                 layer: layer.0,
                 weights: conv.w.len(),
                 gemm_ms,
                 direct_ms,
-                direct: conv.direct(),
+                direct: conv.direct().is_some(),
             });
             (x, h, w) = conv.forward(&x, n, h, w);
         }
@@ -1103,45 +1504,110 @@ mod tests {
     }
 
     /// The direct kernel (one and two vectors of output channels per tile) computes im2col and
-    /// `gemm`'s convolution: kernels of 3, 5 and 7, strides 1 and 2, pixel counts no tile of 8
-    /// divides.
+    /// `gemm`'s convolution, on each instruction set this CPU has: kernels of 3, 5 and 7,
+    /// strides 1 and 2, pixel counts no tile of 8 divides.
     #[test]
     fn the_direct_kernel_is_the_im2col_product() {
-        if !*AVX512 {
-            eprintln!("skipped: this CPU has no AVX-512 (the direct kernel never runs)");
+        if Simd::available().is_empty() {
+            eprintln!("skipped: this CPU has neither AVX-512 nor AVX2 (no direct kernel runs)");
             return;
         }
-        for (k, s, p, cin, cout, h, w) in [
-            (7, 2, 3, 6, 16, 19, 23),
-            (5, 2, 2, 16, 32, 13, 17),
-            (3, 1, 1, 32, 64, 7, 9),
-            (3, 2, 1, 24, 48, 6, 11),
-            (3, 1, 1, 8, 16, 5, 3),
-        ] {
-            let c = conv(k, s, p, cin, cout);
-            let n = 2;
-            let x: Vec<f32> = (0..n * h * w * cin)
-                .map(|i| ((i as f32) * 0.011).cos())
-                .collect();
-            let (ho, wo) = c.out_size(h, w);
-            let mut by_gemm = vec![f32::NAN; n * ho * wo * cout];
-            let mut direct = vec![f32::NAN; n * ho * wo * cout];
-            c.forward_gemm(&x, n, h, w, ho, wo, &mut by_gemm);
-            c.forward_direct(&x, n, h, w, ho, wo, &mut direct);
-            assert!(
-                direct.iter().all(|v| v.is_finite()),
-                "k {k} stride {s}: every output written"
-            );
-            let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            let worst = by_gemm
-                .iter()
-                .zip(&direct)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max);
-            assert!(
-                scale > 0.1 && worst <= 1e-5 * scale,
-                "k {k} stride {s} cin {cin} cout {cout}: {worst} off (outputs up to {scale})"
-            );
+        for &simd in Simd::available() {
+            for (k, s, p, cin, cout, h, w) in [
+                (7, 2, 3, 6, 16, 19, 23),
+                (5, 2, 2, 16, 32, 13, 17),
+                (3, 1, 1, 32, 64, 7, 9),
+                (3, 2, 1, 24, 48, 6, 11),
+                (3, 1, 1, 8, 16, 5, 3),
+            ] {
+                let c = conv(k, s, p, cin, cout);
+                let n = 2;
+                let x: Vec<f32> = (0..n * h * w * cin)
+                    .map(|i| ((i as f32) * 0.011).cos())
+                    .collect();
+                let (ho, wo) = c.out_size(h, w);
+                let mut by_gemm = vec![f32::NAN; n * ho * wo * cout];
+                let mut direct = vec![f32::NAN; n * ho * wo * cout];
+                c.forward_gemm(&x, n, h, w, ho, wo, &mut by_gemm);
+                c.forward_direct(simd, &x, n, h, w, ho, wo, &mut direct);
+                assert!(
+                    direct.iter().all(|v| v.is_finite()),
+                    "{simd:?} k {k} stride {s}: every output written"
+                );
+                let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                let worst = by_gemm
+                    .iter()
+                    .zip(&direct)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max);
+                assert!(
+                    scale > 0.1 && worst <= 1e-5 * scale,
+                    "{simd:?} k {k} stride {s} cin {cin} cout {cout}: {worst} off (outputs up to {scale})"
+                );
+            }
+        }
+    }
+
+    /// The direct weight gradient (one and two vectors of output channels per tile) is im2col's
+    /// `colᵀ dz`, on each instruction set this CPU has: kernel rows that the tiles of 21, 10
+    /// and 6 do and do not divide, several blocks of pixels and a partial one, strides 1 and 2.
+    #[test]
+    fn the_direct_weight_gradient_is_the_im2col_product() {
+        if Simd::available().is_empty() {
+            eprintln!("skipped: this CPU has neither AVX-512 nor AVX2 (no direct kernel runs)");
+            return;
+        }
+        for &simd in Simd::available() {
+            for (k, s, p, cin, cout, h, w) in [
+                (7, 2, 3, 6, 16, 41, 47),
+                (5, 2, 2, 16, 32, 23, 27),
+                (3, 1, 1, 8, 16, 5, 3),
+                (3, 2, 1, 24, 48, 16, 21),
+                (5, 1, 2, 3, 64, 9, 31),
+            ] {
+                let c = conv(k, s, p, cin, cout);
+                let n = 3;
+                let x: Vec<f32> = (0..n * h * w * cin)
+                    .map(|i| ((i as f32) * 0.011).cos())
+                    .collect();
+                let (ho, wo) = c.out_size(h, w);
+                let rows = n * ho * wo;
+                let dz: Vec<f32> = (0..rows * cout)
+                    .map(|i| ((i as f32) * 0.029).sin())
+                    .collect();
+                let kk = k * k * cin;
+                let mut col = vec![0.0f32; rows * kk];
+                c.im2col(&x, h, w, ho, wo, 0, &mut col);
+                let mut by_gemm = vec![0.0f32; kk * cout];
+                product(
+                    kk,
+                    cout,
+                    rows,
+                    &mut by_gemm,
+                    (cout, 1),
+                    false,
+                    &col,
+                    (1, kk),
+                    &dz,
+                    (cout, 1),
+                    gemm::Parallelism::None,
+                );
+                let mut direct = vec![f32::NAN; kk * cout];
+                c.weight_grad_direct_on(simd, &x, n, (h, w), &dz, &mut direct);
+                let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                let worst = by_gemm
+                    .iter()
+                    .zip(&direct)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(
+                        0.0f32,
+                        |m, d| if d.is_nan() { f32::INFINITY } else { m.max(d) },
+                    );
+                assert!(
+                    scale > 0.1 && worst <= 1e-5 * scale,
+                    "{simd:?} k {k} stride {s} cin {cin} cout {cout} ({rows} pixels): {worst} off (dW up to {scale})"
+                );
+            }
         }
     }
 }

@@ -80,6 +80,25 @@ pub struct Cache {
     pub stats: Vec<Option<(Vec<f32>, Vec<f32>)>>,
 }
 
+/// One convolution's training passes in [`TrainNet::layer_times`], milliseconds.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TrainLayerTime {
+    /// FlowNetS's name of the layer (`reduce` for the 1 × 1 reduction).
+    pub layer: &'static str,
+    /// The forward pass: the convolution, batch norm with the batch's statistics, LeakyReLU.
+    pub forward_ms: f64,
+    /// The backward pass as a training step runs it: activation, batch norm, `dW` and (past
+    /// the first layer) the input's gradient.
+    pub backward_ms: f64,
+    /// The weight gradient alone by im2col and `gemm`: `dW = im2col(a)ᵀ dz` (im2col included).
+    pub weight_grad_ms: f64,
+    /// The same by the direct kernel (`HostConv::weight_grad_direct`), where it computes this
+    /// layer (the forward pass is direct). Timed only: the backward pass keeps im2col and
+    /// `gemm` (on AVX2 the kernel took 0.93–1.05 of their time on conv1, 2026-12-22; on AVX-512
+    /// it is untimed).
+    pub weight_grad_direct_ms: Option<f64>,
+}
+
 /// The encoder's gradients of one backward pass, in burn's layouts, by parameter id.
 #[derive(Debug, Default)]
 pub struct TrainGrads {
@@ -243,7 +262,9 @@ impl TrainLayer {
                 }
             }
         }
-        let (dw, dx) = par_conv_backward(&self.conv, x, &d, n, h, w, input_grad);
+        // im2col and `gemm` for dW: the direct kernel is timed beside them (`layer_times`), not
+        // yet faster.
+        let (dw, dx) = par_conv_backward(&self.conv, x, &d, n, h, w, input_grad, false);
         recycle(d);
         let conv = &self.conv;
         let (k, cin) = (conv.k, conv.cin);
@@ -317,8 +338,9 @@ fn par_forward(
 }
 
 /// The backward products of one convolution over `n` images (`x` its input, `dz` its output's
-/// gradient before the activation): `dW` (`[k·k·cin][cout]`) and, if `input_grad`, `dx`. The
-/// images are split across rayon's pool; the parts' `dW` are summed in order.
+/// gradient before the activation): `dW` (`[k·k·cin][cout]`, by the direct kernel where
+/// `direct_dw` and [`HostConv::weight_grad_is_direct`]) and, if `input_grad`, `dx`. The images
+/// are split across rayon's pool; the parts' `dW` are summed in order.
 #[allow(clippy::too_many_arguments)]
 fn par_conv_backward(
     conv: &HostConv,
@@ -328,6 +350,7 @@ fn par_conv_backward(
     h: usize,
     w: usize,
     input_grad: bool,
+    direct_dw: bool,
 ) -> (Vec<f32>, Option<Vec<f32>>) {
     let (ho, wo) = conv.out_size(h, w);
     let per = part_images(ho * wo);
@@ -341,7 +364,10 @@ fn par_conv_backward(
     let dws: Vec<Vec<f32>> = parts
         .par_iter_mut()
         .zip(x.par_chunks(per * inl).zip(dz.par_chunks(per * outl)))
-        .map(|(dx, (x, dz))| conv_backward(conv, x, dz, x.len() / inl, h, w, dx.as_deref_mut()))
+        .map(|(dx, (x, dz))| {
+            let n = x.len() / inl;
+            conv_backward(conv, x, dz, n, h, w, dx.as_deref_mut(), direct_dw)
+        })
         .collect();
     // The parts' dW summed in order (the first as it is: 0 + a = a).
     let mut dws = dws.into_iter();
@@ -357,6 +383,7 @@ fn par_conv_backward(
 
 /// [`par_conv_backward`] for one part of the images, on the calling thread: its `dW` and, into
 /// `dx` (zeros) if given, its input gradient.
+#[allow(clippy::too_many_arguments)]
 fn conv_backward(
     conv: &HostConv,
     x: &[f32],
@@ -365,19 +392,27 @@ fn conv_backward(
     h: usize,
     w: usize,
     mut dx: Option<&mut [f32]>,
+    direct_dw: bool,
 ) -> Vec<f32> {
     let (cin, cout, k) = (conv.cin, conv.cout, conv.k);
     let (ho, wo) = conv.out_size(h, w);
     let rows = n * ho * wo;
     let kk = k * k * cin;
-    // Written by the first block's product (which does not read it), added to by the others.
+    // Written by the direct kernel, or by the first block's product (which does not read
+    // it) and added to by the others.
     let mut dw = scratch(kk * cout);
     let input_grad = dx.is_some();
+    let direct_dw = direct_dw && conv.weight_grad_is_direct();
     let (direct, block) = conv.blocking(rows);
-    if rows == 0 {
+    if direct_dw {
+        conv.weight_grad_direct(x, n, (h, w), dz, &mut dw);
+        if !input_grad {
+            return dw;
+        }
+    } else if rows == 0 {
         dw.fill(0.0);
     }
-    let mut col = if direct {
+    let mut col = if direct || direct_dw {
         Vec::new()
     } else {
         scratch(block * kk)
@@ -390,26 +425,28 @@ fn conv_backward(
     for r0 in (0..rows).step_by(block) {
         let m = block.min(rows - r0);
         let dzb = &dz[r0 * cout..(r0 + m) * cout];
-        let lhs: &[f32] = if direct {
-            &x[r0 * cin..(r0 + m) * cin]
-        } else {
-            conv.im2col(x, h, w, ho, wo, r0, &mut col[..m * kk]);
-            &col[..m * kk]
-        };
-        // dW (kk × cout) += colᵀ (kk × m) · dz (m × cout).
-        product(
-            kk,
-            cout,
-            m,
-            &mut dw,
-            (cout, 1),
-            r0 > 0,
-            lhs,
-            (1, kk),
-            dzb,
-            (cout, 1),
-            gemm::Parallelism::None,
-        );
+        if !direct_dw {
+            let lhs: &[f32] = if direct {
+                &x[r0 * cin..(r0 + m) * cin]
+            } else {
+                conv.im2col(x, h, w, ho, wo, r0, &mut col[..m * kk]);
+                &col[..m * kk]
+            };
+            // dW (kk × cout) += colᵀ (kk × m) · dz (m × cout).
+            product(
+                kk,
+                cout,
+                m,
+                &mut dw,
+                (cout, 1),
+                r0 > 0,
+                lhs,
+                (1, kk),
+                dzb,
+                (cout, 1),
+                gemm::Parallelism::None,
+            );
+        }
         if let Some(dx) = dx.as_mut() {
             if direct {
                 // dx (m × cin) = dz (m × cout) · Wᵀ (cout × cin).
@@ -552,6 +589,82 @@ impl TrainNet {
         let f = transpose_images(&x, n, h * w, self.reduce.conv.cout);
         recycle(x);
         (f, cache)
+    }
+
+    /// Each layer's forward and backward times over `n` stacked pairs (`[n][6][h][w]`, a
+    /// micro-batch's) on the calling thread's rayon pool, best of `reps`: what `aftvo bench
+    /// mdn` prints of a training step's encoder. The output gradients are random.
+    pub fn layer_times(
+        &self,
+        pairs: &[f32],
+        n: usize,
+        (h, w): (usize, usize),
+        reps: usize,
+    ) -> Vec<TrainLayerTime> {
+        let best = |f: &mut dyn FnMut()| {
+            (0..reps.max(1))
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    f();
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let c0 = self.layers.first().map_or(6, |l| l.conv.cin);
+        let mut x = transpose_images(pairs, n, c0, h * w);
+        let (mut h, mut w) = (h, w);
+        let mut rng = aftvo_core::rng::Rng::new(11);
+        let names = super::config::FLOWNETS_LAYERS
+            .iter()
+            .map(|l| l.0)
+            .chain(["reduce"]);
+        let mut out = Vec::with_capacity(self.layers.len() + 1);
+        for (i, (layer, name)) in self
+            .layers
+            .iter()
+            .chain([&self.reduce])
+            .zip(names)
+            .enumerate()
+        {
+            let mut fwd = None;
+            let forward_ms = best(&mut || {
+                if let Some((y, pre, _, _)) = fwd.replace(layer.forward(&x, n, h, w)) {
+                    recycle(y);
+                    recycle(pre);
+                }
+            });
+            let (y, pre, inv, _) = fwd.expect("timed at least once");
+            let dy: Vec<f32> = (0..y.len()).map(|_| rng.uniform() as f32 - 0.5).collect();
+            let backward_ms = best(&mut || {
+                let mut grads = TrainGrads::default();
+                let dx = layer.backward(dy.clone(), &x, &pre, &inv, n, (h, w), i > 0, &mut grads);
+                if let Some(dx) = dx {
+                    recycle(std::hint::black_box(dx));
+                }
+            });
+            let weight_grad = |direct| {
+                best(&mut || {
+                    let (dw, _) = par_conv_backward(&layer.conv, &x, &dy, n, h, w, false, direct);
+                    recycle(std::hint::black_box(dw));
+                })
+            };
+            let weight_grad_ms = weight_grad(false);
+            let weight_grad_direct_ms = layer
+                .conv
+                .weight_grad_is_direct()
+                .then(|| weight_grad(true));
+            out.push(TrainLayerTime {
+                layer: name,
+                forward_ms,
+                backward_ms,
+                weight_grad_ms,
+                weight_grad_direct_ms,
+            });
+            recycle(pre);
+            (h, w) = layer.conv.out_size(h, w);
+            recycle(std::mem::replace(&mut x, y));
+        }
+        out
     }
 
     /// The encoder's gradients from the features' gradient `df` (`[n][F]`).

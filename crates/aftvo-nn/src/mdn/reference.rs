@@ -170,6 +170,10 @@ pub struct Throughput {
     /// The host encoder's convolutions on 32 pairs, one thread, by both methods
     /// (empty where the host does not compute the encoder).
     pub host_layers: Vec<super::host::LayerTime>,
+    /// The host's training passes per convolution, one micro-batch's pairs on one thread.
+    pub train_layers: Vec<super::host_train::TrainLayerTime>,
+    /// Pairs of [`Throughput::train_layers`].
+    pub train_layer_pairs: usize,
     /// Each frame's time from its arrival to its Measurement, streaming one camera frame by
     /// frame (`MdnStream`, the LSTM state carried), as `aftvo` computes it on this device.
     pub stream_frame: FrameLatency,
@@ -293,6 +297,31 @@ pub fn throughput(
         model = step(model);
     }
     let train = (steps * b * l) as f64 / t0.elapsed().as_secs_f64();
+    // A micro-batch's pairs (the largest part of the batch) through the host's training
+    // passes, on one thread, as each of the side-by-side micro-batches mostly runs.
+    let train_layer_pairs = super::train::micro_batch_ranges(b, cfg.train.micro_batches)
+        .iter()
+        .map(|r| r.len())
+        .max()
+        .unwrap_or(b)
+        * l;
+    let train_layers = match super::host_train::TrainNet::for_device(&model, &ad)? {
+        Some(net) if cfg.train.host_encoder => {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .map_err(|e| crate::error::NnError::Device(format!("a one-thread pool: {e}")))?;
+            pool.install(|| {
+                net.layer_times(
+                    &x[..train_layer_pairs * 6 * h * w],
+                    train_layer_pairs,
+                    (h, w),
+                    3,
+                )
+            })
+        }
+        _ => Vec::new(),
+    };
     let inf = model.valid();
     let frames = random(6 * h * w * LAYER_PAIRS.max(super::predict::CHUNK));
     // As `predict_stream`: chunks of the stream's pairs in parallel, then the LSTM; the host's
@@ -339,6 +368,8 @@ pub fn throughput(
         predict_burn_pairs_per_s: predict_burn,
         host_copy_ms,
         host_layers,
+        train_layers,
+        train_layer_pairs,
         train_steps: steps,
         predict_pairs: pairs,
     })
