@@ -666,6 +666,18 @@ impl Drop for Recycled {
     }
 }
 
+/// The best of `reps` (at least one) timings of `f`, in milliseconds (the benches' per-layer
+/// times).
+pub(super) fn best_ms(reps: usize, f: &mut dyn FnMut()) -> f64 {
+    (0..reps.max(1))
+        .map(|_| {
+            let t = std::time::Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// Output channels per vector of the direct kernel (one AVX-512 register).
 const LANES: usize = 16;
 
@@ -737,6 +749,48 @@ struct Geometry {
     row_stride: usize,
 }
 
+impl Geometry {
+    /// The bounds the direct convolution's tile kernels rely on (asserted): every receptive
+    /// field of `offs` (`(k − 1)·row_stride + k·cin` floats from its offset) inside `xp`, `w`
+    /// holding `k·k·cin` rows of `cout ≥ 16·vectors·(g + 1)` weights.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    fn check_tile(&self, xp: &[f32], offs: &[usize], w: &[f32], g: usize, vectors: usize) {
+        let (k, cin, cout) = (self.k, self.cin, self.cout);
+        let reach = (k - 1) * self.row_stride + k * cin;
+        assert!(
+            offs.iter().all(|&o| o + reach <= xp.len()),
+            "tile inside the map"
+        );
+        assert!(
+            w.len() >= k * k * cin * cout && cout >= vectors * LANES * (g + 1),
+            "weights"
+        );
+    }
+}
+
+/// The bounds the direct weight gradient's tile kernels rely on (asserted): `reach` floats from
+/// every pixel's offset in `pix` inside `xp`, `dz` holding `pix.len()` rows of
+/// `cout ≥ 16·vectors·(g + 1)` values.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+fn check_weight_grad_tile(
+    xp: &[f32],
+    pix: &[usize],
+    reach: usize,
+    dz: &[f32],
+    cout: usize,
+    g: usize,
+    vectors: usize,
+) {
+    assert!(
+        pix.iter().all(|&o| o + reach <= xp.len()),
+        "tile inside the map"
+    );
+    assert!(
+        dz.len() >= pix.len() * cout && cout >= vectors * LANES * (g + 1),
+        "output gradients"
+    );
+}
+
 /// One tile of the direct convolution: `acc[j][v][l] = Σ x[offs[j] + ky·row_stride + kx·cin +
 /// c] · w[(ky·k + kx)·cin + c][16·(G·g + v) + l]`, on AVX-512: `8·G` accumulator registers, each
 /// weight vector loaded once per tile and each input value broadcast once for its `G` vectors
@@ -756,16 +810,8 @@ unsafe fn direct_tile_avx512<const G: usize, const T: usize>(
     acc: &mut [[[f32; LANES]; G]; T],
 ) {
     use std::arch::x86_64::*;
+    geo.check_tile(xp, offs, w, g, G);
     let (k, cin, cout) = (geo.k, geo.cin, geo.cout);
-    let reach = (k - 1) * geo.row_stride + k * cin;
-    assert!(
-        offs.iter().all(|&o| o + reach <= xp.len()),
-        "tile inside the map"
-    );
-    assert!(
-        w.len() >= k * k * cin * cout && cout >= G * LANES * (g + 1),
-        "weights"
-    );
     let mut a = [[_mm512_setzero_ps(); G]; T];
     let xp = xp.as_ptr();
     let wg = unsafe { w.as_ptr().add(g * G * LANES) };
@@ -822,14 +868,7 @@ unsafe fn weight_grad_tile_avx512<const G: usize, const Q: usize>(
     acc: &mut [[[f32; LANES]; G]; Q],
 ) {
     use std::arch::x86_64::*;
-    assert!(
-        pix.iter().all(|&o| o + xo + Q <= xp.len()),
-        "tile inside the map"
-    );
-    assert!(
-        dz.len() >= pix.len() * cout && cout >= G * LANES * (g + 1),
-        "output gradients"
-    );
+    check_weight_grad_tile(xp, pix, xo + Q, dz, cout, g, G);
     let mut a = [[_mm512_setzero_ps(); G]; Q];
     let (xp, dz) = (xp.as_ptr(), unsafe { dz.as_ptr().add(g * G * LANES) });
     for (j, &o) in pix.iter().enumerate() {
@@ -899,16 +938,8 @@ unsafe fn direct_tile_avx2<const G: usize, const T: usize>(
     acc: &mut [[[f32; LANES]; G]; T],
 ) {
     use std::arch::x86_64::*;
+    geo.check_tile(xp, offs, w, g, G);
     let (k, cin, cout) = (geo.k, geo.cin, geo.cout);
-    let reach = (k - 1) * geo.row_stride + k * cin;
-    assert!(
-        offs.iter().all(|&o| o + reach <= xp.len()),
-        "tile inside the map"
-    );
-    assert!(
-        w.len() >= k * k * cin * cout && cout >= G * LANES * (g + 1),
-        "weights"
-    );
     let xp = xp.as_ptr();
     let run = k * cin;
     for v in 0..G {
@@ -958,14 +989,7 @@ unsafe fn weight_grad_tile_avx2<const G: usize, const Q: usize>(
     acc: &mut [[[f32; LANES]; G]; Q],
 ) {
     use std::arch::x86_64::*;
-    assert!(
-        pix.iter().all(|&o| o + xo + Q <= xp.len()),
-        "tile inside the map"
-    );
-    assert!(
-        dz.len() >= pix.len() * cout && cout >= G * LANES * (g + 1),
-        "output gradients"
-    );
+    check_weight_grad_tile(xp, pix, xo + Q, dz, cout, g, G);
     let mut a = [[[_mm256_setzero_ps(); 2]; G]; Q];
     let (xp, dz) = (xp.as_ptr(), unsafe { dz.as_ptr().add(g * G * LANES) });
     for (j, &o) in pix.iter().enumerate() {
@@ -1122,21 +1146,12 @@ impl HostMdn {
         let [w, h] = self.input;
         let c0 = self.convs.first().map_or(6, |c| c.cin);
         let mut x = transpose_images(pairs, n, c0, h * w);
-        let time = |f: &dyn Fn()| {
-            (0..reps.max(1))
-                .map(|_| {
-                    let t = std::time::Instant::now();
-                    f();
-                    t.elapsed().as_secs_f64() * 1e3
-                })
-                .fold(f64::INFINITY, f64::min)
-        };
         let (mut h, mut w) = (h, w);
         let mut out = Vec::with_capacity(self.convs.len());
         for (conv, layer) in self.convs.iter().zip(FLOWNETS_LAYERS) {
             let (ho, wo) = conv.out_size(h, w);
             let len = n * ho * wo * conv.cout;
-            let gemm_ms = time(&|| {
+            let gemm_ms = best_ms(reps, &mut || {
                 let mut y = scratch(len);
                 conv.forward_gemm(&x, n, h, w, ho, wo, &mut y);
                 recycle(std::hint::black_box(y));
@@ -1144,7 +1159,7 @@ impl HostMdn {
             let direct_ms = Simd::best()
                 .filter(|_| conv.cout.is_multiple_of(LANES))
                 .map(|simd| {
-                    time(&|| {
+                    best_ms(reps, &mut || {
                         let mut y = scratch(len);
                         conv.forward_direct(simd, &x, n, h, w, ho, wo, &mut y);
                         recycle(std::hint::black_box(y));

@@ -25,7 +25,9 @@
 //! this does not compute ([`TrainNet::new`]: FlowNetC's correlation, the flow head, pooling
 //! instead of the 1 × 1 reduction) and other devices keep burn's own pass.
 
-use super::host::{HostConv, buffer, burn_layout, product, recycle, scratch, transpose_images};
+use super::host::{
+    HostConv, best_ms, buffer, burn_layout, product, recycle, scratch, transpose_images,
+};
 use super::model::MdnVo;
 use crate::error::Result;
 use crate::reference::floats;
@@ -262,9 +264,7 @@ impl TrainLayer {
                 }
             }
         }
-        // im2col and `gemm` for dW: the direct kernel is timed beside them (`layer_times`), not
-        // yet faster.
-        let (dw, dx) = par_conv_backward(&self.conv, x, &d, n, h, w, input_grad, false);
+        let (dw, dx) = par_conv_backward(&self.conv, x, &d, n, h, w, input_grad);
         recycle(d);
         let conv = &self.conv;
         let (k, cin) = (conv.k, conv.cin);
@@ -338,9 +338,8 @@ fn par_forward(
 }
 
 /// The backward products of one convolution over `n` images (`x` its input, `dz` its output's
-/// gradient before the activation): `dW` (`[k·k·cin][cout]`, by the direct kernel where
-/// `direct_dw` and [`HostConv::weight_grad_is_direct`]) and, if `input_grad`, `dx`. The images
-/// are split across rayon's pool; the parts' `dW` are summed in order.
+/// gradient before the activation): `dW` (`[k·k·cin][cout]`) and, if `input_grad`, `dx`. The
+/// images are split across rayon's pool; the parts' `dW` are summed in order.
 #[allow(clippy::too_many_arguments)]
 fn par_conv_backward(
     conv: &HostConv,
@@ -350,7 +349,6 @@ fn par_conv_backward(
     h: usize,
     w: usize,
     input_grad: bool,
-    direct_dw: bool,
 ) -> (Vec<f32>, Option<Vec<f32>>) {
     let (ho, wo) = conv.out_size(h, w);
     let per = part_images(ho * wo);
@@ -364,10 +362,7 @@ fn par_conv_backward(
     let dws: Vec<Vec<f32>> = parts
         .par_iter_mut()
         .zip(x.par_chunks(per * inl).zip(dz.par_chunks(per * outl)))
-        .map(|(dx, (x, dz))| {
-            let n = x.len() / inl;
-            conv_backward(conv, x, dz, n, h, w, dx.as_deref_mut(), direct_dw)
-        })
+        .map(|(dx, (x, dz))| conv_backward(conv, x, dz, x.len() / inl, h, w, dx.as_deref_mut()))
         .collect();
     // The parts' dW summed in order (the first as it is: 0 + a = a).
     let mut dws = dws.into_iter();
@@ -383,7 +378,6 @@ fn par_conv_backward(
 
 /// [`par_conv_backward`] for one part of the images, on the calling thread: its `dW` and, into
 /// `dx` (zeros) if given, its input gradient.
-#[allow(clippy::too_many_arguments)]
 fn conv_backward(
     conv: &HostConv,
     x: &[f32],
@@ -392,27 +386,19 @@ fn conv_backward(
     h: usize,
     w: usize,
     mut dx: Option<&mut [f32]>,
-    direct_dw: bool,
 ) -> Vec<f32> {
     let (cin, cout, k) = (conv.cin, conv.cout, conv.k);
     let (ho, wo) = conv.out_size(h, w);
     let rows = n * ho * wo;
     let kk = k * k * cin;
-    // Written by the direct kernel, or by the first block's product (which does not read
-    // it) and added to by the others.
+    // Written by the first block's product (which does not read it), added to by the others.
     let mut dw = scratch(kk * cout);
     let input_grad = dx.is_some();
-    let direct_dw = direct_dw && conv.weight_grad_is_direct();
     let (direct, block) = conv.blocking(rows);
-    if direct_dw {
-        conv.weight_grad_direct(x, n, (h, w), dz, &mut dw);
-        if !input_grad {
-            return dw;
-        }
-    } else if rows == 0 {
+    if rows == 0 {
         dw.fill(0.0);
     }
-    let mut col = if direct || direct_dw {
+    let mut col = if direct {
         Vec::new()
     } else {
         scratch(block * kk)
@@ -425,28 +411,26 @@ fn conv_backward(
     for r0 in (0..rows).step_by(block) {
         let m = block.min(rows - r0);
         let dzb = &dz[r0 * cout..(r0 + m) * cout];
-        if !direct_dw {
-            let lhs: &[f32] = if direct {
-                &x[r0 * cin..(r0 + m) * cin]
-            } else {
-                conv.im2col(x, h, w, ho, wo, r0, &mut col[..m * kk]);
-                &col[..m * kk]
-            };
-            // dW (kk × cout) += colᵀ (kk × m) · dz (m × cout).
-            product(
-                kk,
-                cout,
-                m,
-                &mut dw,
-                (cout, 1),
-                r0 > 0,
-                lhs,
-                (1, kk),
-                dzb,
-                (cout, 1),
-                gemm::Parallelism::None,
-            );
-        }
+        let lhs: &[f32] = if direct {
+            &x[r0 * cin..(r0 + m) * cin]
+        } else {
+            conv.im2col(x, h, w, ho, wo, r0, &mut col[..m * kk]);
+            &col[..m * kk]
+        };
+        // dW (kk × cout) += colᵀ (kk × m) · dz (m × cout).
+        product(
+            kk,
+            cout,
+            m,
+            &mut dw,
+            (cout, 1),
+            r0 > 0,
+            lhs,
+            (1, kk),
+            dzb,
+            (cout, 1),
+            gemm::Parallelism::None,
+        );
         if let Some(dx) = dx.as_mut() {
             if direct {
                 // dx (m × cin) = dz (m × cout) · Wᵀ (cout × cin).
@@ -601,15 +585,7 @@ impl TrainNet {
         (h, w): (usize, usize),
         reps: usize,
     ) -> Vec<TrainLayerTime> {
-        let best = |f: &mut dyn FnMut()| {
-            (0..reps.max(1))
-                .map(|_| {
-                    let t = std::time::Instant::now();
-                    f();
-                    t.elapsed().as_secs_f64() * 1e3
-                })
-                .fold(f64::INFINITY, f64::min)
-        };
+        let best = |f: &mut dyn FnMut()| best_ms(reps, f);
         let c0 = self.layers.first().map_or(6, |l| l.conv.cin);
         let mut x = transpose_images(pairs, n, c0, h * w);
         let (mut h, mut w) = (h, w);
@@ -642,17 +618,16 @@ impl TrainNet {
                     recycle(std::hint::black_box(dx));
                 }
             });
-            let weight_grad = |direct| {
-                best(&mut || {
-                    let (dw, _) = par_conv_backward(&layer.conv, &x, &dy, n, h, w, false, direct);
-                    recycle(std::hint::black_box(dw));
-                })
-            };
-            let weight_grad_ms = weight_grad(false);
-            let weight_grad_direct_ms = layer
-                .conv
-                .weight_grad_is_direct()
-                .then(|| weight_grad(true));
+            let weight_grad_ms = best(&mut || {
+                let (dw, _) = par_conv_backward(&layer.conv, &x, &dy, n, h, w, false);
+                recycle(std::hint::black_box(dw));
+            });
+            let weight_grad_direct_ms = layer.conv.weight_grad_is_direct().then(|| {
+                let mut dw = scratch(layer.conv.w.len());
+                let ms = best(&mut || layer.conv.weight_grad_direct(&x, n, (h, w), &dy, &mut dw));
+                recycle(std::hint::black_box(dw));
+                ms
+            });
             out.push(TrainLayerTime {
                 layer: name,
                 forward_ms,
