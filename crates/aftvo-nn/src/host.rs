@@ -5,17 +5,23 @@
 //! the re-embedding of the whole prefix. Here the weights are copied once, transposed so that
 //! each output is one contiguous dot product, and every product is split across rayon's pool;
 //! the self-attention keeps its keys and values per window, and the cross-attention's keys and
-//! values of the memory are computed once per window (by burn, with the encoder). A decoder
-//! without feedback runs all its steps in one such pass (causal, the padded steps masked as
-//! burn's one pass masks them).
+//! values of the memory (encoded by burn) are computed once per window, every layer's in one
+//! product. A decoder without feedback runs all its steps in one such pass (causal, the padded
+//! steps masked as burn's one pass masks them); its cross-attention multiplies the queries by
+//! the key and value weights instead of projecting the memory, where that is the smaller
+//! product ([`HostDecoder::reassociates`]).
 //!
-//! Products of one to seven rows (the steps) are dot products over the weights packed in groups
-//! of four outputs, one sequential stream per group ([`pack4`]), on AVX2 + FMA where the CPU has
-//! them (detected at run time; the portable build targets baseline x86-64), with a portable
-//! fallback; from eight rows (the one pass) one `gemm` call, burn's own kernel, on the weights in
-//! burn's order. [`HostDecoder::with_half_step_weights`] keeps the steps' weights in half
-//! precision as well (`aftvo fuse --half-weights`): half the bytes per step, poses within the
-//! weights' rounding of burn's.
+//! Products of one row (a step of one window) are dot products over the weights packed in
+//! groups of four outputs, one sequential stream per group ([`pack4`]), on AVX2 + FMA where the
+//! CPU has them (detected at run time; the portable build targets baseline x86-64), with a
+//! portable fallback. Products of 2 to 63 rows (the one pass's `B × U`, the steps of several
+//! windows) run on AVX2 + FMA over the weights packed once in panels of 16 outputs
+//! ([`panels16`], [`panel_rows_avx2`]: a `gemm` micro-kernel without `gemm`'s packing of the
+//! weights at every call, which cost as much as the product at 20 rows); from 64 rows, and
+//! without AVX2, one `gemm` call, burn's own kernel, on the weights in burn's order.
+//! [`HostDecoder::with_half_step_weights`] keeps the steps' weights in half precision as well
+//! (`aftvo fuse --half-weights`): half the bytes per step, poses within the weights' rounding of
+//! burn's.
 //!
 //! The same arithmetic as [`crate::Aft::decode`] (post-norm layers, ReLU, softmax attention with
 //! the memory's padding masked), in another summation order: the tests hold the two within
@@ -31,7 +37,7 @@ use crate::reference::{bools, floats, ints};
 use burn::nn::Linear;
 use burn::nn::activation::Activation;
 use burn::nn::transformer::TransformerDecoderLayer;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 use rayon::prelude::*;
 
 /// burn's layer-norm epsilon (`TransformerDecoderConfig::layer_norm_eps`, 1e-5), which the
@@ -42,10 +48,18 @@ const LAYER_NORM_EPS: f32 = 1e-5;
 /// more than it saves.
 const PARALLEL_MIN: usize = 1 << 16;
 
-/// Products of at least this many rows run as `gemm`'s blocked matrix product (burn's kernel;
-/// the one pass's `B × U` rows); fewer (the autoregressive steps' one row per window) as dot
-/// products, each weight read once per four rows.
-const GEMM_MIN_ROWS: usize = 8;
+/// Products of at least this many rows run as `gemm`'s blocked matrix product (burn's kernel,
+/// which packs the weights at every call); from [`PANEL_MIN_ROWS`] (the one pass's `B × U`
+/// rows) on AVX2 + FMA as [`panel_rows`] over the weights packed once in panels of 16 outputs;
+/// one row (an autoregressive step of one window) as dot products ([`HostLinear::dots4`]).
+const GEMM_MIN_ROWS: usize = 64;
+
+/// Products of at least this many rows (and fewer than [`GEMM_MIN_ROWS`]) read the panels.
+const PANEL_MIN_ROWS: usize = 2;
+
+/// Products of fewer rows than this read the half-precision weights where a layer has them
+/// ([`HostDecoder::with_half_step_weights`]): the autoregressive steps of up to 7 windows.
+const HALF_MAX_ROWS: usize = 8;
 
 /// `gemm` products smaller than this (multiply-adds) run on the calling thread: burn-flex's
 /// threshold (192³), below which its rayon split cost more than it saved (the small model's
@@ -68,6 +82,24 @@ struct HostLinear {
     /// The weights the products of few rows read, in groups of four outputs ([`pack4`]):
     /// `w` or, with `half`, its half-precision bits.
     packed: Packed,
+    /// `w_in_out` in panels of 16 outputs ([`panels16`]), read by the products of
+    /// [`PANEL_MIN_ROWS`] to [`GEMM_MIN_ROWS`] rows; empty for a layer made
+    /// [`HostLinear::for_gemm`].
+    panels: Vec<f32>,
+}
+
+/// Weights `[inp][out]` rearranged in panels of 16 outputs, `[⌈out / 16⌉][inp][16]`, the last
+/// panel's missing outputs zero: one panel is one sequential stream of `inp × 16` values.
+fn panels16(w: &[f32], inp: usize, out: usize) -> Vec<f32> {
+    let count = out.div_ceil(16);
+    let mut p = vec![0.0f32; count * inp * 16];
+    for (c, panel) in p.chunks_exact_mut(inp * 16).enumerate() {
+        let width = 16.min(out - 16 * c);
+        for (k, dst) in panel.chunks_exact_mut(16).enumerate() {
+            dst[..width].copy_from_slice(&w[k * out + 16 * c..k * out + 16 * c + width]);
+        }
+    }
+    p
 }
 
 /// [`HostLinear::packed`].
@@ -112,12 +144,33 @@ impl HostLinear {
         };
         Ok(HostLinear {
             packed: Packed::F32(pack4(&wt, inp, out)),
+            panels: panels16(&w, inp, out),
             w: wt,
             w_in_out: w,
             b,
             inp,
             out,
             half: None,
+        })
+    }
+
+    /// The layer for products of many rows only ([`HostLinear::apply`] always runs `gemm` on
+    /// it): burn's weights alone, without the transposed and packed copies of the steps.
+    fn for_gemm(l: &Linear) -> Result<HostLinear> {
+        let [inp, out] = l.weight.val().dims();
+        let b = match &l.bias {
+            Some(b) => floats(b.val())?,
+            None => vec![0.0; out],
+        };
+        Ok(HostLinear {
+            w: Vec::new(),
+            w_in_out: floats(l.weight.val())?,
+            b,
+            inp,
+            out,
+            half: None,
+            packed: Packed::F32(Vec::new()),
+            panels: Vec::new(),
         })
     }
 
@@ -150,7 +203,7 @@ impl HostLinear {
     fn stack(parts: &[HostLinear]) -> HostLinear {
         let inp = parts[0].inp;
         debug_assert!(parts.iter().all(|p| p.inp == inp));
-        HostLinear {
+        let mut stacked = HostLinear {
             w: parts.iter().flat_map(|p| p.w.iter().copied()).collect(),
             w_in_out: (0..inp)
                 .flat_map(|i| {
@@ -164,8 +217,21 @@ impl HostLinear {
             out: parts.iter().map(|p| p.out).sum(),
             half: None,
             packed: Packed::F32(Vec::new()),
+            panels: Vec::new(),
+        };
+        if stacked.w.is_empty() {
+            stacked
+        } else {
+            stacked.panels = panels16(&stacked.w_in_out, inp, stacked.out);
+            stacked.repacked()
         }
-        .repacked()
+    }
+
+    /// The same layer with its panels built from `w_in_out`.
+    #[cfg(test)]
+    fn with_panels(mut self) -> HostLinear {
+        self.panels = panels16(&self.w_in_out, self.inp, self.out);
+        self
     }
 
     /// [`HostLinear::packed`] rebuilt from `w` (f32).
@@ -175,12 +241,18 @@ impl HostLinear {
     }
 
     /// `y[r] = x[r] W + b` for the `rows` rows of `x` (`[rows][in]`), `y` `[rows][out]`: as
-    /// one `gemm` product from [`GEMM_MIN_ROWS`] rows, else as dot products split across
-    /// rayon's pool.
+    /// one `gemm` product from [`GEMM_MIN_ROWS`] rows (and always for a layer made
+    /// [`HostLinear::for_gemm`]), from [`PANEL_MIN_ROWS`] over the panels on AVX2 + FMA (below
+    /// [`HALF_MAX_ROWS`] rows, not where the layer has half-precision weights), else as dot
+    /// products; the last two split across rayon's pool.
     fn apply(&self, x: &[f32], rows: usize) -> Vec<f32> {
         debug_assert_eq!(x.len(), rows * self.inp);
-        if rows >= GEMM_MIN_ROWS {
+        if rows >= GEMM_MIN_ROWS || self.w.is_empty() {
             return self.apply_gemm(x, rows);
+        }
+        #[cfg(target_arch = "x86_64")]
+        if rows >= PANEL_MIN_ROWS && *AVX2_FMA && !(self.half.is_some() && rows < HALF_MAX_ROWS) {
+            return self.apply_panels(x, rows);
         }
         // Outputs in chunks of ≥ 64 KB of weights (a multiple of four outputs: the chunks start
         // at groups of [`pack4`]), each chunk's results `[j][r]`; split across rayon's pool
@@ -294,43 +366,101 @@ impl HostLinear {
         }
     }
 
-    /// [`HostLinear::apply`] as one `gemm` call: `y` starts as the bias rows and gains `x W`.
-    fn apply_gemm(&self, x: &[f32], rows: usize) -> Vec<f32> {
+    /// [`HostLinear::apply`] over the panels ([`panel_rows`], AVX2 + FMA): each panel's 16
+    /// outputs of every row, the panels split across rayon's pool above [`PARALLEL_MIN`].
+    #[cfg(target_arch = "x86_64")]
+    fn apply_panels(&self, x: &[f32], rows: usize) -> Vec<f32> {
         let (inp, out) = (self.inp, self.out);
-        assert!(x.len() >= rows * inp && self.w_in_out.len() >= inp * out);
-        let mut y: Vec<f32> = (0..rows).flat_map(|_| self.b.iter().copied()).collect();
-        let parallelism = if rows * inp * out < GEMM_PARALLEL_MIN {
-            gemm::Parallelism::None
-        } else {
-            gemm::Parallelism::Rayon(0)
+        let count = out.div_ceil(16);
+        assert!(x.len() >= rows * inp && self.panels.len() == count * inp * 16);
+        // Per panel, its outputs of every row, `[rows][16]`.
+        let mut yt = vec![0.0f32; count * rows * 16];
+        let fill = |(c, dst): (usize, &mut [f32])| {
+            let panel = &self.panels[c * inp * 16..(c + 1) * inp * 16];
+            // SAFETY: the CPU has AVX2 and FMA (checked by the caller); `panel` is `inp × 16`
+            // values, `x` `rows × inp` (asserted above), `dst` `rows × 16`.
+            unsafe { panel_rows_avx2(panel, x, inp, rows, dst) }
         };
-        // SAFETY: `y` is `[rows][out]` (row stride `out`), `x` `[rows][inp]` (row stride
-        // `inp`), `W` `[inp][out]` (row stride `out`): every index gemm reads or writes is
-        // inside its slice (the lengths are asserted above).
-        unsafe {
-            gemm::gemm(
-                rows,
-                out,
-                inp,
-                y.as_mut_ptr(),
-                1,
-                out as isize,
-                true,
-                x.as_ptr(),
-                1,
-                inp as isize,
-                self.w_in_out.as_ptr(),
-                1,
-                out as isize,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                parallelism,
-            );
+        if rows * inp * out < PARALLEL_MIN {
+            yt.chunks_mut(rows * 16).enumerate().for_each(fill);
+        } else {
+            yt.par_chunks_mut(rows * 16)
+                .with_min_len(2)
+                .enumerate()
+                .for_each(fill);
+        }
+        let mut y = vec![0.0f32; rows * out];
+        for (r, yr) in y.chunks_exact_mut(out).enumerate() {
+            for (c, part) in yr.chunks_mut(16).enumerate() {
+                let src = &yt[(c * rows + r) * 16..(c * rows + r) * 16 + part.len()];
+                for ((v, s), b) in part.iter_mut().zip(src).zip(&self.b[16 * c..]) {
+                    *v = s + b;
+                }
+            }
         }
         y
+    }
+
+    /// [`HostLinear::apply`] as one `gemm` product ([`gemm_product`]): `y` starts as the bias
+    /// rows and gains `x W`.
+    fn apply_gemm(&self, x: &[f32], rows: usize) -> Vec<f32> {
+        let mut y: Vec<f32> = (0..rows).flat_map(|_| self.b.iter().copied()).collect();
+        gemm_product(&mut y, x, &self.w_in_out, rows, self.inp, self.out);
+        y
+    }
+}
+
+/// `y += x W` for `x` `[rows][inp]`, `W` `[inp][out]` and `y` `[rows][out]`, all row-major, by
+/// `gemm`: on the calling thread below [`GEMM_PARALLEL_MIN`] multiply-adds, else with `y`'s
+/// columns split into one block per thread of rayon's pool (multiples of 16 columns), each
+/// block one single-threaded `gemm` call. `gemm`'s own rayon split reached 74–88 GFLOP/s on the
+/// window's `[138 × 512] · [512 × 512 … 2048]` products on this project's two cores, where the
+/// column blocks reached 87–115 (one core: 71–79; 2026-12-22, AVX2).
+fn gemm_product(y: &mut [f32], x: &[f32], w: &[f32], rows: usize, inp: usize, out: usize) {
+    assert!(x.len() >= rows * inp && w.len() >= inp * out && y.len() >= rows * out);
+    let threads = rayon::current_num_threads();
+    let block = if rows * inp * out < GEMM_PARALLEL_MIN || threads < 2 {
+        out
+    } else {
+        out.div_ceil(threads).next_multiple_of(16)
+    };
+    // SAFETY: `y` is `[rows][out]` (row stride `out`), `x` `[rows][inp]` (row stride `inp`),
+    // `W` `[inp][out]` (row stride `out`), their lengths asserted above; the block of columns
+    // `c0..c1` reads `W`'s and writes `y`'s columns `c0..c1` of every row only, so the blocks
+    // running at once write disjoint elements of `y`.
+    let run = |c0: usize, y: usize| unsafe {
+        let c1 = (c0 + block).min(out);
+        gemm::gemm(
+            rows,
+            c1 - c0,
+            inp,
+            (y as *mut f32).add(c0),
+            1,
+            out as isize,
+            true,
+            x.as_ptr(),
+            1,
+            inp as isize,
+            w.as_ptr().add(c0),
+            1,
+            out as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    };
+    let y = y.as_mut_ptr() as usize;
+    if block >= out {
+        run(0, y);
+    } else {
+        (0..out)
+            .step_by(block)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .for_each(|c0| run(c0, y));
     }
 }
 
@@ -494,6 +624,75 @@ unsafe fn dot_packed4<T: Lanes>(p: &[T], x: &[f32]) -> [f32; 4] {
     std::array::from_fn(|q| lane_sum(_mm256_add_ps(s[2 * q], s[2 * q + 1])))
 }
 
+/// One panel of 16 outputs ([`panels16`], `panel`: `inp × 16`) times `rows` rows of `x`
+/// (`[rows][inp]`) into `dst` (`[rows][16]`), up to six rows at a time: per input, the panel's 16
+/// weights (two loads) meet each row's input (a broadcast) in twelve accumulators, the
+/// register-blocked product of a `gemm` micro-kernel without its packing (the panels are packed
+/// once, with the model). Each output is one FMA chain over the inputs in order.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA; `panel.len() ≥ inp × 16`, `x.len() ≥ rows × inp`,
+/// `dst.len() ≥ rows × 16`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn panel_rows_avx2(panel: &[f32], x: &[f32], inp: usize, rows: usize, dst: &mut [f32]) {
+    debug_assert!(panel.len() >= inp * 16 && x.len() >= rows * inp && dst.len() >= rows * 16);
+    // Blocks of at most six rows, as even as they can be (20 rows: 5, 5, 5, 5, not 6, 6, 6, 2).
+    let blocks = rows.div_ceil(6);
+    let mut r = 0;
+    for b in 0..blocks {
+        let n = (rows - r) / (blocks - b);
+        debug_assert!((1..=6).contains(&n));
+        let (xs, out) = (&x[r * inp..], &mut dst[r * 16..]);
+        // SAFETY: the caller's, for rows `r..r + n`.
+        unsafe {
+            match n {
+                6 => panel_block::<6>(panel, xs, inp, out),
+                5 => panel_block::<5>(panel, xs, inp, out),
+                4 => panel_block::<4>(panel, xs, inp, out),
+                3 => panel_block::<3>(panel, xs, inp, out),
+                2 => panel_block::<2>(panel, xs, inp, out),
+                _ => panel_block::<1>(panel, xs, inp, out),
+            }
+        }
+        r += n;
+    }
+}
+
+/// [`panel_rows_avx2`] on `R` rows.
+///
+/// # Safety
+/// As [`panel_rows_avx2`]'s, for `R` rows.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn panel_block<const R: usize>(panel: &[f32], x: &[f32], inp: usize, dst: &mut [f32]) {
+    use std::arch::x86_64::{
+        _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_setzero_ps, _mm256_storeu_ps,
+    };
+    let mut acc = [[_mm256_setzero_ps(); 2]; R];
+    let (p, xp) = (panel.as_ptr(), x.as_ptr());
+    for k in 0..inp {
+        // SAFETY: `16k + 16 ≤ inp × 16 ≤ panel.len()`; `r × inp + k < R × inp ≤ x.len()`.
+        unsafe {
+            let w0 = _mm256_loadu_ps(p.add(16 * k));
+            let w1 = _mm256_loadu_ps(p.add(16 * k + 8));
+            for (r, a) in acc.iter_mut().enumerate() {
+                let xv = _mm256_set1_ps(*xp.add(r * inp + k));
+                a[0] = _mm256_fmadd_ps(xv, w0, a[0]);
+                a[1] = _mm256_fmadd_ps(xv, w1, a[1]);
+            }
+        }
+    }
+    for (r, a) in acc.iter().enumerate() {
+        // SAFETY: `16r + 16 ≤ 16R ≤ dst.len()`.
+        unsafe {
+            _mm256_storeu_ps(dst.as_mut_ptr().add(16 * r), a[0]);
+            _mm256_storeu_ps(dst.as_mut_ptr().add(16 * r + 8), a[1]);
+        }
+    }
+}
+
 /// [`dot_packed4`] on AVX2 + FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
@@ -577,6 +776,31 @@ impl HostNorm {
     }
 }
 
+/// The encoder's memory of a batch's windows without their padding ([`HostDecoder::memory`]):
+/// rows `[tokens][d]`, window `w`'s rows at `spans[w]` (the decoder masks the padded tokens as
+/// keys).
+#[derive(Debug, Clone)]
+pub struct Memory {
+    rows: Vec<f32>,
+    spans: Vec<std::ops::Range<usize>>,
+}
+
+impl Memory {
+    /// The unpadded rows of `x` (`[B, N, d]`, flattened) under the padding `pad` (`[B][N]`).
+    fn unpadded(x: &[f32], pad: &[bool], b: usize, n: usize, d: usize) -> Memory {
+        let mut rows = Vec::with_capacity(x.len());
+        let mut spans = Vec::with_capacity(b);
+        for w in 0..b {
+            let start = rows.len() / d;
+            for t in (0..n).filter(|&t| !pad[w * n + t]) {
+                rows.extend_from_slice(&x[(w * n + t) * d..(w * n + t + 1) * d]);
+            }
+            spans.push(start..rows.len() / d);
+        }
+        Memory { rows, spans }
+    }
+}
+
 /// One decoder layer's weights.
 #[derive(Debug, Clone)]
 struct HostLayer {
@@ -610,6 +834,10 @@ pub struct HostDecoder {
     target_std: Vec<f32>,
     residual_mean: Vec<f32>,
     residual_std: Vec<f32>,
+    /// Every decoder layer's cross-attention key and value projections side by side
+    /// (`[d][2 L d]`: layer 0's keys, its values, layer 1's keys, …), applied to the memory once
+    /// per window as one product.
+    memory_kv: HostLinear,
 }
 
 /// Whether this module computes a decoder layer as burn does.
@@ -675,12 +903,30 @@ impl HostDecoder {
             target_std: floats(model.target_std.clone())?,
             residual_mean: floats(model.residual_mean.clone())?,
             residual_std: floats(model.residual_std.clone())?,
+            memory_kv: HostLinear::stack(
+                &model
+                    .decoder
+                    .layers
+                    .iter()
+                    .flat_map(|l| [&l.cross_attn.key, &l.cross_attn.value])
+                    .map(HostLinear::for_gemm)
+                    .collect::<Result<Vec<_>>>()?,
+            ),
         }))
+    }
+
+    /// The encoder's memory of every window of `batch` ([`Aft::encode`], in burn), its padded
+    /// tokens left out: the first half of [`HostDecoder::decode`].
+    pub fn memory(&self, model: &Aft, batch: &Batch) -> Result<Memory> {
+        let pad = bools(batch.token_pad.clone())?;
+        let [b, n] = batch.token_pad.dims();
+        let memory = floats(model.encode(batch))?;
+        Ok(Memory::unpadded(&memory, &pad, b, n, self.d))
     }
 
     /// The decoder layers' weights also kept in IEEE half precision (11 significant bits, a
     /// relative rounding of at most 2⁻¹¹), read by the products of fewer than
-    /// [`GEMM_MIN_ROWS`] rows: the autoregressive steps, which are bound by reading every
+    /// [`HALF_MAX_ROWS`] rows: the autoregressive steps, which are bound by reading every
     /// weight once per step (58.7 MB at paper size in f32, 29.4 MB in half precision).
     /// Activations, accumulations and the one pass stay in f32. The poses then differ from
     /// burn's by the weights' rounding (`tests/host.rs`: up to 8e-4 on outputs up to 1.03), so
@@ -720,48 +966,72 @@ impl HostDecoder {
     /// the relative poses `[B, U, 6]`, flattened. `model` is the model this decoder was copied
     /// from (its encoder and the cross-attention's projections of the memory run in burn).
     pub fn decode(&self, model: &Aft, batch: &Batch) -> Result<Vec<f32>> {
+        self.decode_memory(&self.memory(model, batch)?, batch)
+    }
+
+    /// Per decoder layer and window, the memory's keys and values for the cross-attention:
+    /// every layer's projections of every window's tokens in one product.
+    fn memory_keys_values(&self, memory: &Memory) -> Vec<Vec<KeysValues>> {
         let d = self.d;
-        let memory = model.encode(batch);
-        let [b, n, _] = memory.dims();
-        let [_, u] = batch.query_pos.dims();
-        // The cross-attention's keys and values of the memory, every layer: `[L][2][B, N, d]`.
-        let kv: Vec<Tensor<3>> = model
-            .decoder
-            .layers
-            .iter()
-            .flat_map(|l| {
-                [
-                    l.cross_attn.key.forward(memory.clone()),
-                    l.cross_attn.value.forward(memory.clone()),
-                ]
-            })
-            .collect();
-        let kv = floats(Tensor::cat(kv, 0))?;
-        let pad = bools(batch.token_pad.clone())?;
-        let pos = ints(batch.query_pos.clone())?;
-        let prior = floats(batch.prior.clone())?;
-        // Per layer and window, the memory's unpadded keys and values, `[tokens][d]`.
-        let block = b * n * d;
-        let memory_kv: Vec<Vec<KeysValues>> = (0..self.layers.len())
+        let kv = self.memory_kv.apply(&memory.rows, memory.rows.len() / d);
+        let width = 2 * self.layers.len() * d;
+        (0..self.layers.len())
             .map(|l| {
-                (0..b)
-                    .map(|w| {
+                memory
+                    .spans
+                    .iter()
+                    .map(|span| {
                         let mut kv_w = KeysValues::default();
-                        for t in (0..n).filter(|&t| !pad[w * n + t]) {
-                            let at = (w * n + t) * d;
-                            kv_w.keys
-                                .extend_from_slice(&kv[2 * l * block + at..2 * l * block + at + d]);
-                            kv_w.values.extend_from_slice(
-                                &kv[(2 * l + 1) * block + at..(2 * l + 1) * block + at + d],
-                            );
+                        for t in span.clone() {
+                            let at = t * width + 2 * l * d;
+                            kv_w.keys.extend_from_slice(&kv[at..at + d]);
+                            kv_w.values.extend_from_slice(&kv[at + d..at + 2 * d]);
                         }
                         kv_w
                     })
                     .collect()
             })
-            .collect();
+            .collect()
+    }
+
+    /// Whether the one pass's cross-attention multiplies its queries by the key and value
+    /// weights instead of the memory (`S = (Q W_kᵀ) Mᵀ`, `C = (P M) W_v + b_v`: the keys'
+    /// bias adds a constant to each row of scores, which the softmax ignores, and each row of
+    /// `P` sums to 1), as [`reassociated_attention`] computes it. Per layer and window of `n`
+    /// tokens and `r` steps, projecting the memory costs `2 n d² + 2 r n d` multiply-adds, the
+    /// reassociated products `2 r d² + 2 h r n d`: at paper size (n 138, r 20, d 512, h 4)
+    /// 0.9 against 3.0 × 10⁸ for the four layers. Never with feedback: the steps would multiply
+    /// one row by the key and value weights each (bound by reading the weights already).
+    fn reassociates(&self, memory: &Memory, u: usize) -> bool {
+        let (d, h) = (self.d, self.heads);
+        let (projected, reassociated) = memory.spans.iter().fold((0, 0), |(p, q), span| {
+            let n = span.len();
+            (
+                p + 2 * n * d * d + 2 * u * n * d,
+                q + 2 * u * d * d + 2 * h * u * n * d,
+            )
+        });
+        !self.feedback && reassociated < projected
+    }
+
+    /// The second half of [`HostDecoder::decode`]: the decoding of `batch` attending to its
+    /// windows' `memory` ([`HostDecoder::memory`] of the same batch).
+    pub fn decode_memory(&self, memory: &Memory, batch: &Batch) -> Result<Vec<f32>> {
+        let b = memory.spans.len();
+        let [_, u] = batch.query_pos.dims();
+        let reassociate = self.reassociates(memory, u);
+        // Per layer and window, the memory's keys and values for the cross-attention (not
+        // needed where it is reassociated).
+        let memory_kv: Vec<Vec<KeysValues>> = if reassociate {
+            Vec::new()
+        } else {
+            self.memory_keys_values(memory)
+        };
+        let pos = ints(batch.query_pos.clone())?;
+        let prior = floats(batch.prior.clone())?;
         let mut state = State {
             memory: memory_kv,
+            raw: reassociate.then_some(memory),
             steps: vec![vec![KeysValues::default(); b]; self.layers.len()],
             windows: b,
             // burn's one pass masks the padded steps as keys (its decoding loop does not).
@@ -865,7 +1135,7 @@ impl HostDecoder {
         &self,
         mut x: Vec<f32>,
         r: usize,
-        state: &mut State,
+        state: &mut State<'_>,
         inputs: &Inputs,
         steps: std::ops::Range<usize>,
     ) -> Vec<f32> {
@@ -918,7 +1188,32 @@ impl HostDecoder {
             // Cross-attention to the window's memory.
             let q = layer.cross_q.apply(&x, rows);
             for w in 0..b {
+                let rows_w = w * r * d..(w + 1) * r * d;
+                if let Some(raw) = state.raw {
+                    let span = &raw.spans[w];
+                    reassociated_attention(
+                        &q[rows_w.clone()],
+                        &raw.rows[span.start * d..span.end * d],
+                        &self.memory_kv,
+                        l,
+                        (d, heads),
+                        scale,
+                        &mut ctx[rows_w],
+                    );
+                    continue;
+                }
                 let mem = &state.memory[l][w];
+                if r >= ATTEND_GEMM_MIN_ROWS {
+                    attend_rows(
+                        &q[rows_w.clone()],
+                        &mem.keys,
+                        &mem.values,
+                        (d, heads),
+                        scale,
+                        &mut ctx[rows_w],
+                    );
+                    continue;
+                }
                 for i in 0..r {
                     let at = (w * r + i) * d;
                     attend(
@@ -968,8 +1263,12 @@ struct KeysValues {
 }
 
 /// A decoding's state: per layer and window, the memory's keys and values and the steps' so far.
-struct State {
+struct State<'a> {
+    /// Per layer and window, the memory's keys and values (empty where `raw` is set).
     memory: Vec<Vec<KeysValues>>,
+    /// The memory itself where the cross-attention is reassociated
+    /// ([`HostDecoder::reassociates`]).
+    raw: Option<&'a Memory>,
     steps: Vec<Vec<KeysValues>>,
     windows: usize,
     /// Padded steps `[B][U]`, masked as keys (one pass only).
@@ -981,6 +1280,267 @@ struct Inputs<'a> {
     pos: &'a [i64],
     prior: &'a [f32],
     u: usize,
+}
+
+/// The cross-attention of layer `l` from the query rows `q` (`[rows][d]`) to one window's
+/// memory `memory` (`[len][d]`, not projected) into `ctx` (`[rows][d]`), reassociated
+/// ([`HostDecoder::reassociates`]): per head `h`, `Q' = Q_h W_k,hᵀ` (`[rows][d]`), `S = Q' Mᵀ ·
+/// scale`, `P = softmax(S)`, `C_h = (P M) W_v,h + b_v,h`, four `gemm` products on the weights
+/// of `kv` ([`HostDecoder::memory_kv`]: layer `l`'s keys at columns `2 l d`, its values at
+/// `(2 l + 1) d`), the heads split across rayon's pool.
+fn reassociated_attention(
+    q: &[f32],
+    memory: &[f32],
+    kv: &HostLinear,
+    l: usize,
+    (d, heads): (usize, usize),
+    scale: f32,
+    ctx: &mut [f32],
+) {
+    let rows = q.len() / d;
+    let len = memory.len() / d;
+    let dk = d / heads;
+    let width = kv.out;
+    assert!(
+        dk * heads == d
+            && q.len() == rows * d
+            && ctx.len() == rows * d
+            && memory.len() == len * d
+            && kv.inp == d
+            && width >= (2 * l + 2) * d
+            && kv.w_in_out.len() == d * width
+    );
+    if len == 0 {
+        ctx.fill(0.0);
+        return;
+    }
+    let (wk, wv) = (2 * l * d, (2 * l + 1) * d);
+    // One `gemm` product `dst[m][n] = lhs[m][k] · rhs[k][n]` on the calling thread, each
+    // matrix given by its pointer and its (row, column) strides.
+    //
+    // SAFETY (every call below): the caller passes pointers to slices holding every element
+    // the strides reach: `q` `[rows][d]`, `memory` `[len][d]`, the weights `[d][width]` (head
+    // `h`'s key and value columns `wk + h d_k`, `wv + h d_k`, `d_k` each, inside `width`, all
+    // asserted above), and the buffers `[rows][d]`, `[rows][len]`, `[rows][d_k]` owned here.
+    let product = |m: usize,
+                   n: usize,
+                   k: usize,
+                   dst: *mut f32,
+                   lhs: (*const f32, isize, isize),
+                   rhs: (*const f32, isize, isize),
+                   beta: f32| unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            1,
+            n as isize,
+            false,
+            lhs.0,
+            lhs.2,
+            lhs.1,
+            rhs.0,
+            rhs.2,
+            rhs.1,
+            0.0,
+            beta,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        )
+    };
+    let (di, wi) = (d as isize, width as isize);
+    let parts: Vec<Vec<f32>> = (0..heads)
+        .into_par_iter()
+        .map(|h| {
+            let mut qk = vec![0.0f32; rows * d];
+            let mut s = vec![0.0f32; rows * len];
+            let mut pm = vec![0.0f32; rows * d];
+            let mut c = vec![0.0f32; rows * dk];
+            let w = kv.w_in_out.as_ptr();
+            // SAFETY: see `product`; the offsets stay inside the rows and weights asserted.
+            unsafe {
+                // Q' = Q_h · W_k,hᵀ: rhs[c][i] = W[i][wk + h d_k + c].
+                let q_h = q.as_ptr().add(h * dk);
+                let wk_h = w.add(wk + h * dk);
+                product(
+                    rows,
+                    d,
+                    dk,
+                    qk.as_mut_ptr(),
+                    (q_h, di, 1),
+                    (wk_h, 1, wi),
+                    1.0,
+                );
+                // S = Q' · Mᵀ · scale: rhs[i][t] = M[t][i].
+                let m = memory.as_ptr();
+                product(
+                    rows,
+                    len,
+                    d,
+                    s.as_mut_ptr(),
+                    (qk.as_ptr(), di, 1),
+                    (m, 1, di),
+                    scale,
+                );
+            }
+            for row in s.chunks_exact_mut(len) {
+                let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let mut sum = 0.0f32;
+                for v in row.iter_mut() {
+                    *v = (*v - max).exp();
+                    sum += *v;
+                }
+                for v in row.iter_mut() {
+                    *v /= sum;
+                }
+            }
+            // SAFETY: as above.
+            unsafe {
+                // P M, then (P M) · W_v,h.
+                let li = len as isize;
+                let m = memory.as_ptr();
+                product(
+                    rows,
+                    d,
+                    len,
+                    pm.as_mut_ptr(),
+                    (s.as_ptr(), li, 1),
+                    (m, di, 1),
+                    1.0,
+                );
+                let wv_h = w.add(wv + h * dk);
+                product(
+                    rows,
+                    dk,
+                    d,
+                    c.as_mut_ptr(),
+                    (pm.as_ptr(), di, 1),
+                    (wv_h, wi, 1),
+                    1.0,
+                );
+            }
+            let bias = &kv.b[wv + h * dk..wv + (h + 1) * dk];
+            for row in c.chunks_exact_mut(dk) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    *v += b;
+                }
+            }
+            c
+        })
+        .collect();
+    for (h, c) in parts.iter().enumerate() {
+        for (i, src) in c.chunks_exact(dk).enumerate() {
+            ctx[i * d + h * dk..i * d + (h + 1) * dk].copy_from_slice(src);
+        }
+    }
+}
+
+/// A window's cross-attention from this many query rows on runs as [`attend_rows`]'s products.
+const ATTEND_GEMM_MIN_ROWS: usize = 4;
+
+/// Scaled dot-product attention of the query rows `q` (`[rows][d]`) over `keys`/`values`
+/// (`[len][d]`) with `heads` heads into `ctx` (`[rows][d]`), as [`attend`] on each row: per head two `gemm`
+/// products, `S = Q Kᵀ · scale` and `softmax(S) V`, the heads split across rayon's pool (row by
+/// row, the 20 rows of a paper-size one pass read each head's keys and values 20 times).
+fn attend_rows(
+    q: &[f32],
+    keys: &[f32],
+    values: &[f32],
+    (d, heads): (usize, usize),
+    scale: f32,
+    ctx: &mut [f32],
+) {
+    let rows = q.len() / d;
+    let len = keys.len() / d;
+    let dk = d / heads;
+    assert!(
+        dk * heads == d
+            && q.len() == rows * d
+            && ctx.len() == rows * d
+            && values.len() == keys.len()
+    );
+    if len == 0 {
+        ctx.fill(0.0);
+        return;
+    }
+    let parts: Vec<Vec<f32>> = (0..heads)
+        .into_par_iter()
+        .map(|h| {
+            let mut s = vec![0.0f32; rows * len];
+            let mut c = vec![0.0f32; rows * dk];
+            // SAFETY: head `h`'s columns `h·d_k .. (h + 1)·d_k` of `q` (`[rows][d]`), `keys` and
+            // `values` (`[len][d]`), their lengths asserted above: `Q` is `[rows][d_k]` and `V`
+            // `[len][d_k]` at row stride `d`, `Kᵀ` `[d_k][len]` at column stride `d`; `s`
+            // (`[rows][len]`) and `c` (`[rows][d_k]`) are contiguous and owned here.
+            unsafe {
+                gemm::gemm(
+                    rows,
+                    len,
+                    dk,
+                    s.as_mut_ptr(),
+                    1,
+                    len as isize,
+                    false,
+                    q.as_ptr().add(h * dk),
+                    1,
+                    d as isize,
+                    keys.as_ptr().add(h * dk),
+                    d as isize,
+                    1,
+                    0.0,
+                    scale,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
+            }
+            for row in s.chunks_exact_mut(len) {
+                let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let mut sum = 0.0f32;
+                for v in row.iter_mut() {
+                    *v = (*v - max).exp();
+                    sum += *v;
+                }
+                for v in row.iter_mut() {
+                    *v /= sum;
+                }
+            }
+            // SAFETY: as above; `s` now holds the weights.
+            unsafe {
+                gemm::gemm(
+                    rows,
+                    dk,
+                    len,
+                    c.as_mut_ptr(),
+                    1,
+                    dk as isize,
+                    false,
+                    s.as_ptr(),
+                    1,
+                    len as isize,
+                    values.as_ptr().add(h * dk),
+                    1,
+                    d as isize,
+                    0.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
+            }
+            c
+        })
+        .collect();
+    for (h, c) in parts.iter().enumerate() {
+        for (i, src) in c.chunks_exact(dk).enumerate() {
+            ctx[i * d + h * dk..i * d + (h + 1) * dk].copy_from_slice(src);
+        }
+    }
 }
 
 /// Scaled dot-product attention of one query row over `keys`/`values` (`[len][d]`), head by
@@ -1032,8 +1592,10 @@ mod tests {
             out,
             half: None,
             packed: Packed::F32(Vec::new()),
+            panels: Vec::new(),
         }
         .repacked()
+        .with_panels()
     }
 
     #[test]
@@ -1118,11 +1680,11 @@ mod tests {
             moved = moved.max((y[j] - full[j]).abs());
         }
         assert!(moved > 0.0, "the rounding changed nothing");
-        // Many rows: gemm on the f32 weights, as without the copy.
-        assert_eq!(
-            halved.apply(&x, GEMM_MIN_ROWS),
-            lin.apply(&x, GEMM_MIN_ROWS)
-        );
+        // Many rows: the panels or gemm on the f32 weights, as without the copy.
+        for rows in [HALF_MAX_ROWS, GEMM_MIN_ROWS] {
+            let x = &x[..rows * inp];
+            assert_eq!(halved.apply(x, rows), lin.apply(x, rows), "{rows} rows");
+        }
     }
 
     #[test]
@@ -1194,10 +1756,89 @@ mod tests {
     }
 
     #[test]
+    fn the_reassociated_cross_attention_is_the_attention_to_the_projected_memory() {
+        let mut rng = aftvo_core::rng::Rng::new(9);
+        for (d, heads, rows, len, layers) in
+            [(32, 4, 7, 30, 2), (64, 1, 20, 138, 1), (48, 3, 5, 1, 2)]
+        {
+            let kv = transposed(
+                (0..2 * layers * d * d)
+                    .map(|_| rng.normal() as f32 * 0.2)
+                    .collect(),
+                (0..2 * layers * d).map(|_| rng.normal() as f32).collect(),
+                d,
+                2 * layers * d,
+            );
+            let q: Vec<f32> = (0..rows * d).map(|_| rng.normal() as f32).collect();
+            let memory: Vec<f32> = (0..len * d).map(|_| rng.normal() as f32).collect();
+            let projected = kv.apply(&memory, len);
+            let scale = 1.0 / ((d / heads) as f32).sqrt();
+            for l in 0..layers {
+                let pick = |at: usize| -> Vec<f32> {
+                    projected
+                        .chunks_exact(2 * layers * d)
+                        .flat_map(|row| row[at..at + d].iter().copied())
+                        .collect()
+                };
+                let (keys, values) = (pick(2 * l * d), pick((2 * l + 1) * d));
+                let mut want = vec![0.0f32; rows * d];
+                attend_rows(&q, &keys, &values, (d, heads), scale, &mut want);
+                let mut got = vec![f32::NAN; rows * d];
+                reassociated_attention(&q, &memory, &kv, l, (d, heads), scale, &mut got);
+                let diff = want
+                    .iter()
+                    .zip(&got)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max);
+                let top = want.iter().map(|a| a.abs()).fold(0.0f32, f32::max);
+                assert!(top > 0.1, "d {d}, layer {l}: outputs near zero");
+                assert!(
+                    diff < 2e-5 * top.max(1.0),
+                    "d {d}, layer {l}: {diff} on {top}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn products_of_few_rows_over_the_panels_are_the_product() {
+        let mut rng = aftvo_core::rng::Rng::new(8);
+        // Every row count of a block (1–6) and several blocks; outputs not a multiple of 16
+        // (a zero-padded last panel), fewer than one panel, inputs of any length; serial and
+        // split across threads.
+        for (inp, out, rows) in [
+            (7, 5, 2),
+            (33, 129, 9),
+            (100, 700, 21),
+            (64, 48, 13),
+            (512, 2048, 20),
+            (5, 16, 63),
+        ] {
+            let lin = transposed(
+                (0..inp * out).map(|_| rng.normal() as f32).collect(),
+                (0..out).map(|_| rng.normal() as f32).collect(),
+                inp,
+                out,
+            );
+            let x: Vec<f32> = (0..rows * inp).map(|_| rng.normal() as f32).collect();
+            let y = lin.apply(&x, rows);
+            agrees_with_double_precision(&lin, &x, rows, &y);
+            #[cfg(target_arch = "x86_64")]
+            if *AVX2_FMA {
+                // What apply ran: the panels.
+                assert_eq!(lin.apply_panels(&x, rows), y, "{inp} × {out}, {rows} rows");
+            }
+        }
+    }
+
+    #[test]
     fn products_of_many_rows_through_gemm_are_the_product() {
         let mut rng = aftvo_core::rng::Rng::new(5);
-        // Serial and split across threads, uneven shapes, and the row count at the switch.
-        for (inp, out, rows) in [(7, 5, GEMM_MIN_ROWS), (100, 700, 21), (33, 129, 9)] {
+        // Serial and in column blocks across threads (200 × 700 × 70 is above
+        // GEMM_PARALLEL_MIN: blocks of 352 and 348 columns), uneven shapes, and the row count at
+        // the switch.
+        const { assert!(200 * 700 * 70 >= GEMM_PARALLEL_MIN) };
+        for (inp, out, rows) in [(7, 5, GEMM_MIN_ROWS), (200, 700, 70), (33, 129, 65)] {
             let lin = transposed(
                 (0..inp * out).map(|_| rng.normal() as f32).collect(),
                 (0..out).map(|_| rng.normal() as f32).collect(),

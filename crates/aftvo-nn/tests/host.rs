@@ -91,6 +91,12 @@ fn the_host_decodes_as_burns_cached_decoder() {
     one_pass.model.feedback = Feedback::None;
     let mut one_pass_prior = prior.clone();
     one_pass_prior.model.feedback = Feedback::None;
+    // Wider than the windows are long: the one pass's cross-attention is reassociated
+    // (`HostDecoder::reassociates`), with four heads and with one.
+    let mut reassociated = cfg(64, 1000, 4, 3);
+    reassociated.model.feedback = Feedback::None;
+    let mut one_head = cfg(64, 128, 1, 2);
+    one_head.model.feedback = Feedback::None;
     for (name, c) in [
         ("tiny", cfg(16, 32, 2, 2)),
         ("split", cfg(64, 1000, 4, 3)),
@@ -98,6 +104,8 @@ fn the_host_decodes_as_burns_cached_decoder() {
         ("untimed", untimed),
         ("one pass", one_pass),
         ("one pass with a prior", one_pass_prior),
+        ("one pass, reassociated", reassociated),
+        ("one pass, reassociated, one head", one_head),
     ] {
         let (diff, scale) = compare(&c, 5);
         eprintln!("{name}: max difference {diff:e}, outputs up to {scale}");
