@@ -129,6 +129,41 @@ pub fn fuse_window_ms(
     Ok(percentile(&mut times, 0.5))
 }
 
+/// Median time (ms) of the host's decoder alone on one window at batch 1 with the
+/// configuration's decoder or `feedback`, after its encoder ([`crate::host::HostDecoder::
+/// decode_memory`]: the memory's keys and values, the decoder layers, the head) over `reps`
+/// repetitions after a warm-up; `None` where the model's decoder does not run on the host.
+pub fn host_decoder_ms(
+    cfg: &AftConfig,
+    feedback: Option<Feedback>,
+    reps: usize,
+    device: &Device,
+) -> Result<Option<f64>> {
+    let mut cfg = cfg.clone();
+    if let Some(f) = feedback {
+        cfg.model.feedback = f;
+    }
+    device.seed(1);
+    let model = cfg.init(CAMERAS, device);
+    let Some(host) = crate::host::HostDecoder::for_device(&model, device)? else {
+        return Ok(None);
+    };
+    let w = random_windows(&cfg, 1, 5);
+    let b = batch(&w, &cfg, CAMERAS, device);
+    let memory = host.memory(&model, &b)?;
+    let once = || -> Result<f64> {
+        let t0 = Instant::now();
+        let out = host.decode_memory(&memory, &b)?;
+        debug_assert_eq!(out.len(), STEPS * 6);
+        Ok(t0.elapsed().as_secs_f64() * 1e3)
+    };
+    once()?;
+    let mut times = (0..reps.max(1))
+        .map(|_| once())
+        .collect::<Result<Vec<_>>>()?;
+    Ok(Some(percentile(&mut times, 0.5)))
+}
+
 /// Median time (ms) to encode one window at batch 1 (batching, the encoder, reading the memory
 /// back) over `reps` repetitions after a warm-up: the encoder's share of [`fuse_window_ms`].
 pub fn encode_window_ms(cfg: &AftConfig, reps: usize, device: &Device) -> Result<f64> {
@@ -283,6 +318,9 @@ pub struct AftBench {
     pub fuse_one_pass_ms: f64,
     /// The same with burn's forward pass, ms.
     pub fuse_one_pass_burn_ms: f64,
+    /// Of `fuse_one_pass_ms`, the decoder alone on the host after the encoder
+    /// ([`host_decoder_ms`]), ms; absent where it does not run on the host.
+    pub one_pass_host_decoder_ms: Option<f64>,
     /// Fusing one window with the paper's autoregressive decoder (`feedback = "outputs"`) as
     /// `aftvo fuse` decodes it: on `flex` its steps on the host ([`crate::host`]), elsewhere
     /// with burn's key/value cache, ms.
@@ -386,6 +424,7 @@ pub fn bench_aft(
         fuse_ms,
         fuse_one_pass_ms,
         fuse_one_pass_burn_ms,
+        one_pass_host_decoder_ms: host_decoder_ms(cfg, Some(Feedback::None), fuse_reps, device)?,
         fuse_autoregressive_host_ms: autoregressive(Decoding::Host)?,
         fuse_autoregressive_host_half_ms: autoregressive(Decoding::HostHalf)?,
         fuse_autoregressive_cached_ms: autoregressive(Decoding::Cached)?,

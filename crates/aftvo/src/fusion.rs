@@ -293,6 +293,11 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.fuse_autoregressive_cached_ms,
         f.fuse_autoregressive_uncached_ms
     );
+    if let Some(ms) = f.one_pass_host_decoder_ms {
+        println!(
+            "the decoder in one pass on the host after the encoder (the memory's keys and values, the layers, the head): {ms:.2} ms"
+        );
+    }
     println!(
         "matrix products of one window (one-pass decoder): {:.2} GFLOP; a [{} × {}] · [{} × {}] product ran at {:.1} GFLOP/s here, so they alone take {:.1} ms",
         f.window_gflop,

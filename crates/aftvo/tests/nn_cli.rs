@@ -353,6 +353,7 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         "fuse_ms",
         "fuse_one_pass_ms",
         "fuse_one_pass_burn_ms",
+        "one_pass_host_decoder_ms",
         "fuse_autoregressive_host_ms",
         "fuse_autoregressive_host_half_ms",
         "fuse_autoregressive_cached_ms",
