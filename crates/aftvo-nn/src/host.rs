@@ -50,7 +50,7 @@ const PARALLEL_MIN: usize = 1 << 16;
 
 /// Products of at least this many rows run as `gemm`'s blocked matrix product (burn's kernel,
 /// which packs the weights at every call); from [`PANEL_MIN_ROWS`] (the one pass's `B × U`
-/// rows) on AVX2 + FMA as [`panel_rows`] over the weights packed once in panels of 16 outputs;
+/// rows) on AVX2 + FMA as [`panel_rows_avx2`] over the weights packed once in panels of 16 outputs;
 /// one row (an autoregressive step of one window) as dot products ([`HostLinear::dots4`]).
 const GEMM_MIN_ROWS: usize = 64;
 
@@ -366,7 +366,7 @@ impl HostLinear {
         }
     }
 
-    /// [`HostLinear::apply`] over the panels ([`panel_rows`], AVX2 + FMA): each panel's 16
+    /// [`HostLinear::apply`] over the panels ([`panel_rows_avx2`], AVX2 + FMA): each panel's 16
     /// outputs of every row, the panels split across rayon's pool above [`PARALLEL_MIN`].
     #[cfg(target_arch = "x86_64")]
     fn apply_panels(&self, x: &[f32], rows: usize) -> Vec<f32> {
@@ -413,9 +413,9 @@ impl HostLinear {
 /// `y += x W` for `x` `[rows][inp]`, `W` `[inp][out]` and `y` `[rows][out]`, all row-major, by
 /// `gemm`: on the calling thread below [`GEMM_PARALLEL_MIN`] multiply-adds, else with `y`'s
 /// columns split into one block per thread of rayon's pool (multiples of 16 columns), each
-/// block one single-threaded `gemm` call. `gemm`'s own rayon split reached 74–88 GFLOP/s on the
-/// window's `[138 × 512] · [512 × 512 … 2048]` products on this project's two cores, where the
-/// column blocks reached 87–115 (one core: 71–79; 2026-12-22, AVX2).
+/// block one single-threaded `gemm` call. In a standalone probe `gemm`'s own rayon split reached
+/// 74–88 GFLOP/s on the window's `[138 × 512] · [512 × 512 … 2048]` products on this project's
+/// two cores, where the column blocks reached 87–115 (one core: 71–79; 2026-12-22, AVX2).
 fn gemm_product(y: &mut [f32], x: &[f32], w: &[f32], rows: usize, inp: usize, out: usize) {
     assert!(x.len() >= rows * inp && w.len() >= inp * out && y.len() >= rows * out);
     let threads = rayon::current_num_threads();
@@ -631,12 +631,12 @@ unsafe fn dot_packed4<T: Lanes>(p: &[T], x: &[f32]) -> [f32; 4] {
 /// once, with the model). Each output is one FMA chain over the inputs in order.
 ///
 /// # Safety
-/// The CPU has AVX2 and FMA; `panel.len() ≥ inp × 16`, `x.len() ≥ rows × inp`,
-/// `dst.len() ≥ rows × 16`.
+/// The CPU has AVX2 and FMA (the lengths, `panel` ≥ `inp × 16`, `x` ≥ `rows × inp`, `dst` ≥
+/// `rows × 16`, are checked).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn panel_rows_avx2(panel: &[f32], x: &[f32], inp: usize, rows: usize, dst: &mut [f32]) {
-    debug_assert!(panel.len() >= inp * 16 && x.len() >= rows * inp && dst.len() >= rows * 16);
+    assert!(panel.len() >= inp * 16 && x.len() >= rows * inp && dst.len() >= rows * 16);
     // Blocks of at most six rows, as even as they can be (20 rows: 5, 5, 5, 5, not 6, 6, 6, 2).
     let blocks = rows.div_ceil(6);
     let mut r = 0;
@@ -662,7 +662,7 @@ unsafe fn panel_rows_avx2(panel: &[f32], x: &[f32], inp: usize, rows: usize, dst
 /// [`panel_rows_avx2`] on `R` rows.
 ///
 /// # Safety
-/// As [`panel_rows_avx2`]'s, for `R` rows.
+/// The CPU has AVX2 and FMA (the lengths are checked).
 #[cfg(target_arch = "x86_64")]
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -670,6 +670,7 @@ unsafe fn panel_block<const R: usize>(panel: &[f32], x: &[f32], inp: usize, dst:
     use std::arch::x86_64::{
         _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_setzero_ps, _mm256_storeu_ps,
     };
+    assert!(panel.len() >= inp * 16 && x.len() >= R * inp && dst.len() >= R * 16);
     let mut acc = [[_mm256_setzero_ps(); 2]; R];
     let (p, xp) = (panel.as_ptr(), x.as_ptr());
     for k in 0..inp {
@@ -1282,6 +1283,46 @@ struct Inputs<'a> {
     u: usize,
 }
 
+/// One `gemm` product `dst[m][n] = beta · lhs[m][k] · rhs[k][n]` on the calling thread, `dst`
+/// contiguous (`[m][n]`), `lhs` and `rhs` each given by its pointer and its (row, column)
+/// strides.
+///
+/// # Safety
+/// `dst` points to `m × n` writable values; every element of `lhs` and `rhs` the strides reach
+/// (`i · row + j · column` for `i`, `j` inside the shapes) is readable.
+unsafe fn strided_product(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    lhs: (*const f32, isize, isize),
+    rhs: (*const f32, isize, isize),
+    beta: f32,
+) {
+    // SAFETY: the caller's.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            1,
+            n as isize,
+            false,
+            lhs.0,
+            lhs.2,
+            lhs.1,
+            rhs.0,
+            rhs.2,
+            rhs.1,
+            0.0,
+            beta,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        )
+    }
+}
+
 /// The cross-attention of layer `l` from the query rows `q` (`[rows][d]`) to one window's
 /// memory `memory` (`[len][d]`, not projected) into `ctx` (`[rows][d]`), reassociated
 /// ([`HostDecoder::reassociates`]): per head `h`, `Q' = Q_h W_k,hᵀ` (`[rows][d]`), `S = Q' Mᵀ ·
@@ -1315,42 +1356,6 @@ fn reassociated_attention(
         return;
     }
     let (wk, wv) = (2 * l * d, (2 * l + 1) * d);
-    // One `gemm` product `dst[m][n] = lhs[m][k] · rhs[k][n]` on the calling thread, each
-    // matrix given by its pointer and its (row, column) strides.
-    //
-    // SAFETY (every call below): the caller passes pointers to slices holding every element
-    // the strides reach: `q` `[rows][d]`, `memory` `[len][d]`, the weights `[d][width]` (head
-    // `h`'s key and value columns `wk + h d_k`, `wv + h d_k`, `d_k` each, inside `width`, all
-    // asserted above), and the buffers `[rows][d]`, `[rows][len]`, `[rows][d_k]` owned here.
-    let product = |m: usize,
-                   n: usize,
-                   k: usize,
-                   dst: *mut f32,
-                   lhs: (*const f32, isize, isize),
-                   rhs: (*const f32, isize, isize),
-                   beta: f32| unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst,
-            1,
-            n as isize,
-            false,
-            lhs.0,
-            lhs.2,
-            lhs.1,
-            rhs.0,
-            rhs.2,
-            rhs.1,
-            0.0,
-            beta,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        )
-    };
     let (di, wi) = (d as isize, width as isize);
     let parts: Vec<Vec<f32>> = (0..heads)
         .into_par_iter()
@@ -1359,27 +1364,24 @@ fn reassociated_attention(
             let mut s = vec![0.0f32; rows * len];
             let mut pm = vec![0.0f32; rows * d];
             let mut c = vec![0.0f32; rows * dk];
-            let w = kv.w_in_out.as_ptr();
-            // SAFETY: see `product`; the offsets stay inside the rows and weights asserted.
+            let (w, m, li) = (kv.w_in_out.as_ptr(), memory.as_ptr(), len as isize);
+            // SAFETY: `q` is `[rows][d]`, `memory` `[len][d]`, the weights `[d][width]` with head
+            // `h`'s key and value columns `wk + h d_k` and `wv + h d_k` (`d_k` each) inside
+            // `width`, all asserted above; `qk`, `s`, `pm`, `c` are `[rows][d]`, `[rows][len]`,
+            // `[rows][d]`, `[rows][d_k]`, owned here. Each product reads inside those.
             unsafe {
                 // Q' = Q_h · W_k,hᵀ: rhs[c][i] = W[i][wk + h d_k + c].
-                let q_h = q.as_ptr().add(h * dk);
-                let wk_h = w.add(wk + h * dk);
-                product(
-                    rows,
-                    d,
-                    dk,
+                let (q_h, wk_h) = (q.as_ptr().add(h * dk), w.add(wk + h * dk));
+                strided_product(
+                    (rows, d, dk),
                     qk.as_mut_ptr(),
                     (q_h, di, 1),
                     (wk_h, 1, wi),
                     1.0,
                 );
                 // S = Q' · Mᵀ · scale: rhs[i][t] = M[t][i].
-                let m = memory.as_ptr();
-                product(
-                    rows,
-                    len,
-                    d,
+                strided_product(
+                    (rows, len, d),
                     s.as_mut_ptr(),
                     (qk.as_ptr(), di, 1),
                     (m, 1, di),
@@ -1397,25 +1399,19 @@ fn reassociated_attention(
                     *v /= sum;
                 }
             }
-            // SAFETY: as above.
+            // SAFETY: as above; `s` now holds the weights `P`.
             unsafe {
                 // P M, then (P M) · W_v,h.
-                let li = len as isize;
-                let m = memory.as_ptr();
-                product(
-                    rows,
-                    d,
-                    len,
+                strided_product(
+                    (rows, d, len),
                     pm.as_mut_ptr(),
                     (s.as_ptr(), li, 1),
                     (m, di, 1),
                     1.0,
                 );
                 let wv_h = w.add(wv + h * dk);
-                product(
-                    rows,
-                    dk,
-                    d,
+                strided_product(
+                    (rows, dk, d),
                     c.as_mut_ptr(),
                     (pm.as_ptr(), di, 1),
                     (wv_h, wi, 1),
