@@ -73,6 +73,24 @@ pub fn train_windows_per_s(cfg: &AftConfig, steps: usize, device: &Device) -> Re
     Ok((steps.max(1) * b) as f64 / t0.elapsed().as_secs_f64())
 }
 
+/// The median (ms) of `reps` runs of `once` after one warm-up run.
+fn median_ms(reps: usize, once: impl Fn() -> Result<f64>) -> Result<f64> {
+    once()?;
+    let mut times = (0..reps.max(1))
+        .map(|_| once())
+        .collect::<Result<Vec<_>>>()?;
+    Ok(percentile(&mut times, 0.5))
+}
+
+/// `cfg` with its decoder's feedback replaced by `feedback` where given.
+fn with_feedback(cfg: &AftConfig, feedback: Option<Feedback>) -> AftConfig {
+    let mut cfg = cfg.clone();
+    if let Some(f) = feedback {
+        cfg.model.feedback = f;
+    }
+    cfg
+}
+
 /// How a window's decoder runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Decoding {
@@ -99,10 +117,7 @@ pub fn fuse_window_ms(
     reps: usize,
     device: &Device,
 ) -> Result<f64> {
-    let mut cfg = cfg.clone();
-    if let Some(f) = feedback {
-        cfg.model.feedback = f;
-    }
+    let cfg = with_feedback(cfg, feedback);
     device.seed(1);
     let model = cfg.init(CAMERAS, device);
     let host = match decoding {
@@ -122,11 +137,7 @@ pub fn fuse_window_ms(
         debug_assert_eq!(out.len(), STEPS * 6);
         Ok(t0.elapsed().as_secs_f64() * 1e3)
     };
-    once()?;
-    let mut times = (0..reps.max(1))
-        .map(|_| once())
-        .collect::<Result<Vec<_>>>()?;
-    Ok(percentile(&mut times, 0.5))
+    median_ms(reps, once)
 }
 
 /// Median time (ms) of the host's decoder alone on one window at batch 1 with the
@@ -139,10 +150,7 @@ pub fn host_decoder_ms(
     reps: usize,
     device: &Device,
 ) -> Result<Option<f64>> {
-    let mut cfg = cfg.clone();
-    if let Some(f) = feedback {
-        cfg.model.feedback = f;
-    }
+    let cfg = with_feedback(cfg, feedback);
     device.seed(1);
     let model = cfg.init(CAMERAS, device);
     let Some(host) = crate::host::HostDecoder::for_device(&model, device)? else {
@@ -157,11 +165,7 @@ pub fn host_decoder_ms(
         debug_assert_eq!(out.len(), STEPS * 6);
         Ok(t0.elapsed().as_secs_f64() * 1e3)
     };
-    once()?;
-    let mut times = (0..reps.max(1))
-        .map(|_| once())
-        .collect::<Result<Vec<_>>>()?;
-    Ok(Some(percentile(&mut times, 0.5)))
+    median_ms(reps, once).map(Some)
 }
 
 /// Median time (ms) to encode one window at batch 1 (batching, the encoder, reading the memory
@@ -176,11 +180,7 @@ pub fn encode_window_ms(cfg: &AftConfig, reps: usize, device: &Device) -> Result
         floats(model.encode(&b))?;
         Ok(t0.elapsed().as_secs_f64() * 1e3)
     };
-    once()?;
-    let mut times = (0..reps.max(1))
-        .map(|_| once())
-        .collect::<Result<Vec<_>>>()?;
-    Ok(percentile(&mut times, 0.5))
+    median_ms(reps, once)
 }
 
 /// The weights (32-bit floats, MB; biases and norms left out) that one step of the

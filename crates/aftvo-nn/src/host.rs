@@ -1283,6 +1283,31 @@ struct Inputs<'a> {
     u: usize,
 }
 
+/// Each row of `s` (rows of `len`) replaced by its softmax: `exp(s - max) / sum`.
+fn softmax_rows(s: &mut [f32], len: usize) {
+    for row in s.chunks_exact_mut(len.max(1)) {
+        let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let mut sum = 0.0f32;
+        for v in row.iter_mut() {
+            *v = (*v - max).exp();
+            sum += *v;
+        }
+        for v in row.iter_mut() {
+            *v /= sum;
+        }
+    }
+}
+
+/// The heads' contexts (`parts[h]`: `[rows][d_k]`) side by side into `ctx` (`[rows][d]`).
+fn heads_into(parts: &[Vec<f32>], d: usize, ctx: &mut [f32]) {
+    let dk = d / parts.len().max(1);
+    for (h, c) in parts.iter().enumerate() {
+        for (i, src) in c.chunks_exact(dk).enumerate() {
+            ctx[i * d + h * dk..i * d + (h + 1) * dk].copy_from_slice(src);
+        }
+    }
+}
+
 /// One `gemm` product `dst[m][n] = beta · lhs[m][k] · rhs[k][n]` on the calling thread, `dst`
 /// contiguous (`[m][n]`), `lhs` and `rhs` each given by its pointer and its (row, column)
 /// strides.
@@ -1388,17 +1413,7 @@ fn reassociated_attention(
                     scale,
                 );
             }
-            for row in s.chunks_exact_mut(len) {
-                let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                let mut sum = 0.0f32;
-                for v in row.iter_mut() {
-                    *v = (*v - max).exp();
-                    sum += *v;
-                }
-                for v in row.iter_mut() {
-                    *v /= sum;
-                }
-            }
+            softmax_rows(&mut s, len);
             // SAFETY: as above; `s` now holds the weights `P`.
             unsafe {
                 // P M, then (P M) · W_v,h.
@@ -1427,11 +1442,7 @@ fn reassociated_attention(
             c
         })
         .collect();
-    for (h, c) in parts.iter().enumerate() {
-        for (i, src) in c.chunks_exact(dk).enumerate() {
-            ctx[i * d + h * dk..i * d + (h + 1) * dk].copy_from_slice(src);
-        }
-    }
+    heads_into(&parts, d, ctx);
 }
 
 /// A window's cross-attention from this many query rows on runs as [`attend_rows`]'s products.
@@ -1467,76 +1478,37 @@ fn attend_rows(
         .map(|h| {
             let mut s = vec![0.0f32; rows * len];
             let mut c = vec![0.0f32; rows * dk];
+            let (di, li) = (d as isize, len as isize);
             // SAFETY: head `h`'s columns `h·d_k .. (h + 1)·d_k` of `q` (`[rows][d]`), `keys` and
             // `values` (`[len][d]`), their lengths asserted above: `Q` is `[rows][d_k]` and `V`
             // `[len][d_k]` at row stride `d`, `Kᵀ` `[d_k][len]` at column stride `d`; `s`
             // (`[rows][len]`) and `c` (`[rows][d_k]`) are contiguous and owned here.
             unsafe {
-                gemm::gemm(
-                    rows,
-                    len,
-                    dk,
+                let (q_h, k_h) = (q.as_ptr().add(h * dk), keys.as_ptr().add(h * dk));
+                strided_product(
+                    (rows, len, dk),
                     s.as_mut_ptr(),
-                    1,
-                    len as isize,
-                    false,
-                    q.as_ptr().add(h * dk),
-                    1,
-                    d as isize,
-                    keys.as_ptr().add(h * dk),
-                    d as isize,
-                    1,
-                    0.0,
+                    (q_h, di, 1),
+                    (k_h, 1, di),
                     scale,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
                 );
             }
-            for row in s.chunks_exact_mut(len) {
-                let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                let mut sum = 0.0f32;
-                for v in row.iter_mut() {
-                    *v = (*v - max).exp();
-                    sum += *v;
-                }
-                for v in row.iter_mut() {
-                    *v /= sum;
-                }
-            }
+            softmax_rows(&mut s, len);
             // SAFETY: as above; `s` now holds the weights.
             unsafe {
-                gemm::gemm(
-                    rows,
-                    dk,
-                    len,
+                let v_h = values.as_ptr().add(h * dk);
+                strided_product(
+                    (rows, dk, len),
                     c.as_mut_ptr(),
-                    1,
-                    dk as isize,
-                    false,
-                    s.as_ptr(),
-                    1,
-                    len as isize,
-                    values.as_ptr().add(h * dk),
-                    1,
-                    d as isize,
-                    0.0,
+                    (s.as_ptr(), li, 1),
+                    (v_h, di, 1),
                     1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
                 );
             }
             c
         })
         .collect();
-    for (h, c) in parts.iter().enumerate() {
-        for (i, src) in c.chunks_exact(dk).enumerate() {
-            ctx[i * d + h * dk..i * d + (h + 1) * dk].copy_from_slice(src);
-        }
-    }
+    heads_into(&parts, d, ctx);
 }
 
 /// Scaled dot-product attention of one query row over `keys`/`values` (`[len][d]`), head by
@@ -1551,16 +1523,10 @@ fn attend(q: &[f32], keys: &[f32], values: &[f32], heads: usize, scale: f32, ctx
         for (t, s) in w.iter_mut().enumerate() {
             *s = dot(qh, &keys[t * d + h * dk..t * d + (h + 1) * dk]) * scale;
         }
-        let max = w.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let mut sum = 0.0f32;
-        for s in &mut w {
-            *s = (*s - max).exp();
-            sum += *s;
-        }
+        softmax_rows(&mut w, len);
         let c = &mut ctx[h * dk..(h + 1) * dk];
         c.fill(0.0);
-        for (t, s) in w.iter().enumerate() {
-            let p = s / sum;
+        for (t, &p) in w.iter().enumerate() {
             for (a, v) in c
                 .iter_mut()
                 .zip(&values[t * d + h * dk..t * d + (h + 1) * dk])
