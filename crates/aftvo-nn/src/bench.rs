@@ -104,6 +104,9 @@ pub enum Decoding {
     /// [`Decoding::Host`] with half-precision step weights
     /// ([`crate::host::HostDecoder::with_half_step_weights`], `aftvo fuse --half-weights`).
     HostHalf,
+    /// [`Decoding::Host`] with 8-bit integer step weights
+    /// ([`crate::host::StepWeights::Int8`], `aftvo fuse --int8-weights`).
+    HostInt8,
 }
 
 /// Median time (ms) to fuse one window at batch 1 — batching, encoder, decoding of every step,
@@ -124,6 +127,8 @@ pub fn fuse_window_ms(
         Decoding::Host => crate::host::HostDecoder::for_device(&model, device)?,
         Decoding::HostHalf => crate::host::HostDecoder::for_device(&model, device)?
             .map(crate::host::HostDecoder::with_half_step_weights),
+        Decoding::HostInt8 => crate::host::HostDecoder::for_device(&model, device)?
+            .map(|h| h.with_step_weights(crate::host::StepWeights::Int8)),
         _ => None,
     };
     let w = random_windows(&cfg, 1, 5);
@@ -215,13 +220,13 @@ pub struct Latency {
 /// untrained model of `cfg` (identity normalisations: the cost does not depend on the weights),
 /// queries at 10 Hz, windows of `window_s`, and times every push. `lag_s`: `Some(0)` is causal
 /// fusion (a window per query as soon as it is covered), `None` windows every half window.
-/// `half`: the host decoder's steps read half-precision weights (`aftvo fuse --half-weights`).
+/// `weights`: what the host decoder's steps read (`aftvo fuse --half-weights`, `--int8-weights`).
 pub fn stream_latency(
     ds: &Dataset,
     cfg: &AftConfig,
     window_s: f64,
     lag_s: Option<f64>,
-    half: bool,
+    weights: crate::host::StepWeights,
     device: &Device,
 ) -> Result<Latency> {
     let cameras = CameraSet::of(ds, &[])?;
@@ -238,11 +243,7 @@ pub fn stream_latency(
     let model = cfg.init(n, device);
     let host = crate::host::HostDecoder::for_device(&model, device)?;
     let fusion = Fusion {
-        host: if half {
-            host.map(crate::host::HostDecoder::with_half_step_weights)
-        } else {
-            host
-        },
+        host: host.map(|h| h.with_step_weights(weights)),
         model,
         cfg: cfg.clone(),
         cameras,
@@ -328,6 +329,9 @@ pub struct AftBench {
     /// The same with half-precision step weights on the host (`aftvo fuse --half-weights`;
     /// burn's cache on other devices), ms.
     pub fuse_autoregressive_host_half_ms: f64,
+    /// The same with 8-bit integer step weights on the host (`aftvo fuse --int8-weights`;
+    /// burn's cache on other devices), ms.
+    pub fuse_autoregressive_host_int8_ms: f64,
     /// The same with burn's key/value cache, ms.
     pub fuse_autoregressive_cached_ms: f64,
     /// The same without the cache (the decoder re-run over the prefix at every step), ms.
@@ -427,6 +431,7 @@ pub fn bench_aft(
         one_pass_host_decoder_ms: host_decoder_ms(cfg, Some(Feedback::None), fuse_reps, device)?,
         fuse_autoregressive_host_ms: autoregressive(Decoding::Host)?,
         fuse_autoregressive_host_half_ms: autoregressive(Decoding::HostHalf)?,
+        fuse_autoregressive_host_int8_ms: autoregressive(Decoding::HostInt8)?,
         fuse_autoregressive_cached_ms: autoregressive(Decoding::Cached)?,
         fuse_autoregressive_uncached_ms: autoregressive(Decoding::Rerun)?,
         encode_ms: encode_window_ms(cfg, fuse_reps, device)?,

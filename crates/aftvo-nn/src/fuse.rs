@@ -118,15 +118,29 @@ impl Fusion {
     /// The host decoder's steps read half-precision weights
     /// ([`crate::host::HostDecoder::with_half_step_weights`]); an error where burn decodes
     /// (another device than `cpu`, or a decoder the host does not compute).
-    pub fn with_half_step_weights(mut self) -> crate::Result<Fusion> {
+    pub fn with_half_step_weights(self) -> crate::Result<Fusion> {
+        self.with_step_weights(crate::host::StepWeights::Half)
+    }
+
+    /// The host decoder's steps read `weights`
+    /// ([`crate::host::HostDecoder::with_step_weights`]); an error where burn decodes
+    /// (another device than `cpu`, or a decoder the host does not compute) and `weights` is
+    /// not the model's own.
+    pub fn with_step_weights(mut self, weights: crate::host::StepWeights) -> crate::Result<Fusion> {
+        if weights == crate::host::StepWeights::F32 {
+            return Ok(self);
+        }
         let host = self.host.take().ok_or_else(|| {
-            crate::NnError::Device(
-                "half-precision step weights are the host decoder's: they need --device cpu \
+            let what = match weights {
+                crate::host::StepWeights::Half => "half-precision",
+                _ => "8-bit integer",
+            };
+            crate::NnError::Device(format!(
+                "{what} step weights are the host decoder's: they need --device cpu \
                  and a post-norm ReLU decoder (every configuration aftvo ships)"
-                    .into(),
-            )
+            ))
         })?;
-        self.host = Some(host.with_half_step_weights());
+        self.host = Some(host.with_step_weights(weights));
         Ok(self)
     }
 

@@ -19,9 +19,9 @@
 //! ([`panels16`], [`panel_rows_avx2`]: a `gemm` micro-kernel without `gemm`'s packing of the
 //! weights at every call, which cost as much as the product at 20 rows); from 64 rows, and
 //! without AVX2, one `gemm` call, burn's own kernel, on the weights in burn's order.
-//! [`HostDecoder::with_half_step_weights`] keeps the steps' weights in half precision as well
-//! (`aftvo fuse --half-weights`): half the bytes per step, poses within the weights' rounding of
-//! burn's.
+//! [`HostDecoder::with_step_weights`] keeps the steps' weights in half precision or in 8-bit
+//! integers as well (`aftvo fuse --half-weights`, `--int8-weights`): a half or a quarter of the
+//! bytes per step, poses within the weights' rounding of burn's.
 //!
 //! The same arithmetic as [`crate::Aft::decode`] (post-norm layers, ReLU, softmax attention with
 //! the memory's padding masked), in another summation order: the tests hold the two within
@@ -57,9 +57,9 @@ const GEMM_MIN_ROWS: usize = 64;
 /// Products of at least this many rows (and fewer than [`GEMM_MIN_ROWS`]) read the panels.
 const PANEL_MIN_ROWS: usize = 2;
 
-/// Products of fewer rows than this read the half-precision weights where a layer has them
-/// ([`HostDecoder::with_half_step_weights`]): the autoregressive steps of up to 7 windows.
-const HALF_MAX_ROWS: usize = 8;
+/// Products of fewer rows than this read the reduced-precision weights where a layer has them
+/// ([`HostDecoder::with_step_weights`]): the autoregressive steps of up to 7 windows.
+const REDUCED_MAX_ROWS: usize = 8;
 
 /// `gemm` products smaller than this (multiply-adds) run on the calling thread: burn-flex's
 /// threshold (192³), below which its rayon split cost more than it saved (the small model's
@@ -76,11 +76,11 @@ struct HostLinear {
     b: Vec<f32>,
     inp: usize,
     out: usize,
-    /// `w` rounded to IEEE half precision (bits), read instead of `w` by the products of few
-    /// rows ([`HostDecoder::with_half_step_weights`]).
-    half: Option<Vec<u16>>,
+    /// `w` in fewer bits, read instead of `w` by the products of few rows
+    /// ([`HostDecoder::with_step_weights`]).
+    reduced: Option<Reduced>,
     /// The weights the products of few rows read, in groups of four outputs ([`pack4`]):
-    /// `w` or, with `half`, its half-precision bits.
+    /// `w` or, with `reduced`, its half-precision bits or 8-bit integers.
     packed: Packed,
     /// `w_in_out` in panels of 16 outputs ([`panels16`]), read by the products of
     /// [`PANEL_MIN_ROWS`] to [`GEMM_MIN_ROWS`] rows; empty for a layer made
@@ -107,6 +107,71 @@ fn panels16(w: &[f32], inp: usize, out: usize) -> Vec<f32> {
 enum Packed {
     F32(Vec<f32>),
     Half(Vec<u16>),
+    /// [`Reduced::Int8`]'s integers (its scales are the rows').
+    Int8(Vec<i8>),
+}
+
+/// A layer's weights `[out][in]` in fewer bits ([`HostLinear::reduced`]).
+#[derive(Debug, Clone)]
+enum Reduced {
+    /// IEEE half precision (bits).
+    Half(Vec<u16>),
+    /// Symmetric 8-bit integers per output: `w[j][k] ≈ scale[j] · q[j][k]`, `scale[j]` the
+    /// row's largest magnitude over 127, `q` rounded to the nearest integer.
+    Int8 { q: Vec<i8>, scale: Vec<f32> },
+}
+
+impl Reduced {
+    /// Weight `k` of the rows `[out][in]` as f32, without the row's scale.
+    #[inline]
+    fn unscaled(&self, k: usize) -> f32 {
+        match self {
+            Reduced::Half(h) => half::f16::from_bits(h[k]).to_f32(),
+            Reduced::Int8 { q, .. } => q[k] as f32,
+        }
+    }
+
+    /// The factor of output `j`'s products (1 in half precision).
+    #[inline]
+    fn scale(&self, j: usize) -> f32 {
+        match self {
+            Reduced::Half(_) => 1.0,
+            Reduced::Int8 { scale, .. } => scale[j],
+        }
+    }
+}
+
+/// Which weights the decoder's autoregressive steps read ([`HostDecoder::with_step_weights`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StepWeights {
+    /// The model's own (the default): the poses are burn's within float rounding.
+    #[default]
+    F32,
+    /// IEEE half precision: half the bytes per step (`aftvo fuse --half-weights`).
+    Half,
+    /// 8-bit integers with a scale per output: a quarter of the bytes per step
+    /// (`aftvo fuse --int8-weights`).
+    Int8,
+}
+
+/// Rows `[out][inp]` as symmetric 8-bit integers with one scale per row ([`Reduced::Int8`]).
+fn quantise_rows(w: &[f32], inp: usize, out: usize) -> (Vec<i8>, Vec<f32>) {
+    let mut q = Vec::with_capacity(inp * out);
+    let mut scale = Vec::with_capacity(out);
+    for row in w.chunks_exact(inp.max(1)).take(out) {
+        let top = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let s = top / 127.0;
+        scale.push(s);
+        q.extend(row.iter().map(|v| {
+            if s > 0.0 {
+                (v / s).round().clamp(-127.0, 127.0) as i8
+            } else {
+                0
+            }
+        }));
+    }
+    (q, scale)
 }
 
 /// Rows `[out][inp]` rearranged for [`dot_packed4_avx2`]: per group of four outputs (the last
@@ -150,7 +215,7 @@ impl HostLinear {
             b,
             inp,
             out,
-            half: None,
+            reduced: None,
         })
     }
 
@@ -168,34 +233,50 @@ impl HostLinear {
             b,
             inp,
             out,
-            half: None,
+            reduced: None,
             packed: Packed::F32(Vec::new()),
             panels: Vec::new(),
         })
     }
 
-    /// The same layer without its half-precision copy.
+    /// The same layer without its reduced-precision copy.
     #[cfg(test)]
-    fn without_half(mut self) -> HostLinear {
-        self.half = None;
+    fn without_reduced(mut self) -> HostLinear {
+        self.reduced = None;
         self.repacked()
     }
 
-    /// Keeps a half-precision copy of the weights for the products of few rows.
-    fn make_half(&mut self) {
-        let bits: Vec<u16> = self
-            .w
-            .iter()
-            .map(|&v| half::f16::from_f32(v).to_bits())
-            .collect();
-        self.packed = Packed::Half(pack4(&bits, self.inp, self.out));
-        self.half = Some(bits);
+    /// Keeps a copy of the weights in fewer bits for the products of few rows (none for
+    /// [`StepWeights::F32`]).
+    fn make_reduced(&mut self, kind: StepWeights) {
+        let (inp, out) = (self.inp, self.out);
+        match kind {
+            StepWeights::F32 => {
+                if self.reduced.take().is_some() {
+                    self.packed = Packed::F32(pack4(&self.w, inp, out));
+                }
+            }
+            StepWeights::Half => {
+                let bits: Vec<u16> = self
+                    .w
+                    .iter()
+                    .map(|&v| half::f16::from_f32(v).to_bits())
+                    .collect();
+                self.packed = Packed::Half(pack4(&bits, inp, out));
+                self.reduced = Some(Reduced::Half(bits));
+            }
+            StepWeights::Int8 => {
+                let (q, scale) = quantise_rows(&self.w, inp, out);
+                self.packed = Packed::Int8(pack4(&q, inp, out));
+                self.reduced = Some(Reduced::Int8 { q, scale });
+            }
+        }
     }
 
-    /// The same layer with its half-precision copy ([`HostLinear::make_half`]).
+    /// The same layer with a copy of its weights in fewer bits ([`HostLinear::make_reduced`]).
     #[cfg(test)]
-    fn with_half(mut self) -> HostLinear {
-        self.make_half();
+    fn with_reduced(mut self, kind: StepWeights) -> HostLinear {
+        self.make_reduced(kind);
         self
     }
 
@@ -215,7 +296,7 @@ impl HostLinear {
             b: parts.iter().flat_map(|p| p.b.iter().copied()).collect(),
             inp,
             out: parts.iter().map(|p| p.out).sum(),
-            half: None,
+            reduced: None,
             packed: Packed::F32(Vec::new()),
             panels: Vec::new(),
         };
@@ -243,7 +324,7 @@ impl HostLinear {
     /// `y[r] = x[r] W + b` for the `rows` rows of `x` (`[rows][in]`), `y` `[rows][out]`: as
     /// one `gemm` product from [`GEMM_MIN_ROWS`] rows (and always for a layer made
     /// [`HostLinear::for_gemm`]), from [`PANEL_MIN_ROWS`] over the panels on AVX2 + FMA (below
-    /// [`HALF_MAX_ROWS`] rows, not where the layer has half-precision weights), else as dot
+    /// [`REDUCED_MAX_ROWS`] rows, not where the layer has reduced-precision weights), else as dot
     /// products; the last two split across rayon's pool.
     fn apply(&self, x: &[f32], rows: usize) -> Vec<f32> {
         debug_assert_eq!(x.len(), rows * self.inp);
@@ -251,7 +332,10 @@ impl HostLinear {
             return self.apply_gemm(x, rows);
         }
         #[cfg(target_arch = "x86_64")]
-        if rows >= PANEL_MIN_ROWS && *AVX2_FMA && !(self.half.is_some() && rows < HALF_MAX_ROWS) {
+        if rows >= PANEL_MIN_ROWS
+            && *AVX2_FMA
+            && !(self.reduced.is_some() && rows < REDUCED_MAX_ROWS)
+        {
             return self.apply_panels(x, rows);
         }
         // Outputs in chunks of ≥ 64 KB of weights (a multiple of four outputs: the chunks start
@@ -312,13 +396,11 @@ impl HostLinear {
         let n = self.inp;
         let blocks = n / 16;
         let group = (j / 4) * blocks * 64..(j / 4 + 1) * blocks * 64;
-        // The inputs past the last full block, from the rows.
+        // The inputs past the last full block, from the rows (without the rows' scales).
         let tail = |q: usize| -> f32 {
             let row = (j + q) * n;
-            match &self.half {
-                Some(h) => (blocks * 16..n)
-                    .map(|k| half::f16::from_bits(h[row + k]).to_f32() * x[k])
-                    .sum(),
+            match &self.reduced {
+                Some(r) => (blocks * 16..n).map(|k| r.unscaled(row + k) * x[k]).sum(),
                 None => (blocks * 16..n).map(|k| self.w[row + k] * x[k]).sum(),
             }
         };
@@ -329,6 +411,18 @@ impl HostLinear {
                     // SAFETY: the CPU has AVX2, FMA and F16C (checked above).
                     let v = unsafe { dot_packed4_half_avx2(&p[group], &x[..blocks * 16]) };
                     return std::array::from_fn(|q| v[q] + tail(q));
+                }
+                self.dots4_portable(j, x)
+            }
+            Packed::Int8(p) => {
+                #[cfg(target_arch = "x86_64")]
+                if *AVX2_FMA {
+                    // SAFETY: the CPU has AVX2 and FMA (checked above).
+                    let v = unsafe { dot_packed4_int8_avx2(&p[group], &x[..blocks * 16]) };
+                    let r = self.reduced.as_ref();
+                    return std::array::from_fn(|q| {
+                        (v[q] + tail(q)) * r.map_or(1.0, |r| r.scale(j + q))
+                    });
                 }
                 self.dots4_portable(j, x)
             }
@@ -349,8 +443,9 @@ impl HostLinear {
         let n = self.inp;
         std::array::from_fn(|q| {
             let row = (j + q) * n..(j + q + 1) * n;
-            match &self.half {
-                Some(h) => dot_half_portable(&h[row], x),
+            match &self.reduced {
+                Some(Reduced::Half(h)) => dot_half_portable(&h[row], x),
+                Some(Reduced::Int8 { q: w, scale }) => dot_int8_portable(&w[row], x) * scale[j + q],
                 None => dot_portable(&self.w[row], x),
             }
         })
@@ -360,8 +455,9 @@ impl HostLinear {
     #[inline]
     fn dot1(&self, j: usize, x: &[f32]) -> f32 {
         let row = j * self.inp..(j + 1) * self.inp;
-        match &self.half {
-            Some(h) => dot_half(&h[row], x),
+        match &self.reduced {
+            Some(Reduced::Half(h)) => dot_half(&h[row], x),
+            Some(Reduced::Int8 { q, scale }) => dot_int8(&q[row], x) * scale[j],
             None => dot(&self.w[row], x),
         }
     }
@@ -538,6 +634,24 @@ impl Lanes for u16 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+impl Lanes for i8 {
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn widen(w: &[i8; 8]) -> std::arch::x86_64::__m256 {
+        use std::arch::x86_64::{_mm_cvtsi64_si128, _mm256_cvtepi8_epi32, _mm256_cvtepi32_ps};
+        // The eight bytes as one 64-bit lane (a copy by value), sign-extended to eight 32-bit
+        // integers and converted to f32: exact (|q| ≤ 127).
+        // SAFETY: `[i8; 8]` and `i64` are both eight bytes.
+        let v = unsafe { std::mem::transmute::<[i8; 8], i64>(*w) };
+        _mm256_cvtepi32_ps(_mm256_cvtepi8_epi32(_mm_cvtsi64_si128(v)))
+    }
+    #[inline]
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+
 /// Eight f32 as a vector register.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
@@ -708,6 +822,46 @@ fn dot_packed4_avx2(p: &[f32], x: &[f32]) -> [f32; 4] {
 fn dot_packed4_half_avx2(p: &[u16], x: &[f32]) -> [f32; 4] {
     // SAFETY: this function's features are the kernel's.
     unsafe { dot_packed4(p, x) }
+}
+
+/// [`dot_packed4_avx2`] with 8-bit integer weights (the rows' scales not applied).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn dot_packed4_int8_avx2(p: &[i8], x: &[f32]) -> [f32; 4] {
+    // SAFETY: this function's features are the kernel's.
+    unsafe { dot_packed4(p, x) }
+}
+
+/// [`dot_avx2`] with 8-bit integer weights (without their row's scale).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn dot_int8_avx2(w: &[i8], x: &[f32]) -> f32 {
+    // SAFETY: this function's features are the kernel's.
+    unsafe { dot_lanes(w, x) }
+}
+
+/// `q · x` with `q` 8-bit integers (without their row's scale), the products in f32.
+fn dot_int8(q: &[i8], x: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if *AVX2_FMA {
+        // SAFETY: the CPU has AVX2 and FMA (checked above).
+        return unsafe { dot_int8_avx2(q, x) };
+    }
+    dot_int8_portable(q, x)
+}
+
+/// [`dot_int8`] without vector instructions.
+fn dot_int8_portable(q: &[i8], x: &[f32]) -> f32 {
+    let (cw, rw) = q.as_chunks::<16>();
+    let (cx, rx) = x.as_chunks::<16>();
+    let mut acc = [0.0f32; 16];
+    for (a, b) in cw.iter().zip(cx) {
+        for k in 0..16 {
+            acc[k] += a[k] as f32 * b[k];
+        }
+    }
+    let tail: f32 = rw.iter().zip(rx).map(|(a, b)| *a as f32 * b).sum();
+    acc.iter().sum::<f32>() + tail
 }
 
 /// Whether this CPU converts half-precision floats in vector registers (F16C) beside AVX2 + FMA.
@@ -925,14 +1079,23 @@ impl HostDecoder {
         Ok(Memory::unpadded(&memory, &pad, b, n, self.d))
     }
 
-    /// The decoder layers' weights also kept in IEEE half precision (11 significant bits, a
-    /// relative rounding of at most 2⁻¹¹), read by the products of fewer than
-    /// [`HALF_MAX_ROWS`] rows: the autoregressive steps, which are bound by reading every
-    /// weight once per step (58.7 MB at paper size in f32, 29.4 MB in half precision).
-    /// Activations, accumulations and the one pass stay in f32. The poses then differ from
-    /// burn's by the weights' rounding (`tests/host.rs`: up to 8e-4 on outputs up to 1.03), so
-    /// it is a choice (`aftvo fuse --half-weights`), not the default.
-    pub fn with_half_step_weights(mut self) -> HostDecoder {
+    /// The decoder layers' weights also kept in IEEE half precision:
+    /// [`HostDecoder::with_step_weights`] with [`StepWeights::Half`].
+    pub fn with_half_step_weights(self) -> HostDecoder {
+        self.with_step_weights(StepWeights::Half)
+    }
+
+    /// The decoder layers' weights also kept in fewer bits, read by the products of fewer than
+    /// [`REDUCED_MAX_ROWS`] rows: the autoregressive steps, which are bound by reading every
+    /// weight once per step (58.7 MB at paper size in f32, 29.4 MB in half precision, 14.7 MB
+    /// in 8-bit integers and their scales, which the 16 MB L3 cache of this project's machine
+    /// nearly holds). [`StepWeights::Half`] rounds each weight to 11 significant bits (a
+    /// relative rounding of at most 2⁻¹¹); [`StepWeights::Int8`] to one of 255 levels of its
+    /// output's largest magnitude (a rounding of at most 1/254 of it). Activations,
+    /// accumulations and the one pass stay in f32. The poses then differ from burn's by the
+    /// weights' rounding (`tests/host.rs`), so it is a choice (`aftvo fuse --half-weights`,
+    /// `--int8-weights`), not the default; [`StepWeights::F32`] drops the copies.
+    pub fn with_step_weights(mut self, kind: StepWeights) -> HostDecoder {
         for l in &mut self.layers {
             for lin in [
                 &mut l.self_qkv,
@@ -942,7 +1105,7 @@ impl HostDecoder {
                 &mut l.ff_inner,
                 &mut l.ff_outer,
             ] {
-                lin.make_half();
+                lin.make_reduced(kind);
             }
         }
         self
@@ -950,7 +1113,20 @@ impl HostDecoder {
 
     /// Whether the steps read half-precision weights ([`HostDecoder::with_half_step_weights`]).
     pub fn half_step_weights(&self) -> bool {
-        self.layers.iter().any(|l| l.ff_inner.half.is_some())
+        self.step_weights() == StepWeights::Half
+    }
+
+    /// The weights the steps read ([`HostDecoder::with_step_weights`]).
+    pub fn step_weights(&self) -> StepWeights {
+        match self
+            .layers
+            .first()
+            .and_then(|l| l.ff_inner.reduced.as_ref())
+        {
+            None => StepWeights::F32,
+            Some(Reduced::Half(_)) => StepWeights::Half,
+            Some(Reduced::Int8 { .. }) => StepWeights::Int8,
+        }
     }
 
     /// [`HostDecoder::new`] where the model runs on burn's CPU backend (`flex`), `None` on
@@ -1552,7 +1728,7 @@ mod tests {
             b,
             inp,
             out,
-            half: None,
+            reduced: None,
             packed: Packed::F32(Vec::new()),
             panels: Vec::new(),
         }
@@ -1622,7 +1798,7 @@ mod tests {
             inp,
             out,
         );
-        let halved = lin.clone().with_half();
+        let halved = lin.clone().with_reduced(StepWeights::Half);
         let x: Vec<f32> = (0..GEMM_MIN_ROWS * inp)
             .map(|_| rng.normal() as f32)
             .collect();
@@ -1643,10 +1819,109 @@ mod tests {
         }
         assert!(moved > 0.0, "the rounding changed nothing");
         // Many rows: the panels or gemm on the f32 weights, as without the copy.
-        for rows in [HALF_MAX_ROWS, GEMM_MIN_ROWS] {
+        for rows in [REDUCED_MAX_ROWS, GEMM_MIN_ROWS] {
             let x = &x[..rows * inp];
             assert_eq!(halved.apply(x, rows), lin.apply(x, rows), "{rows} rows");
         }
+    }
+
+    #[test]
+    fn int8_rows_round_each_weight_to_its_rows_nearest_level() {
+        let mut rng = aftvo_core::rng::Rng::new(13);
+        let (inp, out) = (37, 5);
+        let mut w: Vec<f32> = (0..inp * out).map(|_| rng.normal() as f32 * 0.2).collect();
+        // A zero row stays zero (no division by its zero scale).
+        w[2 * inp..3 * inp].fill(0.0);
+        let (q, scale) = quantise_rows(&w, inp, out);
+        assert_eq!((q.len(), scale.len()), (inp * out, out));
+        assert_eq!(scale[2], 0.0);
+        for j in 0..out {
+            let row = &w[j * inp..(j + 1) * inp];
+            let top = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            assert!((scale[j] * 127.0 - top).abs() <= 1e-6 * top.max(1e-30));
+            let mut extreme = false;
+            for (k, v) in row.iter().enumerate() {
+                let level = q[j * inp + k] as f32 * scale[j];
+                assert!(
+                    (v - level).abs() <= 0.5 * scale[j] * (1.0 + 1e-5),
+                    "{j} {k}"
+                );
+                extreme |= q[j * inp + k].unsigned_abs() == 127;
+            }
+            assert!(
+                extreme || top == 0.0,
+                "row {j}: its largest weight is level ±127"
+            );
+        }
+    }
+
+    #[test]
+    fn int8_dot_products_are_the_products_of_the_integers() {
+        let mut rng = aftvo_core::rng::Rng::new(14);
+        for n in (0..80).chain([511, 512, 513, 2048]) {
+            let q: Vec<i8> = (0..n)
+                .map(|_| (rng.normal() * 50.0).clamp(-127.0, 127.0) as i8)
+                .collect();
+            let x: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
+            let exact: f64 = q.iter().zip(&x).map(|(a, b)| *a as f64 * *b as f64).sum();
+            let tol = 1e-4 * (n as f64).max(1.0);
+            let v = dot_int8_portable(&q, &x);
+            assert!((v as f64 - exact).abs() < tol, "portable, n = {n}");
+            #[cfg(target_arch = "x86_64")]
+            if *AVX2_FMA {
+                // SAFETY: the CPU has AVX2 and FMA.
+                let v = unsafe { dot_int8_avx2(&q, &x) };
+                assert!((v as f64 - exact).abs() < tol, "avx2, n = {n}");
+            }
+            let v = dot_int8(&q, &x);
+            assert!((v as f64 - exact).abs() < tol, "dispatched, n = {n}");
+        }
+    }
+
+    #[test]
+    fn int8_step_weights_move_one_row_and_leave_many_rows_in_f32() {
+        let mut rng = aftvo_core::rng::Rng::new(15);
+        let (inp, out) = (70, 44);
+        let lin = transposed(
+            (0..inp * out).map(|_| rng.normal() as f32 * 0.1).collect(),
+            (0..out).map(|_| rng.normal() as f32).collect(),
+            inp,
+            out,
+        );
+        let int8 = lin.clone().with_reduced(StepWeights::Int8);
+        let (q, scale) = quantise_rows(&lin.w, inp, out);
+        let x: Vec<f32> = (0..GEMM_MIN_ROWS * inp)
+            .map(|_| rng.normal() as f32)
+            .collect();
+        for rows in [1, REDUCED_MAX_ROWS - 1] {
+            let y = int8.apply(&x[..rows * inp], rows);
+            let full = lin.apply(&x[..rows * inp], rows);
+            let mut moved = 0.0f32;
+            for r in 0..rows {
+                for j in 0..out {
+                    let e: f64 = lin.b[j] as f64
+                        + (0..inp)
+                            .map(|i| {
+                                q[j * inp + i] as f64 * scale[j] as f64 * x[r * inp + i] as f64
+                            })
+                            .sum::<f64>();
+                    let v = y[r * out + j];
+                    assert!(
+                        (v as f64 - e).abs() < 1e-4,
+                        "{rows} rows, out {j}: {v} vs {e}"
+                    );
+                    moved = moved.max((v - full[r * out + j]).abs());
+                }
+            }
+            assert!(moved > 0.0, "{rows} rows: the rounding changed nothing");
+        }
+        for rows in [REDUCED_MAX_ROWS, GEMM_MIN_ROWS] {
+            let x = &x[..rows * inp];
+            assert_eq!(int8.apply(x, rows), lin.apply(x, rows), "{rows} rows");
+        }
+        // Back to f32: the copies dropped, the products the model's again.
+        let back = int8.with_reduced(StepWeights::F32);
+        assert_eq!(back.apply(&x[..inp], 1), lin.apply(&x[..inp], 1));
     }
 
     #[test]
@@ -1659,13 +1934,18 @@ mod tests {
                 n,
                 4,
             )
-            .with_half();
+            .with_reduced(StepWeights::Half);
             let x: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
-            let half_bits = lin.half.clone().unwrap_or_default();
-            let f32_lin = lin.clone().without_half();
-            let rounded: Vec<f32> = half_bits
-                .iter()
-                .map(|&b| half::f16::from_bits(b).to_f32())
+            let rounded: Vec<f32> = (0..4 * n)
+                .map(|k| lin.reduced.as_ref().map_or(f32::NAN, |r| r.unscaled(k)))
+                .collect();
+            let f32_lin = lin.clone().without_reduced();
+            let int8_lin = f32_lin.clone().with_reduced(StepWeights::Int8);
+            let levels: Vec<f32> = (0..4 * n)
+                .map(|k| {
+                    let r = int8_lin.reduced.as_ref();
+                    r.map_or(f32::NAN, |r| r.unscaled(k) * r.scale(k / n))
+                })
                 .collect();
             // The dispatched product (the vector kernels on this CPU) and the fallback of CPUs
             // without them.
@@ -1674,6 +1954,12 @@ mod tests {
                 ("f32 portable", f32_lin.dots4_portable(0, &x), lin.w.clone()),
                 ("half", lin.dots4(0, &x), rounded.clone()),
                 ("half portable", lin.dots4_portable(0, &x), rounded.clone()),
+                ("int8", int8_lin.dots4(0, &x), levels.clone()),
+                (
+                    "int8 portable",
+                    int8_lin.dots4_portable(0, &x),
+                    levels.clone(),
+                ),
             ] {
                 for (q, v) in v.iter().enumerate() {
                     let e: f64 = (0..n).map(|k| w[q * n + k] as f64 * x[k] as f64).sum();

@@ -4,7 +4,7 @@
 
 use aftvo_nn::batch::batch;
 use aftvo_nn::config::{AftConfig, Feedback, Prior, TimeEncoding};
-use aftvo_nn::host::HostDecoder;
+use aftvo_nn::host::{HostDecoder, StepWeights};
 use aftvo_nn::reference::random_window;
 use burn::nn::LinearConfig;
 use burn::tensor::Device;
@@ -33,11 +33,11 @@ fn cfg(d: usize, d_ff: usize, heads: usize, layers: usize) -> AftConfig {
 /// Decodes three windows of different token and step counts (so that both are padded) with
 /// burn's cache and on the host; returns the largest difference and the largest output.
 fn compare(cfg: &AftConfig, seed: u64) -> (f32, f32) {
-    compare_with(cfg, seed, false)
+    compare_with(cfg, seed, StepWeights::F32)
 }
 
-/// [`compare`], the host's step weights in half precision where `half`.
-fn compare_with(cfg: &AftConfig, seed: u64, half: bool) -> (f32, f32) {
+/// [`compare`], the host's steps reading `weights`.
+fn compare_with(cfg: &AftConfig, seed: u64, weights: StepWeights) -> (f32, f32) {
     let device = Device::flex();
     device.seed(seed);
     let mut model = cfg.init(3, &device).with_target_norm(
@@ -59,12 +59,9 @@ fn compare_with(cfg: &AftConfig, seed: u64, half: bool) -> (f32, f32) {
     let host = HostDecoder::new(&model)
         .unwrap()
         .expect("a post-norm ReLU decoder runs on the host");
-    let host = if half {
-        host.with_half_step_weights()
-    } else {
-        host
-    };
-    assert_eq!(host.half_step_weights(), half);
+    let host = host.with_step_weights(weights);
+    assert_eq!(host.step_weights(), weights);
+    assert_eq!(host.half_step_weights(), weights == StepWeights::Half);
     let ours = host.decode(&model, &b).unwrap();
     assert_eq!(ours.len(), burn.len());
     let diff = burn
@@ -119,9 +116,21 @@ fn the_host_decodes_as_burns_cached_decoder() {
 
 #[test]
 fn half_precision_step_weights_move_the_poses_by_their_rounding() {
+    reduced_step_weights_move_the_poses_by_their_rounding(StepWeights::Half, 2e-3);
+}
+
+#[test]
+fn int8_step_weights_move_the_poses_by_their_rounding() {
+    // Each weight within 1/254 of its output's largest magnitude (against 2⁻¹¹ of itself in
+    // half precision): a bound 10× the half-precision one.
+    reduced_step_weights_move_the_poses_by_their_rounding(StepWeights::Int8, 2e-2);
+}
+
+/// Autoregressive (the steps read the reduced weights) at two sizes, the poses within `bound`
+/// (relative to the outputs' size) of burn's and moved; the one pass (36 rows: products on
+/// the f32 weights) unchanged.
+fn reduced_step_weights_move_the_poses_by_their_rounding(weights: StepWeights, bound: f32) {
     let _guard = lock();
-    // Autoregressive (the steps read the half-precision weights) at two sizes; the one pass
-    // (36 rows: gemm on the f32 weights) is unchanged.
     let mut one_pass = cfg(32, 200, 4, 2);
     one_pass.model.feedback = Feedback::None;
     for (name, c, moves) in [
@@ -130,19 +139,19 @@ fn half_precision_step_weights_move_the_poses_by_their_rounding() {
         ("one pass", one_pass, false),
     ] {
         let (exact, _) = compare(&c, 5);
-        let (diff, scale) = compare_with(&c, 5, true);
+        let (diff, scale) = compare_with(&c, 5, weights);
         eprintln!(
-            "{name}, half-precision step weights: max difference {diff:e} (f32: {exact:e}), outputs up to {scale}"
+            "{name}, {weights:?} step weights: max difference {diff:e} (f32: {exact:e}), outputs up to {scale}"
         );
         assert!(scale > 0.05, "{name}: outputs all near zero ({scale})");
         assert!(
-            diff < 2e-3 * scale.max(1.0),
-            "{name}: half-precision weights moved the poses by {diff} (outputs up to {scale})"
+            diff < bound * scale.max(1.0),
+            "{name}: {weights:?} weights moved the poses by {diff} (outputs up to {scale})"
         );
         if moves {
             assert!(
                 diff > exact,
-                "{name}: the half-precision weights changed nothing"
+                "{name}: the {weights:?} weights changed nothing"
             );
         } else {
             assert_eq!(diff, exact, "{name}: the one pass should not read them");

@@ -1001,6 +1001,15 @@ pub struct FuseArgs {
     /// f32 weights from 8 steps on; small models gain nothing (their weights fit the cache).
     #[arg(long)]
     pub half_weights: bool,
+    /// Decode autoregressive steps with the decoder's weights as 8-bit integers, one scale per
+    /// output (--device cpu): a quarter of the bytes per step, so the paper-size window takes
+    /// ~0.6× its time and the paper-size stream keeps up with 12 Hz cameras on 2 cores
+    /// (docs/performance.md); each weight is rounded to 1/254 of its output's largest one, so
+    /// the poses move more than with --half-weights (about 1% of their size; measure your
+    /// trajectories with and without it). Like --half-weights, nothing changes for a decoder
+    /// without feedback.
+    #[arg(long, conflicts_with = "half_weights")]
+    pub int8_weights: bool,
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     pub device: DeviceArg,

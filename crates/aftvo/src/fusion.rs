@@ -8,6 +8,7 @@ use aftvo_experiment::progress::bar;
 use aftvo_experiment::runs::{named_config, train_with_progress};
 use aftvo_nn::RunDir;
 use aftvo_nn::fuse::{Fusion, Queries, StreamFuser, StreamOptions, fuse_recorded, stream_jsonl};
+use aftvo_nn::host::StepWeights;
 use anyhow::{Context, Result, bail};
 use std::io::Write;
 use std::path::Path;
@@ -84,7 +85,9 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
     let mut fusion = Fusion::load(&RunDir::new(&a.run), &dev)
         .with_context(|| format!("loading the run {}", a.run.display()))?;
     if a.half_weights {
-        fusion = fusion.with_half_step_weights()?;
+        fusion = fusion.with_step_weights(StepWeights::Half)?;
+    } else if a.int8_weights {
+        fusion = fusion.with_step_weights(StepWeights::Int8)?;
     }
     aftvo_nn::fuse::check_window(a.window_seconds, &fusion.cfg)?;
     if a.stream {
@@ -241,10 +244,11 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             aftvo_sim::synth::generate(&opts, &dir, &|| {})?;
             let ds = Dataset::open(&dir)?;
             let w = cfg.train.window_s;
-            let causal = stream_latency(&ds, &cfg, w, Some(0.0), false, &dev)?;
-            let half = stream_latency(&ds, &cfg, w, Some(0.0), true, &dev)?;
-            let strided = stream_latency(&ds, &cfg, w, None, false, &dev)?;
-            Ok((causal, half, strided))
+            let causal = stream_latency(&ds, &cfg, w, Some(0.0), StepWeights::F32, &dev)?;
+            let half = stream_latency(&ds, &cfg, w, Some(0.0), StepWeights::Half, &dev)?;
+            let int8 = stream_latency(&ds, &cfg, w, Some(0.0), StepWeights::Int8, &dev)?;
+            let strided = stream_latency(&ds, &cfg, w, None, StepWeights::F32, &dev)?;
+            Ok((causal, half, int8, strided))
         })();
         let _ = std::fs::remove_dir_all(&dir);
         Some(result?)
@@ -254,9 +258,10 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
     let peak = peak_rss_mib();
     if a.json {
         let mut v = serde_json::to_value(&figures)?;
-        if let Some((causal, half, strided)) = &stream {
+        if let Some((causal, half, int8, strided)) = &stream {
             v["stream_causal"] = serde_json::to_value(causal)?;
             v["stream_causal_half"] = serde_json::to_value(half)?;
+            v["stream_causal_int8"] = serde_json::to_value(int8)?;
             v["stream_strided"] = serde_json::to_value(strided)?;
             v["stream_seconds"] = seconds.into();
         }
@@ -278,7 +283,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         1e3 * f.batch_size as f64 / f.train_windows_per_s
     );
     println!(
-        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms as aftvo fuse runs it (on the host on cpu), {:.2} ms in burn; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it ({:.2} ms with --half-weights), {:.2} ms with burn's cache, {:.2} ms uncached",
+        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms as aftvo fuse runs it (on the host on cpu), {:.2} ms in burn; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it ({:.2} ms with --half-weights, {:.2} ms with --int8-weights), {:.2} ms with burn's cache, {:.2} ms uncached",
         f.fuse_reps,
         f.fuse_ms,
         if cfg.model.feedback == aftvo_nn::config::Feedback::None {
@@ -290,6 +295,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.fuse_one_pass_burn_ms,
         f.fuse_autoregressive_host_ms,
         f.fuse_autoregressive_host_half_ms,
+        f.fuse_autoregressive_host_int8_ms,
         f.fuse_autoregressive_cached_ms,
         f.fuse_autoregressive_uncached_ms
     );
@@ -315,15 +321,20 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.steps,
         f.decoder_step_mb * f.steps as f64 / 1e3
     );
-    if let Some((causal, half, strided)) = &stream {
-        let half_name = if cfg.model.feedback == aftvo_nn::config::Feedback::None {
-            "causal, --half-weights (no feedback: the same decoder)"
+    if let Some((causal, half, int8, strided)) = &stream {
+        let one_pass = cfg.model.feedback == aftvo_nn::config::Feedback::None;
+        let (half_name, int8_name) = if one_pass {
+            (
+                "causal, --half-weights (no feedback: the same decoder)",
+                "causal, --int8-weights (no feedback: the same decoder)",
+            )
         } else {
-            "causal, --half-weights"
+            ("causal, --half-weights", "causal, --int8-weights")
         };
         for (name, l) in [
             ("causal (a window per query)", causal),
             (half_name, half),
+            (int8_name, int8),
             ("windows every half window", strided),
         ] {
             println!(

@@ -236,6 +236,47 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
             );
         }
     }
+    // --int8-weights: the same stamps, the values within the coarser rounding and moved by
+    // it (the tiny model decodes autoregressively: its steps read the integers); not beside
+    // --half-weights.
+    let int8 = fuse_file(
+        run,
+        ms,
+        &dir.join("i.tum"),
+        &["--lag", "0", "--int8-weights"],
+    );
+    assert_eq!(int8.len(), causal.len());
+    let mut moved = 0.0f64;
+    for (q, c) in int8.iter().zip(&causal) {
+        let values =
+            |l: &String| -> Vec<f64> { l.split_whitespace().map(|v| v.parse().unwrap()).collect() };
+        let (q, c) = (values(q), values(c));
+        assert_eq!(q[0], c[0], "stamps");
+        for (a, b) in q.iter().zip(&c).skip(1) {
+            assert!(
+                (a - b).abs() <= 5e-2 * b.abs().max(1.0),
+                "{q:?} against {c:?}"
+            );
+            moved = moved.max((a - b).abs());
+        }
+    }
+    eprintln!("--int8-weights moved the poses by up to {moved:e}");
+    assert!(moved > 0.0, "--int8-weights changed nothing");
+    let err = fails(&aftvo(&[
+        "fuse",
+        "--run",
+        s(run),
+        "--measurements",
+        s(ms),
+        "--out",
+        s(&dir.join("both.tum")),
+        "--half-weights",
+        "--int8-weights",
+    ]));
+    assert!(
+        err.contains("--int8-weights") && err.contains("--half-weights"),
+        "{err}"
+    );
     // --poses: the run's choice is one of the candidates; steps and latest differ causally and
     // stream as they fuse offline; a time constant that is not positive is refused by name.
     let steps = fuse_file(
