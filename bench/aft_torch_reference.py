@@ -244,6 +244,10 @@ def main():
         ha = med(0, "fuse_autoregressive_host_half_ms")
         print(f"  with aftvo fuse --half-weights (the steps' weights in half precision, PyTorch's in f32): "
               f"{ha:.2f} ms → {ha / rt:.2f} of the re-run, {ha / ct:.2f} of the cached")
+    if all("fuse_autoregressive_host_int8_ms" in row[0] for row in rows):
+        ia = med(0, "fuse_autoregressive_host_int8_ms")
+        print(f"  with aftvo fuse --int8-weights (the steps' weights in 8-bit integers, PyTorch's in f32): "
+              f"{ia:.2f} ms → {ia / rt:.2f} of the re-run, {ia / ct:.2f} of the cached")
     ga, gt = med(0, "matmul_gflop_per_s"), med(1, "matmul_gflop_per_s")
     g = rows[0][0]["window_gflop"]
     print(f"matrix products: one window (one-pass decoder) is {g:.2f} GFLOP; a [138 × {m['d_model']}] · "

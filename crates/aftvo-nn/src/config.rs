@@ -348,6 +348,7 @@ mod tests {
         for (file, preset) in [
             ("aft-small.toml", AftConfig::small()),
             ("aft-paper.toml", AftConfig::paper()),
+            ("aft-paper-size.toml", AftConfig::default()),
         ] {
             let text = std::fs::read_to_string(format!("{dir}{file}")).unwrap();
             let (cfg, defaults) = AftConfig::from_toml_with_defaults(&text).unwrap();
