@@ -1005,9 +1005,9 @@ pub struct FuseArgs {
     /// output (--device cpu): a quarter of the bytes per step, so the paper-size window takes
     /// ~0.6× its time and the paper-size stream keeps up with 12 Hz cameras on 2 cores
     /// (docs/performance.md); each weight is rounded to 1/254 of its output's largest one, so
-    /// the poses move more than with --half-weights (about 1% of their size; measure your
-    /// trajectories with and without it). Like --half-weights, nothing changes for a decoder
-    /// without feedback.
+    /// the poses move more than with --half-weights (up to ~2% of their size in the tests; on
+    /// a trained model the trajectories' errors did not grow: measure yours with and without
+    /// it). Like --half-weights, nothing changes for a decoder without feedback.
     #[arg(long, conflicts_with = "half_weights")]
     pub int8_weights: bool,
     /// Device.
