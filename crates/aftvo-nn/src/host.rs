@@ -473,9 +473,13 @@ impl HostLinear {
         let mut yt = vec![0.0f32; count * rows * 16];
         let fill = |(c, dst): (usize, &mut [f32])| {
             let panel = &self.panels[c * inp * 16..(c + 1) * inp * 16];
+            let next = self
+                .panels
+                .get((c + 1) * inp * 16..(c + 2) * inp * 16)
+                .unwrap_or(&[]);
             // SAFETY: the CPU has AVX2 and FMA (checked by the caller); `panel` is `inp × 16`
             // values, `x` `rows × inp` (asserted above), `dst` `rows × 16`.
-            unsafe { panel_rows_avx2(panel, x, inp, rows, dst) }
+            unsafe { panel_rows_avx2(panel, next, x, inp, rows, dst) }
         };
         if rows * inp * out < PARALLEL_MIN {
             yt.chunks_mut(rows * 16).enumerate().for_each(fill);
@@ -744,12 +748,26 @@ unsafe fn dot_packed4<T: Lanes>(p: &[T], x: &[f32]) -> [f32; 4] {
 /// register-blocked product of a `gemm` micro-kernel without its packing (the panels are packed
 /// once, with the model). Each output is one FMA chain over the inputs in order.
 ///
+/// The first block reads the panel from memory (the decoder's 58.7 MB of panels at paper size
+/// do not stay in the cache between windows), the later ones from the cache; the second block
+/// also prefetches `next` (the following panel, or empty), a line per input, so that its first
+/// block does not wait on memory: the paper-size one-pass decoder 12.3–14.3 → 11.6–12.1 ms in
+/// seven alternated runs (2026-12-22, stop 38). Hardware prefetchers follow the first pass's
+/// stream but not across the passes that hit the cache.
+///
 /// # Safety
 /// The CPU has AVX2 and FMA (the lengths, `panel` ≥ `inp × 16`, `x` ≥ `rows × inp`, `dst` ≥
-/// `rows × 16`, are checked).
+/// `rows × 16`, are checked; `next` is prefetched only where it is `inp × 16` long).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn panel_rows_avx2(panel: &[f32], x: &[f32], inp: usize, rows: usize, dst: &mut [f32]) {
+unsafe fn panel_rows_avx2(
+    panel: &[f32],
+    next: &[f32],
+    x: &[f32],
+    inp: usize,
+    rows: usize,
+    dst: &mut [f32],
+) {
     assert!(panel.len() >= inp * 16 && x.len() >= rows * inp && dst.len() >= rows * 16);
     // Blocks of at most six rows, as even as they can be (20 rows: 5, 5, 5, 5, not 6, 6, 6, 2).
     let blocks = rows.div_ceil(6);
@@ -758,38 +776,55 @@ unsafe fn panel_rows_avx2(panel: &[f32], x: &[f32], inp: usize, rows: usize, dst
         let n = (rows - r) / (blocks - b);
         debug_assert!((1..=6).contains(&n));
         let (xs, out) = (&x[r * inp..], &mut dst[r * 16..]);
+        let pf = if b == 1 && next.len() >= inp * 16 {
+            next
+        } else {
+            &[][..]
+        };
         // SAFETY: the caller's, for rows `r..r + n`.
         unsafe {
             match n {
-                6 => panel_block::<6>(panel, xs, inp, out),
-                5 => panel_block::<5>(panel, xs, inp, out),
-                4 => panel_block::<4>(panel, xs, inp, out),
-                3 => panel_block::<3>(panel, xs, inp, out),
-                2 => panel_block::<2>(panel, xs, inp, out),
-                _ => panel_block::<1>(panel, xs, inp, out),
+                6 => panel_block::<6>(panel, pf, xs, inp, out),
+                5 => panel_block::<5>(panel, pf, xs, inp, out),
+                4 => panel_block::<4>(panel, pf, xs, inp, out),
+                3 => panel_block::<3>(panel, pf, xs, inp, out),
+                2 => panel_block::<2>(panel, pf, xs, inp, out),
+                _ => panel_block::<1>(panel, pf, xs, inp, out),
             }
         }
         r += n;
     }
 }
 
-/// [`panel_rows_avx2`] on `R` rows.
+/// [`panel_rows_avx2`] on `R` rows, prefetching `pf` (one line per input) where it holds a
+/// whole panel.
 ///
 /// # Safety
 /// The CPU has AVX2 and FMA (the lengths are checked).
 #[cfg(target_arch = "x86_64")]
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn panel_block<const R: usize>(panel: &[f32], x: &[f32], inp: usize, dst: &mut [f32]) {
+unsafe fn panel_block<const R: usize>(
+    panel: &[f32],
+    pf: &[f32],
+    x: &[f32],
+    inp: usize,
+    dst: &mut [f32],
+) {
     use std::arch::x86_64::{
-        _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_setzero_ps, _mm256_storeu_ps,
+        _MM_HINT_T0, _mm_prefetch, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps,
+        _mm256_setzero_ps, _mm256_storeu_ps,
     };
     assert!(panel.len() >= inp * 16 && x.len() >= R * inp && dst.len() >= R * 16);
+    let prefetch = pf.len() >= inp * 16;
     let mut acc = [[_mm256_setzero_ps(); 2]; R];
     let (p, xp) = (panel.as_ptr(), x.as_ptr());
     for k in 0..inp {
         // SAFETY: `16k + 16 ≤ inp × 16 ≤ panel.len()`; `r × inp + k < R × inp ≤ x.len()`.
         unsafe {
+            if prefetch {
+                _mm_prefetch::<_MM_HINT_T0>(pf.as_ptr().add(16 * k) as *const i8);
+            }
             let w0 = _mm256_loadu_ps(p.add(16 * k));
             let w1 = _mm256_loadu_ps(p.add(16 * k + 8));
             for (r, a) in acc.iter_mut().enumerate() {
