@@ -666,6 +666,33 @@ fn lanes(x: &[f32; 8]) -> std::arch::x86_64::__m256 {
     unsafe { std::mem::transmute::<[f32; 8], std::arch::x86_64::__m256>(*x) }
 }
 
+/// `_mm256_loadu_ps(p)` without the test build's checks. The intrinsic copies through
+/// `copy_nonoverlapping`, whose debug-build precondition check (and a round trip of the vector
+/// through the stack) ran inside every kernel loop of the test build, which CI, the demo and
+/// every benchmark here run: the panels' and the direct convolutions' inner loops had about
+/// twice their instructions. A plain load of eight floats is the same instruction in a release
+/// build.
+///
+/// # Safety
+/// `p` points to eight readable floats (aligned as `f32`).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) unsafe fn load8(p: *const f32) -> std::arch::x86_64::__m256 {
+    // SAFETY: the caller's; `[f32; 8]` and `__m256` are the same 32 bytes.
+    unsafe { std::mem::transmute::<[f32; 8], std::arch::x86_64::__m256>(*p.cast::<[f32; 8]>()) }
+}
+
+/// `_mm256_storeu_ps(p, v)` without the test build's checks ([`load8`]).
+///
+/// # Safety
+/// `p` points to eight writable floats (aligned as `f32`).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) unsafe fn store8(p: *mut f32, v: std::arch::x86_64::__m256) {
+    // SAFETY: the caller's; as in `load8`.
+    unsafe { *p.cast::<[f32; 8]>() = std::mem::transmute::<std::arch::x86_64::__m256, [f32; 8]>(v) }
+}
+
 /// The sum of a vector register's eight lanes.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
@@ -812,8 +839,7 @@ unsafe fn panel_block<const R: usize>(
     dst: &mut [f32],
 ) {
     use std::arch::x86_64::{
-        _MM_HINT_T0, _mm_prefetch, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps,
-        _mm256_setzero_ps, _mm256_storeu_ps,
+        _MM_HINT_T0, _mm_prefetch, _mm256_fmadd_ps, _mm256_set1_ps, _mm256_setzero_ps,
     };
     assert!(panel.len() >= inp * 16 && x.len() >= R * inp && dst.len() >= R * 16);
     let prefetch = pf.len() >= inp * 16;
@@ -825,8 +851,8 @@ unsafe fn panel_block<const R: usize>(
             if prefetch {
                 _mm_prefetch::<_MM_HINT_T0>(pf.as_ptr().add(16 * k) as *const i8);
             }
-            let w0 = _mm256_loadu_ps(p.add(16 * k));
-            let w1 = _mm256_loadu_ps(p.add(16 * k + 8));
+            let w0 = load8(p.add(16 * k));
+            let w1 = load8(p.add(16 * k + 8));
             for (r, a) in acc.iter_mut().enumerate() {
                 let xv = _mm256_set1_ps(*xp.add(r * inp + k));
                 a[0] = _mm256_fmadd_ps(xv, w0, a[0]);
@@ -837,8 +863,8 @@ unsafe fn panel_block<const R: usize>(
     for (r, a) in acc.iter().enumerate() {
         // SAFETY: `16r + 16 ≤ 16R ≤ dst.len()`.
         unsafe {
-            _mm256_storeu_ps(dst.as_mut_ptr().add(16 * r), a[0]);
-            _mm256_storeu_ps(dst.as_mut_ptr().add(16 * r + 8), a[1]);
+            store8(dst.as_mut_ptr().add(16 * r), a[0]);
+            store8(dst.as_mut_ptr().add(16 * r + 8), a[1]);
         }
     }
 }

@@ -222,10 +222,13 @@ pub fn bench(a: &BenchMdnArgs) -> Result<()> {
                 "  the host's training passes, a micro-batch of {} pairs on one thread (best of 3): forward {f:.1} ms, backward {b:.1} ms",
                 t.train_layer_pairs
             );
-            for l in &t.train_layers {
+            for (i, l) in t.train_layers.iter().enumerate() {
+                // Training takes the first layer's weight gradient from the direct kernel where
+                // it computes it (no input gradient there), every other one from im2col.
+                let used = if i == 0 { "used" } else { "not used" };
                 let direct = l
                     .weight_grad_direct_ms
-                    .map_or(String::new(), |d| format!(", direct {d:.3} ms (not used)"));
+                    .map_or(String::new(), |d| format!(", direct {d:.3} ms ({used})"));
                 println!(
                     "    {:<8} forward {:7.3} ms, backward {:7.3} ms; dW alone: im2col + gemm {:.3} ms{direct}",
                     l.layer, l.forward_ms, l.backward_ms, l.weight_grad_ms

@@ -11,10 +11,10 @@
 //! product per block; the weights are flattened once, with batch norm's running statistics
 //! folded into them and the bias; the bias and LeakyReLU are applied to each block of output as
 //! soon as it is computed; the maps' buffers are kept per thread. conv1 (6 input channels, the
-//! largest im2col) and conv2 are computed directly, without im2col, by an AVX-512 kernel where
-//! the CPU has it (`DIRECT_MAX_WEIGHTS`). Its AVX2 version (`Simd`) and a direct weight-gradient
-//! kernel (`HostConv::weight_grad_direct`) are timed beside im2col and `gemm` by `aftvo bench
-//! mdn` and tested against them, and not used (not faster where measured). The LSTM and the
+//! largest im2col) and conv2 are computed directly, without im2col, by an AVX-512 or AVX2 kernel
+//! (`DIRECT_MAX_WEIGHTS`, `Simd`). A direct weight-gradient kernel
+//! (`HostConv::weight_grad_direct`) gives training the first layer's `dW`. `aftvo bench mdn`
+//! times both beside im2col and `gemm`, and the unit tests check them against those. The LSTM and the
 //! mixture head run here too ([`HostRecurrent`]): every step's input projection in one
 //! product, then the steps.
 //!
@@ -33,6 +33,33 @@ use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
 use burn::tensor::Device;
 use rayon::prelude::*;
+
+#[cfg(target_arch = "x86_64")]
+use crate::host::{load8, store8};
+
+/// `_mm512_loadu_ps(p)` without the test build's checks (as [`crate::host::load8`]).
+///
+/// # Safety
+/// `p` points to 16 readable floats (aligned as `f32`); the CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn load16(p: *const f32) -> std::arch::x86_64::__m512 {
+    // SAFETY: the caller's; `[f32; 16]` and `__m512` are the same 64 bytes.
+    unsafe { std::mem::transmute::<[f32; 16], std::arch::x86_64::__m512>(*p.cast::<[f32; 16]>()) }
+}
+
+/// `_mm512_storeu_ps(p, v)` without the test build's checks.
+///
+/// # Safety
+/// `p` points to 16 writable floats (aligned as `f32`); the CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn store16(p: *mut f32, v: std::arch::x86_64::__m512) {
+    // SAFETY: the caller's; as in `load16`.
+    unsafe {
+        *p.cast::<[f32; 16]>() = std::mem::transmute::<std::arch::x86_64::__m512, [f32; 16]>(v)
+    }
+}
 
 /// LeakyReLU's negative slope (FlowNetS's 0.1, as [`ConvBlock`]'s).
 const LEAKY_SLOPE: f32 = 0.1;
@@ -286,15 +313,16 @@ impl HostConv {
         })
     }
 
-    /// Whether this convolution runs as [`HostConv::forward_direct`] (no im2col): where the
-    /// direct kernels compute it on AVX-512. On AVX2 (2026-12-22, AMD EPYC without AVX-512,
-    /// `aftvo bench mdn` at 80 × 45 and 160 × 90) conv1's direct kernel took 0.64–0.91 of im2col
-    /// and `gemm`'s time per layer in one hour (32 pairs on one core, best of five; conv2
-    /// 1.23–1.37) and 1.50–1.77 in the next (the same binaries; `gemm`'s own time within 25 %),
-    /// and the whole prediction (chunks of 8 pairs on both cores) was slower with it: 0.86–0.94
-    /// of the throughput in four paired runs of 4096 pairs, 0.84–1.19 in four of 2048.
+    /// Whether this convolution runs as [`HostConv::forward_direct`] (no im2col): wherever the
+    /// direct kernels compute it, on AVX-512 and on AVX2. The AVX2 kernel was slower than
+    /// im2col and `gemm` until its loads and stores went through [`load8`] / [`store8`] and its
+    /// weights through one stepped pointer (2026-12-22, stop 38): before, the test build's
+    /// checks of `_mm256_loadu_ps` and of each `q·cout` had spilled its twelve accumulators to
+    /// the stack. `aftvo bench mdn` at 160 × 90 (32 pairs on one core, best of five), the
+    /// kernel then against im2col and `gemm`: conv1 14.9–16.2 against 25.1–25.2 ms (before
+    /// 30.2–32.7), conv2 9.4–10.2 against 11.3–11.6 ms (before 20.2–21.9).
     fn direct(&self) -> Option<Simd> {
-        self.direct_kernel().filter(|&simd| simd == Simd::Avx512)
+        self.direct_kernel()
     }
 
     /// The convolution computed directly on a zero-padded copy of the input: tiles of
@@ -688,8 +716,8 @@ const TILE: usize = 8;
 /// 16 registers.
 const AVX2_TILE: usize = 6;
 
-/// Largest weight count (`k·k·C_in·C_out`) computed by the direct kernels (forward on AVX-512
-/// only, [`HostConv::direct`]): conv1 and conv2 of the CPU configurations. Measured per layer (`aftvo bench mdn`, 32 pairs on one core, best of
+/// Largest weight count (`k·k·C_in·C_out`) computed by the direct kernels
+/// ([`HostConv::direct`]): conv1 and conv2 of the CPU configurations. On AVX-512: Measured per layer (`aftvo bench mdn`, 32 pairs on one core, best of
 /// five): conv1 (4704 weights, 6 input channels, whose im2col is the largest) took 0.57–0.88 of
 /// im2col and `gemm`'s time at 80 × 45 and 0.63–0.73 at 160 × 90 (2026-12-22); conv2 (12 800,
 /// 32 output channels: two vectors per tile) 0.85–1.08, median 0.90, over six runs of both
@@ -827,7 +855,7 @@ unsafe fn direct_tile_avx512<const G: usize, const T: usize>(
             // SAFETY: within `w` and the tile's reach in `xp` (asserted above).
             let mut wv = [_mm512_setzero_ps(); G];
             for (v, wv) in wv.iter_mut().enumerate() {
-                *wv = unsafe { _mm512_loadu_ps(wr.add(q * cout + v * LANES)) };
+                *wv = unsafe { load16(wr.add(q * cout + v * LANES)) };
             }
             for j in 0..T {
                 let x = _mm512_set1_ps(unsafe { *xs[j].add(q) });
@@ -840,7 +868,7 @@ unsafe fn direct_tile_avx512<const G: usize, const T: usize>(
     for j in 0..T {
         for v in 0..G {
             // SAFETY: `acc[j][v]` holds 16 floats.
-            unsafe { _mm512_storeu_ps(acc[j][v].as_mut_ptr(), a[j][v]) };
+            unsafe { store16(acc[j][v].as_mut_ptr(), a[j][v]) };
         }
     }
 }
@@ -875,7 +903,7 @@ unsafe fn weight_grad_tile_avx512<const G: usize, const Q: usize>(
         // SAFETY: within `dz` and the tile's reach in `xp` (asserted above).
         let mut d = [_mm512_setzero_ps(); G];
         for (v, d) in d.iter_mut().enumerate() {
-            *d = unsafe { _mm512_loadu_ps(dz.add(j * cout + v * LANES)) };
+            *d = unsafe { load16(dz.add(j * cout + v * LANES)) };
         }
         let xr = unsafe { xp.add(o + xo) };
         for (i, a) in a.iter_mut().enumerate() {
@@ -888,7 +916,7 @@ unsafe fn weight_grad_tile_avx512<const G: usize, const Q: usize>(
     for i in 0..Q {
         for v in 0..G {
             // SAFETY: `acc[i][v]` holds 16 floats.
-            unsafe { _mm512_storeu_ps(acc[i][v].as_mut_ptr(), a[i][v]) };
+            unsafe { store16(acc[i][v].as_mut_ptr(), a[i][v]) };
         }
     }
 }
@@ -947,25 +975,28 @@ unsafe fn direct_tile_avx2<const G: usize, const T: usize>(
         let mut a = [[_mm256_setzero_ps(); 2]; T];
         for ky in 0..k {
             let xo = ky * geo.row_stride;
-            let wr = unsafe { wg.add(ky * run * cout) };
+            // The weights of input `q` of this kernel row start `q·cout` after `wr`: one pointer
+            // stepped by `cout` (the indexed form, with the test build's overflow check of each
+            // `q·cout`, spilled the accumulators to the stack).
+            let mut wq = unsafe { wg.add(ky * run * cout) };
             let xs: [*const f32; T] = std::array::from_fn(|j| unsafe { xp.add(offs[j] + xo) });
             for q in 0..run {
                 // SAFETY: within `w` and the tile's reach in `xp` (asserted above).
-                let w0 = unsafe { _mm256_loadu_ps(wr.add(q * cout)) };
-                let w1 = unsafe { _mm256_loadu_ps(wr.add(q * cout + 8)) };
-                for j in 0..T {
-                    let x = _mm256_set1_ps(unsafe { *xs[j].add(q) });
-                    a[j][0] = _mm256_fmadd_ps(x, w0, a[j][0]);
-                    a[j][1] = _mm256_fmadd_ps(x, w1, a[j][1]);
+                let (w0, w1) = unsafe { (load8(wq), load8(wq.add(8))) };
+                for (a, x) in a.iter_mut().zip(&xs) {
+                    let x = _mm256_set1_ps(unsafe { *x.add(q) });
+                    a[0] = _mm256_fmadd_ps(x, w0, a[0]);
+                    a[1] = _mm256_fmadd_ps(x, w1, a[1]);
                 }
+                wq = wq.wrapping_add(cout);
             }
         }
         for (out, a) in acc.iter_mut().zip(&a) {
             let out = &mut out[v];
             // SAFETY: `out` holds 16 floats.
             unsafe {
-                _mm256_storeu_ps(out.as_mut_ptr(), a[0]);
-                _mm256_storeu_ps(out.as_mut_ptr().add(8), a[1]);
+                store8(out.as_mut_ptr(), a[0]);
+                store8(out.as_mut_ptr().add(8), a[1]);
             }
         }
     }
@@ -997,7 +1028,7 @@ unsafe fn weight_grad_tile_avx2<const G: usize, const Q: usize>(
         let mut d = [[_mm256_setzero_ps(); 2]; G];
         for (v, d) in d.iter_mut().enumerate() {
             for (half, d) in d.iter_mut().enumerate() {
-                *d = unsafe { _mm256_loadu_ps(dz.add(j * cout + v * LANES + half * 8)) };
+                *d = unsafe { load8(dz.add(j * cout + v * LANES + half * 8)) };
             }
         }
         let xr = unsafe { xp.add(o + xo) };
@@ -1013,8 +1044,8 @@ unsafe fn weight_grad_tile_avx2<const G: usize, const Q: usize>(
         for v in 0..G {
             // SAFETY: `acc[i][v]` holds 16 floats.
             unsafe {
-                _mm256_storeu_ps(acc[i][v].as_mut_ptr(), a[i][v][0]);
-                _mm256_storeu_ps(acc[i][v].as_mut_ptr().add(8), a[i][v][1]);
+                store8(acc[i][v].as_mut_ptr(), a[i][v][0]);
+                store8(acc[i][v].as_mut_ptr().add(8), a[i][v][1]);
             }
         }
     }

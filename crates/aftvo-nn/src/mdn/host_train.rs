@@ -95,9 +95,8 @@ pub struct TrainLayerTime {
     /// The weight gradient alone by im2col and `gemm`: `dW = im2col(a)ᵀ dz` (im2col included).
     pub weight_grad_ms: f64,
     /// The same by the direct kernel (`HostConv::weight_grad_direct`), where it computes this
-    /// layer (the forward pass is direct). Timed only: the backward pass keeps im2col and
-    /// `gemm` (on AVX2 the kernel took 0.93–1.05 of their time on conv1, 2026-12-22; on AVX-512
-    /// it is untimed).
+    /// layer (the forward pass is direct). The backward pass uses it for the first layer only
+    /// (`TrainLayer::backward`); the others keep im2col and `gemm`.
     pub weight_grad_direct_ms: Option<f64>,
 }
 
@@ -264,7 +263,13 @@ impl TrainLayer {
                 }
             }
         }
-        let (dw, dx) = par_conv_backward(&self.conv, x, &d, n, h, w, input_grad);
+        // The first layer (no input gradient) takes its weight gradient from the direct kernel
+        // where it computes it, without im2col: conv1, whose 6 input channels make the largest
+        // im2col, 14.9–15.4 against 19.3–19.5 ms at 160 × 90 (24 pairs on one thread, best of
+        // three; 2026-12-22, stop 38, AVX2). conv2's took 1.2× im2col and `gemm`'s time, and the
+        // later layers' input gradients read im2col's layout anyway.
+        let direct_dw = !input_grad && self.conv.weight_grad_is_direct();
+        let (dw, dx) = par_conv_backward(&self.conv, x, &d, n, h, w, input_grad, direct_dw);
         recycle(d);
         let conv = &self.conv;
         let (k, cin) = (conv.k, conv.cin);
@@ -339,7 +344,9 @@ fn par_forward(
 
 /// The backward products of one convolution over `n` images (`x` its input, `dz` its output's
 /// gradient before the activation): `dW` (`[k·k·cin][cout]`) and, if `input_grad`, `dx`. The
-/// images are split across rayon's pool; the parts' `dW` are summed in order.
+/// images are split across rayon's pool; the parts' `dW` are summed in order. `direct_dw`
+/// (without `input_grad`, where [`HostConv::weight_grad_is_direct`]): `dW` by the direct kernel
+/// instead of im2col and `gemm`.
 #[allow(clippy::too_many_arguments)]
 fn par_conv_backward(
     conv: &HostConv,
@@ -349,6 +356,7 @@ fn par_conv_backward(
     h: usize,
     w: usize,
     input_grad: bool,
+    direct_dw: bool,
 ) -> (Vec<f32>, Option<Vec<f32>>) {
     let (ho, wo) = conv.out_size(h, w);
     let per = part_images(ho * wo);
@@ -362,7 +370,18 @@ fn par_conv_backward(
     let dws: Vec<Vec<f32>> = parts
         .par_iter_mut()
         .zip(x.par_chunks(per * inl).zip(dz.par_chunks(per * outl)))
-        .map(|(dx, (x, dz))| conv_backward(conv, x, dz, x.len() / inl, h, w, dx.as_deref_mut()))
+        .map(|(dx, (x, dz))| {
+            conv_backward(
+                conv,
+                x,
+                dz,
+                x.len() / inl,
+                h,
+                w,
+                dx.as_deref_mut(),
+                direct_dw,
+            )
+        })
         .collect();
     // The parts' dW summed in order (the first as it is: 0 + a = a).
     let mut dws = dws.into_iter();
@@ -378,6 +397,7 @@ fn par_conv_backward(
 
 /// [`par_conv_backward`] for one part of the images, on the calling thread: its `dW` and, into
 /// `dx` (zeros) if given, its input gradient.
+#[allow(clippy::too_many_arguments)]
 fn conv_backward(
     conv: &HostConv,
     x: &[f32],
@@ -386,6 +406,7 @@ fn conv_backward(
     h: usize,
     w: usize,
     mut dx: Option<&mut [f32]>,
+    direct_dw: bool,
 ) -> Vec<f32> {
     let (cin, cout, k) = (conv.cin, conv.cout, conv.k);
     let (ho, wo) = conv.out_size(h, w);
@@ -394,6 +415,10 @@ fn conv_backward(
     // Written by the first block's product (which does not read it), added to by the others.
     let mut dw = scratch(kk * cout);
     let input_grad = dx.is_some();
+    if direct_dw {
+        conv.weight_grad_direct(x, n, (h, w), dz, &mut dw);
+        return dw;
+    }
     let (direct, block) = conv.blocking(rows);
     if rows == 0 {
         dw.fill(0.0);
@@ -619,7 +644,7 @@ impl TrainNet {
                 }
             });
             let weight_grad_ms = best(&mut || {
-                let (dw, _) = par_conv_backward(&layer.conv, &x, &dy, n, h, w, false);
+                let (dw, _) = par_conv_backward(&layer.conv, &x, &dy, n, h, w, false, false);
                 recycle(std::hint::black_box(dw));
             });
             let weight_grad_direct_ms = layer.conv.weight_grad_is_direct().then(|| {
