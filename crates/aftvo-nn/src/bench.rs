@@ -252,6 +252,8 @@ pub fn stream_latency(
         poses: crate::fuse::PoseOutput::Steps,
         device: device.clone(),
     };
+    // As `aftvo fuse --stream` does before it reads its first measurement.
+    fusion.warm_up(window_s)?;
     let mut fuser = StreamFuser::new(&fusion, window_s, Queries::Rate(10.0))?;
     if let Some(lag) = lag_s {
         fuser = fuser.with_lag(lag);

@@ -144,6 +144,44 @@ impl Fusion {
         Ok(self)
     }
 
+    /// Decodes one window of random tokens (138 tokens and 20 steps spread over `window_s`, the
+    /// run's cameras) and discards its poses. A process's first window pays for its first
+    /// allocations and the thread pool's start: 110–200 ms at paper size, against 40–45 ms for
+    /// the windows after it (`aftvo bench aft`, 2026-12-22). A stream calls this before its
+    /// first measurement, so that its first pose is on time.
+    pub fn warm_up(&self, window_s: f64) -> crate::Result<()> {
+        let (tokens, steps) = (138usize, 20usize);
+        let span_us = (window_s * 1e6).max(1.0);
+        let mut rng = aftvo_core::rng::Rng::new(0);
+        let mut w = crate::reference::random_window(
+            self.cfg.feature_dim(),
+            (tokens, steps + 1),
+            ((span_us / tokens as f64) as i64, 0.0),
+            self.cameras.cameras.len().max(1),
+            &mut rng,
+        );
+        let step_us = (span_us / steps as f64) as i64;
+        w.query_t_us = (0..=steps as i64)
+            .map(|i| 1_000_000 + i * step_us)
+            .collect();
+        w.targets = None;
+        let b = batch(
+            std::slice::from_ref(&w),
+            &self.cfg,
+            self.cameras.cameras.len(),
+            &self.device,
+        );
+        match &self.host {
+            Some(host) => {
+                host.decode(&self.model, &b)?;
+            }
+            None => {
+                crate::reference::floats(self.model.decode(&b, true))?;
+            }
+        }
+        Ok(())
+    }
+
     /// Loads the best checkpoint of a run.
     pub fn load(run: &crate::run::RunDir, device: &Device) -> crate::run::Result<Fusion> {
         let (model, cfg, state) = run.load_best(device)?;

@@ -413,6 +413,46 @@ fn streaming_decides_each_query_from_data_up_to_it_and_covers_every_query() {
 }
 
 #[test]
+fn a_warmed_up_fusion_streams_the_same_poses() {
+    // `Fusion::warm_up` (what `aftvo fuse --stream` runs before its first measurement) decodes a
+    // window of random tokens: on the host and in burn it must leave nothing behind that moves
+    // a later pose.
+    let _guard = lock();
+    let stream = |fusion: &aftvo_nn::fuse::Fusion, seq: &aftvo_core::dataset::SequenceData| {
+        let queries = aftvo_nn::fuse::Queries::Times(seq.gt.stamps_us().unwrap());
+        let mut s = aftvo_nn::fuse::StreamFuser::new(fusion, 2.0, queries).unwrap();
+        let mut poses = Vec::new();
+        for m in &seq.measurements {
+            poses.extend(s.push(m.clone()).unwrap());
+        }
+        poses.extend(s.finish().unwrap());
+        poses
+    };
+    for host in [true, false] {
+        let (seq, mut fusion) = random_fusion(7);
+        if !host {
+            fusion.host = None;
+        }
+        let cold = stream(&fusion, &seq);
+        fusion.warm_up(2.0).unwrap();
+        // A window length other than the stream's.
+        fusion.warm_up(0.5).unwrap();
+        let warm = stream(&fusion, &seq);
+        assert!(!cold.is_empty());
+        assert_eq!(cold.len(), warm.len(), "host {host}");
+        for (a, b) in cold.iter().zip(&warm) {
+            assert_eq!(a.t_us, b.t_us);
+            assert_eq!(
+                a.pose.matrix(),
+                b.pose.matrix(),
+                "host {host}: at {}",
+                a.t_us
+            );
+        }
+    }
+}
+
+#[test]
 fn each_window_is_decoded_from_its_first_query_as_in_training() {
     // Regression: fusion used to start decoding a window at the last decided query (mid-window,
     // with a zero start token there), a state training never shows; fused RPE was 0.072 m where

@@ -92,6 +92,9 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
     aftvo_nn::fuse::check_window(a.window_seconds, &fusion.cfg)?;
     if a.stream {
         let queries = Queries::parse(&a.queries, None)?;
+        // The first window of a process is 2–4× slower than the next (allocations, threads):
+        // spent here, before the first measurement is read.
+        fusion.warm_up(a.window_seconds)?;
         let stdin = std::io::stdin().lock();
         let mut file;
         let mut stdout;
