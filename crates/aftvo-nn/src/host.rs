@@ -142,8 +142,7 @@ impl Reduced {
 }
 
 /// Which weights the decoder's autoregressive steps read ([`HostDecoder::with_step_weights`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum StepWeights {
     /// The model's own (the default): the poses are burn's within float rounding.
     #[default]
@@ -1149,8 +1148,8 @@ impl HostDecoder {
     /// The decoder layers' weights also kept in fewer bits, read by the products of fewer than
     /// [`REDUCED_MAX_ROWS`] rows: the autoregressive steps, which are bound by reading every
     /// weight once per step (58.7 MB at paper size in f32, 29.4 MB in half precision, 14.7 MB
-    /// in 8-bit integers and their scales, which the 16 MB L3 cache of this project's machine
-    /// nearly holds). [`StepWeights::Half`] rounds each weight to 11 significant bits (a
+    /// in 8-bit integers and their scales; still bound by memory bandwidth, ~15 GB/s on this
+    /// project's two cores, not by widening the integers). [`StepWeights::Half`] rounds each weight to 11 significant bits (a
     /// relative rounding of at most 2⁻¹¹); [`StepWeights::Int8`] to one of 255 levels of its
     /// output's largest magnitude (a rounding of at most 1/254 of it). Activations,
     /// accumulations and the one pass stay in f32. The poses then differ from burn's by the
