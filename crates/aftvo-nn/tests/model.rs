@@ -823,7 +823,7 @@ fn micro_batches_on_threads_step_as_the_whole_batch() {
 }
 
 #[test]
-fn half_precision_step_weights_need_the_host_decoder() {
+fn reduced_step_weights_need_the_host_decoder() {
     let _guard = lock();
     let (_, fusion) = random_fusion(3);
     let fusion = fusion
@@ -840,4 +840,31 @@ fn half_precision_step_weights_need_the_host_decoder() {
         .expect("no host decoder")
         .to_string();
     assert!(err.contains("--device cpu"), "{err}");
+    // The same for 8-bit integers; the model's own weights need no host decoder.
+    let (_, fusion) = random_fusion(3);
+    let fusion = fusion
+        .with_step_weights(aftvo_nn::host::StepWeights::Int8)
+        .expect("flex decodes on the host");
+    assert_eq!(
+        fusion.host.as_ref().map(|h| h.step_weights()),
+        Some(aftvo_nn::host::StepWeights::Int8)
+    );
+    let (_, mut burn_only) = random_fusion(3);
+    burn_only.host = None;
+    let err = burn_only
+        .with_step_weights(aftvo_nn::host::StepWeights::Int8)
+        .err()
+        .expect("no host decoder")
+        .to_string();
+    assert!(
+        err.contains("8-bit") && err.contains("--device cpu"),
+        "{err}"
+    );
+    let (_, mut burn_only) = random_fusion(3);
+    burn_only.host = None;
+    assert!(
+        burn_only
+            .with_step_weights(aftvo_nn::host::StepWeights::F32)
+            .is_ok_and(|f| f.host.is_none())
+    );
 }

@@ -397,6 +397,7 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         "one_pass_host_decoder_ms",
         "fuse_autoregressive_host_ms",
         "fuse_autoregressive_host_half_ms",
+        "fuse_autoregressive_host_int8_ms",
         "fuse_autoregressive_cached_ms",
         "fuse_autoregressive_uncached_ms",
         "encode_ms",
@@ -415,7 +416,12 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         (v["tokens"].as_u64(), v["steps"].as_u64()),
         (Some(138), Some(20))
     );
-    for mode in ["stream_causal", "stream_causal_half", "stream_strided"] {
+    for mode in [
+        "stream_causal",
+        "stream_causal_half",
+        "stream_causal_int8",
+        "stream_strided",
+    ] {
         let l = &v[mode];
         let pushes = l["pushes"]
             .as_u64()
