@@ -102,12 +102,14 @@ fn sigkill_mid_epoch_then_resume_ends_where_the_uninterrupted_run_ends() {
         assert!(child.try_wait().unwrap().is_none(), "training ended early");
         std::thread::sleep(Duration::from_millis(10));
     }
-    let epoch_s: f64 = std::fs::read_to_string(run.join("metrics.csv"))
-        .unwrap()
-        .lines()
-        .nth(1)
-        .and_then(|l| l.split(',').nth(3).and_then(|x| x.parse().ok()))
-        .unwrap();
+    // The first epoch's duration from run.json, which the loop above read: metrics.csv is
+    // written after it, so reading that here raced its write (a header without the epoch's row
+    // once in CI).
+    let epoch_s: f64 = std::fs::read_to_string(run.join("run.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["history"][0]["seconds"].as_f64())
+        .expect("run.json names the first epoch's seconds");
     std::thread::sleep(Duration::from_secs_f64(epoch_s * 0.4));
     child.kill().unwrap(); // SIGKILL
     let status = child.wait().unwrap();
