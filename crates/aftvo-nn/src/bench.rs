@@ -123,13 +123,17 @@ pub fn fuse_window_ms(
     let cfg = with_feedback(cfg, feedback);
     device.seed(1);
     let model = cfg.init(CAMERAS, device);
+    let weights = match decoding {
+        Decoding::HostHalf => crate::host::StepWeights::Half,
+        Decoding::HostInt8 => crate::host::StepWeights::Int8,
+        _ => crate::host::StepWeights::F32,
+    };
     let host = match decoding {
-        Decoding::Host => crate::host::HostDecoder::for_device(&model, device)?,
-        Decoding::HostHalf => crate::host::HostDecoder::for_device(&model, device)?
-            .map(crate::host::HostDecoder::with_half_step_weights),
-        Decoding::HostInt8 => crate::host::HostDecoder::for_device(&model, device)?
-            .map(|h| h.with_step_weights(crate::host::StepWeights::Int8)),
-        _ => None,
+        Decoding::Host | Decoding::HostHalf | Decoding::HostInt8 => {
+            crate::host::HostDecoder::for_device(&model, device)?
+                .map(|h| h.with_step_weights(weights))
+        }
+        Decoding::Rerun | Decoding::Cached => None,
     };
     let w = random_windows(&cfg, 1, 5);
     let once = || -> Result<f64> {

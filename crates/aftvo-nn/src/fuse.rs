@@ -150,7 +150,7 @@ impl Fusion {
     /// the windows after it (`aftvo bench aft`, 2026-12-22). A stream calls this before its
     /// first measurement, so that its first pose is on time.
     pub fn warm_up(&self, window_s: f64) -> crate::Result<()> {
-        let (tokens, steps) = (138usize, 20usize);
+        let (tokens, steps) = (crate::bench::TOKENS, crate::bench::STEPS);
         let span_us = (window_s * 1e6).max(1.0);
         let mut rng = aftvo_core::rng::Rng::new(0);
         let mut w = crate::reference::random_window(
@@ -171,15 +171,17 @@ impl Fusion {
             self.cameras.cameras.len(),
             &self.device,
         );
-        match &self.host {
-            Some(host) => {
-                host.decode(&self.model, &b)?;
-            }
-            None => {
-                crate::reference::floats(self.model.decode(&b, true))?;
-            }
-        }
+        self.decode_batch(&b)?;
         Ok(())
+    }
+
+    /// The relative poses of every window of `b` (6 per step), decoded on the host where it
+    /// runs the model's decoder, else by burn with its cache.
+    fn decode_batch(&self, b: &crate::batch::Batch) -> crate::Result<Vec<f32>> {
+        match &self.host {
+            Some(host) => Ok(host.decode(&self.model, b)?),
+            None => Ok(crate::reference::floats(self.model.decode(b, true))?),
+        }
     }
 
     /// Loads the best checkpoint of a run.
@@ -818,11 +820,8 @@ impl<'a> StreamFuser<'a> {
                 f.cameras.cameras.len(),
                 &f.device,
             );
-            let data: Vec<f32> = match &f.host {
-                Some(host) => host.decode(&f.model, &b)?,
-                None => crate::reference::floats(f.model.decode(&b, true))?,
-            };
-            data.chunks(6)
+            f.decode_batch(&b)?
+                .chunks(6)
                 .map(|c| std::array::from_fn(|k| c[k]))
                 .collect()
         };

@@ -395,6 +395,8 @@ impl HostLinear {
         let n = self.inp;
         let blocks = n / 16;
         let group = (j / 4) * blocks * 64..(j / 4 + 1) * blocks * 64;
+        // The rows' scales (1 but for 8-bit integers, exact: `v · 1.0 = v`).
+        let scale = |q: usize| self.reduced.as_ref().map_or(1.0, |r| r.scale(j + q));
         // The inputs past the last full block, from the rows (without the rows' scales).
         let tail = |q: usize| -> f32 {
             let row = (j + q) * n;
@@ -409,7 +411,7 @@ impl HostLinear {
                 if *AVX2_FMA_F16C {
                     // SAFETY: the CPU has AVX2, FMA and F16C (checked above).
                     let v = unsafe { dot_packed4_half_avx2(&p[group], &x[..blocks * 16]) };
-                    return std::array::from_fn(|q| v[q] + tail(q));
+                    return std::array::from_fn(|q| (v[q] + tail(q)) * scale(q));
                 }
                 self.dots4_portable(j, x)
             }
@@ -418,10 +420,7 @@ impl HostLinear {
                 if *AVX2_FMA {
                     // SAFETY: the CPU has AVX2 and FMA (checked above).
                     let v = unsafe { dot_packed4_int8_avx2(&p[group], &x[..blocks * 16]) };
-                    let r = self.reduced.as_ref();
-                    return std::array::from_fn(|q| {
-                        (v[q] + tail(q)) * r.map_or(1.0, |r| r.scale(j + q))
-                    });
+                    return std::array::from_fn(|q| (v[q] + tail(q)) * scale(q));
                 }
                 self.dots4_portable(j, x)
             }
@@ -430,7 +429,7 @@ impl HostLinear {
                 if *AVX2_FMA {
                     // SAFETY: the CPU has AVX2 and FMA (checked above).
                     let v = unsafe { dot_packed4_avx2(&p[group], &x[..blocks * 16]) };
-                    return std::array::from_fn(|q| v[q] + tail(q));
+                    return std::array::from_fn(|q| (v[q] + tail(q)) * scale(q));
                 }
                 self.dots4_portable(j, x)
             }
@@ -584,15 +583,23 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 
 /// A dot product in 16 independent lanes (the compiler left it scalar in the test build).
 fn dot_portable(a: &[f32], b: &[f32]) -> f32 {
-    let (ca, ra) = a.as_chunks::<16>();
-    let (cb, rb) = b.as_chunks::<16>();
+    dot_widened(a, b, |v| v)
+}
+
+/// `w · x` in 16 independent lanes, each weight widened to f32 by `widen` as it is read: the
+/// portable dot products of every weight type ([`dot_portable`], [`dot_half_portable`],
+/// [`dot_int8_portable`]).
+#[inline]
+fn dot_widened<T: Copy>(w: &[T], x: &[f32], widen: impl Fn(T) -> f32) -> f32 {
+    let (cw, rw) = w.as_chunks::<16>();
+    let (cx, rx) = x.as_chunks::<16>();
     let mut acc = [0.0f32; 16];
-    for (x, y) in ca.iter().zip(cb) {
+    for (a, b) in cw.iter().zip(cx) {
         for k in 0..16 {
-            acc[k] += x[k] * y[k];
+            acc[k] += widen(a[k]) * b[k];
         }
     }
-    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    let tail: f32 = rw.iter().zip(rx).map(|(a, b)| widen(*a) * b).sum();
     acc.iter().sum::<f32>() + tail
 }
 
@@ -690,6 +697,30 @@ pub(crate) unsafe fn load8(p: *const f32) -> std::arch::x86_64::__m256 {
 pub(crate) unsafe fn store8(p: *mut f32, v: std::arch::x86_64::__m256) {
     // SAFETY: the caller's; as in `load8`.
     unsafe { *p.cast::<[f32; 8]>() = std::mem::transmute::<std::arch::x86_64::__m256, [f32; 8]>(v) }
+}
+
+/// `_mm512_loadu_ps(p)` without the test build's checks ([`load8`]).
+///
+/// # Safety
+/// `p` points to 16 readable floats (aligned as `f32`); the CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) unsafe fn load16(p: *const f32) -> std::arch::x86_64::__m512 {
+    // SAFETY: the caller's; `[f32; 16]` and `__m512` are the same 64 bytes.
+    unsafe { std::mem::transmute::<[f32; 16], std::arch::x86_64::__m512>(*p.cast::<[f32; 16]>()) }
+}
+
+/// `_mm512_storeu_ps(p, v)` without the test build's checks ([`load8`]).
+///
+/// # Safety
+/// `p` points to 16 writable floats (aligned as `f32`); the CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) unsafe fn store16(p: *mut f32, v: std::arch::x86_64::__m512) {
+    // SAFETY: the caller's; as in `load16`.
+    unsafe {
+        *p.cast::<[f32; 16]>() = std::mem::transmute::<std::arch::x86_64::__m512, [f32; 16]>(v)
+    }
 }
 
 /// The sum of a vector register's eight lanes.
@@ -912,16 +943,7 @@ fn dot_int8(q: &[i8], x: &[f32]) -> f32 {
 
 /// [`dot_int8`] without vector instructions.
 fn dot_int8_portable(q: &[i8], x: &[f32]) -> f32 {
-    let (cw, rw) = q.as_chunks::<16>();
-    let (cx, rx) = x.as_chunks::<16>();
-    let mut acc = [0.0f32; 16];
-    for (a, b) in cw.iter().zip(cx) {
-        for k in 0..16 {
-            acc[k] += a[k] as f32 * b[k];
-        }
-    }
-    let tail: f32 = rw.iter().zip(rx).map(|(a, b)| *a as f32 * b).sum();
-    acc.iter().sum::<f32>() + tail
+    dot_widened(q, x, |v| v as f32)
 }
 
 /// Whether this CPU converts half-precision floats in vector registers (F16C) beside AVX2 + FMA.
@@ -941,20 +963,7 @@ fn dot_half(w: &[u16], x: &[f32]) -> f32 {
 
 /// [`dot_half`] without vector conversions.
 fn dot_half_portable(w: &[u16], x: &[f32]) -> f32 {
-    let (cw, rw) = w.as_chunks::<16>();
-    let (cx, rx) = x.as_chunks::<16>();
-    let mut acc = [0.0f32; 16];
-    for (a, b) in cw.iter().zip(cx) {
-        for k in 0..16 {
-            acc[k] += half::f16::from_bits(a[k]).to_f32() * b[k];
-        }
-    }
-    let tail: f32 = rw
-        .iter()
-        .zip(rx)
-        .map(|(a, b)| half::f16::from_bits(*a).to_f32() * b)
-        .sum();
-    acc.iter().sum::<f32>() + tail
+    dot_widened(w, x, |v| half::f16::from_bits(v).to_f32())
 }
 
 /// Layer normalisation over the last dimension (biased variance, as burn's).

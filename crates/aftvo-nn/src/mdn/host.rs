@@ -35,31 +35,7 @@ use burn::tensor::Device;
 use rayon::prelude::*;
 
 #[cfg(target_arch = "x86_64")]
-use crate::host::{load8, store8};
-
-/// `_mm512_loadu_ps(p)` without the test build's checks (as [`crate::host::load8`]).
-///
-/// # Safety
-/// `p` points to 16 readable floats (aligned as `f32`); the CPU has AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-unsafe fn load16(p: *const f32) -> std::arch::x86_64::__m512 {
-    // SAFETY: the caller's; `[f32; 16]` and `__m512` are the same 64 bytes.
-    unsafe { std::mem::transmute::<[f32; 16], std::arch::x86_64::__m512>(*p.cast::<[f32; 16]>()) }
-}
-
-/// `_mm512_storeu_ps(p, v)` without the test build's checks.
-///
-/// # Safety
-/// `p` points to 16 writable floats (aligned as `f32`); the CPU has AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-unsafe fn store16(p: *mut f32, v: std::arch::x86_64::__m512) {
-    // SAFETY: the caller's; as in `load16`.
-    unsafe {
-        *p.cast::<[f32; 16]>() = std::mem::transmute::<std::arch::x86_64::__m512, [f32; 16]>(v)
-    }
-}
+use crate::host::{load8, load16, store8, store16};
 
 /// LeakyReLU's negative slope (FlowNetS's 0.1, as [`ConvBlock`]'s).
 const LEAKY_SLOPE: f32 = 0.1;
@@ -717,7 +693,7 @@ const TILE: usize = 8;
 const AVX2_TILE: usize = 6;
 
 /// Largest weight count (`k·k·C_in·C_out`) computed by the direct kernels
-/// ([`HostConv::direct`]): conv1 and conv2 of the CPU configurations. On AVX-512: Measured per layer (`aftvo bench mdn`, 32 pairs on one core, best of
+/// ([`HostConv::direct`]): conv1 and conv2 of the CPU configurations. On AVX-512, measured per layer (`aftvo bench mdn`, 32 pairs on one core, best of
 /// five): conv1 (4704 weights, 6 input channels, whose im2col is the largest) took 0.57–0.88 of
 /// im2col and `gemm`'s time at 80 × 45 and 0.63–0.73 at 160 × 90 (2026-12-22); conv2 (12 800,
 /// 32 output channels: two vectors per tile) 0.85–1.08, median 0.90, over six runs of both
