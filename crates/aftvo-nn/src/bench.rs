@@ -179,14 +179,28 @@ pub fn host_decoder_ms(
 
 /// Median time (ms) to encode one window at batch 1 (batching, the encoder, reading the memory
 /// back) over `reps` repetitions after a warm-up: the encoder's share of [`fuse_window_ms`].
-pub fn encode_window_ms(cfg: &AftConfig, reps: usize, device: &Device) -> Result<f64> {
+/// `in_burn`: by burn's encoder; else as `aftvo fuse` encodes (its layers on the host where
+/// [`crate::host::HostDecoder::for_device`] copies them, [`crate::host::HostDecoder::memory`]).
+pub fn encode_window_ms(
+    cfg: &AftConfig,
+    in_burn: bool,
+    reps: usize,
+    device: &Device,
+) -> Result<f64> {
     device.seed(1);
     let model = cfg.init(CAMERAS, device);
+    let host = match in_burn {
+        true => None,
+        false => crate::host::HostDecoder::for_device(&model, device)?,
+    };
     let w = random_windows(cfg, 1, 5);
     let once = || -> Result<f64> {
         let t0 = Instant::now();
         let b = batch(&w, cfg, CAMERAS, device);
-        floats(model.encode(&b))?;
+        match &host {
+            Some(host) => drop(host.memory(&model, &b)?),
+            None => drop(floats(model.encode(&b))?),
+        }
         Ok(t0.elapsed().as_secs_f64() * 1e3)
     };
     median_ms(reps, once)
@@ -342,8 +356,11 @@ pub struct AftBench {
     pub fuse_autoregressive_cached_ms: f64,
     /// The same without the cache (the decoder re-run over the prefix at every step), ms.
     pub fuse_autoregressive_uncached_ms: f64,
-    /// Encoding one window alone, ms (median): the encoder's share of the figures above.
+    /// Encoding one window alone as `aftvo fuse` encodes it (on `flex` its layers on the host),
+    /// ms (median): the encoder's share of the figures above.
     pub encode_ms: f64,
+    /// The same by burn's encoder, ms.
+    pub encode_burn_ms: f64,
     /// The decoder weights each cached autoregressive step reads, MB ([`decoder_step_mb`]).
     pub decoder_step_mb: f64,
     /// Repetitions of each fusing figure.
@@ -440,7 +457,8 @@ pub fn bench_aft(
         fuse_autoregressive_host_int8_ms: autoregressive(Decoding::HostInt8)?,
         fuse_autoregressive_cached_ms: autoregressive(Decoding::Cached)?,
         fuse_autoregressive_uncached_ms: autoregressive(Decoding::Rerun)?,
-        encode_ms: encode_window_ms(cfg, fuse_reps, device)?,
+        encode_ms: encode_window_ms(cfg, false, fuse_reps, device)?,
+        encode_burn_ms: encode_window_ms(cfg, true, fuse_reps, device)?,
         decoder_step_mb: decoder_step_mb(cfg),
         fuse_reps,
         window_gflop: gflop,

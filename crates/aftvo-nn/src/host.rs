@@ -5,8 +5,10 @@
 //! the re-embedding of the whole prefix. Here the weights are copied once, transposed so that
 //! each output is one contiguous dot product, and every product is split across rayon's pool;
 //! the self-attention keeps its keys and values per window, and the cross-attention's keys and
-//! values of the memory (encoded by burn) are computed once per window, every layer's in one
-//! product. A decoder without feedback runs all its steps in one such pass (causal, the padded
+//! values of the memory are computed once per window, every layer's in one product. The
+//! encoder's layers run here too ([`HostDecoder::memory`]; the tokens' embedding stays in burn),
+//! on the unpadded tokens only, over the same panels: 0.85–0.90 of burn's encoder's time at
+//! paper size. A decoder without feedback runs all its steps in one such pass (causal, the padded
 //! steps masked as burn's one pass masks them); its cross-attention multiplies the queries by
 //! the key and value weights instead of projecting the memory, where that is the smaller
 //! product ([`HostDecoder::reassociates`]).
@@ -14,20 +16,22 @@
 //! Products of one row (a step of one window) are dot products over the weights packed in
 //! groups of four outputs, one sequential stream per group ([`pack4`]), on AVX2 + FMA where the
 //! CPU has them (detected at run time; the portable build targets baseline x86-64), with a
-//! portable fallback. Products of 2 to 63 rows (the one pass's `B × U`, the steps of several
-//! windows) run on AVX2 + FMA over the weights packed once in panels of 16 outputs
-//! ([`panels16`], [`panel_rows_avx2`]: a `gemm` micro-kernel without `gemm`'s packing of the
-//! weights at every call, which cost as much as the product at 20 rows); from 64 rows, and
-//! without AVX2, one `gemm` call, burn's own kernel, on the weights in burn's order.
+//! portable fallback. Products of 2 to 383 rows (the one pass's `B × U`, the steps of several
+//! windows, a window's tokens in the encoder) run on AVX2 + FMA over the weights packed once in
+//! panels of 16 outputs ([`panels16`], [`panel_rows_avx2`]: a `gemm` micro-kernel without
+//! `gemm`'s packing of the weights at every call, which cost as much as the product at 20
+//! rows); from 384 rows ([`GEMM_MIN_ROWS`]), and without AVX2 from 64, one `gemm` call, burn's
+//! own kernel, on the weights in burn's order.
 //! [`HostDecoder::with_step_weights`] keeps the steps' weights in half precision or in 8-bit
 //! integers as well (`aftvo fuse --half-weights`, `--int8-weights`): a half or a quarter of the
 //! bytes per step, poses within the weights' rounding of burn's.
 //!
-//! The same arithmetic as [`crate::Aft::decode`] (post-norm layers, ReLU, softmax attention with
-//! the memory's padding masked), in another summation order: the tests hold the two within
-//! float rounding (`tests/host.rs`). A model this does not compute as burn does (norm first,
-//! another activation, quiet softmax) gets `None` from [`HostDecoder::new`] and is decoded by
-//! burn.
+//! The same arithmetic as [`crate::Aft::encode`] and [`crate::Aft::decode`] (post-norm layers,
+//! ReLU, softmax attention with the memory's padding masked), in another summation order: the
+//! tests hold the two within float rounding (`tests/host.rs`). A model whose decoder this does
+//! not compute as burn does (norm first, another activation, quiet softmax) gets `None` from
+//! [`HostDecoder::new`] and is decoded by burn; such an encoder is left to burn
+//! ([`HostDecoder::encodes`]).
 
 use crate::batch::Batch;
 use crate::config::{Feedback, TimeEncoding};
@@ -36,7 +40,7 @@ use crate::model::Aft;
 use crate::reference::{bools, floats, ints};
 use burn::nn::Linear;
 use burn::nn::activation::Activation;
-use burn::nn::transformer::TransformerDecoderLayer;
+use burn::nn::transformer::{TransformerDecoderLayer, TransformerEncoderLayer};
 use burn::tensor::Device;
 use rayon::prelude::*;
 
@@ -50,9 +54,17 @@ const PARALLEL_MIN: usize = 1 << 16;
 
 /// Products of at least this many rows run as `gemm`'s blocked matrix product (burn's kernel,
 /// which packs the weights at every call); from [`PANEL_MIN_ROWS`] (the one pass's `B × U`
-/// rows) on AVX2 + FMA as [`panel_rows_avx2`] over the weights packed once in panels of 16 outputs;
-/// one row (an autoregressive step of one window) as dot products ([`HostLinear::dots4`]).
-const GEMM_MIN_ROWS: usize = 64;
+/// rows, a window's 138 tokens in the encoder) on AVX2 + FMA as [`panel_rows_avx2`] over the
+/// weights packed once in panels of 16 outputs; one row (an autoregressive step of one window)
+/// as dot products ([`HostLinear::dots4`]). Measured on the encoder's 16 products of a paper-size
+/// window (cold weights, 50 MB, two AVX2 cores, 2026-12-22): the panels against `gemm` split by
+/// its own rayon threads (as burn calls it) at 64 rows 137 against 72 GFLOP/s, at 138 rows 155
+/// against 138, at 276 rows 162–165 against 151–154, at 552 rows 161–170 against 173–175.
+const GEMM_MIN_ROWS: usize = 384;
+
+/// Products of at least this many rows that do not read the panels (without AVX2, a layer
+/// without panels) run as one `gemm` product, not as dot products.
+const DOTS_MAX_ROWS: usize = 64;
 
 /// Products of at least this many rows (and fewer than [`GEMM_MIN_ROWS`]) read the panels.
 const PANEL_MIN_ROWS: usize = 2;
@@ -83,8 +95,7 @@ struct HostLinear {
     /// `w` or, with `reduced`, its half-precision bits or 8-bit integers.
     packed: Packed,
     /// `w_in_out` in panels of 16 outputs ([`panels16`]), read by the products of
-    /// [`PANEL_MIN_ROWS`] to [`GEMM_MIN_ROWS`] rows; empty for a layer made
-    /// [`HostLinear::for_gemm`].
+    /// [`PANEL_MIN_ROWS`] to [`GEMM_MIN_ROWS`] rows.
     panels: Vec<f32>,
 }
 
@@ -218,23 +229,25 @@ impl HostLinear {
         })
     }
 
-    /// The layer for products of many rows only ([`HostLinear::apply`] always runs `gemm` on
-    /// it): burn's weights alone, without the transposed and packed copies of the steps.
-    fn for_gemm(l: &Linear) -> Result<HostLinear> {
+    /// The layer for products of many rows only (the encoder's, the memory's projections):
+    /// burn's weights and their panels, without the transposed and packed copies that the
+    /// products of one row read ([`HostLinear::apply`] runs `gemm` on one row of it).
+    fn for_rows(l: &Linear) -> Result<HostLinear> {
         let [inp, out] = l.weight.val().dims();
         let b = match &l.bias {
             Some(b) => floats(b.val())?,
             None => vec![0.0; out],
         };
+        let w_in_out = floats(l.weight.val())?;
         Ok(HostLinear {
             w: Vec::new(),
-            w_in_out: floats(l.weight.val())?,
+            panels: panels16(&w_in_out, inp, out),
+            w_in_out,
             b,
             inp,
             out,
             reduced: None,
             packed: Packed::F32(Vec::new()),
-            panels: Vec::new(),
         })
     }
 
@@ -299,10 +312,12 @@ impl HostLinear {
             packed: Packed::F32(Vec::new()),
             panels: Vec::new(),
         };
+        if parts.iter().any(|p| !p.panels.is_empty()) {
+            stacked.panels = panels16(&stacked.w_in_out, inp, stacked.out);
+        }
         if stacked.w.is_empty() {
             stacked
         } else {
-            stacked.panels = panels16(&stacked.w_in_out, inp, stacked.out);
             stacked.repacked()
         }
     }
@@ -321,21 +336,23 @@ impl HostLinear {
     }
 
     /// `y[r] = x[r] W + b` for the `rows` rows of `x` (`[rows][in]`), `y` `[rows][out]`: as
-    /// one `gemm` product from [`GEMM_MIN_ROWS`] rows (and always for a layer made
-    /// [`HostLinear::for_gemm`]), from [`PANEL_MIN_ROWS`] over the panels on AVX2 + FMA (below
-    /// [`REDUCED_MAX_ROWS`] rows, not where the layer has reduced-precision weights), else as dot
-    /// products; the last two split across rayon's pool.
+    /// one `gemm` product from [`GEMM_MIN_ROWS`] rows, from [`PANEL_MIN_ROWS`] over the panels
+    /// on AVX2 + FMA (below [`REDUCED_MAX_ROWS`] rows, not where the layer has
+    /// reduced-precision weights), else as dot products below [`DOTS_MAX_ROWS`] rows (`gemm`
+    /// from there, and for a layer made [`HostLinear::for_rows`]); the last two split across
+    /// rayon's pool.
     fn apply(&self, x: &[f32], rows: usize) -> Vec<f32> {
-        debug_assert_eq!(x.len(), rows * self.inp);
-        if rows >= GEMM_MIN_ROWS || self.w.is_empty() {
-            return self.apply_gemm(x, rows);
-        }
+        assert_eq!(x.len(), rows * self.inp);
         #[cfg(target_arch = "x86_64")]
-        if rows >= PANEL_MIN_ROWS
+        if (PANEL_MIN_ROWS..GEMM_MIN_ROWS).contains(&rows)
+            && !self.panels.is_empty()
             && *AVX2_FMA
             && !(self.reduced.is_some() && rows < REDUCED_MAX_ROWS)
         {
             return self.apply_panels(x, rows);
+        }
+        if rows >= DOTS_MAX_ROWS || self.w.is_empty() {
+            return self.apply_gemm(x, rows);
         }
         // Outputs in chunks of ≥ 64 KB of weights (a multiple of four outputs: the chunks start
         // at groups of [`pack4`]), each chunk's results `[j][r]`; split across rayon's pool
@@ -509,37 +526,35 @@ impl HostLinear {
 }
 
 /// `y += x W` for `x` `[rows][inp]`, `W` `[inp][out]` and `y` `[rows][out]`, all row-major, by
-/// `gemm`: on the calling thread below [`GEMM_PARALLEL_MIN`] multiply-adds, else with `y`'s
-/// columns split into one block per thread of rayon's pool (multiples of 16 columns), each
-/// block one single-threaded `gemm` call. In a standalone probe `gemm`'s own rayon split reached
-/// 74–88 GFLOP/s on the window's `[138 × 512] · [512 × 512 … 2048]` products on this project's
-/// two cores, where the column blocks reached 87–115 (one core: 71–79; 2026-12-22, AVX2).
+/// `gemm`: on the calling thread below [`GEMM_PARALLEL_MIN`] multiply-adds, else split by
+/// `gemm` itself across rayon's pool (as burn calls it). On the encoder's 16 products of a
+/// paper-size window at 552 rows (cold weights, two AVX2 cores, 2026-12-22) that reached
+/// 173–175 GFLOP/s, where `y`'s columns in one single-threaded `gemm` call per thread (this
+/// function before) reached 149–154, and 121–122 against 137–138 at 138 rows; an earlier
+/// standalone probe, with the weights hot, had favoured the column blocks at 138 rows.
 fn gemm_product(y: &mut [f32], x: &[f32], w: &[f32], rows: usize, inp: usize, out: usize) {
     assert!(x.len() >= rows * inp && w.len() >= inp * out && y.len() >= rows * out);
     let threads = rayon::current_num_threads();
-    let block = if rows * inp * out < GEMM_PARALLEL_MIN || threads < 2 {
-        out
+    let parallelism = if rows * inp * out < GEMM_PARALLEL_MIN || threads < 2 {
+        gemm::Parallelism::None
     } else {
-        out.div_ceil(threads).next_multiple_of(16)
+        gemm::Parallelism::Rayon(threads)
     };
     // SAFETY: `y` is `[rows][out]` (row stride `out`), `x` `[rows][inp]` (row stride `inp`),
-    // `W` `[inp][out]` (row stride `out`), their lengths asserted above; the block of columns
-    // `c0..c1` reads `W`'s and writes `y`'s columns `c0..c1` of every row only, so the blocks
-    // running at once write disjoint elements of `y`.
-    let run = |c0: usize, y: usize| unsafe {
-        let c1 = (c0 + block).min(out);
+    // `W` `[inp][out]` (row stride `out`), their lengths asserted above.
+    unsafe {
         gemm::gemm(
             rows,
-            c1 - c0,
+            out,
             inp,
-            (y as *mut f32).add(c0),
+            y.as_mut_ptr(),
             1,
             out as isize,
             true,
             x.as_ptr(),
             1,
             inp as isize,
-            w.as_ptr().add(c0),
+            w.as_ptr(),
             1,
             out as isize,
             1.0,
@@ -547,18 +562,8 @@ fn gemm_product(y: &mut [f32], x: &[f32], w: &[f32], rows: usize, inp: usize, ou
             false,
             false,
             false,
-            gemm::Parallelism::None,
+            parallelism,
         );
-    };
-    let y = y.as_mut_ptr() as usize;
-    if block >= out {
-        run(0, y);
-    } else {
-        (0..out)
-            .step_by(block)
-            .collect::<Vec<_>>()
-            .into_par_iter()
-            .for_each(|c0| run(c0, y));
     }
 }
 
@@ -1010,6 +1015,16 @@ pub struct Memory {
 }
 
 impl Memory {
+    /// The rows `[tokens][d]` of every window, one after the other.
+    pub fn rows(&self) -> &[f32] {
+        &self.rows
+    }
+
+    /// Each window's rows (as row indices of [`Memory::rows`]).
+    pub fn spans(&self) -> &[std::ops::Range<usize>] {
+        &self.spans
+    }
+
     /// The unpadded rows of `x` (`[B, N, d]`, flattened) under the padding `pad` (`[B][N]`).
     fn unpadded(x: &[f32], pad: &[bool], b: usize, n: usize, d: usize) -> Memory {
         let mut rows = Vec::with_capacity(x.len());
@@ -1040,8 +1055,72 @@ struct HostLayer {
     norm_3: HostNorm,
 }
 
+/// One encoder layer's weights (post-norm: `x ← norm_1(x + attention(x))`, `x ← norm_2(x +
+/// feed_forward(x))`, as burn's `TransformerEncoderLayer`).
+#[derive(Debug, Clone)]
+struct HostEncoderLayer {
+    /// Query, key and value, side by side (`[d][3d]`).
+    qkv: HostLinear,
+    out: HostLinear,
+    ff_inner: HostLinear,
+    ff_outer: HostLinear,
+    norm_1: HostNorm,
+    norm_2: HostNorm,
+}
+
+impl HostEncoderLayer {
+    fn new(l: &TransformerEncoderLayer) -> Result<HostEncoderLayer> {
+        let m = &l.mha;
+        Ok(HostEncoderLayer {
+            qkv: HostLinear::stack(&[
+                HostLinear::for_rows(&m.query)?,
+                HostLinear::for_rows(&m.key)?,
+                HostLinear::for_rows(&m.value)?,
+            ]),
+            out: HostLinear::for_rows(&m.output)?,
+            ff_inner: HostLinear::for_rows(&l.pwff.linear_inner)?,
+            ff_outer: HostLinear::for_rows(&l.pwff.linear_outer)?,
+            norm_1: HostNorm::new(&l.norm_1)?,
+            norm_2: HostNorm::new(&l.norm_2)?,
+        })
+    }
+
+    /// The layer on the memory's rows in place, each window's tokens attending to its own
+    /// (the padded tokens are not among the rows: burn masks them as keys).
+    fn apply(&self, memory: &mut Memory, d: usize, heads: usize) {
+        let rows = memory.rows.len() / d;
+        let scale = 1.0 / ((d / heads) as f32).sqrt();
+        let qkv = self.qkv.apply(&memory.rows, rows);
+        let mut ctx = vec![0.0f32; rows * d];
+        for span in &memory.spans {
+            let n = span.len();
+            let (mut q, mut k, mut v) = (
+                Vec::with_capacity(n * d),
+                Vec::with_capacity(n * d),
+                Vec::with_capacity(n * d),
+            );
+            for row in qkv[span.start * 3 * d..span.end * 3 * d].chunks_exact(3 * d) {
+                q.extend_from_slice(&row[..d]);
+                k.extend_from_slice(&row[d..2 * d]);
+                v.extend_from_slice(&row[2 * d..]);
+            }
+            let out = &mut ctx[span.start * d..span.end * d];
+            attend_rows(&q, &k, &v, (d, heads), scale, out);
+        }
+        let o = self.out.apply(&ctx, rows);
+        self.norm_1.add_norm(&mut memory.rows, &o);
+        let mut h = self.ff_inner.apply(&memory.rows, rows);
+        for v in &mut h {
+            *v = v.max(0.0);
+        }
+        let f = self.ff_outer.apply(&h, rows);
+        self.norm_2.add_norm(&mut memory.rows, &f);
+    }
+}
+
 /// The decoder of an [`Aft`] with what its steps need besides the memory: the input
-/// embeddings, the time encoding, the output head and the standardisations.
+/// embeddings, the time encoding, the output head and the standardisations; and its encoder's
+/// layers where this module computes them as burn does.
 #[derive(Debug, Clone)]
 pub struct HostDecoder {
     /// Whether each step is fed the previous pose (decoded a step at a time) or not (one pass).
@@ -1062,6 +1141,15 @@ pub struct HostDecoder {
     /// (`[d][2 L d]`: layer 0's keys, its values, layer 1's keys, …), applied to the memory once
     /// per window as one product.
     memory_kv: HostLinear,
+    /// The encoder's layers and heads, `None` where burn encodes ([`supported_encoder`]).
+    encoder: Option<(Vec<HostEncoderLayer>, usize)>,
+}
+
+/// Whether this module computes an encoder layer as burn does.
+fn supported_encoder(layer: &TransformerEncoderLayer) -> bool {
+    !layer.norm_first
+        && matches!(layer.pwff.activation, Activation::Relu(_))
+        && !layer.mha.quiet_softmax
 }
 
 /// Whether this module computes a decoder layer as burn does.
@@ -1133,19 +1221,46 @@ impl HostDecoder {
                     .layers
                     .iter()
                     .flat_map(|l| [&l.cross_attn.key, &l.cross_attn.value])
-                    .map(HostLinear::for_gemm)
+                    .map(HostLinear::for_rows)
                     .collect::<Result<Vec<_>>>()?,
             ),
+            encoder: if model.encoder.layers.iter().all(supported_encoder) {
+                let layers = model
+                    .encoder
+                    .layers
+                    .iter()
+                    .map(HostEncoderLayer::new)
+                    .collect::<Result<Vec<_>>>()?;
+                let heads = model.encoder.layers.first().map_or(1, |l| l.mha.n_heads);
+                Some((layers, heads))
+            } else {
+                None
+            },
         }))
     }
 
-    /// The encoder's memory of every window of `batch` ([`Aft::encode`], in burn), its padded
-    /// tokens left out: the first half of [`HostDecoder::decode`].
+    /// The encoder's memory of every window of `batch` ([`Aft::encode`]), its padded tokens
+    /// left out: the first half of [`HostDecoder::decode`]. The tokens are embedded by burn;
+    /// the encoder's layers run here where [`HostDecoder::new`] copied them (else in burn), on
+    /// the unpadded tokens only, each window's attending to its own.
     pub fn memory(&self, model: &Aft, batch: &Batch) -> Result<Memory> {
         let pad = bools(batch.token_pad.clone())?;
         let [b, n] = batch.token_pad.dims();
-        let memory = floats(model.encode(batch))?;
-        Ok(Memory::unpadded(&memory, &pad, b, n, self.d))
+        let Some((layers, heads)) = &self.encoder else {
+            let memory = floats(model.encode(batch))?;
+            return Ok(Memory::unpadded(&memory, &pad, b, n, self.d));
+        };
+        let x = floats(model.embedded_tokens(batch))?;
+        let mut memory = Memory::unpadded(&x, &pad, b, n, self.d);
+        for layer in layers {
+            layer.apply(&mut memory, self.d, *heads);
+        }
+        Ok(memory)
+    }
+
+    /// Whether the encoder's layers run on the host ([`HostDecoder::memory`]).
+    pub fn encodes(&self) -> bool {
+        self.encoder.is_some()
     }
 
     /// The decoder layers' weights also kept in IEEE half precision:
@@ -1210,7 +1325,7 @@ impl HostDecoder {
     /// Decoding of every window of `batch` as [`Aft::decode`]: autoregressively from its own
     /// outputs (`feedback = "outputs"`, a step at a time) or every step in one pass (`"none"`):
     /// the relative poses `[B, U, 6]`, flattened. `model` is the model this decoder was copied
-    /// from (its encoder and the cross-attention's projections of the memory run in burn).
+    /// from (its token embedding runs in burn).
     pub fn decode(&self, model: &Aft, batch: &Batch) -> Result<Vec<f32>> {
         self.decode_memory(&self.memory(model, batch)?, batch)
     }
@@ -2118,7 +2233,7 @@ mod tests {
     }
 
     #[test]
-    fn products_of_few_rows_over_the_panels_are_the_product() {
+    fn products_of_up_to_383_rows_over_the_panels_are_the_product() {
         let mut rng = aftvo_core::rng::Rng::new(8);
         // Every row count of a block (1–6) and several blocks; outputs not a multiple of 16
         // (a zero-padded last panel), fewer than one panel, inputs of any length; serial and
@@ -2130,6 +2245,8 @@ mod tests {
             (64, 48, 13),
             (512, 2048, 20),
             (5, 16, 63),
+            (40, 70, 138),
+            (17, 33, GEMM_MIN_ROWS - 1),
         ] {
             let lin = transposed(
                 (0..inp * out).map(|_| rng.normal() as f32).collect(),
@@ -2151,11 +2268,14 @@ mod tests {
     #[test]
     fn products_of_many_rows_through_gemm_are_the_product() {
         let mut rng = aftvo_core::rng::Rng::new(5);
-        // Serial and in column blocks across threads (200 × 700 × 70 is above
-        // GEMM_PARALLEL_MIN: blocks of 352 and 348 columns), uneven shapes, and the row count at
-        // the switch.
-        const { assert!(200 * 700 * 70 >= GEMM_PARALLEL_MIN) };
-        for (inp, out, rows) in [(7, 5, GEMM_MIN_ROWS), (200, 700, 70), (33, 129, 65)] {
+        // Serial and split by `gemm` across threads (200 × 700 × 390 is above
+        // GEMM_PARALLEL_MIN), uneven shapes, and the row count at the switch.
+        const { assert!(200 * 700 * 390 >= GEMM_PARALLEL_MIN) };
+        for (inp, out, rows) in [
+            (7, 5, GEMM_MIN_ROWS),
+            (200, 700, 390),
+            (33, 129, GEMM_MIN_ROWS + 1),
+        ] {
             let lin = transposed(
                 (0..inp * out).map(|_| rng.normal() as f32).collect(),
                 (0..out).map(|_| rng.normal() as f32).collect(),

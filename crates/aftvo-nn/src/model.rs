@@ -212,9 +212,14 @@ impl Aft {
 
     /// The encoder's memory `[B, N, d]` for a batch.
     pub fn encode(&self, batch: &Batch) -> Tensor<3> {
-        let x = self.dropout.forward(self.token_embedding(batch));
+        let x = self.embedded_tokens(batch);
         self.encoder
             .forward(TransformerEncoderInput::new(x).mask_pad(batch.token_pad.clone()))
+    }
+
+    /// The encoder's input `[B, N, d]`: the tokens' embedding after dropout (none at inference).
+    pub(crate) fn embedded_tokens(&self, batch: &Batch) -> Tensor<3> {
+        self.dropout.forward(self.token_embedding(batch))
     }
 
     /// Embeds decoder inputs `[B, U, 6]` with their steps' priors `[B, U, 12]` at query

@@ -115,6 +115,63 @@ fn the_host_decodes_as_burns_cached_decoder() {
 }
 
 #[test]
+fn the_host_encodes_as_burn() {
+    let _guard = lock();
+    let device = Device::flex();
+    // Two layers, four heads, three windows of different lengths (padded): 94 tokens in all
+    // (the products over the panels), and 400 (`gemm`'s, from 384 rows).
+    for (sizes, spacing) in [
+        ([(40, 12), (23, 7), (31, 12)], 25_000),
+        ([(150, 5), (130, 5), (120, 5)], 10_000),
+    ] {
+        let mut c = cfg(32, 96, 4, 1);
+        c.model.encoder_layers = 2;
+        device.seed(11);
+        let model = c.init(3, &device);
+        let mut rng = aftvo_core::rng::Rng::new(11);
+        let windows =
+            sizes.map(|size| random_window(c.feature_dim(), size, (spacing, 5_000.0), 3, &mut rng));
+        let b = batch(&windows, &c, 3, &device);
+        let host = HostDecoder::new(&model)
+            .unwrap()
+            .expect("a post-norm ReLU model runs on the host");
+        assert!(host.encodes(), "a post-norm ReLU encoder runs on the host");
+        let memory = host.memory(&model, &b).unwrap();
+        let [_, n, d] = model.encode(&b).dims();
+        let burn: Vec<f32> = model.encode(&b).into_data().try_to_vec().unwrap();
+        let pad: Vec<bool> = b.token_pad.clone().into_data().try_to_vec().unwrap();
+        assert_eq!(memory.spans().len(), windows.len());
+        let (mut diff, mut scale) = (0.0f32, 0.0f32);
+        for (w, span) in memory.spans().iter().enumerate() {
+            let tokens: Vec<usize> = (0..n).filter(|&t| !pad[w * n + t]).collect();
+            assert_eq!(
+                tokens.len(),
+                windows[w].features.len(),
+                "window {w}'s tokens"
+            );
+            assert_eq!(span.len(), tokens.len(), "window {w}'s rows");
+            for (row, &t) in span.clone().zip(&tokens) {
+                let ours = &memory.rows()[row * d..(row + 1) * d];
+                let theirs = &burn[(w * n + t) * d..(w * n + t + 1) * d];
+                for (a, b) in ours.iter().zip(theirs) {
+                    diff = diff.max((a - b).abs());
+                    scale = scale.max(b.abs());
+                }
+            }
+        }
+        eprintln!(
+            "{} tokens: max difference {diff:e}, memory up to {scale}",
+            memory.rows().len() / d
+        );
+        assert!(scale > 0.5, "the memory is all near zero ({scale})");
+        assert!(
+            diff < 1e-5 * scale,
+            "host and burn encode {diff} apart (memory up to {scale})"
+        );
+    }
+}
+
+#[test]
 fn half_precision_step_weights_move_the_poses_by_their_rounding() {
     reduced_step_weights_move_the_poses_by_their_rounding(StepWeights::Half, 2e-3);
 }

@@ -318,8 +318,9 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.window_matmul_ms
     );
     println!(
-        "encoding one window alone (the encoder's part of each fusing figure): {:.2} ms; each cached autoregressive step multiplies one row by {:.1} MB of decoder weights ({} steps: {:.2} GB read per window)",
+        "encoding one window alone (the encoder's part of each fusing figure): {:.2} ms as aftvo fuse runs it, {:.2} ms in burn; each cached autoregressive step multiplies one row by {:.1} MB of decoder weights ({} steps: {:.2} GB read per window)",
         f.encode_ms,
+        f.encode_burn_ms,
         f.decoder_step_mb,
         f.steps,
         f.decoder_step_mb * f.steps as f64 / 1e3
