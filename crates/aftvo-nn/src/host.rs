@@ -52,6 +52,11 @@ const LAYER_NORM_EPS: f32 = 1e-5;
 /// more than it saves.
 const PARALLEL_MIN: usize = 1 << 16;
 
+/// Element-wise passes over at least this many values (a layer norm, gathering a product's rows
+/// from its panels, ReLU) run across rayon's pool: a window's encoder rows (138 × 512) do, the
+/// one pass's 20 decoder rows do not.
+const ROWS_PARALLEL_MIN: usize = 1 << 15;
+
 /// Products of at least this many rows run as `gemm`'s blocked matrix product (burn's kernel,
 /// which packs the weights at every call); from [`PANEL_MIN_ROWS`] (the one pass's `B × U`
 /// rows, a window's 138 tokens in the encoder) on AVX2 + FMA as [`panel_rows_avx2`] over the
@@ -238,8 +243,18 @@ impl HostLinear {
             Some(b) => floats(b.val())?,
             None => vec![0.0; out],
         };
-        let w_in_out = floats(l.weight.val())?;
-        Ok(HostLinear {
+        Ok(HostLinear::from_in_out(
+            floats(l.weight.val())?,
+            b,
+            inp,
+            out,
+        ))
+    }
+
+    /// [`HostLinear::for_rows`] from weights `[inp][out]` and a bias.
+    fn from_in_out(w_in_out: Vec<f32>, b: Vec<f32>, inp: usize, out: usize) -> HostLinear {
+        assert!(w_in_out.len() == inp * out && b.len() == out);
+        HostLinear {
             w: Vec::new(),
             panels: panels16(&w_in_out, inp, out),
             w_in_out,
@@ -248,7 +263,7 @@ impl HostLinear {
             out,
             reduced: None,
             packed: Packed::F32(Vec::new()),
-        })
+        }
     }
 
     /// The same layer without its reduced-precision copy.
@@ -505,13 +520,23 @@ impl HostLinear {
                 .for_each(fill);
         }
         let mut y = vec![0.0f32; rows * out];
-        for (r, yr) in y.chunks_exact_mut(out).enumerate() {
+        let gather = |(r, yr): (usize, &mut [f32])| {
             for (c, part) in yr.chunks_mut(16).enumerate() {
                 let src = &yt[(c * rows + r) * 16..(c * rows + r) * 16 + part.len()];
                 for ((v, s), b) in part.iter_mut().zip(src).zip(&self.b[16 * c..]) {
                     *v = s + b;
                 }
             }
+        };
+        // The rows back from the panels' order across the pool too, where the product was
+        // (one core gathered a window's 138 rows while the other waited).
+        if rows * out < ROWS_PARALLEL_MIN {
+            y.chunks_exact_mut(out).enumerate().for_each(gather);
+        } else {
+            y.par_chunks_exact_mut(out)
+                .with_min_len(8)
+                .enumerate()
+                .for_each(gather);
         }
         y
     }
@@ -988,10 +1013,10 @@ impl HostNorm {
         Ok(HostNorm { gamma, beta })
     }
 
-    /// `x ← norm(x + r)` row by row.
+    /// `x ← norm(x + r)` row by row (across rayon's pool for many rows).
     fn add_norm(&self, x: &mut [f32], r: &[f32]) {
         let d = self.gamma.len();
-        for (row, res) in x.chunks_exact_mut(d).zip(r.chunks_exact(d)) {
+        let norm = |(row, res): (&mut [f32], &[f32])| {
             for (a, b) in row.iter_mut().zip(res) {
                 *a += b;
             }
@@ -1001,6 +1026,14 @@ impl HostNorm {
             for ((v, g), b) in row.iter_mut().zip(&self.gamma).zip(&self.beta) {
                 *v = (*v - mean) * inv * g + b;
             }
+        };
+        if x.len() < ROWS_PARALLEL_MIN {
+            x.chunks_exact_mut(d).zip(r.chunks_exact(d)).for_each(norm);
+        } else {
+            x.par_chunks_exact_mut(d)
+                .zip(r.par_chunks_exact(d))
+                .with_min_len(8)
+                .for_each(norm);
         }
     }
 }
@@ -1110,9 +1143,8 @@ impl HostEncoderLayer {
         let o = self.out.apply(&ctx, rows);
         self.norm_1.add_norm(&mut memory.rows, &o);
         let mut h = self.ff_inner.apply(&memory.rows, rows);
-        for v in &mut h {
-            *v = v.max(0.0);
-        }
+        h.par_chunks_mut(ROWS_PARALLEL_MIN / 4)
+            .for_each(|c| c.iter_mut().for_each(|v| *v = v.max(0.0)));
         let f = self.ff_outer.apply(&h, rows);
         self.norm_2.add_norm(&mut memory.rows, &f);
     }
@@ -1141,6 +1173,9 @@ pub struct HostDecoder {
     /// (`[d][2 L d]`: layer 0's keys, its values, layer 1's keys, …), applied to the memory once
     /// per window as one product.
     memory_kv: HostLinear,
+    /// Per decoder layer and head, the reassociated cross-attention's weights
+    /// ([`head_weights`]).
+    reassociation: Vec<Vec<HeadWeights>>,
     /// The encoder's layers and heads, `None` where burn encodes ([`supported_encoder`]).
     encoder: Option<(Vec<HostEncoderLayer>, usize)>,
 }
@@ -1195,6 +1230,19 @@ impl HostDecoder {
             .layers
             .first()
             .map_or(1, |l| l.self_attn.n_heads);
+        let memory_kv = HostLinear::stack(
+            &model
+                .decoder
+                .layers
+                .iter()
+                .flat_map(|l| [&l.cross_attn.key, &l.cross_attn.value])
+                .map(HostLinear::for_rows)
+                .collect::<Result<Vec<_>>>()?,
+        );
+        let d = model.decoder.d_model;
+        let reassociation = (0..layers.len())
+            .map(|l| head_weights(&memory_kv, l, d, heads))
+            .collect();
         Ok(Some(HostDecoder {
             feedback: model.feedback() == Feedback::Outputs,
             d: model.decoder.d_model,
@@ -1215,15 +1263,8 @@ impl HostDecoder {
             target_std: floats(model.target_std.clone())?,
             residual_mean: floats(model.residual_mean.clone())?,
             residual_std: floats(model.residual_std.clone())?,
-            memory_kv: HostLinear::stack(
-                &model
-                    .decoder
-                    .layers
-                    .iter()
-                    .flat_map(|l| [&l.cross_attn.key, &l.cross_attn.value])
-                    .map(HostLinear::for_rows)
-                    .collect::<Result<Vec<_>>>()?,
-            ),
+            memory_kv,
+            reassociation,
             encoder: if model.encoder.layers.iter().all(supported_encoder) {
                 let layers = model
                     .encoder
@@ -1555,8 +1596,7 @@ impl HostDecoder {
                     reassociated_attention(
                         &q[rows_w.clone()],
                         &raw.rows[span.start * d..span.end * d],
-                        &self.memory_kv,
-                        l,
+                        &self.reassociation[l],
                         (d, heads),
                         scale,
                         &mut ctx[rows_w],
@@ -1708,17 +1748,50 @@ unsafe fn strided_product(
     }
 }
 
-/// The cross-attention of layer `l` from the query rows `q` (`[rows][d]`) to one window's
-/// memory `memory` (`[len][d]`, not projected) into `ctx` (`[rows][d]`), reassociated
+/// Per head, the weights of decoder layer `l`'s reassociated cross-attention
+/// ([`reassociated_attention`]), with their panels.
+#[derive(Debug, Clone)]
+struct HeadWeights {
+    /// `W_k,hᵀ` (`[d_k][d]`; the keys' bias is left out: the softmax ignores it).
+    key_t: HostLinear,
+    /// `W_v,h` (`[d][d_k]`) with the values' bias.
+    value: HostLinear,
+}
+
+/// [`HeadWeights`] of layer `l` from `kv` ([`HostDecoder::memory_kv`]: layer `l`'s keys at
+/// columns `2 l d`, its values at `(2 l + 1) d`).
+fn head_weights(kv: &HostLinear, l: usize, d: usize, heads: usize) -> Vec<HeadWeights> {
+    let (dk, width, w) = (d / heads, kv.out, &kv.w_in_out);
+    let (wk, wv) = (2 * l * d, (2 * l + 1) * d);
+    assert!(kv.inp == d && width >= wv + d && w.len() == d * width);
+    (0..heads)
+        .map(|h| {
+            let (k0, v0) = (wk + h * dk, wv + h * dk);
+            let key_t = (0..dk)
+                .flat_map(|c| (0..d).map(move |i| w[i * width + k0 + c]))
+                .collect();
+            let value = (0..d)
+                .flat_map(|i| w[i * width + v0..i * width + v0 + dk].iter().copied())
+                .collect();
+            HeadWeights {
+                key_t: HostLinear::from_in_out(key_t, vec![0.0; d], dk, d),
+                value: HostLinear::from_in_out(value, kv.b[v0..v0 + dk].to_vec(), d, dk),
+            }
+        })
+        .collect()
+}
+
+/// The cross-attention of one decoder layer from the query rows `q` (`[rows][d]`) to one
+/// window's memory `memory` (`[len][d]`, not projected) into `ctx` (`[rows][d]`), reassociated
 /// ([`HostDecoder::reassociates`]): per head `h`, `Q' = Q_h W_k,hᵀ` (`[rows][d]`), `S = Q' Mᵀ ·
-/// scale`, `P = softmax(S)`, `C_h = (P M) W_v,h + b_v,h`, four `gemm` products on the weights
-/// of `kv` ([`HostDecoder::memory_kv`]: layer `l`'s keys at columns `2 l d`, its values at
-/// `(2 l + 1) d`), the heads split across rayon's pool.
+/// scale`, `P = softmax(S)`, `C_h = (P M) W_v,h + b_v,h`, the two products by the weights
+/// ([`HeadWeights`]) over their panels, the two by the memory by `gemm`, the heads split across
+/// rayon's pool. (The weights' products through `gemm`, reading `W_k,hᵀ` at a stride of the
+/// four layers' keys and values, took a quarter of the paper-size one pass's decoder.)
 fn reassociated_attention(
     q: &[f32],
     memory: &[f32],
-    kv: &HostLinear,
-    l: usize,
+    weights: &[HeadWeights],
     (d, heads): (usize, usize),
     scale: f32,
     ctx: &mut [f32],
@@ -1726,44 +1799,32 @@ fn reassociated_attention(
     let rows = q.len() / d;
     let len = memory.len() / d;
     let dk = d / heads;
-    let width = kv.out;
     assert!(
         dk * heads == d
+            && weights.len() == heads
             && q.len() == rows * d
             && ctx.len() == rows * d
             && memory.len() == len * d
-            && kv.inp == d
-            && width >= (2 * l + 2) * d
-            && kv.w_in_out.len() == d * width
     );
     if len == 0 {
         ctx.fill(0.0);
         return;
     }
-    let (wk, wv) = (2 * l * d, (2 * l + 1) * d);
-    let (di, wi) = (d as isize, width as isize);
+    let (di, li) = (d as isize, len as isize);
     let parts: Vec<Vec<f32>> = (0..heads)
         .into_par_iter()
         .map(|h| {
-            let mut qk = vec![0.0f32; rows * d];
+            let q_h: Vec<f32> = q
+                .chunks_exact(d)
+                .flat_map(|row| row[h * dk..(h + 1) * dk].iter().copied())
+                .collect();
+            let qk = weights[h].key_t.apply(&q_h, rows);
             let mut s = vec![0.0f32; rows * len];
             let mut pm = vec![0.0f32; rows * d];
-            let mut c = vec![0.0f32; rows * dk];
-            let (w, m, li) = (kv.w_in_out.as_ptr(), memory.as_ptr(), len as isize);
-            // SAFETY: `q` is `[rows][d]`, `memory` `[len][d]`, the weights `[d][width]` with head
-            // `h`'s key and value columns `wk + h d_k` and `wv + h d_k` (`d_k` each) inside
-            // `width`, all asserted above; `qk`, `s`, `pm`, `c` are `[rows][d]`, `[rows][len]`,
-            // `[rows][d]`, `[rows][d_k]`, owned here. Each product reads inside those.
+            let m = memory.as_ptr();
+            // SAFETY: `qk` is `[rows][d]`, `memory` `[len][d]` (asserted above), `s`
+            // `[rows][len]`, owned here.
             unsafe {
-                // Q' = Q_h · W_k,hᵀ: rhs[c][i] = W[i][wk + h d_k + c].
-                let (q_h, wk_h) = (q.as_ptr().add(h * dk), w.add(wk + h * dk));
-                strided_product(
-                    (rows, d, dk),
-                    qk.as_mut_ptr(),
-                    (q_h, di, 1),
-                    (wk_h, 1, wi),
-                    1.0,
-                );
                 // S = Q' · Mᵀ · scale: rhs[i][t] = M[t][i].
                 strided_product(
                     (rows, len, d),
@@ -1774,9 +1835,8 @@ fn reassociated_attention(
                 );
             }
             softmax_rows(&mut s, len);
-            // SAFETY: as above; `s` now holds the weights `P`.
+            // SAFETY: as above; `s` now holds the weights `P`, `pm` is `[rows][d]`, owned here.
             unsafe {
-                // P M, then (P M) · W_v,h.
                 strided_product(
                     (rows, d, len),
                     pm.as_mut_ptr(),
@@ -1784,22 +1844,8 @@ fn reassociated_attention(
                     (m, di, 1),
                     1.0,
                 );
-                let wv_h = w.add(wv + h * dk);
-                strided_product(
-                    (rows, dk, d),
-                    c.as_mut_ptr(),
-                    (pm.as_ptr(), di, 1),
-                    (wv_h, wi, 1),
-                    1.0,
-                );
             }
-            let bias = &kv.b[wv + h * dk..wv + (h + 1) * dk];
-            for row in c.chunks_exact_mut(dk) {
-                for (v, b) in row.iter_mut().zip(bias) {
-                    *v += b;
-                }
-            }
-            c
+            weights[h].value.apply(&pm, rows)
         })
         .collect();
     heads_into(&parts, d, ctx);
@@ -2216,7 +2262,8 @@ mod tests {
                 let mut want = vec![0.0f32; rows * d];
                 attend_rows(&q, &keys, &values, (d, heads), scale, &mut want);
                 let mut got = vec![f32::NAN; rows * d];
-                reassociated_attention(&q, &memory, &kv, l, (d, heads), scale, &mut got);
+                let weights = head_weights(&kv, l, d, heads);
+                reassociated_attention(&q, &memory, &weights, (d, heads), scale, &mut got);
                 let diff = want
                     .iter()
                     .zip(&got)
