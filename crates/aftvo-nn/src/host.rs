@@ -1174,7 +1174,7 @@ pub struct HostDecoder {
     /// per window as one product.
     memory_kv: HostLinear,
     /// Per decoder layer and head, the reassociated cross-attention's weights
-    /// ([`head_weights`]).
+    /// ([`head_weights`]; none with feedback).
     reassociation: Vec<Vec<HeadWeights>>,
     /// The encoder's layers and heads, `None` where burn encodes ([`supported_encoder`]).
     encoder: Option<(Vec<HostEncoderLayer>, usize)>,
@@ -1240,11 +1240,16 @@ impl HostDecoder {
                 .collect::<Result<Vec<_>>>()?,
         );
         let d = model.decoder.d_model;
-        let reassociation = (0..layers.len())
-            .map(|l| head_weights(&memory_kv, l, d, heads))
-            .collect();
+        let feedback = model.feedback() == Feedback::Outputs;
+        // (Never reassociated with feedback: [`HostDecoder::reassociates`].)
+        let reassociation = match feedback {
+            true => Vec::new(),
+            false => (0..layers.len())
+                .map(|l| head_weights(&memory_kv, l, d, heads))
+                .collect(),
+        };
         Ok(Some(HostDecoder {
-            feedback: model.feedback() == Feedback::Outputs,
+            feedback,
             d: model.decoder.d_model,
             heads,
             layers,
