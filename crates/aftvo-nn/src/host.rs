@@ -389,6 +389,22 @@ impl HostLinear {
         y
     }
 
+    /// [`HostLinear::apply`] on one row with `team`: each of its two threads computes half of
+    /// the outputs (a multiple of four), as one chunk of [`HostLinear::fill_chunk`].
+    fn apply_team(&self, x: &[f32], team: &Team) -> Vec<f32> {
+        assert!(x.len() == self.inp && !self.w.is_empty());
+        let half = self.out.div_ceil(2).next_multiple_of(4).min(self.out);
+        let mut y = vec![0.0f32; self.out];
+        let (first, second) = y.split_at_mut(half);
+        let there = &Half(second.as_mut_ptr(), second.len());
+        team.both(|| self.fill_chunk(0, first, x, 1, half), &|| {
+            // SAFETY: `there` is `second`, borrowed mutably for this call only (`Half`).
+            let second = unsafe { std::slice::from_raw_parts_mut(there.0, there.1) };
+            self.fill_chunk(1, second, x, 1, half);
+        });
+        y
+    }
+
     /// Chunk `c` of a product's outputs (`per` outputs of `rows` rows, `[j][r]`): four weight
     /// rows at a time ([`HostLinear::dots4`]: one stream from memory, each load of `x` feeding
     /// four products).
@@ -1456,20 +1472,28 @@ impl HostDecoder {
         if !self.feedback {
             // Every step at once: nothing is fed back. The rows are `[B][U]`, as the output.
             let x = self.embed(&inputs, 0..u, None, b)?;
-            return Ok(self.run(x, u, &mut state, &inputs, 0..u));
+            return Ok(self.run(x, u, &mut state, &inputs, 0..u, None));
         }
-        let mut out = vec![0.0f32; b * u * 6];
-        let mut previous = vec![0.0f32; b * 6];
-        for step in 0..u {
-            let x = self.embed(&inputs, step..step + 1, Some(&previous), b)?;
-            let y = self.run(x, 1, &mut state, &inputs, step..step + 1);
-            for w in 0..b {
-                out[(w * u + step) * 6..(w * u + step + 1) * 6]
-                    .copy_from_slice(&y[w * 6..(w + 1) * 6]);
+        let mut steps = |team: Option<&Team>| -> Result<Vec<f32>> {
+            let mut out = vec![0.0f32; b * u * 6];
+            let mut previous = vec![0.0f32; b * 6];
+            for step in 0..u {
+                let x = self.embed(&inputs, step..step + 1, Some(&previous), b)?;
+                let y = self.run(x, 1, &mut state, &inputs, step..step + 1, team);
+                for w in 0..b {
+                    out[(w * u + step) * 6..(w * u + step + 1) * 6]
+                        .copy_from_slice(&y[w * 6..(w + 1) * 6]);
+                }
+                previous = y;
             }
-            previous = y;
+            Ok(out)
+        };
+        // One window's steps (a stream's) on two threads that spin between products.
+        if b == 1 && rayon::current_num_threads() >= 2 {
+            Team::run(|team| steps(Some(team)))
+        } else {
+            steps(None)
         }
-        Ok(out)
     }
 
     /// The decoder's input rows of `steps` of every window (`[B × steps][d]`): the previous
@@ -1545,14 +1569,20 @@ impl HostDecoder {
         state: &mut State<'_>,
         inputs: &Inputs,
         steps: std::ops::Range<usize>,
+        team: Option<&Team>,
     ) -> Vec<f32> {
+        // The one-row products on `team`'s two threads where it is given.
+        let apply = |lin: &HostLinear, x: &[f32], rows: usize| match team {
+            Some(team) if rows == 1 && !lin.w.is_empty() => lin.apply_team(x, team),
+            _ => lin.apply(x, rows),
+        };
         let (d, heads, b) = (self.d, self.heads, state.windows);
         let scale = 1.0 / ((d / heads) as f32).sqrt();
         let rows = b * r;
         let mut ctx = vec![0.0f32; rows * d];
         for (l, layer) in self.layers.iter().enumerate() {
             // Self-attention over the window's steps so far (causal by construction).
-            let qkv = layer.self_qkv.apply(&x, rows);
+            let qkv = apply(&layer.self_qkv, &x, rows);
             for w in 0..b {
                 let cache = &mut state.steps[l][w];
                 let before = cache.keys.len() / d;
@@ -1590,10 +1620,10 @@ impl HostDecoder {
                     }
                 }
             }
-            let o = layer.self_out.apply(&ctx, rows);
+            let o = apply(&layer.self_out, &ctx, rows);
             layer.norm_1.add_norm(&mut x, &o);
             // Cross-attention to the window's memory.
-            let q = layer.cross_q.apply(&x, rows);
+            let q = apply(&layer.cross_q, &x, rows);
             for w in 0..b {
                 let rows_w = w * r * d..(w + 1) * r * d;
                 if let Some(raw) = state.raw {
@@ -1632,14 +1662,14 @@ impl HostDecoder {
                     );
                 }
             }
-            let o = layer.cross_out.apply(&ctx, rows);
+            let o = apply(&layer.cross_out, &ctx, rows);
             layer.norm_2.add_norm(&mut x, &o);
             // Feed-forward.
-            let mut h = layer.ff_inner.apply(&x, rows);
+            let mut h = apply(&layer.ff_inner, &x, rows);
             for v in &mut h {
                 *v = v.max(0.0);
             }
-            let f = layer.ff_outer.apply(&h, rows);
+            let f = apply(&layer.ff_outer, &h, rows);
             layer.norm_3.add_norm(&mut x, &f);
         }
         let mut y = self.output.apply(&x, rows);
@@ -1947,6 +1977,122 @@ fn attend(q: &[f32], keys: &[f32], values: &[f32], heads: usize, scale: f32, ctx
         }
     }
 }
+
+/// Two threads that run an autoregressive decoding's one-row products together, the second
+/// spinning between them ([`Team::run`]). Through rayon each product was a parallel operation
+/// whose workers slept and woke between the ~24 products of a step: ~18 % of a paper-size int8
+/// decoding's samples were the scheduler's (`perf`, stop 39).
+struct Team {
+    /// Jobs published so far.
+    published: std::sync::atomic::AtomicUsize,
+    /// The last job the helper finished.
+    done: std::sync::atomic::AtomicUsize,
+    /// Whether the helper thread is in [`Team::help`].
+    alive: std::sync::atomic::AtomicBool,
+    /// Whether the work is over (the helper returns).
+    exit: std::sync::atomic::AtomicBool,
+    /// Whether a job panicked on the helper.
+    poisoned: std::sync::atomic::AtomicBool,
+    /// The published job, valid while [`Team::both`] waits for it.
+    job: std::cell::UnsafeCell<Option<*const (dyn Fn() + Sync)>>,
+}
+
+// SAFETY: `job` is written by the publishing thread before `published` is raised (release) and
+// read by the helper after it sees the raise (acquire); the publisher does not return from
+// `both` (so the job outlives its use) before the helper raises `done`.
+unsafe impl Sync for Team {}
+
+impl Team {
+    /// `work(team)` on this thread with a helper from rayon's pool beside it (or without one,
+    /// where no other thread takes the helper's task: then `work` does every part itself).
+    fn run<R: Send>(work: impl FnOnce(&Team) -> R + Send) -> R {
+        use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+        let team = Team {
+            published: AtomicUsize::new(0),
+            done: AtomicUsize::new(0),
+            alive: AtomicBool::new(false),
+            exit: AtomicBool::new(false),
+            poisoned: AtomicBool::new(false),
+            job: std::cell::UnsafeCell::new(None),
+        };
+        let (r, ()) = rayon::join(
+            || {
+                let r = work(&team);
+                team.exit.store(true, Ordering::Release);
+                r
+            },
+            || team.help(),
+        );
+        r
+    }
+
+    /// The helper's loop: each published job, until the work is over.
+    fn help(&self) {
+        use std::sync::atomic::Ordering;
+        if self.exit.load(Ordering::Acquire) {
+            return;
+        }
+        // `seen` before `alive`: a job is published only once `alive` is seen, so after this
+        // load (the other order could miss a job published in between, and its owner would wait
+        // for it forever).
+        let mut seen = self.published.load(Ordering::Acquire);
+        self.alive.store(true, Ordering::Release);
+        loop {
+            let now = self.published.load(Ordering::Acquire);
+            if now != seen {
+                seen = now;
+                // SAFETY: published before `seen` was raised; alive until `done` is (`Sync`).
+                let job = unsafe { (*self.job.get()).expect("a published job") };
+                // SAFETY: as above.
+                let ok =
+                    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe { (*job)() }));
+                if ok.is_err() {
+                    self.poisoned.store(true, Ordering::Release);
+                }
+                self.done.store(seen, Ordering::Release);
+            } else if self.exit.load(Ordering::Acquire) {
+                return;
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+    }
+
+    /// `here` on this thread and `there` on the helper where it is running (else here after
+    /// `here`), returning when both are done.
+    fn both(&self, here: impl FnOnce(), there: &(dyn Fn() + Sync)) {
+        use std::sync::atomic::Ordering;
+        if !self.alive.load(Ordering::Acquire) {
+            here();
+            there();
+            return;
+        }
+        // SAFETY: the pointer is used by the helper only until it raises `done`, which this
+        // function waits for before returning (`there` outlives that use).
+        let ptr: *const (dyn Fn() + Sync + 'static) = unsafe {
+            std::mem::transmute::<*const (dyn Fn() + Sync + '_), *const (dyn Fn() + Sync)>(there)
+        };
+        // SAFETY: the helper reads `job` only after the raise below (`Sync`).
+        unsafe { *self.job.get() = Some(ptr) };
+        let id = self.published.fetch_add(1, Ordering::AcqRel) + 1;
+        here();
+        while self.done.load(Ordering::Acquire) != id {
+            std::hint::spin_loop();
+        }
+        assert!(
+            !self.poisoned.load(Ordering::Acquire),
+            "a product panicked on the helper thread"
+        );
+    }
+}
+
+/// A pointer to a product's second half of outputs, written by the helper ([`Team::both`]).
+struct Half(*mut f32, usize);
+
+// SAFETY: the two halves of a product's outputs are disjoint; the helper writes its half only
+// while the owner waits in `Team::both`.
+unsafe impl Send for Half {}
+unsafe impl Sync for Half {}
 
 #[cfg(test)]
 mod tests {
@@ -2314,6 +2460,38 @@ mod tests {
                 // What apply ran: the panels.
                 assert_eq!(lin.apply_panels(&x, rows), y, "{inp} × {out}, {rows} rows");
             }
+        }
+    }
+
+    #[test]
+    fn a_team_runs_both_parts_with_or_without_its_helper() {
+        use std::sync::atomic::{AtomicUsize, Ordering::SeqCst};
+        // A pool of one: the helper's task runs only after the work, which then does every
+        // part itself (no wait on a helper that never comes).
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let total = pool.install(|| {
+                Team::run(|team| {
+                    (0..200)
+                        .map(|i| {
+                            let (a, b) = (AtomicUsize::new(0), AtomicUsize::new(0));
+                            team.both(
+                                || {
+                                    a.fetch_add(i, SeqCst);
+                                },
+                                &|| {
+                                    b.fetch_add(2 * i, SeqCst);
+                                },
+                            );
+                            a.load(SeqCst) + b.load(SeqCst)
+                        })
+                        .sum::<usize>()
+                })
+            });
+            assert_eq!(total, 3 * 199 * 200 / 2, "{threads} threads");
         }
     }
 

@@ -38,6 +38,16 @@ fn compare(cfg: &AftConfig, seed: u64) -> (f32, f32) {
 
 /// [`compare`], the host's steps reading `weights`.
 fn compare_with(cfg: &AftConfig, seed: u64, weights: StepWeights) -> (f32, f32) {
+    compare_windows(cfg, seed, weights, &[(40, 12), (23, 7), (31, 12)])
+}
+
+/// [`compare_with`] on windows of these token and step counts.
+fn compare_windows(
+    cfg: &AftConfig,
+    seed: u64,
+    weights: StepWeights,
+    sizes: &[(usize, usize)],
+) -> (f32, f32) {
     let device = Device::flex();
     device.seed(seed);
     let mut model = cfg.init(3, &device).with_target_norm(
@@ -52,8 +62,10 @@ fn compare_with(cfg: &AftConfig, seed: u64, weights: StepWeights) -> (f32, f32) 
     }
     let dim = cfg.feature_dim();
     let mut rng = aftvo_core::rng::Rng::new(seed);
-    let windows = [(40, 12), (23, 7), (31, 12)]
-        .map(|size| random_window(dim, size, (25_000, 5_000.0), 3, &mut rng));
+    let windows: Vec<_> = sizes
+        .iter()
+        .map(|&size| random_window(dim, size, (25_000, 5_000.0), 3, &mut rng))
+        .collect();
     let b = batch(&windows, cfg, 3, &device);
     let burn: Vec<f32> = model.decode(&b, true).into_data().try_to_vec().unwrap();
     let host = HostDecoder::new(&model)
@@ -111,6 +123,32 @@ fn the_host_decodes_as_burns_cached_decoder() {
             diff < 1e-5 * scale.max(1.0),
             "{name}: host and burn differ by {diff} (outputs up to {scale})"
         );
+    }
+}
+
+#[test]
+fn one_window_steps_on_two_threads_as_burns_cached_decoder() {
+    let _guard = lock();
+    // One window's autoregressive steps run their one-row products on a `Team` of two threads
+    // (in a pool of two, whatever the machine): the same poses as burn's, and as the rounding
+    // allows with 8-bit step weights. Uneven output counts (d_ff 100, the 6 outputs of the head).
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    for (weights, bound) in [(StepWeights::F32, 1e-5), (StepWeights::Int8, 3e-2)] {
+        for c in [cfg(16, 100, 2, 2), cfg(64, 256, 4, 2)] {
+            let (diff, scale) = pool.install(|| compare_windows(&c, 7, weights, &[(37, 11)]));
+            eprintln!(
+                "{weights:?}, d {}: max difference {diff:e}, outputs up to {scale}",
+                c.model.d_model
+            );
+            assert!(scale > 0.05, "outputs all near zero ({scale})");
+            assert!(
+                diff < bound * scale.max(1.0),
+                "{weights:?}: host and burn differ by {diff} (outputs up to {scale})"
+            );
+        }
     }
 }
 
