@@ -16,7 +16,8 @@
 //! Products of one row (a step of one window) are dot products over the weights packed in
 //! groups of four outputs, one sequential stream per group ([`pack4`]), on AVX2 + FMA where the
 //! CPU has them (detected at run time; the portable build targets baseline x86-64), with a
-//! portable fallback. Products of 2 to 383 rows (the one pass's `B × U`, the steps of several
+//! portable fallback; one window's steps split them on a [`Team`] of two threads that spin
+//! between products instead of sleeping in rayon's pool. Products of 2 to 383 rows (the one pass's `B × U`, the steps of several
 //! windows, a window's tokens in the encoder) run on AVX2 + FMA over the weights packed once in
 //! panels of 16 outputs ([`panels16`], [`panel_rows_avx2`]: a `gemm` micro-kernel without
 //! `gemm`'s packing of the weights at every call, which cost as much as the product at 20
