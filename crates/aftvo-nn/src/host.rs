@@ -239,17 +239,37 @@ impl HostLinear {
     /// burn's weights and their panels, without the transposed and packed copies that the
     /// products of one row read ([`HostLinear::apply`] runs `gemm` on one row of it).
     fn for_rows(l: &Linear) -> Result<HostLinear> {
-        let [inp, out] = l.weight.val().dims();
-        let b = match &l.bias {
-            Some(b) => floats(b.val())?,
-            None => vec![0.0; out],
+        HostLinear::for_rows_stacked(&[l])
+    }
+
+    /// [`HostLinear::for_rows`] of several layers of the same input as one (their outputs side
+    /// by side, as [`HostLinear::stack`]), the panels built once, for the stacked weights.
+    fn for_rows_stacked(ls: &[&Linear]) -> Result<HostLinear> {
+        let parts = ls
+            .iter()
+            .map(|l| {
+                let [inp, out] = l.weight.val().dims();
+                let b = match &l.bias {
+                    Some(b) => floats(b.val())?,
+                    None => vec![0.0; out],
+                };
+                Ok(HostLinear {
+                    w: Vec::new(),
+                    w_in_out: floats(l.weight.val())?,
+                    b,
+                    inp,
+                    out,
+                    reduced: None,
+                    packed: Packed::F32(Vec::new()),
+                    panels: Vec::new(),
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let s = match parts.len() {
+            1 => parts.into_iter().next().expect("one part"),
+            _ => HostLinear::stack(&parts),
         };
-        Ok(HostLinear::from_in_out(
-            floats(l.weight.val())?,
-            b,
-            inp,
-            out,
-        ))
+        Ok(HostLinear::from_in_out(s.w_in_out, s.b, s.inp, s.out))
     }
 
     /// [`HostLinear::for_rows`] from weights `[inp][out]` and a bias.
@@ -328,12 +348,10 @@ impl HostLinear {
             packed: Packed::F32(Vec::new()),
             panels: Vec::new(),
         };
-        if parts.iter().any(|p| !p.panels.is_empty()) {
-            stacked.panels = panels16(&stacked.w_in_out, inp, stacked.out);
-        }
         if stacked.w.is_empty() {
             stacked
         } else {
+            stacked.panels = panels16(&stacked.w_in_out, inp, stacked.out);
             stacked.repacked()
         }
     }
@@ -1122,11 +1140,7 @@ impl HostEncoderLayer {
     fn new(l: &TransformerEncoderLayer) -> Result<HostEncoderLayer> {
         let m = &l.mha;
         Ok(HostEncoderLayer {
-            qkv: HostLinear::stack(&[
-                HostLinear::for_rows(&m.query)?,
-                HostLinear::for_rows(&m.key)?,
-                HostLinear::for_rows(&m.value)?,
-            ]),
+            qkv: HostLinear::for_rows_stacked(&[&m.query, &m.key, &m.value])?,
             out: HostLinear::for_rows(&m.output)?,
             ff_inner: HostLinear::for_rows(&l.pwff.linear_inner)?,
             ff_outer: HostLinear::for_rows(&l.pwff.linear_outer)?,
@@ -1247,15 +1261,14 @@ impl HostDecoder {
             .layers
             .first()
             .map_or(1, |l| l.self_attn.n_heads);
-        let memory_kv = HostLinear::stack(
+        let memory_kv = HostLinear::for_rows_stacked(
             &model
                 .decoder
                 .layers
                 .iter()
                 .flat_map(|l| [&l.cross_attn.key, &l.cross_attn.value])
-                .map(HostLinear::for_rows)
-                .collect::<Result<Vec<_>>>()?,
-        );
+                .collect::<Vec<_>>(),
+        )?;
         let d = model.decoder.d_model;
         let feedback = model.feedback() == Feedback::Outputs;
         // (Never reassociated with feedback: [`HostDecoder::reassociates`].)
