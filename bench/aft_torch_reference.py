@@ -244,6 +244,11 @@ def main():
         ha = med(0, "fuse_autoregressive_host_half_ms")
         print(f"  with aftvo fuse --half-weights (the steps' weights in half precision, PyTorch's in f32): "
               f"{ha:.2f} ms → {ha / rt:.2f} of the re-run, {ha / ct:.2f} of the cached")
+    if all("fuse_autoregressive_host_fixed_point_ms" in row[0] for row in rows):
+        pa = med(0, "fuse_autoregressive_host_fixed_point_ms")
+        print(f"  with aftvo fuse --fixed-point (the steps in passes, {rows[0][0].get('fixed_point_passes')} with "
+              f"these untrained weights; a trained model may take more): "
+              f"{pa:.2f} ms → {pa / rt:.2f} of the re-run, {pa / ct:.2f} of the cached")
     if all("fuse_autoregressive_host_int8_ms" in row[0] for row in rows):
         ia = med(0, "fuse_autoregressive_host_int8_ms")
         print(f"  with aftvo fuse --int8-weights (the steps' weights in 8-bit integers, PyTorch's in f32): "

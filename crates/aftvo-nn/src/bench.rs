@@ -101,6 +101,9 @@ pub enum Decoding {
     /// [`crate::host::HostDecoder`] (what `aftvo fuse` runs on `flex`); burn's decoder on other
     /// devices.
     Host,
+    /// [`Decoding::Host`] with the autoregressive steps decoded as a fixed point
+    /// ([`crate::host::HostDecoder::with_fixed_point`], `aftvo fuse --fixed-point`).
+    HostFixedPoint,
     /// [`Decoding::Host`] with half-precision step weights
     /// ([`crate::host::HostDecoder::with_half_step_weights`], `aftvo fuse --half-weights`).
     HostHalf,
@@ -133,6 +136,8 @@ pub fn fuse_window_ms(
             crate::host::HostDecoder::for_device(&model, device)?
                 .map(|h| h.with_step_weights(weights))
         }
+        Decoding::HostFixedPoint => crate::host::HostDecoder::for_device(&model, device)?
+            .map(|h| h.with_fixed_point(Some(crate::host::FIXED_POINT_TOL))),
         Decoding::Rerun | Decoding::Cached => None,
     };
     let w = random_windows(&cfg, 1, 5);
@@ -147,6 +152,22 @@ pub fn fuse_window_ms(
         Ok(t0.elapsed().as_secs_f64() * 1e3)
     };
     median_ms(reps, once)
+}
+
+/// The fixed point's passes ([`crate::host::HostDecoder::with_fixed_point`]) decoding the
+/// window [`fuse_window_ms`] times with the paper's autoregressive decoder (untrained weights,
+/// as there); `None` where the host does not decode it.
+pub fn fixed_point_passes(cfg: &AftConfig, device: &Device) -> Result<Option<usize>> {
+    let cfg = with_feedback(cfg, Some(Feedback::Outputs));
+    device.seed(1);
+    let model = cfg.init(CAMERAS, device);
+    let Some(host) = crate::host::HostDecoder::for_device(&model, device)? else {
+        return Ok(None);
+    };
+    let host = host.with_fixed_point(Some(crate::host::FIXED_POINT_TOL));
+    let b = batch(&random_windows(&cfg, 1, 5), &cfg, CAMERAS, device);
+    host.decode(&model, &b)?;
+    Ok(Some(host.fixed_point_passes()))
 }
 
 /// Median time (ms) of the host's decoder alone on one window at batch 1 with the
@@ -238,13 +259,16 @@ pub struct Latency {
 /// untrained model of `cfg` (identity normalisations: the cost does not depend on the weights),
 /// queries at 10 Hz, windows of `window_s`, and times every push. `lag_s`: `Some(0)` is causal
 /// fusion (a window per query as soon as it is covered), `None` windows every half window.
-/// `weights`: what the host decoder's steps read (`aftvo fuse --half-weights`, `--int8-weights`).
+/// `weights`: what the host decoder's steps read (`aftvo fuse --half-weights`, `--int8-weights`);
+/// `fixed_point`: autoregressive steps as a fixed point (`aftvo fuse --fixed-point`), whose
+/// passes depend on the weights (untrained here).
 pub fn stream_latency(
     ds: &Dataset,
     cfg: &AftConfig,
     window_s: f64,
     lag_s: Option<f64>,
     weights: crate::host::StepWeights,
+    fixed_point: bool,
     device: &Device,
 ) -> Result<Latency> {
     let cameras = CameraSet::of(ds, &[])?;
@@ -261,7 +285,13 @@ pub fn stream_latency(
     let model = cfg.init(n, device);
     let host = crate::host::HostDecoder::for_device(&model, device)?;
     let fusion = Fusion {
-        host: host.map(|h| h.with_step_weights(weights)),
+        host: host.map(|h| {
+            let h = h.with_step_weights(weights);
+            match fixed_point {
+                true => h.with_fixed_point(Some(crate::host::FIXED_POINT_TOL)),
+                false => h,
+            }
+        }),
         model,
         cfg: cfg.clone(),
         cameras,
@@ -346,6 +376,12 @@ pub struct AftBench {
     /// `aftvo fuse` decodes it: on `flex` its steps on the host ([`crate::host`]), elsewhere
     /// with burn's key/value cache, ms.
     pub fuse_autoregressive_host_ms: f64,
+    /// The same with the steps as a fixed point on the host (`aftvo fuse --fixed-point`;
+    /// burn's cache on other devices), ms. Its passes depend on the weights: untrained here.
+    pub fuse_autoregressive_host_fixed_point_ms: f64,
+    /// The fixed point's passes in `fuse_autoregressive_host_fixed_point_ms` (absent where burn
+    /// decodes).
+    pub fixed_point_passes: Option<usize>,
     /// The same with half-precision step weights on the host (`aftvo fuse --half-weights`;
     /// burn's cache on other devices), ms.
     pub fuse_autoregressive_host_half_ms: f64,
@@ -453,6 +489,8 @@ pub fn bench_aft(
         fuse_one_pass_burn_ms,
         one_pass_host_decoder_ms: host_decoder_ms(cfg, Some(Feedback::None), fuse_reps, device)?,
         fuse_autoregressive_host_ms: autoregressive(Decoding::Host)?,
+        fuse_autoregressive_host_fixed_point_ms: autoregressive(Decoding::HostFixedPoint)?,
+        fixed_point_passes: fixed_point_passes(cfg, device)?,
         fuse_autoregressive_host_half_ms: autoregressive(Decoding::HostHalf)?,
         fuse_autoregressive_host_int8_ms: autoregressive(Decoding::HostInt8)?,
         fuse_autoregressive_cached_ms: autoregressive(Decoding::Cached)?,

@@ -144,6 +144,13 @@ impl Fusion {
         Ok(self)
     }
 
+    /// The host decoder's autoregressive steps decoded as a fixed point to `tol`
+    /// ([`crate::host::HostDecoder::with_fixed_point`]); nothing changes where burn decodes.
+    pub fn with_fixed_point(mut self, tol: f32) -> Fusion {
+        self.host = self.host.map(|h| h.with_fixed_point(Some(tol)));
+        self
+    }
+
     /// Decodes one window of random tokens (138 tokens and 20 steps spread over `window_s`, the
     /// run's cameras) and discards its poses. A process's first window pays for its first
     /// allocations and the thread pool's start: 110–200 ms at paper size, against 40–45 ms for

@@ -23,6 +23,12 @@
 //! `gemm`'s packing of the weights at every call, which cost as much as the product at 20
 //! rows); from 384 rows ([`GEMM_MIN_ROWS`]), and without AVX2 from 64, one `gemm` call, burn's
 //! own kernel, on the weights in burn's order.
+//! The paper's autoregressive steps can be decoded as a fixed point
+//! ([`HostDecoder::with_fixed_point`]): passes over every undecided step of a window at once,
+//! each fed the previous pass's poses, so that the weights are read once per pass instead of
+//! once per step; the decided poses are the sequential decoding's within float rounding, and a
+//! fixed point that converges too slowly hands its remaining steps to the decoding a step at a
+//! time.
 //! [`HostDecoder::with_step_weights`] keeps the steps' weights in half precision or in 8-bit
 //! integers as well (`aftvo fuse --half-weights`, `--int8-weights`): a half or a quarter of the
 //! bytes per step, poses within the weights' rounding of burn's.
@@ -44,6 +50,20 @@ use burn::nn::activation::Activation;
 use burn::nn::transformer::{TransformerDecoderLayer, TransformerEncoderLayer};
 use burn::tensor::Device;
 use rayon::prelude::*;
+
+/// The fixed point's tolerance (`aftvo fuse --fixed-point`, [`HostDecoder::with_fixed_point`]),
+/// in standard deviations of each pose component. At paper size (untrained weights, one window
+/// of 20 steps; a probe, stop 40) 1e-4 took 5 passes and moved the poses by 3.7e-6 from the
+/// steps one at a time (outputs up to 2; those are 1.5e-6 from burn's); 1e-5 also 5 passes,
+/// 1e-3 4 passes and 2.8e-5; 1e-6 is below the passes' rounding (a product of many rows sums in
+/// another order than one row's) and did not converge.
+pub const FIXED_POINT_TOL: f32 = 1e-4;
+
+/// A fixed point whose remaining steps would take more than `1 / PASSES_PER_STEP` passes each
+/// (predicted from the rate its largest residual fell at in its last pass) decodes them a step
+/// at a time: a pass of 20 rows costs about two steps at paper size (6 against 2.8 ms, stop 40),
+/// and a pass of fewer rows less.
+const PASSES_PER_STEP: f32 = 3.0;
 
 /// burn's layer-norm epsilon (`TransformerDecoderConfig::layer_norm_eps`, 1e-5), which the
 /// model keeps at its default (its `LayerNorm` does not expose it).
@@ -1209,6 +1229,12 @@ pub struct HostDecoder {
     reassociation: Vec<Vec<HeadWeights>>,
     /// The encoder's layers and heads, `None` where burn encodes ([`supported_encoder`]).
     encoder: Option<(Vec<HostEncoderLayer>, usize)>,
+    /// With feedback, the steps decoded as a fixed point to this tolerance
+    /// ([`HostDecoder::with_fixed_point`]), `None` a step at a time.
+    fixed_point: Option<f32>,
+    /// The fixed point's passes and the steps it left to the decoding a step at a time, so far
+    /// over every decoding (shared by clones).
+    passes: std::sync::Arc<[std::sync::atomic::AtomicUsize; 2]>,
 }
 
 /// Whether this module computes an encoder layer as burn does.
@@ -1312,6 +1338,8 @@ impl HostDecoder {
             } else {
                 None
             },
+            fixed_point: None,
+            passes: Default::default(),
         }))
     }
 
@@ -1354,8 +1382,14 @@ impl HostDecoder {
     /// output's largest magnitude (a rounding of at most 1/254 of it). Activations,
     /// accumulations and the one pass stay in f32. The poses then differ from burn's by the
     /// weights' rounding (`tests/host.rs`), so it is a choice (`aftvo fuse --half-weights`,
-    /// `--int8-weights`), not the default; [`StepWeights::F32`] drops the copies.
+    /// `--int8-weights`), not the default; [`StepWeights::F32`] drops the copies. With reduced
+    /// weights the steps are decoded one at a time (not as a fixed point, whose passes of many
+    /// rows read the f32 weights).
     pub fn with_step_weights(mut self, kind: StepWeights) -> HostDecoder {
+        // The reduced weights are for products of a few rows: the steps one at a time.
+        if kind != StepWeights::F32 {
+            self.fixed_point = None;
+        }
         for l in &mut self.layers {
             for lin in [
                 &mut l.self_qkv,
@@ -1369,6 +1403,40 @@ impl HostDecoder {
             }
         }
         self
+    }
+
+    /// With feedback, every window's steps decoded as a fixed point ([`HostDecoder::
+    /// fixed_point_steps`]): passes over all the undecided steps at once, each reading the
+    /// weights once for all of them, until every step's fed pose is within `tol` standard
+    /// deviations of its predecessor's decoded pose (`aftvo fuse --fixed-point`, with
+    /// [`FIXED_POINT_TOL`]); `None` (the default) decodes a step at a time. A decoder without
+    /// feedback runs its one pass either way. The passes a window takes depend on the weights:
+    /// how much a step's pose moves the next one's. At paper size with untrained weights 5
+    /// passes for 20 steps took 0.46–0.55 of the time of the steps one at a time (the decoder
+    /// alone), and a model trained for two epochs 2.6 passes per window; a small model trained
+    /// to convergence (`configs/aft-report-paper-decoder.toml`) cut its residuals by only ~3×
+    /// per pass, took 8–14 passes and was slower than its steps (docs/performance.md), so it
+    /// is a choice, not the default.
+    pub fn with_fixed_point(mut self, tol: Option<f32>) -> HostDecoder {
+        self.fixed_point = tol.filter(|_| self.feedback);
+        self
+    }
+
+    /// The fixed point's tolerance, `None` where the steps are decoded one at a time
+    /// ([`HostDecoder::with_fixed_point`]).
+    pub fn fixed_point(&self) -> Option<f32> {
+        self.fixed_point
+    }
+
+    /// The fixed point's passes over every decoding so far ([`HostDecoder::with_fixed_point`]).
+    pub fn fixed_point_passes(&self) -> usize {
+        self.passes[0].load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// The steps the fixed point left to the decoding a step at a time (slow to converge), over
+    /// every decoding so far.
+    pub fn fixed_point_steps_left(&self) -> usize {
+        self.passes[1].load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Whether the steps read half-precision weights ([`HostDecoder::with_half_step_weights`]).
@@ -1488,6 +1556,9 @@ impl HostDecoder {
             let x = self.embed(&inputs, 0..u, None, b)?;
             return Ok(self.run(x, u, &mut state, &inputs, 0..u, None));
         }
+        if let Some(tol) = self.fixed_point {
+            return self.fixed_point_steps(&mut state, &inputs, b, tol);
+        }
         let mut steps = |team: Option<&Team>| -> Result<Vec<f32>> {
             let mut out = vec![0.0f32; b * u * 6];
             let mut previous = vec![0.0f32; b * 6];
@@ -1510,8 +1581,130 @@ impl HostDecoder {
         }
     }
 
+    /// The autoregressive steps of every window decoded as a fixed point (Jacobi iteration, as
+    /// in parallel decoding of translations): each pass runs every step not yet decided at
+    /// once, one product of several rows per weight (the weights read once for all of them,
+    /// where a step at a time reads them per step), fed the poses the previous pass decoded (at
+    /// first each step the prior of the step before it; the first step its start token). A
+    /// pass decides its first step (whose input was decided) and each following step whose fed
+    /// pose was, in every window, within `tol` standard deviations (per component, the
+    /// targets') of the pose this pass decoded for the step before it; the steps from the first
+    /// that was not are dropped from the self-attention's cache and run again, fed this pass's
+    /// poses. From the second pass on, where the largest residual fell too slowly for the rest
+    /// to converge in a third of as many passes as steps remain ([`PASSES_PER_STEP`]), the rest
+    /// are decoded a step at a time. So at most `U` passes, and every decided pose is
+    /// the sequential decoding's up to inputs within `tol` of its own (`tests/host.rs` holds
+    /// both to burn's).
+    fn fixed_point_steps(
+        &self,
+        state: &mut State<'_>,
+        inputs: &Inputs,
+        b: usize,
+        tol: f32,
+    ) -> Result<Vec<f32>> {
+        let u = inputs.u;
+        let d = self.d;
+        // The poses fed to every step, `[B][U][6]`: the start token (zeros) at the first step,
+        // at the others the prior of the step before (the measurements' inverse-variance
+        // fusion, which every window carries whether the model reads it or not).
+        let mut fed = vec![0.0f32; b * u * 6];
+        for w in 0..b {
+            for s in 1..u {
+                let p = &inputs.prior[(w * u + s - 1) * 12..(w * u + s - 1) * 12 + 6];
+                fed[(w * u + s) * 6..(w * u + s + 1) * 6].copy_from_slice(p);
+            }
+        }
+        let mut out = vec![0.0f32; b * u * 6];
+        let mut start = 0;
+        let mut passes = 0usize;
+        let mut last_worst: Option<f32> = None;
+        while start < u {
+            let r = u - start;
+            let mut rows_fed = Vec::with_capacity(b * r * 6);
+            for w in 0..b {
+                rows_fed.extend_from_slice(&fed[(w * u + start) * 6..(w * u + u) * 6]);
+            }
+            let x = self.embed(inputs, start..u, Some(&rows_fed), b)?;
+            let y = self.run(x, r, state, inputs, start..u, None);
+            passes += 1;
+            // Per undecided step after the first, how far its fed pose was from the pose this
+            // pass decoded for the step before it: the largest of every window's components,
+            // in the targets' standard deviations (not a number: infinitely far).
+            let residual: Vec<f32> = (start + 1..u)
+                .map(|s| {
+                    (0..b)
+                        .flat_map(|w| {
+                            let given = &fed[(w * u + s) * 6..(w * u + s + 1) * 6];
+                            let made = &y[(w * r + s - 1 - start) * 6..(w * r + s - start) * 6];
+                            (0..6).map(move |k| (given[k] - made[k]).abs() / self.target_std[k])
+                        })
+                        .fold(
+                            0.0f32,
+                            |m, e| if e.is_nan() { f32::INFINITY } else { m.max(e) },
+                        )
+                })
+                .collect();
+            // Decided: the first step and each after it whose fed pose was within `tol`.
+            let next = start + 1 + residual.iter().take_while(|&&e| e <= tol).count();
+            let worst = residual.iter().copied().fold(0.0f32, f32::max);
+            for w in 0..b {
+                for s in start..next {
+                    let i = (w * r + s - start) * 6;
+                    out[(w * u + s) * 6..(w * u + s + 1) * 6].copy_from_slice(&y[i..i + 6]);
+                }
+                // This pass's poses feed the next pass's steps.
+                for s in start + 1..u {
+                    let i = (w * r + s - 1 - start) * 6;
+                    fed[(w * u + s) * 6..(w * u + s + 1) * 6].copy_from_slice(&y[i..i + 6]);
+                }
+            }
+            for layer in &mut state.steps {
+                for cache in layer.iter_mut() {
+                    cache.keys.truncate(next * d);
+                    cache.values.truncate(next * d);
+                }
+            }
+            // The passes the rest would take at the rate the worst residual fell in this pass.
+            let rate = last_worst.map(|w| worst / w);
+            last_worst = Some(worst);
+            let remaining = match rate {
+                Some(q) if q < 1.0 => (tol / worst).ln() / q.ln(),
+                Some(_) => f32::INFINITY,
+                None => 0.0,
+            };
+            start = next;
+            if start < u && remaining > (u - start) as f32 / PASSES_PER_STEP {
+                // Too slow to converge: the rest a step at a time.
+                self.passes[1].fetch_add(u - start, std::sync::atomic::Ordering::Relaxed);
+                let mut previous: Vec<f32> = (0..b)
+                    .flat_map(|w| out[(w * u + start - 1) * 6..(w * u + start) * 6].to_vec())
+                    .collect();
+                let mut steps = |team: Option<&Team>| -> Result<()> {
+                    for step in start..u {
+                        let x = self.embed(inputs, step..step + 1, Some(&previous), b)?;
+                        let y = self.run(x, 1, state, inputs, step..step + 1, team);
+                        for w in 0..b {
+                            out[(w * u + step) * 6..(w * u + step + 1) * 6]
+                                .copy_from_slice(&y[w * 6..(w + 1) * 6]);
+                        }
+                        previous = y;
+                    }
+                    Ok(())
+                };
+                if b == 1 && rayon::current_num_threads() >= 2 {
+                    Team::run(|team| steps(Some(team)))?;
+                } else {
+                    steps(None)?;
+                }
+                break;
+            }
+        }
+        self.passes[0].fetch_add(passes, std::sync::atomic::Ordering::Relaxed);
+        Ok(out)
+    }
+
     /// The decoder's input rows of `steps` of every window (`[B × steps][d]`): the previous
-    /// poses (`fed`, one per window, with feedback), each step's prior and its query's time.
+    /// poses (`fed`, `[B][steps][6]`, with feedback), each step's prior and its query's time.
     fn embed(
         &self,
         inputs: &Inputs,
@@ -1521,17 +1714,14 @@ impl HostDecoder {
     ) -> Result<Vec<f32>> {
         let (d, r, u) = (self.d, steps.len(), inputs.u);
         let standardise = |x: f32, k: usize| (x - self.target_mean[k]) / self.target_std[k];
-        debug_assert!(
-            fed.is_none() || r == 1,
-            "poses are fed back a step at a time"
-        );
+        debug_assert!(fed.is_none_or(|f| f.len() == b * r * 6));
         let mut x = match fed {
             Some(previous) => {
                 let z: Vec<f32> = previous
                     .chunks_exact(6)
                     .flat_map(|p| (0..6).map(|k| standardise(p[k], k)))
                     .collect();
-                self.target_embed.apply(&z, b)
+                self.target_embed.apply(&z, b * r)
             }
             // burn's embedding without feedback is zeros (not the embedding of a zero pose).
             None => vec![0.0f32; b * r * d],

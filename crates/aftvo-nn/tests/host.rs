@@ -4,7 +4,7 @@
 
 use aftvo_nn::batch::batch;
 use aftvo_nn::config::{AftConfig, Feedback, Prior, TimeEncoding};
-use aftvo_nn::host::{HostDecoder, StepWeights};
+use aftvo_nn::host::{FIXED_POINT_TOL, HostDecoder, StepWeights};
 use aftvo_nn::reference::random_window;
 use burn::nn::LinearConfig;
 use burn::tensor::Device;
@@ -48,6 +48,25 @@ fn compare_windows(
     weights: StepWeights,
     sizes: &[(usize, usize)],
 ) -> (f32, f32) {
+    let (diff, scale, ..) = compare_host(cfg, seed, sizes, 1.0, &|h| {
+        let h = h.with_step_weights(weights);
+        assert_eq!(h.step_weights(), weights);
+        assert_eq!(h.half_step_weights(), weights == StepWeights::Half);
+        h
+    });
+    (diff, scale)
+}
+
+/// [`compare_windows`] with the host decoder made by `tune` and the fed poses' embedding
+/// weights scaled by `feedback`: the largest difference, the largest output, the host's
+/// fixed-point passes and the steps they left to the decoding a step at a time.
+fn compare_host(
+    cfg: &AftConfig,
+    seed: u64,
+    sizes: &[(usize, usize)],
+    feedback: f32,
+    tune: &dyn Fn(HostDecoder) -> HostDecoder,
+) -> (f32, f32, usize, usize) {
     let device = Device::flex();
     device.seed(seed);
     let mut model = cfg.init(3, &device).with_target_norm(
@@ -60,6 +79,7 @@ fn compare_windows(
         model.output = LinearConfig::new(cfg.model.d_model, 6).init(&device);
         model = model.with_residual_norm(&[0.0, 0.1, 0.0, 0.0, 0.0, 0.01], &[0.2; 6]);
     }
+    model.target_embed.weight = model.target_embed.weight.map(|w| w * feedback);
     let dim = cfg.feature_dim();
     let mut rng = aftvo_core::rng::Rng::new(seed);
     let windows: Vec<_> = sizes
@@ -71,9 +91,7 @@ fn compare_windows(
     let host = HostDecoder::new(&model)
         .unwrap()
         .expect("a post-norm ReLU decoder runs on the host");
-    let host = host.with_step_weights(weights);
-    assert_eq!(host.step_weights(), weights);
-    assert_eq!(host.half_step_weights(), weights == StepWeights::Half);
+    let host = tune(host);
     let ours = host.decode(&model, &b).unwrap();
     assert_eq!(ours.len(), burn.len());
     let diff = burn
@@ -82,7 +100,12 @@ fn compare_windows(
         .map(|(a, b)| (a - b).abs())
         .fold(0.0f32, f32::max);
     let scale = burn.iter().map(|a| a.abs()).fold(0.0f32, f32::max);
-    (diff, scale)
+    (
+        diff,
+        scale,
+        host.fixed_point_passes(),
+        host.fixed_point_steps_left(),
+    )
 }
 
 #[test]
@@ -150,6 +173,83 @@ fn one_window_steps_on_two_threads_as_burns_cached_decoder() {
             );
         }
     }
+}
+
+#[test]
+fn the_fixed_point_decodes_as_burns_cached_decoder() {
+    let _guard = lock();
+    // Every undecided step in one pass, fed the poses of the pass before, until each fed pose
+    // is within the tolerance of the pose decoded for the step before it: burn's poses within
+    // float rounding. Where the fed poses weigh little (their embedding's weights scaled by
+    // 0.01) that takes a few passes for 11 or 12 steps; with untrained weights they weigh so
+    // much that the passes' residuals fall too slowly, and after two passes the rest are decoded
+    // a step at a time (one window in a pool of two: on a `Team`), as with tolerance zero.
+    let mut prior = cfg(32, 64, 4, 2);
+    prior.model.prior = Prior::InverseVariance;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let several: &[(usize, usize)] = &[(40, 12), (23, 7), (31, 12)];
+    let one: &[(usize, usize)] = &[(37, 11)];
+    for (name, c) in [
+        ("tiny", cfg(16, 32, 2, 2)),
+        ("split", cfg(64, 1000, 4, 3)),
+        ("prior", prior),
+    ] {
+        for sizes in [several, one] {
+            // Per case the passes allowed and whether steps are left to a step at a time.
+            for (feedback, tol, passes_allowed, left) in [
+                (0.01, FIXED_POINT_TOL, 2..=4, false),
+                (0.01, 0.0, 2..=2, true),
+                (1.0, FIXED_POINT_TOL, 2..=11, true),
+                (1.0, 0.0, 2..=2, true),
+            ] {
+                let (diff, scale, passes, stepped) = pool.install(|| {
+                    compare_host(&c, 5, sizes, feedback, &|h| {
+                        // Not the default.
+                        assert_eq!(h.fixed_point(), None);
+                        let h = h.with_fixed_point(Some(tol));
+                        assert_eq!(h.fixed_point(), Some(tol));
+                        assert_eq!(
+                            h.clone().with_step_weights(StepWeights::Int8).fixed_point(),
+                            None,
+                            "8-bit step weights: a step at a time"
+                        );
+                        h
+                    })
+                });
+                eprintln!(
+                    "{name}, {} windows, feedback × {feedback}, tolerance {tol:e}: max \
+                     difference {diff:e}, outputs up to {scale}, {passes} passes, {stepped} \
+                     steps left to a step at a time",
+                    sizes.len()
+                );
+                assert_eq!(stepped > 0, left, "{name}: {stepped} steps left");
+                assert!(scale > 0.05, "{name}: outputs all near zero ({scale})");
+                assert!(
+                    diff < 1e-5 * scale.max(1.0),
+                    "{name}, tolerance {tol}: host and burn differ by {diff} (outputs up to {scale})"
+                );
+                assert!(
+                    passes_allowed.contains(&passes),
+                    "{name}, feedback × {feedback}, tolerance {tol}: {passes} passes"
+                );
+            }
+        }
+    }
+    // Without feedback the one pass runs either way.
+    let mut one_pass = cfg(32, 200, 4, 2);
+    one_pass.model.feedback = Feedback::None;
+    let (diff, scale, passes, _) = compare_host(&one_pass, 5, several, 1.0, &|h| {
+        let h = h.with_fixed_point(Some(FIXED_POINT_TOL));
+        assert_eq!(h.fixed_point(), None, "no feedback: no fixed point");
+        h
+    });
+    assert!(
+        diff < 1e-5 * scale.max(1.0) && passes == 0,
+        "{diff} {passes}"
+    );
 }
 
 #[test]

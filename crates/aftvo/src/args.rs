@@ -1010,6 +1010,19 @@ pub struct FuseArgs {
     /// it). Like --half-weights, nothing changes for a decoder without feedback.
     #[arg(long, conflicts_with = "half_weights")]
     pub int8_weights: bool,
+    /// Decode the paper's autoregressive steps as a fixed point (--device cpu): passes over all
+    /// of a window's undecided steps at once, each fed the previous pass's poses and reading the
+    /// decoder's weights once for all of them, until each fed pose is within 1e-4 standard
+    /// deviations of the pose decoded before it (each step's pose within about that of the
+    /// steps decoded one at a time; whole test trajectories within 45 µm at paper size, 3 mm
+    /// with a small model). How many passes that takes depends on the model: a paper-size model
+    /// after two epochs took 2.6 per window of 20 steps (0.6× the time of `aftvo fuse`), a
+    /// trained small model 8–14 (slower than its steps one at a time). It falls back to the
+    /// steps one at a time where its passes converge too slowly. Measure yours: it prints its
+    /// passes at the end (docs/performance.md). A decoder without feedback, or with
+    /// --half-weights or --int8-weights, is unchanged.
+    #[arg(long)]
+    pub fixed_point: bool,
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     pub device: DeviceArg,

@@ -89,6 +89,9 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
     } else if a.int8_weights {
         fusion = fusion.with_step_weights(StepWeights::Int8)?;
     }
+    if a.fixed_point {
+        fusion = fusion.with_fixed_point(aftvo_nn::host::FIXED_POINT_TOL);
+    }
     aftvo_nn::fuse::check_window(a.window_seconds, &fusion.cfg)?;
     if a.stream {
         let queries = Queries::parse(&a.queries, None)?;
@@ -163,6 +166,7 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
             a.split.name(),
             a.out.display()
         );
+        report_fixed_point(&fusion);
         return Ok(());
     }
     let Some(path) = &a.measurements else {
@@ -187,7 +191,22 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
     }
     write_trajectory(&a.out, &t, Format::Tum)?;
     eprintln!("wrote {} fused poses to {}", t.len(), a.out.display());
+    report_fixed_point(&fusion);
     Ok(())
+}
+
+/// One line on how the host decoded the paper's autoregressive steps, where it decoded them as
+/// a fixed point.
+fn report_fixed_point(fusion: &Fusion) {
+    let Some(h) = fusion.host.as_ref().filter(|h| h.fixed_point_passes() > 0) else {
+        return;
+    };
+    eprintln!(
+        "the autoregressive steps as a fixed point: {} passes, {} steps left to a step at a \
+         time (without --fixed-point every step is)",
+        h.fixed_point_passes(),
+        h.fixed_point_steps_left()
+    );
 }
 
 /// `aftvo export-reference` (hidden): weights, inputs and burn's outputs for
@@ -247,11 +266,13 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             aftvo_sim::synth::generate(&opts, &dir, &|| {})?;
             let ds = Dataset::open(&dir)?;
             let w = cfg.train.window_s;
-            let causal = stream_latency(&ds, &cfg, w, Some(0.0), StepWeights::F32, &dev)?;
-            let half = stream_latency(&ds, &cfg, w, Some(0.0), StepWeights::Half, &dev)?;
-            let int8 = stream_latency(&ds, &cfg, w, Some(0.0), StepWeights::Int8, &dev)?;
-            let strided = stream_latency(&ds, &cfg, w, None, StepWeights::F32, &dev)?;
-            Ok((causal, half, int8, strided))
+            let f32 = StepWeights::F32;
+            let causal = stream_latency(&ds, &cfg, w, Some(0.0), f32, false, &dev)?;
+            let fixed = stream_latency(&ds, &cfg, w, Some(0.0), f32, true, &dev)?;
+            let half = stream_latency(&ds, &cfg, w, Some(0.0), StepWeights::Half, false, &dev)?;
+            let int8 = stream_latency(&ds, &cfg, w, Some(0.0), StepWeights::Int8, false, &dev)?;
+            let strided = stream_latency(&ds, &cfg, w, None, f32, false, &dev)?;
+            Ok((causal, fixed, half, int8, strided))
         })();
         let _ = std::fs::remove_dir_all(&dir);
         Some(result?)
@@ -261,8 +282,9 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
     let peak = peak_rss_mib();
     if a.json {
         let mut v = serde_json::to_value(&figures)?;
-        if let Some((causal, half, int8, strided)) = &stream {
+        if let Some((causal, fixed, half, int8, strided)) = &stream {
             v["stream_causal"] = serde_json::to_value(causal)?;
+            v["stream_causal_fixed_point"] = serde_json::to_value(fixed)?;
             v["stream_causal_half"] = serde_json::to_value(half)?;
             v["stream_causal_int8"] = serde_json::to_value(int8)?;
             v["stream_strided"] = serde_json::to_value(strided)?;
@@ -286,7 +308,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         1e3 * f.batch_size as f64 / f.train_windows_per_s
     );
     println!(
-        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms as aftvo fuse runs it (on the host on cpu), {:.2} ms in burn; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it ({:.2} ms with --half-weights, {:.2} ms with --int8-weights), {:.2} ms with burn's cache, {:.2} ms uncached",
+        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms as aftvo fuse runs it (on the host on cpu), {:.2} ms in burn; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it ({:.2} ms with --fixed-point{}, {:.2} ms with --half-weights, {:.2} ms with --int8-weights), {:.2} ms with burn's cache, {:.2} ms uncached",
         f.fuse_reps,
         f.fuse_ms,
         if cfg.model.feedback == aftvo_nn::config::Feedback::None {
@@ -297,6 +319,11 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.fuse_one_pass_ms,
         f.fuse_one_pass_burn_ms,
         f.fuse_autoregressive_host_ms,
+        f.fuse_autoregressive_host_fixed_point_ms,
+        match f.fixed_point_passes {
+            Some(p) => format!(": {p} passes with these untrained weights"),
+            None => String::new(),
+        },
         f.fuse_autoregressive_host_half_ms,
         f.fuse_autoregressive_host_int8_ms,
         f.fuse_autoregressive_cached_ms,
@@ -325,18 +352,24 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.steps,
         f.decoder_step_mb * f.steps as f64 / 1e3
     );
-    if let Some((causal, half, int8, strided)) = &stream {
+    if let Some((causal, fixed, half, int8, strided)) = &stream {
         let one_pass = cfg.model.feedback == aftvo_nn::config::Feedback::None;
-        let (half_name, int8_name) = if one_pass {
+        let (fixed_name, half_name, int8_name) = if one_pass {
             (
+                "causal, --fixed-point (no feedback: the same decoder)",
                 "causal, --half-weights (no feedback: the same decoder)",
                 "causal, --int8-weights (no feedback: the same decoder)",
             )
         } else {
-            ("causal, --half-weights", "causal, --int8-weights")
+            (
+                "causal, --fixed-point (untrained weights)",
+                "causal, --half-weights",
+                "causal, --int8-weights",
+            )
         };
         for (name, l) in [
             ("causal (a window per query)", causal),
+            (fixed_name, fixed),
             (half_name, half),
             (int8_name, int8),
             ("windows every half window", strided),

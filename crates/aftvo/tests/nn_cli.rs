@@ -236,6 +236,31 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
             );
         }
     }
+    // --fixed-point: the same stamps, every value within its tolerance's reach (1e-4 standard
+    // deviations per step, composed over the trajectory), and the same poses streamed.
+    let fixed = fuse_file(
+        run,
+        ms,
+        &dir.join("p.tum"),
+        &["--lag", "0", "--fixed-point"],
+    );
+    assert_eq!(fixed.len(), causal.len());
+    for (p, c) in fixed.iter().zip(&causal) {
+        let values =
+            |l: &String| -> Vec<f64> { l.split_whitespace().map(|v| v.parse().unwrap()).collect() };
+        let (p, c) = (values(p), values(c));
+        assert_eq!(p[0], c[0], "stamps");
+        for (a, b) in p.iter().zip(&c).skip(1) {
+            assert!(
+                (a - b).abs() <= 1e-3 * b.abs().max(1.0),
+                "{p:?} against {c:?}"
+            );
+        }
+    }
+    assert_eq!(
+        fuse_stream(run, ms, &["--lag", "0", "--fixed-point"]),
+        fixed
+    );
     // --int8-weights: the same stamps, the values within the coarser rounding and moved by
     // it (the tiny model decodes autoregressively: its steps read the integers); not beside
     // --half-weights.
@@ -396,6 +421,7 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         "fuse_one_pass_burn_ms",
         "one_pass_host_decoder_ms",
         "fuse_autoregressive_host_ms",
+        "fuse_autoregressive_host_fixed_point_ms",
         "fuse_autoregressive_host_half_ms",
         "fuse_autoregressive_host_int8_ms",
         "fuse_autoregressive_cached_ms",
@@ -418,6 +444,7 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
     );
     for mode in [
         "stream_causal",
+        "stream_causal_fixed_point",
         "stream_causal_half",
         "stream_causal_int8",
         "stream_strided",
@@ -440,11 +467,20 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         );
         assert!(p50 <= p99 && p99 <= max && max > 0.0, "{mode}: {l}");
     }
-    // The half-precision weights change the cost, not which pushes decide.
-    assert_eq!(
-        v["stream_causal"]["deciding"], v["stream_causal_half"]["deciding"],
-        "{out}"
-    );
+    // The half-precision weights and the fixed point change the cost, not which
+    // pushes decide.
+    for other in ["stream_causal_half", "stream_causal_fixed_point"] {
+        assert_eq!(
+            v["stream_causal"]["deciding"], v[other]["deciding"],
+            "{out}"
+        );
+    }
+    // On the host (cpu) the paper's decoder with --fixed-point took passes: at least one,
+    // fewer than its 20 steps.
+    let passes = v["fixed_point_passes"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{out}"));
+    assert!((1..20).contains(&passes), "{passes} passes: {out}");
     // Causal fusion decides a query (10 Hz) at a time; half-window strides decide several.
     assert!(
         v["stream_causal"]["deciding"].as_u64() > v["stream_strided"]["deciding"].as_u64(),
