@@ -1013,16 +1013,19 @@ pub struct FuseArgs {
     /// Decode the paper's autoregressive steps as a fixed point (--device cpu): passes over all
     /// of a window's undecided steps at once, each fed the previous pass's poses and reading the
     /// decoder's weights once for all of them, until each fed pose is within 1e-4 standard
-    /// deviations of the pose decoded before it (each step's pose within about that of the
+    /// deviations (or TOL) of the pose decoded before it (each step's pose within about that of the
     /// steps decoded one at a time; whole test trajectories within 45 µm at paper size, 3 mm
     /// with a small model). How many passes that takes depends on the model: a paper-size model
     /// after two epochs took 2.6 per window of 20 steps (0.6× the time of `aftvo fuse`), a
     /// trained small model 8–14 (slower than its steps one at a time). It falls back to the
     /// steps one at a time where its passes converge too slowly. Measure yours: it prints its
     /// passes at the end (docs/performance.md). A decoder without feedback, or with
-    /// --half-weights or --int8-weights, is unchanged.
-    #[arg(long)]
-    pub fixed_point: bool,
+    /// --half-weights or --int8-weights, is unchanged. A looser TOL can take fewer passes and
+    /// moves the poses more (1e-3 moved a small model's 20 s test trajectories by up to 4 cm,
+    /// 1e-4 by 3 mm).
+    #[arg(long, value_name = "TOL", num_args = 0..=1, default_missing_value = "1e-4",
+          value_parser = fixed_point_tolerance)]
+    pub fixed_point: Option<f32>,
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     pub device: DeviceArg,
@@ -1160,6 +1163,19 @@ fn extrapolate_seconds(text: &str) -> Result<f64, String> {
 
 fn reorder_seconds(text: &str) -> Result<f64, String> {
     seconds_in(text, 0.0, 60.0, false)
+}
+
+/// `--fixed-point`'s tolerance, in standard deviations: positive and at most 0.1.
+fn fixed_point_tolerance(text: &str) -> Result<f32, String> {
+    let tol: f32 = text.trim().parse().map_err(|_| {
+        format!("expected a tolerance in standard deviations, e.g. 1e-4, not {text:?}")
+    })?;
+    if !(tol > 0.0 && tol <= 0.1) {
+        return Err(format!(
+            "the tolerance must be above 0 and at most 0.1 standard deviations (1e-4 by default), not {tol}"
+        ));
+    }
+    Ok(tol)
 }
 
 /// A smoother look-ahead: like `--lag` of `fuse`.
@@ -1339,6 +1355,34 @@ impl FuseArgs {
             PosesArg::Steps => Some(PoseOutput::Steps),
             PosesArg::Latest => Some(PoseOutput::Latest),
             PosesArg::Corrected => Some(PoseOutput::Corrected(self.correction_time)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fixed_point_takes_the_hosts_tolerance_or_a_given_one() {
+        let parse = |extra: &[&str]| {
+            let mut args = vec!["aftvo", "fuse", "--run", "r", "--data", "d", "--out", "o"];
+            args.extend_from_slice(extra);
+            match Cli::try_parse_from(args).map(|c| c.command) {
+                Ok(Command::Fuse(f)) => Ok(f.fixed_point),
+                Ok(_) => panic!("not fuse"),
+                Err(e) => Err(e.to_string()),
+            }
+        };
+        assert_eq!(parse(&[]), Ok(None));
+        assert_eq!(
+            parse(&["--fixed-point"]),
+            Ok(Some(aftvo_nn::host::FIXED_POINT_TOL))
+        );
+        assert_eq!(parse(&["--fixed-point", "1e-3"]), Ok(Some(1e-3)));
+        for bad in ["0", "0.5", "nan", "x"] {
+            let err = parse(&["--fixed-point", bad]).unwrap_err();
+            assert!(err.contains("tolerance"), "{bad}: {err}");
         }
     }
 }

@@ -89,8 +89,8 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
     } else if a.int8_weights {
         fusion = fusion.with_step_weights(StepWeights::Int8)?;
     }
-    if a.fixed_point {
-        fusion = fusion.with_fixed_point(aftvo_nn::host::FIXED_POINT_TOL);
+    if let Some(tol) = a.fixed_point {
+        fusion = fusion.with_fixed_point(tol);
     }
     aftvo_nn::fuse::check_window(a.window_seconds, &fusion.cfg)?;
     if a.stream {
