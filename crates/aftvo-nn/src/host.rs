@@ -1559,21 +1559,42 @@ impl HostDecoder {
         if let Some(tol) = self.fixed_point {
             return self.fixed_point_steps(&mut state, &inputs, b, tol);
         }
-        let mut steps = |team: Option<&Team>| -> Result<Vec<f32>> {
-            let mut out = vec![0.0f32; b * u * 6];
-            let mut previous = vec![0.0f32; b * 6];
-            for step in 0..u {
-                let x = self.embed(&inputs, step..step + 1, Some(&previous), b)?;
-                let y = self.run(x, 1, &mut state, &inputs, step..step + 1, team);
+        let mut out = vec![0.0f32; b * u * 6];
+        self.steps_one_at_a_time(&mut state, &inputs, b, 0, &mut out)?;
+        Ok(out)
+    }
+
+    /// Decodes steps `start..U` of every window one at a time, the first fed the pose of step
+    /// `start - 1` in `out` (`[B][U][6]`; the start token, zeros, at step 0), each later one the
+    /// pose before it, into `out`. One window's steps (a stream's) run on two threads that spin
+    /// between products ([`Team`]).
+    fn steps_one_at_a_time(
+        &self,
+        state: &mut State<'_>,
+        inputs: &Inputs,
+        b: usize,
+        start: usize,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let u = inputs.u;
+        let mut previous: Vec<f32> = match start {
+            0 => vec![0.0f32; b * 6],
+            _ => (0..b)
+                .flat_map(|w| out[(w * u + start - 1) * 6..(w * u + start) * 6].to_vec())
+                .collect(),
+        };
+        let mut steps = |team: Option<&Team>| -> Result<()> {
+            for step in start..u {
+                let x = self.embed(inputs, step..step + 1, Some(&previous), b)?;
+                let y = self.run(x, 1, state, inputs, step..step + 1, team);
                 for w in 0..b {
                     out[(w * u + step) * 6..(w * u + step + 1) * 6]
                         .copy_from_slice(&y[w * 6..(w + 1) * 6]);
                 }
                 previous = y;
             }
-            Ok(out)
+            Ok(())
         };
-        // One window's steps (a stream's) on two threads that spin between products.
         if b == 1 && rayon::current_num_threads() >= 2 {
             Team::run(|team| steps(Some(team)))
         } else {
@@ -1676,26 +1697,7 @@ impl HostDecoder {
             if start < u && remaining > (u - start) as f32 / PASSES_PER_STEP {
                 // Too slow to converge: the rest a step at a time.
                 self.passes[1].fetch_add(u - start, std::sync::atomic::Ordering::Relaxed);
-                let mut previous: Vec<f32> = (0..b)
-                    .flat_map(|w| out[(w * u + start - 1) * 6..(w * u + start) * 6].to_vec())
-                    .collect();
-                let mut steps = |team: Option<&Team>| -> Result<()> {
-                    for step in start..u {
-                        let x = self.embed(inputs, step..step + 1, Some(&previous), b)?;
-                        let y = self.run(x, 1, state, inputs, step..step + 1, team);
-                        for w in 0..b {
-                            out[(w * u + step) * 6..(w * u + step + 1) * 6]
-                                .copy_from_slice(&y[w * 6..(w + 1) * 6]);
-                        }
-                        previous = y;
-                    }
-                    Ok(())
-                };
-                if b == 1 && rayon::current_num_threads() >= 2 {
-                    Team::run(|team| steps(Some(team)))?;
-                } else {
-                    steps(None)?;
-                }
+                self.steps_one_at_a_time(state, inputs, b, start, &mut out)?;
                 break;
             }
         }
