@@ -180,6 +180,27 @@ fn fuse_stream(run: &Path, ms: &Path, extra: &[&str]) -> Vec<String> {
         .collect()
 }
 
+/// Asserts that the TUM lines `got` have `want`'s stamps and every value within `bound` of
+/// `want`'s (relative, or absolute below 1); returns the largest difference.
+fn moved_within(got: &[String], want: &[String], bound: f64) -> f64 {
+    assert_eq!(got.len(), want.len());
+    let values =
+        |l: &String| -> Vec<f64> { l.split_whitespace().map(|v| v.parse().unwrap()).collect() };
+    let mut moved = 0.0f64;
+    for (g, w) in got.iter().zip(want) {
+        let (g, w) = (values(g), values(w));
+        assert_eq!(g[0], w[0], "stamps");
+        for (a, b) in g.iter().zip(&w).skip(1) {
+            assert!(
+                (a - b).abs() <= bound * b.abs().max(1.0),
+                "{g:?} against {w:?}"
+            );
+            moved = moved.max((a - b).abs());
+        }
+    }
+    moved
+}
+
 /// The same measurements fused from a file and as a stream at 5 Hz give the same poses.
 fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
     let from_file = fuse_file(run, ms, &dir.join("f.tum"), &[]);
@@ -223,19 +244,7 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
         &dir.join("h.tum"),
         &["--lag", "0", "--half-weights"],
     );
-    assert_eq!(half.len(), causal.len());
-    for (h, c) in half.iter().zip(&causal) {
-        let values =
-            |l: &String| -> Vec<f64> { l.split_whitespace().map(|v| v.parse().unwrap()).collect() };
-        let (h, c) = (values(h), values(c));
-        assert_eq!(h[0], c[0], "stamps");
-        for (a, b) in h.iter().zip(&c).skip(1) {
-            assert!(
-                (a - b).abs() <= 1e-3 * b.abs().max(1.0),
-                "{h:?} against {c:?}"
-            );
-        }
-    }
+    moved_within(&half, &causal, 1e-3);
     // --fixed-point: the same stamps, every value within its tolerance's reach (1e-4 standard
     // deviations per step, composed over the trajectory), and the same poses streamed.
     let fixed = fuse_file(
@@ -244,19 +253,7 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
         &dir.join("p.tum"),
         &["--lag", "0", "--fixed-point"],
     );
-    assert_eq!(fixed.len(), causal.len());
-    for (p, c) in fixed.iter().zip(&causal) {
-        let values =
-            |l: &String| -> Vec<f64> { l.split_whitespace().map(|v| v.parse().unwrap()).collect() };
-        let (p, c) = (values(p), values(c));
-        assert_eq!(p[0], c[0], "stamps");
-        for (a, b) in p.iter().zip(&c).skip(1) {
-            assert!(
-                (a - b).abs() <= 1e-3 * b.abs().max(1.0),
-                "{p:?} against {c:?}"
-            );
-        }
-    }
+    moved_within(&fixed, &causal, 1e-3);
     assert_eq!(
         fuse_stream(run, ms, &["--lag", "0", "--fixed-point"]),
         fixed
@@ -270,21 +267,7 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
         &dir.join("i.tum"),
         &["--lag", "0", "--int8-weights"],
     );
-    assert_eq!(int8.len(), causal.len());
-    let mut moved = 0.0f64;
-    for (q, c) in int8.iter().zip(&causal) {
-        let values =
-            |l: &String| -> Vec<f64> { l.split_whitespace().map(|v| v.parse().unwrap()).collect() };
-        let (q, c) = (values(q), values(c));
-        assert_eq!(q[0], c[0], "stamps");
-        for (a, b) in q.iter().zip(&c).skip(1) {
-            assert!(
-                (a - b).abs() <= 5e-2 * b.abs().max(1.0),
-                "{q:?} against {c:?}"
-            );
-            moved = moved.max((a - b).abs());
-        }
-    }
+    let moved = moved_within(&int8, &causal, 5e-2);
     eprintln!("--int8-weights moved the poses by up to {moved:e}");
     assert!(moved > 0.0, "--int8-weights changed nothing");
     let err = fails(&aftvo(&[
