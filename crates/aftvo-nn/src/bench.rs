@@ -273,14 +273,6 @@ pub fn stream_latency(
 ) -> Result<Latency> {
     let cameras = CameraSet::of(ds, &[])?;
     let n = cameras.cameras.len();
-    let seq = ds
-        .load_split(Split::Train, &[])?
-        .into_iter()
-        .next()
-        .ok_or_else(|| aftvo_core::Error::EmptySplit {
-            dir: ds.dir.clone(),
-            split: Split::Train,
-        })?;
     device.seed(1);
     let model = cfg.init(n, device);
     let host = crate::host::HostDecoder::for_device(&model, device)?;
@@ -300,9 +292,28 @@ pub fn stream_latency(
         poses: crate::fuse::PoseOutput::Steps,
         device: device.clone(),
     };
+    stream_latency_of(&fusion, ds, window_s, lag_s)
+}
+
+/// [`stream_latency`] with `fusion` (a trained run's, say: `aftvo bench aft --run`): the first
+/// training sequence of `ds` streamed through it, queries at 10 Hz, every push timed.
+pub fn stream_latency_of(
+    fusion: &Fusion,
+    ds: &Dataset,
+    window_s: f64,
+    lag_s: Option<f64>,
+) -> Result<Latency> {
+    let seq = ds
+        .load_split(Split::Train, &[])?
+        .into_iter()
+        .next()
+        .ok_or_else(|| aftvo_core::Error::EmptySplit {
+            dir: ds.dir.clone(),
+            split: Split::Train,
+        })?;
     // As `aftvo fuse --stream` does before it reads its first measurement.
     fusion.warm_up(window_s)?;
-    let mut fuser = StreamFuser::new(&fusion, window_s, Queries::Rate(10.0))?;
+    let mut fuser = StreamFuser::new(fusion, window_s, Queries::Rate(10.0))?;
     if let Some(lag) = lag_s {
         fuser = fuser.with_lag(lag);
     }

@@ -1302,6 +1302,12 @@ pub struct BenchAftArgs {
     /// Micro-batches of a training step (overrides the configuration's `train.micro_batches`).
     #[arg(long)]
     pub micro_batches: Option<usize>,
+    /// Stream through this trained run (its weights, normalisation and window) instead of
+    /// --config's untrained model: what --fixed-point's passes cost depends on the weights.
+    /// The drive is simulated on the nuScenes rig, so the run must know its cameras. The
+    /// training and one-window figures stay --config's.
+    #[arg(long, value_name = "RUN")]
+    pub run: Option<PathBuf>,
     /// One training step, two repetitions and 5 s of stream: a smoke test of the bench.
     #[arg(long)]
     pub quick: bool,

@@ -236,7 +236,7 @@ fn peak_rss_mib() -> Option<f64> {
 
 /// `aftvo bench aft`.
 pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
-    use aftvo_nn::bench::{bench_aft, stream_latency};
+    use aftvo_nn::bench::{bench_aft, stream_latency, stream_latency_of};
     let mut cfg = aftvo_experiment::runs::named_config(&a.config)?;
     if let Some(n) = a.micro_batches {
         cfg.train.micro_batches = n;
@@ -255,6 +255,11 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             2.0 * cfg.train.window_s
         );
     }
+    // A run to stream through is read before the benchmark's minutes, not after.
+    if let Some(run) = &a.run {
+        Fusion::load(&RunDir::new(run), &dev)
+            .with_context(|| format!("loading the run {}", run.display()))?;
+    }
     let figures = bench_aft(&cfg, steps, reps, &dev)?;
     let stream = if seconds > 0.0 {
         // A simulated drive of the nuScenes rig, written to a scratch folder and streamed.
@@ -267,11 +272,27 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             let ds = Dataset::open(&dir)?;
             let w = cfg.train.window_s;
             let f32 = StepWeights::F32;
-            let causal = stream_latency(&ds, &cfg, w, Some(0.0), f32, false, &dev)?;
-            let fixed = stream_latency(&ds, &cfg, w, Some(0.0), f32, true, &dev)?;
-            let half = stream_latency(&ds, &cfg, w, Some(0.0), StepWeights::Half, false, &dev)?;
-            let int8 = stream_latency(&ds, &cfg, w, Some(0.0), StepWeights::Int8, false, &dev)?;
-            let strided = stream_latency(&ds, &cfg, w, None, f32, false, &dev)?;
+            // Through the trained run where one is given, else --config's untrained model.
+            let latency = |lag, weights, fixed: bool| -> Result<aftvo_nn::bench::Latency> {
+                let Some(run) = &a.run else {
+                    return Ok(stream_latency(&ds, &cfg, w, lag, weights, fixed, &dev)?);
+                };
+                let mut fusion = Fusion::load(&RunDir::new(run), &dev)
+                    .with_context(|| format!("loading the run {}", run.display()))?;
+                if fusion.host.is_some() {
+                    fusion = fusion.with_step_weights(weights)?;
+                }
+                if fixed {
+                    fusion = fusion.with_fixed_point(aftvo_nn::host::FIXED_POINT_TOL);
+                }
+                let w = fusion.cfg.train.window_s;
+                Ok(stream_latency_of(&fusion, &ds, w, lag)?)
+            };
+            let causal = latency(Some(0.0), f32, false)?;
+            let fixed = latency(Some(0.0), f32, true)?;
+            let half = latency(Some(0.0), StepWeights::Half, false)?;
+            let int8 = latency(Some(0.0), StepWeights::Int8, false)?;
+            let strided = latency(None, f32, false)?;
             Ok((causal, fixed, half, int8, strided))
         })();
         let _ = std::fs::remove_dir_all(&dir);
@@ -289,6 +310,9 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             v["stream_causal_int8"] = serde_json::to_value(int8)?;
             v["stream_strided"] = serde_json::to_value(strided)?;
             v["stream_seconds"] = seconds.into();
+            if let Some(run) = &a.run {
+                v["stream_run"] = run.display().to_string().into();
+            }
         }
         v["peak_rss_mib"] = peak.into();
         println!("{v}");
@@ -353,7 +377,11 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.decoder_step_mb * f.steps as f64 / 1e3
     );
     if let Some((causal, fixed, half, int8, strided)) = &stream {
-        let one_pass = cfg.model.feedback == aftvo_nn::config::Feedback::None;
+        let feedback = match &a.run {
+            Some(run) => RunDir::new(run).config()?.model.feedback,
+            None => cfg.model.feedback,
+        };
+        let one_pass = feedback == aftvo_nn::config::Feedback::None;
         let (fixed_name, half_name, int8_name) = if one_pass {
             (
                 "causal, --fixed-point (no feedback: the same decoder)",
@@ -362,11 +390,21 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             )
         } else {
             (
-                "causal, --fixed-point (untrained weights)",
+                if a.run.is_some() {
+                    "causal, --fixed-point (the run's weights)"
+                } else {
+                    "causal, --fixed-point (untrained weights)"
+                },
                 "causal, --half-weights",
                 "causal, --int8-weights",
             )
         };
+        if let Some(run) = &a.run {
+            println!(
+                "streaming through the run {} (its weights and window)",
+                run.display()
+            );
+        }
         for (name, l) in [
             ("causal (a window per query)", causal),
             (fixed_name, fixed),

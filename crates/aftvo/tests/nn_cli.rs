@@ -93,6 +93,36 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
         "--out",
         s(&fused),
     ]));
+    // bench aft --run streams through the trained run (the tiny model's autoregressive decoder,
+    // as a fixed point too); a folder that is not a run is refused by name.
+    let out = ok(&aftvo(&[
+        "bench",
+        "aft",
+        "--config",
+        s(&cfg),
+        "--quick",
+        "--json",
+        "--run",
+        s(&run),
+    ]));
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["stream_run"].as_str(), Some(s(&run)), "{out}");
+    for mode in ["stream_causal", "stream_causal_fixed_point"] {
+        let deciding = v[mode]["deciding"]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{mode}: {out}"));
+        assert!(deciding > 0, "{mode}: {out}");
+    }
+    let err = fails(&aftvo(&[
+        "bench",
+        "aft",
+        "--config",
+        s(&cfg),
+        "--quick",
+        "--run",
+        s(&data),
+    ]));
+    assert!(err.contains("loading the run"), "{err}");
     let index: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(data.join("dataset.json")).unwrap()).unwrap();
     let test = index["sequences"]
