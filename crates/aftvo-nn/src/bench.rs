@@ -123,6 +123,18 @@ pub fn fuse_window_ms(
     reps: usize,
     device: &Device,
 ) -> Result<f64> {
+    Ok(fuse_window(cfg, feedback, decoding, reps, device)?.0)
+}
+
+/// [`fuse_window_ms`] and the host's fixed-point passes per decoding of the window (`None`
+/// where the host does not decode it as a fixed point).
+fn fuse_window(
+    cfg: &AftConfig,
+    feedback: Option<Feedback>,
+    decoding: Decoding,
+    reps: usize,
+    device: &Device,
+) -> Result<(f64, Option<usize>)> {
     let cfg = with_feedback(cfg, feedback);
     device.seed(1);
     let model = cfg.init(CAMERAS, device);
@@ -141,6 +153,7 @@ pub fn fuse_window_ms(
         Decoding::Rerun | Decoding::Cached => None,
     };
     let w = random_windows(&cfg, 1, 5);
+    let decodings = std::cell::Cell::new(0usize);
     let once = || -> Result<f64> {
         let t0 = Instant::now();
         let b = batch(&w, &cfg, CAMERAS, device);
@@ -149,25 +162,16 @@ pub fn fuse_window_ms(
             None => floats(model.decode(&b, decoding != Decoding::Rerun))?,
         };
         debug_assert_eq!(out.len(), STEPS * 6);
+        decodings.set(decodings.get() + 1);
         Ok(t0.elapsed().as_secs_f64() * 1e3)
     };
-    median_ms(reps, once)
-}
-
-/// The fixed point's passes ([`crate::host::HostDecoder::with_fixed_point`]) decoding the
-/// window [`fuse_window_ms`] times with the paper's autoregressive decoder (untrained weights,
-/// as there); `None` where the host does not decode it.
-pub fn fixed_point_passes(cfg: &AftConfig, device: &Device) -> Result<Option<usize>> {
-    let cfg = with_feedback(cfg, Some(Feedback::Outputs));
-    device.seed(1);
-    let model = cfg.init(CAMERAS, device);
-    let Some(host) = crate::host::HostDecoder::for_device(&model, device)? else {
-        return Ok(None);
-    };
-    let host = host.with_fixed_point(Some(crate::host::FIXED_POINT_TOL));
-    let b = batch(&random_windows(&cfg, 1, 5), &cfg, CAMERAS, device);
-    host.decode(&model, &b)?;
-    Ok(Some(host.fixed_point_passes()))
+    let ms = median_ms(reps, once)?;
+    // The same window every time: the same passes.
+    let passes = host
+        .as_ref()
+        .filter(|h| h.fixed_point().is_some())
+        .map(|h| h.fixed_point_passes() / decodings.get().max(1));
+    Ok((ms, passes))
 }
 
 /// Median time (ms) of the host's decoder alone on one window at batch 1 with the
@@ -485,6 +489,13 @@ pub fn bench_aft(
     )?;
     let autoregressive =
         |decoding| fuse_window_ms(cfg, Some(Feedback::Outputs), decoding, fuse_reps, device);
+    let fixed_point = fuse_window(
+        cfg,
+        Some(Feedback::Outputs),
+        Decoding::HostFixedPoint,
+        fuse_reps,
+        device,
+    )?;
     Ok(AftBench {
         d_model: m.d_model,
         layers: [m.encoder_layers, m.decoder_layers],
@@ -500,8 +511,8 @@ pub fn bench_aft(
         fuse_one_pass_burn_ms,
         one_pass_host_decoder_ms: host_decoder_ms(cfg, Some(Feedback::None), fuse_reps, device)?,
         fuse_autoregressive_host_ms: autoregressive(Decoding::Host)?,
-        fuse_autoregressive_host_fixed_point_ms: autoregressive(Decoding::HostFixedPoint)?,
-        fixed_point_passes: fixed_point_passes(cfg, device)?,
+        fuse_autoregressive_host_fixed_point_ms: fixed_point.0,
+        fixed_point_passes: fixed_point.1,
         fuse_autoregressive_host_half_ms: autoregressive(Decoding::HostHalf)?,
         fuse_autoregressive_host_int8_ms: autoregressive(Decoding::HostInt8)?,
         fuse_autoregressive_cached_ms: autoregressive(Decoding::Cached)?,

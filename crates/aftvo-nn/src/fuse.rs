@@ -93,6 +93,7 @@ impl Queries {
 }
 
 /// A trained model with what it needs to read measurements.
+#[derive(Clone)]
 pub struct Fusion {
     /// The model (inference mode).
     pub model: Aft,

@@ -1229,8 +1229,8 @@ pub struct HostDecoder {
     reassociation: Vec<Vec<HeadWeights>>,
     /// The encoder's layers and heads, `None` where burn encodes ([`supported_encoder`]).
     encoder: Option<(Vec<HostEncoderLayer>, usize)>,
-    /// With feedback, the steps decoded as a fixed point to this tolerance
-    /// ([`HostDecoder::with_fixed_point`]), `None` a step at a time.
+    /// The fixed point's tolerance asked for ([`HostDecoder::with_fixed_point`]; in effect as
+    /// [`HostDecoder::fixed_point`] says), `None` a step at a time.
     fixed_point: Option<f32>,
     /// The fixed point's passes and the steps it left to the decoding a step at a time, so far
     /// over every decoding (shared by clones).
@@ -1386,10 +1386,6 @@ impl HostDecoder {
     /// weights the steps are decoded one at a time (not as a fixed point, whose passes of many
     /// rows read the f32 weights).
     pub fn with_step_weights(mut self, kind: StepWeights) -> HostDecoder {
-        // The reduced weights are for products of a few rows: the steps one at a time.
-        if kind != StepWeights::F32 {
-            self.fixed_point = None;
-        }
         for l in &mut self.layers {
             for lin in [
                 &mut l.self_qkv,
@@ -1418,14 +1414,17 @@ impl HostDecoder {
     /// per pass, took 8–14 passes and was slower than its steps (docs/performance.md), so it
     /// is a choice, not the default.
     pub fn with_fixed_point(mut self, tol: Option<f32>) -> HostDecoder {
-        self.fixed_point = tol.filter(|_| self.feedback);
+        self.fixed_point = tol;
         self
     }
 
     /// The fixed point's tolerance, `None` where the steps are decoded one at a time
-    /// ([`HostDecoder::with_fixed_point`]).
+    /// ([`HostDecoder::with_fixed_point`]): none asked for, a decoder without feedback, or
+    /// reduced step weights (for products of a few rows: the steps one at a time), in whichever
+    /// order they were set.
     pub fn fixed_point(&self) -> Option<f32> {
         self.fixed_point
+            .filter(|_| self.feedback && self.step_weights() == StepWeights::F32)
     }
 
     /// The fixed point's passes over every decoding so far ([`HostDecoder::with_fixed_point`]).
@@ -1556,7 +1555,7 @@ impl HostDecoder {
             let x = self.embed(&inputs, 0..u, None, b)?;
             return Ok(self.run(x, u, &mut state, &inputs, 0..u, None));
         }
-        if let Some(tol) = self.fixed_point {
+        if let Some(tol) = self.fixed_point() {
             return self.fixed_point_steps(&mut state, &inputs, b, tol);
         }
         let mut out = vec![0.0f32; b * u * 6];

@@ -256,10 +256,13 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         );
     }
     // A run to stream through is read before the benchmark's minutes, not after.
-    if let Some(run) = &a.run {
-        Fusion::load(&RunDir::new(run), &dev)
-            .with_context(|| format!("loading the run {}", run.display()))?;
-    }
+    let trained = match &a.run {
+        Some(run) => Some(
+            Fusion::load(&RunDir::new(run), &dev)
+                .with_context(|| format!("loading the run {}", run.display()))?,
+        ),
+        None => None,
+    };
     let figures = bench_aft(&cfg, steps, reps, &dev)?;
     let stream = if seconds > 0.0 {
         // A simulated drive of the nuScenes rig, written to a scratch folder and streamed.
@@ -274,11 +277,10 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             let f32 = StepWeights::F32;
             // Through the trained run where one is given, else --config's untrained model.
             let latency = |lag, weights, fixed: bool| -> Result<aftvo_nn::bench::Latency> {
-                let Some(run) = &a.run else {
+                let Some(trained) = &trained else {
                     return Ok(stream_latency(&ds, &cfg, w, lag, weights, fixed, &dev)?);
                 };
-                let mut fusion = Fusion::load(&RunDir::new(run), &dev)
-                    .with_context(|| format!("loading the run {}", run.display()))?;
+                let mut fusion = trained.clone();
                 if fusion.host.is_some() {
                     fusion = fusion.with_step_weights(weights)?;
                 }
@@ -377,10 +379,9 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.decoder_step_mb * f.steps as f64 / 1e3
     );
     if let Some((causal, fixed, half, int8, strided)) = &stream {
-        let feedback = match &a.run {
-            Some(run) => RunDir::new(run).config()?.model.feedback,
-            None => cfg.model.feedback,
-        };
+        let feedback = trained
+            .as_ref()
+            .map_or(cfg.model.feedback, |f| f.cfg.model.feedback);
         let one_pass = feedback == aftvo_nn::config::Feedback::None;
         let (fixed_name, half_name, int8_name) = if one_pass {
             (

@@ -95,17 +95,7 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
     ]));
     // bench aft --run streams through the trained run (the tiny model's autoregressive decoder,
     // as a fixed point too); a folder that is not a run is refused by name.
-    let out = ok(&aftvo(&[
-        "bench",
-        "aft",
-        "--config",
-        s(&cfg),
-        "--quick",
-        "--json",
-        "--run",
-        s(&run),
-    ]));
-    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let (out, v) = bench_aft_json(&cfg, &["--run", s(&run)]);
     assert_eq!(v["stream_run"].as_str(), Some(s(&run)), "{out}");
     for mode in ["stream_causal", "stream_causal_fixed_point"] {
         let deciding = v[mode]["deciding"]
@@ -208,6 +198,15 @@ fn fuse_stream(run: &Path, ms: &Path, extra: &[&str]) -> Vec<String> {
         .lines()
         .map(String::from)
         .collect()
+}
+
+/// `aftvo bench aft --config CFG --quick --json` with `extra` flags: its stdout and the JSON.
+fn bench_aft_json(cfg: &Path, extra: &[&str]) -> (String, serde_json::Value) {
+    let mut args = vec!["bench", "aft", "--config", s(cfg), "--quick", "--json"];
+    args.extend_from_slice(extra);
+    let out = ok(&aftvo(&args));
+    let v = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    (out, v)
 }
 
 /// Asserts that the TUM lines `got` have `want`'s stamps and every value within `bound` of
@@ -418,15 +417,7 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
     let cfg = dir.path().join("tiny.toml");
     std::fs::write(&cfg, TINY_AFT).unwrap();
     // The keys bench/aft_torch_reference.py reads, and the streaming figures.
-    let out = ok(&aftvo(&[
-        "bench",
-        "aft",
-        "--config",
-        s(&cfg),
-        "--quick",
-        "--json",
-    ]));
-    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let (out, v) = bench_aft_json(&cfg, &[]);
     for key in [
         "train_windows_per_s",
         "fuse_ms",
