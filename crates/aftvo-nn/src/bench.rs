@@ -104,6 +104,9 @@ pub enum Decoding {
     /// [`Decoding::Host`] with the autoregressive steps decoded as a fixed point
     /// ([`crate::host::HostDecoder::with_fixed_point`], `aftvo fuse --fixed-point`).
     HostFixedPoint,
+    /// [`Decoding::Host`] with the feed-forward's second layers read whole at every step, their
+    /// zero inputs' rows too ([`crate::host::HostDecoder::with_dense_feed_forward`]).
+    HostDense,
     /// [`Decoding::Host`] with half-precision step weights
     /// ([`crate::host::HostDecoder::with_half_step_weights`], `aftvo fuse --half-weights`).
     HostHalf,
@@ -126,15 +129,16 @@ pub fn fuse_window_ms(
     Ok(fuse_window(cfg, feedback, decoding, reps, device)?.0)
 }
 
-/// [`fuse_window_ms`] and the host's fixed-point passes per decoding of the window (`None`
-/// where the host does not decode it as a fixed point).
+/// [`fuse_window_ms`], the host's fixed-point passes per decoding of the window (`None`
+/// where the host does not decode it as a fixed point) and the share of the feed-forward's
+/// second layers' weights its steps read ([`crate::host::HostDecoder::feed_forward_density`]).
 fn fuse_window(
     cfg: &AftConfig,
     feedback: Option<Feedback>,
     decoding: Decoding,
     reps: usize,
     device: &Device,
-) -> Result<(f64, Option<usize>)> {
+) -> Result<(f64, Option<usize>, Option<f64>)> {
     let cfg = with_feedback(cfg, feedback);
     device.seed(1);
     let model = cfg.init(CAMERAS, device);
@@ -150,6 +154,8 @@ fn fuse_window(
         }
         Decoding::HostFixedPoint => crate::host::HostDecoder::for_device(&model, device)?
             .map(|h| h.with_fixed_point(Some(crate::host::FIXED_POINT_TOL))),
+        Decoding::HostDense => crate::host::HostDecoder::for_device(&model, device)?
+            .map(|h| h.with_dense_feed_forward()),
         Decoding::Rerun | Decoding::Cached => None,
     };
     let w = random_windows(&cfg, 1, 5);
@@ -171,7 +177,8 @@ fn fuse_window(
         .as_ref()
         .filter(|h| h.fixed_point().is_some())
         .map(|h| h.fixed_point_passes() / decodings.get().max(1));
-    Ok((ms, passes))
+    let density = host.as_ref().and_then(|h| h.feed_forward_density());
+    Ok((ms, passes, density))
 }
 
 /// Median time (ms) of the host's decoder alone on one window at batch 1 with the
@@ -242,6 +249,29 @@ pub fn decoder_step_mb(cfg: &AftConfig) -> f64 {
     m.decoder_layers as f64 * (6.0 * d * d + 2.0 * d * ff) * 4.0 / 1e6
 }
 
+/// How the host decoder decodes a stream's autoregressive steps ([`stream_latency`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Steps {
+    /// One at a time, as `aftvo fuse` does by default.
+    OneAtATime,
+    /// One at a time, every feed-forward weight read
+    /// ([`crate::host::HostDecoder::with_dense_feed_forward`]).
+    Dense,
+    /// As a fixed point (`aftvo fuse --fixed-point`).
+    FixedPoint,
+}
+
+impl Steps {
+    /// `host` decoding its steps so.
+    pub fn apply(self, host: crate::host::HostDecoder) -> crate::host::HostDecoder {
+        match self {
+            Steps::OneAtATime => host,
+            Steps::Dense => host.with_dense_feed_forward(),
+            Steps::FixedPoint => host.with_fixed_point(Some(crate::host::FIXED_POINT_TOL)),
+        }
+    }
+}
+
 /// Latency of each arriving measurement of a stream, ms.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Latency {
@@ -257,6 +287,9 @@ pub struct Latency {
     pub pushes: usize,
     /// Pushes that decided at least one pose.
     pub deciding: usize,
+    /// The share of the feed-forward's second layers' weights the steps read in this stream
+    /// ([`crate::host::HostDecoder::feed_forward_density`]; absent where none ran on the host).
+    pub feed_forward_density: Option<f64>,
 }
 
 /// Streams the first training sequence of `ds` measurement by measurement through an
@@ -264,15 +297,15 @@ pub struct Latency {
 /// queries at 10 Hz, windows of `window_s`, and times every push. `lag_s`: `Some(0)` is causal
 /// fusion (a window per query as soon as it is covered), `None` windows every half window.
 /// `weights`: what the host decoder's steps read (`aftvo fuse --half-weights`, `--int8-weights`);
-/// `fixed_point`: autoregressive steps as a fixed point (`aftvo fuse --fixed-point`), whose
-/// passes depend on the weights (untrained here).
+/// `steps`: how the autoregressive steps are decoded (as a fixed point, `aftvo fuse
+/// --fixed-point`, its passes depending on the weights: untrained here).
 pub fn stream_latency(
     ds: &Dataset,
     cfg: &AftConfig,
     window_s: f64,
     lag_s: Option<f64>,
     weights: crate::host::StepWeights,
-    fixed_point: bool,
+    steps: Steps,
     device: &Device,
 ) -> Result<Latency> {
     let cameras = CameraSet::of(ds, &[])?;
@@ -281,13 +314,7 @@ pub fn stream_latency(
     let model = cfg.init(n, device);
     let host = crate::host::HostDecoder::for_device(&model, device)?;
     let fusion = Fusion {
-        host: host.map(|h| {
-            let h = h.with_step_weights(weights);
-            match fixed_point {
-                true => h.with_fixed_point(Some(crate::host::FIXED_POINT_TOL)),
-                false => h,
-            }
-        }),
+        host: host.map(|h| steps.apply(h.with_step_weights(weights))),
         model,
         cfg: cfg.clone(),
         cameras,
@@ -321,6 +348,7 @@ pub fn stream_latency_of(
     if let Some(lag) = lag_s {
         fuser = fuser.with_lag(lag);
     }
+    let reads_before = fusion.host.as_ref().map(|h| h.feed_forward_reads());
     let ms: Vec<Measurement> = seq.measurements;
     let mut all = Vec::with_capacity(ms.len());
     let mut deciding = Vec::new();
@@ -335,6 +363,15 @@ pub fn stream_latency_of(
     }
     let pushes = all.len();
     let n_deciding = deciding.len();
+    let feed_forward_density =
+        fusion
+            .host
+            .as_ref()
+            .zip(reads_before)
+            .and_then(|(h, [read0, all0])| {
+                let [read, all] = h.feed_forward_reads();
+                (all > all0).then(|| (read - read0) as f64 / (all - all0) as f64)
+            });
     Ok(Latency {
         p50_ms: percentile(&mut all, 0.5),
         p99_ms: percentile(&mut all, 0.99),
@@ -342,6 +379,7 @@ pub fn stream_latency_of(
         deciding_p50_ms: percentile(&mut deciding, 0.5),
         pushes,
         deciding: n_deciding,
+        feed_forward_density,
     })
 }
 
@@ -397,6 +435,13 @@ pub struct AftBench {
     /// The fixed point's passes in `fuse_autoregressive_host_fixed_point_ms` (absent where burn
     /// decodes).
     pub fixed_point_passes: Option<usize>,
+    /// `fuse_autoregressive_host_ms` with every feed-forward weight read at every step, the
+    /// rows of the ReLU's zero outputs too (as before stop 41), ms.
+    pub fuse_autoregressive_host_dense_ms: f64,
+    /// The share of the feed-forward's second layers' weights the steps of
+    /// `fuse_autoregressive_host_ms` read (absent where burn decodes): the rows of the ReLU's
+    /// nonzero outputs. Untrained weights here.
+    pub feed_forward_density: Option<f64>,
     /// The same with half-precision step weights on the host (`aftvo fuse --half-weights`;
     /// burn's cache on other devices), ms.
     pub fuse_autoregressive_host_half_ms: f64,
@@ -489,6 +534,13 @@ pub fn bench_aft(
     )?;
     let autoregressive =
         |decoding| fuse_window_ms(cfg, Some(Feedback::Outputs), decoding, fuse_reps, device);
+    let steps = fuse_window(
+        cfg,
+        Some(Feedback::Outputs),
+        Decoding::Host,
+        fuse_reps,
+        device,
+    )?;
     let fixed_point = fuse_window(
         cfg,
         Some(Feedback::Outputs),
@@ -510,9 +562,11 @@ pub fn bench_aft(
         fuse_one_pass_ms,
         fuse_one_pass_burn_ms,
         one_pass_host_decoder_ms: host_decoder_ms(cfg, Some(Feedback::None), fuse_reps, device)?,
-        fuse_autoregressive_host_ms: autoregressive(Decoding::Host)?,
+        fuse_autoregressive_host_ms: steps.0,
         fuse_autoregressive_host_fixed_point_ms: fixed_point.0,
         fixed_point_passes: fixed_point.1,
+        fuse_autoregressive_host_dense_ms: autoregressive(Decoding::HostDense)?,
+        feed_forward_density: steps.2,
         fuse_autoregressive_host_half_ms: autoregressive(Decoding::HostHalf)?,
         fuse_autoregressive_host_int8_ms: autoregressive(Decoding::HostInt8)?,
         fuse_autoregressive_cached_ms: autoregressive(Decoding::Cached)?,

@@ -123,7 +123,26 @@ struct HostLinear {
     /// `w_in_out` in panels of 16 outputs ([`panels16`]), read by the products of
     /// [`PANEL_MIN_ROWS`] to [`GEMM_MIN_ROWS`] rows.
     panels: Vec<f32>,
+    /// The weights by input, `[in][out]`, in the step weights' kind, where the products of one
+    /// row skip the rows of its zero inputs ([`HostLinear::apply_sparse`]; the feed-forward's
+    /// second layer, after the ReLU).
+    input_rows: Option<InputRows>,
 }
+
+/// [`HostLinear::input_rows`].
+#[derive(Debug, Clone)]
+enum InputRows {
+    /// The layer's own `w_in_out`.
+    F32,
+    /// `w_in_out` in IEEE half precision (bits).
+    Half(Vec<u16>),
+    /// `w_in_out` as the 8-bit integers of [`Reduced::Int8`] (whose scales are the outputs').
+    Int8(Vec<i8>),
+}
+
+/// [`HostLinear::apply_sparse`] reads the rows of the nonzero inputs only up to this share of
+/// them nonzero (above it, the dense products' packed stream is as fast).
+const SPARSE_MAX_DENSITY: f32 = 0.9;
 
 /// Weights `[inp][out]` rearranged in panels of 16 outputs, `[⌈out / 16⌉][inp][16]`, the last
 /// panel's missing outputs zero: one panel is one sequential stream of `inp × 16` values.
@@ -252,6 +271,7 @@ impl HostLinear {
             inp,
             out,
             reduced: None,
+            input_rows: None,
         })
     }
 
@@ -280,6 +300,7 @@ impl HostLinear {
                     inp,
                     out,
                     reduced: None,
+                    input_rows: None,
                     packed: Packed::F32(Vec::new()),
                     panels: Vec::new(),
                 })
@@ -303,6 +324,7 @@ impl HostLinear {
             inp,
             out,
             reduced: None,
+            input_rows: None,
             packed: Packed::F32(Vec::new()),
         }
     }
@@ -314,10 +336,33 @@ impl HostLinear {
         self.repacked()
     }
 
+    /// The same layer with its weights by input for [`HostLinear::apply_sparse`] (in the kind
+    /// [`HostLinear::make_reduced`] sets later).
+    fn reading_input_rows(mut self) -> HostLinear {
+        self.input_rows = Some(InputRows::F32);
+        self
+    }
+
     /// Keeps a copy of the weights in fewer bits for the products of few rows (none for
-    /// [`StepWeights::F32`]).
+    /// [`StepWeights::F32`]), and of the weights by input where the layer has them.
     fn make_reduced(&mut self, kind: StepWeights) {
         let (inp, out) = (self.inp, self.out);
+        if self.input_rows.is_some() {
+            // `[in][out]` from the rows `[out][in]`, in the kind the dense products read.
+            let by_input = |k: usize| (k % out) * inp + k / out;
+            self.input_rows = Some(match kind {
+                StepWeights::F32 => InputRows::F32,
+                StepWeights::Half => InputRows::Half(
+                    (0..inp * out)
+                        .map(|k| half::f16::from_f32(self.w[by_input(k)]).to_bits())
+                        .collect(),
+                ),
+                StepWeights::Int8 => {
+                    let (q, _) = quantise_rows(&self.w, inp, out);
+                    InputRows::Int8((0..inp * out).map(|k| q[by_input(k)]).collect())
+                }
+            });
+        }
         match kind {
             StepWeights::F32 => {
                 if self.reduced.take().is_some() {
@@ -365,6 +410,7 @@ impl HostLinear {
             inp,
             out: parts.iter().map(|p| p.out).sum(),
             reduced: None,
+            input_rows: None,
             packed: Packed::F32(Vec::new()),
             panels: Vec::new(),
         };
@@ -594,6 +640,83 @@ impl HostLinear {
                 .for_each(gather);
         }
         y
+    }
+
+    /// `y = x W + b` for one row `x` reading only the weight rows of its nonzero inputs
+    /// ([`HostLinear::input_rows`], `[in][out]`: each row one sequential stream of `out`
+    /// values), or `None` where the layer has no such rows or more than
+    /// [`SPARSE_MAX_DENSITY`] of `x` is nonzero. After the ReLU about half of a feed-forward's
+    /// inputs are zero, and its second layer is 1.05 of the 3.67 M weights of a paper-size decoder
+    /// layer that a step reads. The nonzero inputs are split in two halves, each summed in
+    /// order (on `team`'s two threads where it is given, so the sums are the same either way).
+    /// With the outputs, the nonzero inputs' count.
+    fn apply_sparse(&self, x: &[f32], team: Option<&Team>) -> Option<(Vec<f32>, usize)> {
+        let rows = self.input_rows.as_ref()?;
+        if x.len() != self.inp {
+            return None;
+        }
+        let nonzero: Vec<u32> = (0..self.inp as u32)
+            .filter(|&i| x[i as usize] != 0.0)
+            .collect();
+        if nonzero.len() as f32 > SPARSE_MAX_DENSITY * self.inp as f32 {
+            return None;
+        }
+        let out = self.out;
+        let mut acc = vec![0.0f32; 2 * out];
+        let (first, second) = acc.split_at_mut(out);
+        let (mine, theirs) = nonzero.split_at(nonzero.len() / 2);
+        match team {
+            Some(team) => {
+                let there = &Half(second.as_mut_ptr(), out);
+                team.both(|| self.add_input_rows(rows, mine, x, first), &|| {
+                    // SAFETY: `there` is `second`, borrowed mutably for this call only (`Half`).
+                    let second = unsafe { std::slice::from_raw_parts_mut(there.0, there.1) };
+                    self.add_input_rows(rows, theirs, x, second);
+                });
+            }
+            None => {
+                self.add_input_rows(rows, mine, x, first);
+                self.add_input_rows(rows, theirs, x, second);
+            }
+        }
+        let scale = |j: usize| self.reduced.as_ref().map_or(1.0, |r| r.scale(j));
+        let y = (0..out)
+            .map(|j| (first[j] + second[j]) * scale(j) + self.b[j])
+            .collect();
+        Some((y, nonzero.len()))
+    }
+
+    /// `acc[j] += Σ x[i] · W[i][j]` over the inputs `idx` in order, from `rows` (without the
+    /// 8-bit integers' scales).
+    fn add_input_rows(&self, rows: &InputRows, idx: &[u32], x: &[f32], acc: &mut [f32]) {
+        let out = self.out;
+        assert!(acc.len() == out && idx.iter().all(|&i| (i as usize) < self.inp));
+        #[cfg(target_arch = "x86_64")]
+        match rows {
+            // SAFETY (each): the CPU has the kernel's features (checked); the lengths are
+            // checked above and by the kernel.
+            InputRows::F32 if *AVX2_FMA => {
+                return unsafe { input_rows_avx2(&self.w_in_out, out, idx, x, acc) };
+            }
+            InputRows::Half(h) if *AVX2_FMA_F16C => {
+                return unsafe { input_rows_half_avx2(h, out, idx, x, acc) };
+            }
+            InputRows::Int8(q) if *AVX2_FMA => {
+                return unsafe { input_rows_int8_avx2(q, out, idx, x, acc) };
+            }
+            _ => {}
+        }
+        let weight = |k: usize| match rows {
+            InputRows::F32 => self.w_in_out[k],
+            InputRows::Half(h) => half::f16::from_bits(h[k]).to_f32(),
+            InputRows::Int8(q) => q[k] as f32,
+        };
+        for &i in idx {
+            let (i, v) = (i as usize, x[i as usize]);
+            for (j, a) in acc.iter_mut().enumerate() {
+                *a += v * weight(i * out + j);
+            }
+        }
     }
 
     /// [`HostLinear::apply`] as one `gemm` product ([`gemm_product`]): `y` starts as the bias
@@ -984,6 +1107,98 @@ unsafe fn panel_block<const R: usize>(
     }
 }
 
+/// `acc[j] += Σ x[i] · w[i][j]` over the inputs `idx` in order (`w` `[inputs][out]`, `acc`
+/// `out` long): four input rows at a time, each block of eight outputs loaded from `acc`
+/// once for the four (it stays in the L1 cache), the rows read as four sequential streams,
+/// the next four prefetched.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA (and F16C for `u16`); the lengths are checked.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn input_rows<T: Lanes>(w: &[T], out: usize, idx: &[u32], x: &[f32], acc: &mut [f32]) {
+    use std::arch::x86_64::{_mm256_fmadd_ps, _mm256_set1_ps};
+    assert!(acc.len() == out);
+    assert!(
+        idx.iter()
+            .all(|&i| (i as usize) < x.len() && (i as usize + 1) * out <= w.len())
+    );
+    use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+    let blocks = out / 8;
+    let a = acc.as_mut_ptr();
+    let (quads, rest) = idx.as_chunks::<4>();
+    let per_line = (8 / std::mem::size_of::<T>()).max(1);
+    for (g, quad) in quads.iter().enumerate() {
+        let p: [*const T; 4] = std::array::from_fn(|k| w[quad[k] as usize * out..].as_ptr());
+        // The next four rows, a line per line while these are read: without it the kernel read
+        // 27–29 GB/s on two cores, with it 36–38, where the dense products read 35–45 (half of
+        // 2048 rows of 512, 48 MB of weights in turn, stop 41).
+        let next: Option<[*const T; 4]> = quads
+            .get(g + 1)
+            .map(|q| std::array::from_fn(|k| w[q[k] as usize * out..].as_ptr()));
+        let v = quad.map(|i| _mm256_set1_ps(x[i as usize]));
+        for b in 0..blocks {
+            // SAFETY: `8b + 8 ≤ out`: within `acc` and within each of the four rows (checked).
+            unsafe {
+                if let Some(n) = next
+                    && b % per_line == 0
+                {
+                    for r in n {
+                        _mm_prefetch::<_MM_HINT_T0>(r.add(8 * b).cast::<i8>());
+                    }
+                }
+                let mut s = load8(a.add(8 * b));
+                for k in 0..4 {
+                    let wk = T::widen(&*p[k].add(8 * b).cast::<[T; 8]>());
+                    s = _mm256_fmadd_ps(v[k], wk, s);
+                }
+                store8(a.add(8 * b), s);
+            }
+        }
+    }
+    for &i in rest {
+        let p = w[i as usize * out..].as_ptr();
+        let v = _mm256_set1_ps(x[i as usize]);
+        for b in 0..blocks {
+            // SAFETY: as above, for one row.
+            unsafe {
+                let wk = T::widen(&*p.add(8 * b).cast::<[T; 8]>());
+                store8(a.add(8 * b), _mm256_fmadd_ps(v, wk, load8(a.add(8 * b))));
+            }
+        }
+    }
+    for (j, a) in acc.iter_mut().enumerate().skip(8 * blocks) {
+        for &i in idx {
+            *a += x[i as usize] * w[i as usize * out + j].to_f32();
+        }
+    }
+}
+
+/// [`input_rows`] on AVX2 + FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn input_rows_avx2(w: &[f32], out: usize, idx: &[u32], x: &[f32], acc: &mut [f32]) {
+    // SAFETY: this function's features are the kernel's.
+    unsafe { input_rows(w, out, idx, x, acc) }
+}
+
+/// [`input_rows_avx2`] with half-precision weights.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+fn input_rows_half_avx2(w: &[u16], out: usize, idx: &[u32], x: &[f32], acc: &mut [f32]) {
+    // SAFETY: this function's features are the kernel's.
+    unsafe { input_rows(w, out, idx, x, acc) }
+}
+
+/// [`input_rows_avx2`] with 8-bit integer weights (their scales not applied).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn input_rows_int8_avx2(w: &[i8], out: usize, idx: &[u32], x: &[f32], acc: &mut [f32]) {
+    // SAFETY: this function's features are the kernel's.
+    unsafe { input_rows(w, out, idx, x, acc) }
+}
+
 /// [`dot_packed4`] on AVX2 + FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
@@ -1235,6 +1450,12 @@ pub struct HostDecoder {
     /// The fixed point's passes and the steps it left to the decoding a step at a time, so far
     /// over every decoding (shared by clones).
     passes: std::sync::Arc<[std::sync::atomic::AtomicUsize; 2]>,
+    /// Over the feed-forward's second layers' products of one row so far, the inputs whose
+    /// weight rows they read (nonzero, [`HostLinear::apply_sparse`]) and all their inputs
+    /// (shared by clones).
+    feed_forward_reads: std::sync::Arc<[std::sync::atomic::AtomicUsize; 2]>,
+    /// Whether those products read every weight row ([`HostDecoder::with_dense_feed_forward`]).
+    dense_feed_forward: bool,
 }
 
 /// Whether this module computes an encoder layer as burn does.
@@ -1275,7 +1496,7 @@ impl HostDecoder {
                     cross_q: HostLinear::new(&ca.query)?,
                     cross_out: HostLinear::new(&ca.output)?,
                     ff_inner: HostLinear::new(&l.pwff.linear_inner)?,
-                    ff_outer: HostLinear::new(&l.pwff.linear_outer)?,
+                    ff_outer: HostLinear::new(&l.pwff.linear_outer)?.reading_input_rows(),
                     norm_1: HostNorm::new(&l.norm_1)?,
                     norm_2: HostNorm::new(&l.norm_2)?,
                     norm_3: HostNorm::new(&l.norm_3)?,
@@ -1340,6 +1561,8 @@ impl HostDecoder {
             },
             fixed_point: None,
             passes: Default::default(),
+            feed_forward_reads: Default::default(),
+            dense_feed_forward: false,
         }))
     }
 
@@ -1425,6 +1648,28 @@ impl HostDecoder {
     pub fn fixed_point(&self) -> Option<f32> {
         self.fixed_point
             .filter(|_| self.feedback && self.step_weights() == StepWeights::F32)
+    }
+
+    /// The same decoder with the feed-forward's second layers read whole by the products of one
+    /// row, their zero inputs' rows too (as before [`HostLinear::apply_sparse`]): what the
+    /// benchmark compares with.
+    pub fn with_dense_feed_forward(mut self) -> HostDecoder {
+        self.dense_feed_forward = true;
+        self
+    }
+
+    /// [`HostDecoder::feed_forward_density`]'s counts so far: the inputs whose rows were read
+    /// and all the inputs.
+    pub fn feed_forward_reads(&self) -> [usize; 2] {
+        [0, 1].map(|k| self.feed_forward_reads[k].load(std::sync::atomic::Ordering::Relaxed))
+    }
+
+    /// The share of the feed-forward's second layers' weights that their products of one row
+    /// (the steps a step at a time) read so far: only the rows of the ReLU's nonzero outputs
+    /// ([`HostLinear::apply_sparse`]); `None` before any.
+    pub fn feed_forward_density(&self) -> Option<f64> {
+        let [read, all] = self.feed_forward_reads();
+        (all > 0).then(|| read as f64 / all as f64)
     }
 
     /// The fixed point's passes over every decoding so far ([`HostDecoder::with_fixed_point`]).
@@ -1874,7 +2119,21 @@ impl HostDecoder {
             for v in &mut h {
                 *v = v.max(0.0);
             }
-            let f = apply(&layer.ff_outer, &h, rows);
+            // On one row, only the weight rows of the ReLU's nonzero outputs.
+            let sparse = (rows == 1 && !self.dense_feed_forward)
+                .then(|| layer.ff_outer.apply_sparse(&h, team))
+                .flatten();
+            if rows == 1 {
+                use std::sync::atomic::Ordering::Relaxed;
+                let inp = layer.ff_outer.inp;
+                self.feed_forward_reads[1].fetch_add(inp, Relaxed);
+                let read = sparse.as_ref().map_or(inp, |(_, n)| *n);
+                self.feed_forward_reads[0].fetch_add(read, Relaxed);
+            }
+            let f = match sparse {
+                Some((y, _)) => y,
+                None => apply(&layer.ff_outer, &h, rows),
+            };
             layer.norm_3.add_norm(&mut x, &f);
         }
         let mut y = self.output.apply(&x, rows);
@@ -2315,6 +2574,7 @@ mod tests {
             inp,
             out,
             reduced: None,
+            input_rows: None,
             packed: Packed::F32(Vec::new()),
             panels: Vec::new(),
         }
@@ -2664,6 +2924,60 @@ mod tests {
             if *AVX2_FMA {
                 // What apply ran: the panels.
                 assert_eq!(lin.apply_panels(&x, rows), y, "{inp} × {out}, {rows} rows");
+            }
+        }
+    }
+
+    #[test]
+    fn a_sparse_row_reads_the_rows_of_its_nonzero_inputs_as_the_dense_product() {
+        let mut rng = aftvo_core::rng::Rng::new(11);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        // The paper's feed-forward, and shapes with tails of inputs (past four) and outputs
+        // (past eight).
+        for (inp, out) in [(2048, 512), (37, 21), (64, 8), (6, 3)] {
+            let lin = transposed(
+                (0..inp * out).map(|_| rng.normal() as f32).collect(),
+                (0..out).map(|_| rng.normal() as f32).collect(),
+                inp,
+                out,
+            );
+            // ReLU outputs: about half zero (at least two nonzero, at least one zero).
+            let mut x: Vec<f32> = (0..inp).map(|_| (rng.normal() as f32).max(0.0)).collect();
+            (x[0], x[1], x[inp - 1]) = (0.5, 1.5, 0.0);
+            assert!(lin.apply_sparse(&x, None).is_none(), "no input rows");
+            let lin = lin.reading_input_rows();
+            let (y, read) = lin.apply_sparse(&x, None).expect("a sparse row");
+            assert_eq!(read, x.iter().filter(|&&v| v != 0.0).count());
+            agrees_with_double_precision(&lin, &x, 1, &y);
+            // On a team: the same sums.
+            let teamed = pool.install(|| Team::run(|team| lin.apply_sparse(&x, Some(team))));
+            assert_eq!(
+                teamed.map(|t| t.0).as_deref(),
+                Some(&y[..]),
+                "{inp} × {out}"
+            );
+            // Dense inputs take the dense product.
+            let dense: Vec<f32> = (0..inp).map(|_| 1.0 + rng.uniform() as f32).collect();
+            assert!(lin.apply_sparse(&dense, None).is_none());
+            // In fewer bits, the same weights as the dense products of one row read.
+            for kind in [StepWeights::Half, StepWeights::Int8, StepWeights::F32] {
+                let reduced = lin.clone().with_reduced(kind);
+                let (sparse, dense) = (
+                    reduced.apply_sparse(&x, None).expect("a sparse row").0,
+                    reduced.apply(&x, 1),
+                );
+                for (j, (a, b)) in sparse.iter().zip(&dense).enumerate() {
+                    assert!(
+                        (a - b).abs() < 1e-4 * (1.0 + b.abs()),
+                        "{kind:?} out {j}: {a} {b}"
+                    );
+                }
+                if kind != StepWeights::F32 {
+                    assert!(sparse != y, "{kind:?} read the f32 weights");
+                }
             }
         }
     }

@@ -59,14 +59,16 @@ fn compare_windows(
 
 /// [`compare_windows`] with the host decoder made by `tune` and the fed poses' embedding
 /// weights scaled by `feedback`: the largest difference, the largest output, the host's
-/// fixed-point passes and the steps they left to the decoding a step at a time.
+/// fixed-point passes, the steps they left to the decoding a step at a time and the share of the
+/// feed-forward's second weights the steps of one row read ([`HostDecoder::
+/// feed_forward_density`]).
 fn compare_host(
     cfg: &AftConfig,
     seed: u64,
     sizes: &[(usize, usize)],
     feedback: f32,
     tune: &dyn Fn(HostDecoder) -> HostDecoder,
-) -> (f32, f32, usize, usize) {
+) -> (f32, f32, usize, usize, Option<f64>) {
     let device = Device::flex();
     device.seed(seed);
     let mut model = cfg.init(3, &device).with_target_norm(
@@ -105,6 +107,7 @@ fn compare_host(
         scale,
         host.fixed_point_passes(),
         host.fixed_point_steps_left(),
+        host.feed_forward_density(),
     )
 }
 
@@ -155,22 +158,41 @@ fn one_window_steps_on_two_threads_as_burns_cached_decoder() {
     // One window's autoregressive steps run their one-row products on a `Team` of two threads
     // (in a pool of two, whatever the machine): the same poses as burn's, and as the rounding
     // allows with 8-bit step weights. Uneven output counts (d_ff 100, the 6 outputs of the head).
+    // The feed-forward's second layers read only the rows of the ReLU's nonzero outputs (about
+    // half of them, untrained), or, told to, all of them.
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()
         .unwrap();
     for (weights, bound) in [(StepWeights::F32, 1e-5), (StepWeights::Int8, 3e-2)] {
         for c in [cfg(16, 100, 2, 2), cfg(64, 256, 4, 2)] {
-            let (diff, scale) = pool.install(|| compare_windows(&c, 7, weights, &[(37, 11)]));
-            eprintln!(
-                "{weights:?}, d {}: max difference {diff:e}, outputs up to {scale}",
-                c.model.d_model
-            );
-            assert!(scale > 0.05, "outputs all near zero ({scale})");
-            assert!(
-                diff < bound * scale.max(1.0),
-                "{weights:?}: host and burn differ by {diff} (outputs up to {scale})"
-            );
+            for dense in [false, true] {
+                let (diff, scale, _, _, density) = pool.install(|| {
+                    compare_host(&c, 7, &[(37, 11)], 1.0, &|h| {
+                        let h = h.with_step_weights(weights);
+                        if dense {
+                            h.with_dense_feed_forward()
+                        } else {
+                            h
+                        }
+                    })
+                });
+                eprintln!(
+                    "{weights:?}, d {}, dense {dense}: max difference {diff:e}, outputs up to \
+                     {scale}, {density:?} of the feed-forward's second weights read",
+                    c.model.d_model
+                );
+                let density = density.expect("steps of one row");
+                match dense {
+                    true => assert_eq!(density, 1.0),
+                    false => assert!(density > 0.2 && density < 0.9, "{density}"),
+                }
+                assert!(scale > 0.05, "outputs all near zero ({scale})");
+                assert!(
+                    diff < bound * scale.max(1.0),
+                    "{weights:?}: host and burn differ by {diff} (outputs up to {scale})"
+                );
+            }
         }
     }
 }
@@ -205,7 +227,7 @@ fn the_fixed_point_decodes_as_burns_cached_decoder() {
                 (1.0, FIXED_POINT_TOL, 2..=11, true),
                 (1.0, 0.0, 2..=2, true),
             ] {
-                let (diff, scale, passes, stepped) = pool.install(|| {
+                let (diff, scale, passes, stepped, _) = pool.install(|| {
                     compare_host(&c, 5, sizes, feedback, &|h| {
                         // Not the default.
                         assert_eq!(h.fixed_point(), None);
@@ -241,7 +263,7 @@ fn the_fixed_point_decodes_as_burns_cached_decoder() {
     // Without feedback the one pass runs either way.
     let mut one_pass = cfg(32, 200, 4, 2);
     one_pass.model.feedback = Feedback::None;
-    let (diff, scale, passes, _) = compare_host(&one_pass, 5, several, 1.0, &|h| {
+    let (diff, scale, passes, ..) = compare_host(&one_pass, 5, several, 1.0, &|h| {
         let h = h.with_fixed_point(Some(FIXED_POINT_TOL));
         assert_eq!(h.fixed_point(), None, "no feedback: no fixed point");
         h

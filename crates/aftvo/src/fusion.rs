@@ -234,9 +234,20 @@ fn peak_rss_mib() -> Option<f64> {
     Some(kib / 1024.0)
 }
 
+/// The share of the feed-forward's second layers' weights a decoding read, as the bench prints
+/// it (nothing where it did not run on the host).
+fn density_note(density: Option<f64>) -> Option<String> {
+    density.map(|d| {
+        format!(
+            ", reading {:.0} % of the feed-forward's second weights",
+            100.0 * d
+        )
+    })
+}
+
 /// `aftvo bench aft`.
 pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
-    use aftvo_nn::bench::{bench_aft, stream_latency, stream_latency_of};
+    use aftvo_nn::bench::{Steps, bench_aft, stream_latency, stream_latency_of};
     let mut cfg = aftvo_experiment::runs::named_config(&a.config)?;
     if let Some(n) = a.micro_batches {
         cfg.train.micro_batches = n;
@@ -276,26 +287,25 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             let w = cfg.train.window_s;
             let f32 = StepWeights::F32;
             // Through the trained run where one is given, else --config's untrained model.
-            let latency = |lag, weights, fixed: bool| -> Result<aftvo_nn::bench::Latency> {
+            let latency = |lag, weights, steps: Steps| -> Result<aftvo_nn::bench::Latency> {
                 let Some(trained) = &trained else {
-                    return Ok(stream_latency(&ds, &cfg, w, lag, weights, fixed, &dev)?);
+                    return Ok(stream_latency(&ds, &cfg, w, lag, weights, steps, &dev)?);
                 };
                 let mut fusion = trained.clone();
                 if fusion.host.is_some() {
                     fusion = fusion.with_step_weights(weights)?;
                 }
-                if fixed {
-                    fusion = fusion.with_fixed_point(aftvo_nn::host::FIXED_POINT_TOL);
-                }
+                fusion.host = fusion.host.map(|h| steps.apply(h));
                 let w = fusion.cfg.train.window_s;
                 Ok(stream_latency_of(&fusion, &ds, w, lag)?)
             };
-            let causal = latency(Some(0.0), f32, false)?;
-            let fixed = latency(Some(0.0), f32, true)?;
-            let half = latency(Some(0.0), StepWeights::Half, false)?;
-            let int8 = latency(Some(0.0), StepWeights::Int8, false)?;
-            let strided = latency(None, f32, false)?;
-            Ok((causal, fixed, half, int8, strided))
+            let causal = latency(Some(0.0), f32, Steps::OneAtATime)?;
+            let dense = latency(Some(0.0), f32, Steps::Dense)?;
+            let fixed = latency(Some(0.0), f32, Steps::FixedPoint)?;
+            let half = latency(Some(0.0), StepWeights::Half, Steps::OneAtATime)?;
+            let int8 = latency(Some(0.0), StepWeights::Int8, Steps::OneAtATime)?;
+            let strided = latency(None, f32, Steps::OneAtATime)?;
+            Ok((causal, dense, fixed, half, int8, strided))
         })();
         let _ = std::fs::remove_dir_all(&dir);
         Some(result?)
@@ -305,8 +315,9 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
     let peak = peak_rss_mib();
     if a.json {
         let mut v = serde_json::to_value(&figures)?;
-        if let Some((causal, fixed, half, int8, strided)) = &stream {
+        if let Some((causal, dense, fixed, half, int8, strided)) = &stream {
             v["stream_causal"] = serde_json::to_value(causal)?;
+            v["stream_causal_dense_feed_forward"] = serde_json::to_value(dense)?;
             v["stream_causal_fixed_point"] = serde_json::to_value(fixed)?;
             v["stream_causal_half"] = serde_json::to_value(half)?;
             v["stream_causal_int8"] = serde_json::to_value(int8)?;
@@ -334,7 +345,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         1e3 * f.batch_size as f64 / f.train_windows_per_s
     );
     println!(
-        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms as aftvo fuse runs it (on the host on cpu), {:.2} ms in burn; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it ({:.2} ms with --fixed-point{}, {:.2} ms with --half-weights, {:.2} ms with --int8-weights), {:.2} ms with burn's cache, {:.2} ms uncached",
+        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms as aftvo fuse runs it (on the host on cpu), {:.2} ms in burn; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it{} ({:.2} ms reading every feed-forward weight, {:.2} ms with --fixed-point{}, {:.2} ms with --half-weights, {:.2} ms with --int8-weights), {:.2} ms with burn's cache, {:.2} ms uncached",
         f.fuse_reps,
         f.fuse_ms,
         if cfg.model.feedback == aftvo_nn::config::Feedback::None {
@@ -345,6 +356,9 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.fuse_one_pass_ms,
         f.fuse_one_pass_burn_ms,
         f.fuse_autoregressive_host_ms,
+        density_note(f.feed_forward_density).map_or(String::new(), |n| n
+            + " (the rows of the ReLU's nonzero outputs)"),
+        f.fuse_autoregressive_host_dense_ms,
         f.fuse_autoregressive_host_fixed_point_ms,
         match f.fixed_point_passes {
             Some(p) => format!(": {p} passes with these untrained weights"),
@@ -378,7 +392,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.steps,
         f.decoder_step_mb * f.steps as f64 / 1e3
     );
-    if let Some((causal, fixed, half, int8, strided)) = &stream {
+    if let Some((causal, dense, fixed, half, int8, strided)) = &stream {
         let feedback = trained
             .as_ref()
             .map_or(cfg.model.feedback, |f| f.cfg.model.feedback);
@@ -408,14 +422,24 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         }
         for (name, l) in [
             ("causal (a window per query)", causal),
+            (
+                "causal, every feed-forward weight read (the ReLU's zeros' rows too)",
+                dense,
+            ),
             (fixed_name, fixed),
             (half_name, half),
             (int8_name, int8),
             ("windows every half window", strided),
         ] {
             println!(
-                "streaming {seconds} s, {name}: per measurement p50 {:.3} ms, p99 {:.2} ms, max {:.2} ms; {} of {} measurements decided poses (median {:.2} ms)",
-                l.p50_ms, l.p99_ms, l.max_ms, l.deciding, l.pushes, l.deciding_p50_ms
+                "streaming {seconds} s, {name}: per measurement p50 {:.3} ms, p99 {:.2} ms, max {:.2} ms; {} of {} measurements decided poses (median {:.2} ms){}",
+                l.p50_ms,
+                l.p99_ms,
+                l.max_ms,
+                l.deciding,
+                l.pushes,
+                l.deciding_p50_ms,
+                density_note(l.feed_forward_density).unwrap_or_default()
             );
         }
     }

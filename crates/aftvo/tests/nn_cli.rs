@@ -93,16 +93,21 @@ fn train_fuse_stream_and_single_camera_end_to_end() {
         "--out",
         s(&fused),
     ]));
-    // bench aft --run streams through the trained run (the tiny model's autoregressive decoder,
-    // as a fixed point too); a folder that is not a run is refused by name.
+    // bench aft --run streams through the trained run (the tiny model's one-pass decoder, which
+    // --fixed-point leaves as it is); a folder that is not a run is refused by name.
     let (out, v) = bench_aft_json(&cfg, &["--run", s(&run)]);
     assert_eq!(v["stream_run"].as_str(), Some(s(&run)), "{out}");
-    for mode in ["stream_causal", "stream_causal_fixed_point"] {
+    for mode in [
+        "stream_causal",
+        "stream_causal_dense_feed_forward",
+        "stream_causal_fixed_point",
+    ] {
         let deciding = v[mode]["deciding"]
             .as_u64()
             .unwrap_or_else(|| panic!("{mode}: {out}"));
         assert!(deciding > 0, "{mode}: {out}");
     }
+
     let err = fails(&aftvo(&[
         "bench",
         "aft",
@@ -415,7 +420,9 @@ fn single_camera_baseline(dir: &Path, data: &Path, name: &str) {
 fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("tiny.toml");
-    std::fs::write(&cfg, TINY_AFT).unwrap();
+    // The paper's decoder, so that the stream decodes its steps one at a time.
+    let paper_decoder = TINY_AFT.replacen("[model]\n", "[model]\nfeedback = \"outputs\"\n", 1);
+    std::fs::write(&cfg, paper_decoder).unwrap();
     // The keys bench/aft_torch_reference.py reads, and the streaming figures.
     let (out, v) = bench_aft_json(&cfg, &[]);
     for key in [
@@ -426,6 +433,7 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         "one_pass_host_decoder_ms",
         "fuse_autoregressive_host_ms",
         "fuse_autoregressive_host_fixed_point_ms",
+        "fuse_autoregressive_host_dense_ms",
         "fuse_autoregressive_host_half_ms",
         "fuse_autoregressive_host_int8_ms",
         "fuse_autoregressive_cached_ms",
@@ -446,8 +454,20 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         (v["tokens"].as_u64(), v["steps"].as_u64()),
         (Some(138), Some(20))
     );
+    // The autoregressive steps read only the rows of the ReLU's nonzero outputs (about half,
+    // untrained), in the window and in the stream, unless told to read them all.
+    let density = |v: &serde_json::Value| v["feed_forward_density"].as_f64().unwrap_or(f64::NAN);
+    for d in [density(&v), density(&v["stream_causal"])] {
+        assert!(d > 0.0 && d < 1.0, "{d}: {out}");
+    }
+    assert_eq!(
+        density(&v["stream_causal_dense_feed_forward"]),
+        1.0,
+        "{out}"
+    );
     for mode in [
         "stream_causal",
+        "stream_causal_dense_feed_forward",
         "stream_causal_fixed_point",
         "stream_causal_half",
         "stream_causal_int8",
@@ -492,7 +512,10 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
     );
     let text = ok(&aftvo(&["bench", "aft", "--config", s(&cfg), "--quick"]));
     assert!(
-        text.contains("windows/s") && text.contains("p99") && text.contains("encoding one window"),
+        text.contains("windows/s")
+            && text.contains("p99")
+            && text.contains("encoding one window")
+            && text.contains("% of the feed-forward's second weights"),
         "{text}"
     );
     let err = fails(&aftvo(&[
