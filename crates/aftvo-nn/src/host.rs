@@ -2102,14 +2102,14 @@ impl HostDecoder {
                 }
                 for i in 0..r {
                     let at = (w * r + i) * d;
-                    attend(
-                        &q[at..at + d],
-                        &mem.keys,
-                        &mem.values,
-                        heads,
-                        scale,
-                        &mut ctx[at..at + d],
-                    );
+                    let (q, ctx) = (&q[at..at + d], &mut ctx[at..at + d]);
+                    match team {
+                        // Half of the heads on each thread, where there are two.
+                        Some(team) if heads >= 2 => {
+                            attend_team(q, &mem.keys, &mem.values, heads, scale, ctx, team)
+                        }
+                        _ => attend(q, &mem.keys, &mem.values, heads, scale, ctx),
+                    }
                 }
             }
             let o = apply(&layer.cross_out, &ctx, rows);
@@ -2419,17 +2419,57 @@ fn attend_rows(
 /// Scaled dot-product attention of one query row over `keys`/`values` (`[len][d]`), head by
 /// head, into `ctx` (`d`).
 fn attend(q: &[f32], keys: &[f32], values: &[f32], heads: usize, scale: f32, ctx: &mut [f32]) {
+    attend_heads(q, keys, values, (heads, 0..heads), scale, ctx);
+}
+
+/// [`attend`] on `team`'s two threads, half of the heads each: a step's cross-attention over a
+/// window's memory (138 keys and values per layer at paper size, evicted from the cache by the
+/// weights each step reads) had run on one thread while the other spun; the paper-size decoder
+/// alone 45.4 → 42.5 ms (medians of 40 alternated decodings, untrained, stop 41).
+fn attend_team(
+    q: &[f32],
+    keys: &[f32],
+    values: &[f32],
+    heads: usize,
+    scale: f32,
+    ctx: &mut [f32],
+    team: &Team,
+) {
+    let (half, dk) = (heads / 2, q.len() / heads);
+    let (first, second) = ctx.split_at_mut(half * dk);
+    let there = &Half(second.as_mut_ptr(), second.len());
+    team.both(
+        || attend_heads(q, keys, values, (heads, 0..half), scale, first),
+        &|| {
+            // SAFETY: `there` is `second`, borrowed mutably for this call only (`Half`).
+            let second = unsafe { std::slice::from_raw_parts_mut(there.0, there.1) };
+            attend_heads(q, keys, values, (heads, half..heads), scale, second);
+        },
+    );
+}
+
+/// [`attend`] of the heads `range` of `heads` only, into `ctx` (their `range.len() · d / heads`
+/// values).
+fn attend_heads(
+    q: &[f32],
+    keys: &[f32],
+    values: &[f32],
+    (heads, range): (usize, std::ops::Range<usize>),
+    scale: f32,
+    ctx: &mut [f32],
+) {
     let d = q.len();
     let dk = d / heads;
     let len = keys.len() / d;
     let mut w = vec![0.0f32; len];
-    for h in 0..heads {
+    let first = range.start;
+    for h in range {
         let qh = &q[h * dk..(h + 1) * dk];
         for (t, s) in w.iter_mut().enumerate() {
             *s = dot(qh, &keys[t * d + h * dk..t * d + (h + 1) * dk]) * scale;
         }
         softmax_rows(&mut w, len);
-        let c = &mut ctx[h * dk..(h + 1) * dk];
+        let c = &mut ctx[(h - first) * dk..(h - first + 1) * dk];
         c.fill(0.0);
         for (t, &p) in w.iter().enumerate() {
             for (a, v) in c
@@ -2978,6 +3018,41 @@ mod tests {
                 if kind != StepWeights::F32 {
                     assert!(sparse != y, "{kind:?} read the f32 weights");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn attention_on_a_team_is_the_attention_head_by_head() {
+        let mut rng = aftvo_core::rng::Rng::new(12);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for (d, heads, len) in [(512, 4, 138), (12, 3, 7), (8, 2, 1)] {
+            let mut normal =
+                |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal() as f32).collect() };
+            let (q, keys, values) = (normal(d), normal(len * d), normal(len * d));
+            let mut alone = vec![0.0f32; d];
+            attend(&q, &keys, &values, heads, 0.3, &mut alone);
+            let teamed = pool.install(|| {
+                Team::run(|team| {
+                    let mut ctx = vec![f32::NAN; d];
+                    attend_team(&q, &keys, &values, heads, 0.3, &mut ctx, team);
+                    ctx
+                })
+            });
+            assert_eq!(teamed, alone, "d {d}, {heads} heads");
+            // Each head's context is a convex combination of its values.
+            let dk = d / heads;
+            for (j, c) in alone.iter().enumerate() {
+                let column = (0..len).map(|t| values[t * d + j]);
+                let (lo, hi) = column.fold((f32::MAX, f32::MIN), |(a, b), v| (a.min(v), b.max(v)));
+                assert!(
+                    *c >= lo - 1e-5 && *c <= hi + 1e-5,
+                    "head {} output {j}",
+                    j / dk
+                );
             }
         }
     }
