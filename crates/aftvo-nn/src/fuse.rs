@@ -186,10 +186,28 @@ impl Fusion {
     /// The relative poses of every window of `b` (6 per step), decoded on the host where it
     /// runs the model's decoder, else by burn with its cache.
     fn decode_batch(&self, b: &crate::batch::Batch) -> crate::Result<Vec<f32>> {
+        self.decode_batch_guessed(b, None)
+    }
+
+    /// [`Fusion::decode_batch`] with a guess of the steps' poses (`[B][U][6]`, not a number
+    /// where there is none), which the host's fixed point starts from
+    /// ([`crate::host::HostDecoder::decode_guessed`]); elsewhere it is not read.
+    fn decode_batch_guessed(
+        &self,
+        b: &crate::batch::Batch,
+        guess: Option<&[f32]>,
+    ) -> crate::Result<Vec<f32>> {
         match &self.host {
-            Some(host) => Ok(host.decode(&self.model, b)?),
+            Some(host) => Ok(host.decode_guessed(&self.model, b, guess)?),
             None => Ok(crate::reference::floats(self.model.decode(b, true))?),
         }
+    }
+
+    /// Whether the host decodes the steps as a fixed point (which a guess of the poses helps).
+    fn guesses(&self) -> bool {
+        self.host
+            .as_ref()
+            .is_some_and(|h| h.fixed_point().is_some())
     }
 
     /// Loads the best checkpoint of a run.
@@ -569,6 +587,10 @@ pub struct StreamFuser<'a> {
     /// The first measurement's `t` (before it, a window may be empty: nothing has arrived).
     first_t_us: Option<i64>,
     pushes: usize,
+    /// The last window's relative pose of each step, by the time of the query it ends at: the
+    /// next window's guess of the same steps where the steps are decoded as a fixed point
+    /// ([`Fusion::decode_batch_guessed`]).
+    last_steps: std::collections::BTreeMap<i64, [f32; 6]>,
 }
 
 impl<'a> StreamFuser<'a> {
@@ -601,6 +623,7 @@ impl<'a> StreamFuser<'a> {
             },
             first_t_us: None,
             pushes: 0,
+            last_steps: Default::default(),
         })
     }
 
@@ -828,10 +851,27 @@ impl<'a> StreamFuser<'a> {
                 f.cameras.cameras.len(),
                 &f.device,
             );
-            f.decode_batch(&b)?
+            // The previous window's poses of the same steps (by the query each ends at), not
+            // a number for the new ones.
+            let guess: Option<Vec<f32>> = f.guesses().then(|| {
+                queries[1..]
+                    .iter()
+                    .flat_map(|t| self.last_steps.get(t).copied().unwrap_or([f32::NAN; 6]))
+                    .collect()
+            });
+            let rel: Vec<[f32; 6]> = f
+                .decode_batch_guessed(&b, guess.as_deref())?
                 .chunks(6)
                 .map(|c| std::array::from_fn(|k| c[k]))
-                .collect()
+                .collect();
+            if f.guesses() {
+                self.last_steps = queries[1..]
+                    .iter()
+                    .copied()
+                    .zip(rel.iter().copied())
+                    .collect();
+            }
+            rel
         };
         if let Some(s) = rel.iter().position(|r| r.iter().any(|x| !x.is_finite())) {
             return Err(aftvo_core::Error::NonFinite {

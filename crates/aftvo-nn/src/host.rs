@@ -1718,6 +1718,22 @@ impl HostDecoder {
         self.decode_memory(&self.memory(model, batch)?, batch)
     }
 
+    /// [`HostDecoder::decode`] with a guess of every step's pose (`guess`, `[B][U][6]`, not a
+    /// number where there is none): where the steps are decoded as a fixed point
+    /// ([`HostDecoder::with_fixed_point`]), its first pass feeds each step the guess for the
+    /// step before it where there is one, instead of that step's prior. A stream's previous
+    /// window decoded most of the same steps (`StreamFuser` guesses with them). The poses do
+    /// not depend on the guess beyond the tolerance (a step is decided only once its fed pose
+    /// agrees with its predecessor's decoded one); the passes do.
+    pub fn decode_guessed(
+        &self,
+        model: &Aft,
+        batch: &Batch,
+        guess: Option<&[f32]>,
+    ) -> Result<Vec<f32>> {
+        self.decode_memory_guessed(&self.memory(model, batch)?, batch, guess)
+    }
+
     /// Per decoder layer and window, the memory's keys and values for the cross-attention:
     /// every layer's projections of every window's tokens in one product.
     fn memory_keys_values(&self, memory: &Memory) -> Vec<Vec<KeysValues>> {
@@ -1766,6 +1782,17 @@ impl HostDecoder {
     /// The second half of [`HostDecoder::decode`]: the decoding of `batch` attending to its
     /// windows' `memory` ([`HostDecoder::memory`] of the same batch).
     pub fn decode_memory(&self, memory: &Memory, batch: &Batch) -> Result<Vec<f32>> {
+        self.decode_memory_guessed(memory, batch, None)
+    }
+
+    /// [`HostDecoder::decode_memory`] with a guess of the steps' poses
+    /// ([`HostDecoder::decode_guessed`]).
+    pub fn decode_memory_guessed(
+        &self,
+        memory: &Memory,
+        batch: &Batch,
+        guess: Option<&[f32]>,
+    ) -> Result<Vec<f32>> {
         let b = memory.spans.len();
         let [_, u] = batch.query_pos.dims();
         let reassociate = self.reassociates(memory, u);
@@ -1801,7 +1828,8 @@ impl HostDecoder {
             return Ok(self.run(x, u, &mut state, &inputs, 0..u, None));
         }
         if let Some(tol) = self.fixed_point() {
-            return self.fixed_point_steps(&mut state, &inputs, b, tol);
+            let guess = guess.filter(|g| g.len() == b * u * 6);
+            return self.fixed_point_steps(&mut state, &inputs, b, tol, guess);
         }
         let mut out = vec![0.0f32; b * u * 6];
         self.steps_one_at_a_time(&mut state, &inputs, b, 0, &mut out)?;
@@ -1866,16 +1894,22 @@ impl HostDecoder {
         inputs: &Inputs,
         b: usize,
         tol: f32,
+        guess: Option<&[f32]>,
     ) -> Result<Vec<f32>> {
         let u = inputs.u;
         let d = self.d;
         // The poses fed to every step, `[B][U][6]`: the start token (zeros) at the first step,
-        // at the others the prior of the step before (the measurements' inverse-variance
-        // fusion, which every window carries whether the model reads it or not).
+        // at the others the guess for the step before where there is one (a finite pose),
+        // else its prior (the measurements' inverse-variance fusion, which every window
+        // carries whether the model reads it or not).
         let mut fed = vec![0.0f32; b * u * 6];
         for w in 0..b {
             for s in 1..u {
-                let p = &inputs.prior[(w * u + s - 1) * 12..(w * u + s - 1) * 12 + 6];
+                let at = (w * u + s - 1) * 6;
+                let p = match guess.map(|g| &g[at..at + 6]) {
+                    Some(g) if g.iter().all(|v| v.is_finite()) => g,
+                    _ => &inputs.prior[(w * u + s - 1) * 12..(w * u + s - 1) * 12 + 6],
+                };
                 fed[(w * u + s) * 6..(w * u + s + 1) * 6].copy_from_slice(p);
             }
         }

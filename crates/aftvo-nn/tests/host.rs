@@ -275,6 +275,75 @@ fn the_fixed_point_decodes_as_burns_cached_decoder() {
 }
 
 #[test]
+fn a_guess_of_the_poses_starts_the_fixed_point_without_moving_them() {
+    let _guard = lock();
+    // A stream guesses a window's steps with the previous window's poses of the same steps
+    // (`StreamFuser`). Guessed exactly, the first pass decides every step; guessed wrong, or
+    // not at all (not a number), the passes find the same poses as burn's.
+    let c = cfg(32, 64, 4, 2);
+    let device = Device::flex();
+    device.seed(5);
+    let mut model = c.init(3, &device).with_target_norm(
+        &[0.5, 0.0, 0.1, 0.0, 0.01, 0.02],
+        &[0.3, 0.05, 0.1, 0.01, 0.02, 0.04],
+    );
+    // The fed poses weigh little: the fixed point converges without falling back.
+    model.target_embed.weight = model.target_embed.weight.map(|w| w * 0.01);
+    let mut rng = aftvo_core::rng::Rng::new(5);
+    let windows: Vec<_> = [(40, 12), (23, 7), (31, 12)]
+        .iter()
+        .map(|&size| random_window(c.feature_dim(), size, (25_000, 5_000.0), 3, &mut rng))
+        .collect();
+    let b = batch(&windows, &c, 3, &device);
+    let burn: Vec<f32> = model.decode(&b, true).into_data().try_to_vec().unwrap();
+    let fresh = || {
+        HostDecoder::new(&model)
+            .unwrap()
+            .expect("on the host")
+            .with_fixed_point(Some(FIXED_POINT_TOL))
+    };
+    let unguessed = fresh();
+    let first = unguessed.decode(&model, &b).unwrap();
+    let wrong: Vec<f32> = first.iter().map(|v| v + 0.5).collect();
+    let none = vec![f32::NAN; first.len()];
+    let short = vec![0.0f32; 6];
+    for (name, guess, passes) in [
+        ("exact", &first, 1..=1),
+        ("wrong", &wrong, 2..=6),
+        (
+            "none",
+            &none,
+            unguessed.fixed_point_passes()..=unguessed.fixed_point_passes(),
+        ),
+        (
+            "of another shape (not read)",
+            &short,
+            unguessed.fixed_point_passes()..=unguessed.fixed_point_passes(),
+        ),
+    ] {
+        let host = fresh();
+        let ours = host.decode_guessed(&model, &b, Some(guess)).unwrap();
+        let diff = burn
+            .iter()
+            .zip(&ours)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        let scale = burn.iter().map(|a| a.abs()).fold(0.0f32, f32::max);
+        eprintln!(
+            "guess {name}: {} passes, max difference {diff:e}, outputs up to {scale}",
+            host.fixed_point_passes()
+        );
+        assert!(diff < 1e-5 * scale.max(1.0), "{name}: {diff} from burn's");
+        assert!(
+            passes.contains(&host.fixed_point_passes()),
+            "{name}: {} passes",
+            host.fixed_point_passes()
+        );
+        assert_eq!(host.fixed_point_steps_left(), 0, "{name}");
+    }
+}
+
+#[test]
 fn the_host_encodes_as_burn() {
     let _guard = lock();
     let device = Device::flex();
