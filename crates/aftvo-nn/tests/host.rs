@@ -96,12 +96,7 @@ fn compare_host(
     let host = tune(host);
     let ours = host.decode(&model, &b).unwrap();
     assert_eq!(ours.len(), burn.len());
-    let diff = burn
-        .iter()
-        .zip(&ours)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
-    let scale = burn.iter().map(|a| a.abs()).fold(0.0f32, f32::max);
+    let (diff, scale) = difference(&burn, &ours);
     (
         diff,
         scale,
@@ -109,6 +104,17 @@ fn compare_host(
         host.fixed_point_steps_left(),
         host.feed_forward_density(),
     )
+}
+
+/// The largest difference of `ours` from burn's outputs, and burn's largest output.
+fn difference(burn: &[f32], ours: &[f32]) -> (f32, f32) {
+    assert_eq!(ours.len(), burn.len());
+    let diff = burn
+        .iter()
+        .zip(ours)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    (diff, burn.iter().map(|a| a.abs()).fold(0.0f32, f32::max))
 }
 
 #[test]
@@ -323,12 +329,7 @@ fn a_guess_of_the_poses_starts_the_fixed_point_without_moving_them() {
     ] {
         let host = fresh();
         let ours = host.decode_guessed(&model, &b, Some(guess)).unwrap();
-        let diff = burn
-            .iter()
-            .zip(&ours)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0f32, f32::max);
-        let scale = burn.iter().map(|a| a.abs()).fold(0.0f32, f32::max);
+        let (diff, scale) = difference(&burn, &ours);
         eprintln!(
             "guess {name}: {} passes, max difference {diff:e}, outputs up to {scale}",
             host.fixed_point_passes()
