@@ -1018,9 +1018,10 @@ pub struct FuseArgs {
     /// with a small model). How many passes that takes depends on the model: a paper-size model
     /// after two epochs took 2.6 per window of 20 steps (0.6× the time of `aftvo fuse`), a
     /// trained small model 8–14 (slower than its steps one at a time). It falls back to the
-    /// steps one at a time where its passes converge too slowly. With --lag or --stream each
-    /// window's passes start from the previous window's poses of the same steps (the paper-size
-    /// model: 1.6 passes per causal window instead of 2.7). Measure yours: it prints its
+    /// steps one at a time where its passes converge too slowly. Each window's passes start
+    /// from the previous window's poses of the steps they share (a causal window, --lag 0,
+    /// shares all but its last: the paper-size model took 1.6 passes per causal window instead
+    /// of 2.7). Measure yours: it prints its
     /// passes at the end (docs/performance.md). A decoder without feedback, or with
     /// --half-weights or --int8-weights, is unchanged. A looser TOL can take fewer passes and
     /// moves the poses more (1e-3 moved a small model's 20 s test trajectories by up to 4 cm,
