@@ -532,22 +532,11 @@ pub fn bench_aft(
         fuse_reps,
         device,
     )?;
-    let autoregressive =
-        |decoding| fuse_window_ms(cfg, Some(Feedback::Outputs), decoding, fuse_reps, device);
-    let steps = fuse_window(
-        cfg,
-        Some(Feedback::Outputs),
-        Decoding::Host,
-        fuse_reps,
-        device,
-    )?;
-    let fixed_point = fuse_window(
-        cfg,
-        Some(Feedback::Outputs),
-        Decoding::HostFixedPoint,
-        fuse_reps,
-        device,
-    )?;
+    let autoregressive_window =
+        |decoding| fuse_window(cfg, Some(Feedback::Outputs), decoding, fuse_reps, device);
+    let autoregressive = |decoding| autoregressive_window(decoding).map(|w| w.0);
+    let steps = autoregressive_window(Decoding::Host)?;
+    let fixed_point = autoregressive_window(Decoding::HostFixedPoint)?;
     Ok(AftBench {
         d_model: m.d_model,
         layers: [m.encoder_layers, m.decoder_layers],

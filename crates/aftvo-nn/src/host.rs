@@ -248,16 +248,19 @@ fn pack4<T: Copy>(rows: &[T], inp: usize, out: usize) -> Vec<T> {
     p
 }
 
+/// `m` (`[rows][cols]`, row-major) transposed: `[cols][rows]`.
+fn transpose<T: Copy>(m: &[T], rows: usize, cols: usize) -> Vec<T> {
+    debug_assert_eq!(m.len(), rows * cols);
+    (0..rows * cols)
+        .map(|k| m[(k % rows) * cols + k / rows])
+        .collect()
+}
+
 impl HostLinear {
     fn new(l: &Linear) -> Result<HostLinear> {
         let [inp, out] = l.weight.val().dims();
         let w = floats(l.weight.val())?;
-        let mut wt = vec![0.0f32; inp * out];
-        for i in 0..inp {
-            for j in 0..out {
-                wt[j * inp + i] = w[i * out + j];
-            }
-        }
+        let wt = transpose(&w, inp, out);
         let b = match &l.bias {
             Some(b) => floats(b.val())?,
             None => vec![0.0; out],
@@ -347,22 +350,6 @@ impl HostLinear {
     /// [`StepWeights::F32`]), and of the weights by input where the layer has them.
     fn make_reduced(&mut self, kind: StepWeights) {
         let (inp, out) = (self.inp, self.out);
-        if self.input_rows.is_some() {
-            // `[in][out]` from the rows `[out][in]`, in the kind the dense products read.
-            let by_input = |k: usize| (k % out) * inp + k / out;
-            self.input_rows = Some(match kind {
-                StepWeights::F32 => InputRows::F32,
-                StepWeights::Half => InputRows::Half(
-                    (0..inp * out)
-                        .map(|k| half::f16::from_f32(self.w[by_input(k)]).to_bits())
-                        .collect(),
-                ),
-                StepWeights::Int8 => {
-                    let (q, _) = quantise_rows(&self.w, inp, out);
-                    InputRows::Int8((0..inp * out).map(|k| q[by_input(k)]).collect())
-                }
-            });
-        }
         match kind {
             StepWeights::F32 => {
                 if self.reduced.take().is_some() {
@@ -383,6 +370,14 @@ impl HostLinear {
                 self.packed = Packed::Int8(pack4(&q, inp, out));
                 self.reduced = Some(Reduced::Int8 { q, scale });
             }
+        }
+        if self.input_rows.is_some() {
+            // `[in][out]` from the rows `[out][in]` the dense products read.
+            self.input_rows = Some(match &self.reduced {
+                None => InputRows::F32,
+                Some(Reduced::Half(h)) => InputRows::Half(transpose(h, out, inp)),
+                Some(Reduced::Int8 { q, .. }) => InputRows::Int8(transpose(q, out, inp)),
+            });
         }
     }
 
@@ -1118,13 +1113,12 @@ unsafe fn panel_block<const R: usize>(
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn input_rows<T: Lanes>(w: &[T], out: usize, idx: &[u32], x: &[f32], acc: &mut [f32]) {
-    use std::arch::x86_64::{_mm256_fmadd_ps, _mm256_set1_ps};
+    use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch, _mm256_fmadd_ps, _mm256_set1_ps};
     assert!(acc.len() == out);
     assert!(
         idx.iter()
             .all(|&i| (i as usize) < x.len() && (i as usize + 1) * out <= w.len())
     );
-    use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
     let blocks = out / 8;
     let a = acc.as_mut_ptr();
     let (quads, rest) = idx.as_chunks::<4>();
@@ -1787,7 +1781,7 @@ impl HostDecoder {
 
     /// [`HostDecoder::decode_memory`] with a guess of the steps' poses
     /// ([`HostDecoder::decode_guessed`]).
-    pub fn decode_memory_guessed(
+    fn decode_memory_guessed(
         &self,
         memory: &Memory,
         batch: &Batch,
@@ -2638,9 +2632,7 @@ mod tests {
 
     /// A layer from its transposed weights `[out][in]`.
     fn transposed(w: Vec<f32>, b: Vec<f32>, inp: usize, out: usize) -> HostLinear {
-        let w_in_out = (0..inp * out)
-            .map(|k| w[(k % out) * inp + k / out])
-            .collect();
+        let w_in_out = transpose(&w, out, inp);
         HostLinear {
             w,
             w_in_out,
