@@ -492,21 +492,36 @@ impl HostLinear {
         let inp = self.inp;
         let j0 = c * per;
         let count = chunk.len() / rows;
-        let mut g = 0;
-        while g < count {
-            let k = if g + 4 <= count { 4 } else { 1 };
-            for r in 0..rows {
-                let xr = &x[r * inp..(r + 1) * inp];
-                if k == 4 {
-                    let v = self.dots4(j0 + g, xr);
-                    for (q, v) in v.into_iter().enumerate() {
-                        chunk[(g + q) * rows + r] = v;
-                    }
-                } else {
-                    chunk[g * rows + r] = self.dot1(j0 + g, xr);
-                }
+        // The groups of four outputs in sets of one from each of the chunk's `S` parts, so that
+        // `S` streams of weights far apart are read side by side ([`HostLinear::dots4n`]);
+        // then the groups left over and the outputs past the last group.
+        let groups = count / 4;
+        let mut put = |g: usize, r: usize, v: [f32; 4]| {
+            for (q, v) in v.into_iter().enumerate() {
+                chunk[(g + q) * rows + r] = v;
             }
-            g += k;
+        };
+        // More streams where the weights are wider: the decoder's steps through a paper-size
+        // model trained two epochs (the decoder alone, medians of 15, three runs, stop 42) in f32
+        // 41.5–49.2 ms with one stream a thread, 37.5–44.5 with two, 37.5–44.8 with three,
+        // 35.4–42.9 with four; in half precision 30.7–32.4, 28.7–31.4, 26.7–29.2 and 28.0–30.6;
+        // in 8-bit integers 18.0–22.1, 18.2–21.9, 18.1–22.0 and 20.0–24.4 (their widening needs
+        // registers that four groups' accumulators take).
+        let done = match self.packed {
+            Packed::F32(_) => self.fill_groups::<4>(j0, groups, x, rows, &mut put),
+            Packed::Half(_) => self.fill_groups::<3>(j0, groups, x, rows, &mut put),
+            Packed::Int8(_) => self.fill_groups::<2>(j0, groups, x, rows, &mut put),
+        };
+        for gi in done..groups {
+            let g = 4 * gi;
+            for r in 0..rows {
+                put(g, r, self.dots4(j0 + g, &x[r * inp..(r + 1) * inp]));
+            }
+        }
+        for g in 4 * groups..count {
+            for r in 0..rows {
+                chunk[g * rows + r] = self.dot1(j0 + g, &x[r * inp..(r + 1) * inp]);
+            }
         }
         for (q, out) in chunk.chunks_exact_mut(rows).enumerate() {
             for o in out.iter_mut() {
@@ -519,49 +534,85 @@ impl HostLinear {
     /// (one input row), from [`HostLinear::packed`].
     #[inline]
     fn dots4(&self, j: usize, x: &[f32]) -> [f32; 4] {
-        debug_assert!(j.is_multiple_of(4) && j + 4 <= self.out);
+        self.dots4n([j], x)[0]
+    }
+
+    /// Groups `0..S · (groups / S)` of the outputs from `j0` in sets of `S`, one from each
+    /// `S`-th of them ([`HostLinear::dots4n`]), into `put(g, row, values)`; the groups done.
+    fn fill_groups<const S: usize>(
+        &self,
+        j0: usize,
+        groups: usize,
+        x: &[f32],
+        rows: usize,
+        put: &mut impl FnMut(usize, usize, [f32; 4]),
+    ) -> usize {
+        let inp = self.inp;
+        let sets = groups / S;
+        for i in 0..sets {
+            let gs: [usize; S] = std::array::from_fn(|k| 4 * (i + k * sets));
+            for r in 0..rows {
+                let v = self.dots4n(gs.map(|g| j0 + g), &x[r * inp..(r + 1) * inp]);
+                for (g, v) in gs.into_iter().zip(v) {
+                    put(g, r, v);
+                }
+            }
+        }
+        S * sets
+    }
+
+    /// [`HostLinear::dots4`] of `N` groups of four rows at once (`js`, multiples of four): their
+    /// packed weights read as `N` streams side by side ([`dot_packed4`]), each group's products
+    /// the same as alone.
+    #[inline]
+    fn dots4n<const N: usize>(&self, js: [usize; N], x: &[f32]) -> [[f32; 4]; N] {
+        debug_assert!(js.iter().all(|&j| j.is_multiple_of(4) && j + 4 <= self.out));
         let n = self.inp;
         let blocks = n / 16;
-        let group = (j / 4) * blocks * 64..(j / 4 + 1) * blocks * 64;
+        let group = |j: usize| (j / 4) * blocks * 64..(j / 4 + 1) * blocks * 64;
         // The rows' scales (1 but for 8-bit integers, exact: `v · 1.0 = v`).
-        let scale = |q: usize| self.reduced.as_ref().map_or(1.0, |r| r.scale(j + q));
+        let scale = |j: usize| self.reduced.as_ref().map_or(1.0, |r| r.scale(j));
         // The inputs past the last full block, from the rows (without the rows' scales).
-        let tail = |q: usize| -> f32 {
-            let row = (j + q) * n;
+        let tail = |j: usize| -> f32 {
+            let row = j * n;
             match &self.reduced {
                 Some(r) => (blocks * 16..n).map(|k| r.unscaled(row + k) * x[k]).sum(),
                 None => (blocks * 16..n).map(|k| self.w[row + k] * x[k]).sum(),
             }
         };
+        let finish = |v: [[f32; 4]; N]| -> [[f32; 4]; N] {
+            std::array::from_fn(|g| {
+                std::array::from_fn(|q| (v[g][q] + tail(js[g] + q)) * scale(js[g] + q))
+            })
+        };
+        let xb = &x[..blocks * 16];
         match &self.packed {
             Packed::Half(p) => {
                 #[cfg(target_arch = "x86_64")]
                 if *AVX2_FMA_F16C {
                     // SAFETY: the CPU has AVX2, FMA and F16C (checked above).
-                    let v = unsafe { dot_packed4_half_avx2(&p[group], &x[..blocks * 16]) };
-                    return std::array::from_fn(|q| (v[q] + tail(q)) * scale(q));
+                    let v = unsafe { dot_packed4_half_avx2(js.map(|j| &p[group(j)]), xb) };
+                    return finish(v);
                 }
-                self.dots4_portable(j, x)
             }
             Packed::Int8(p) => {
                 #[cfg(target_arch = "x86_64")]
                 if *AVX2_FMA {
                     // SAFETY: the CPU has AVX2 and FMA (checked above).
-                    let v = unsafe { dot_packed4_int8_avx2(&p[group], &x[..blocks * 16]) };
-                    return std::array::from_fn(|q| (v[q] + tail(q)) * scale(q));
+                    let v = unsafe { dot_packed4_int8_avx2(js.map(|j| &p[group(j)]), xb) };
+                    return finish(v);
                 }
-                self.dots4_portable(j, x)
             }
             Packed::F32(p) => {
                 #[cfg(target_arch = "x86_64")]
                 if *AVX2_FMA {
                     // SAFETY: the CPU has AVX2 and FMA (checked above).
-                    let v = unsafe { dot_packed4_avx2(&p[group], &x[..blocks * 16]) };
-                    return std::array::from_fn(|q| (v[q] + tail(q)) * scale(q));
+                    let v = unsafe { dot_packed4_avx2(js.map(|j| &p[group(j)]), xb) };
+                    return finish(v);
                 }
-                self.dots4_portable(j, x)
             }
         }
+        js.map(|j| self.dots4_portable(j, x))
     }
 
     /// [`HostLinear::dots4`] on a CPU without the vector instructions: row by row.
@@ -975,31 +1026,39 @@ fn dot_half_avx2(w: &[u16], x: &[f32]) -> f32 {
     unsafe { dot_lanes(w, x) }
 }
 
-/// The dot products of a group of four weight rows packed by [`pack4`] (`p`, `x.len() / 16`
-/// blocks of 64) with `x` (a multiple of 16 long): one sequential stream, each load of `x`
-/// feeding four products, eight accumulators.
+/// The dot products of `N` groups of four weight rows packed by [`pack4`] (each of `ps`,
+/// `x.len() / 16` blocks of 64) with `x` (a multiple of 16 long): one sequential stream per
+/// group, read side by side, each load of `x` feeding four products of each group, eight
+/// accumulators per group. Each group's sums are the same whatever `N` (the same operations in
+/// the same order); two streams read memory faster than one: on this project's two cores a
+/// 50 MB buffer summed as one sequential stream per thread read at 27–37 GB/s, as two
+/// interleaved streams 36–41, as four 42–72 (`bench::read_gb_per_s` reads four).
 ///
 /// # Safety
 /// The CPU has AVX2 and FMA (and F16C for `u16`).
 #[cfg(target_arch = "x86_64")]
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn dot_packed4<T: Lanes>(p: &[T], x: &[f32]) -> [f32; 4] {
+unsafe fn dot_packed4<T: Lanes, const N: usize>(ps: [&[T]; N], x: &[f32]) -> [[f32; 4]; N] {
     use std::arch::x86_64::{_mm256_add_ps, _mm256_fmadd_ps, _mm256_setzero_ps};
-    let (blocks, _) = p.as_chunks::<64>();
+    let blocks = ps.map(|p| p.as_chunks::<64>().0);
     let (xs, _) = x.as_chunks::<16>();
-    let mut s = [_mm256_setzero_ps(); 8];
-    for (b, xb) in blocks.iter().zip(xs) {
-        let (w, xb) = (b.as_chunks::<8>().0, xb.as_chunks::<8>().0);
+    let n = blocks.iter().fold(xs.len(), |n, b| n.min(b.len()));
+    let mut s = [[_mm256_setzero_ps(); 8]; N];
+    for (i, xb) in xs[..n].iter().enumerate() {
+        let xb = xb.as_chunks::<8>().0;
         let (x0, x1) = (lanes(&xb[0]), lanes(&xb[1]));
-        for q in 0..4 {
-            // SAFETY: the caller's.
-            let (w0, w1) = unsafe { (T::widen(&w[2 * q]), T::widen(&w[2 * q + 1])) };
-            s[2 * q] = _mm256_fmadd_ps(w0, x0, s[2 * q]);
-            s[2 * q + 1] = _mm256_fmadd_ps(w1, x1, s[2 * q + 1]);
+        for (g, s) in s.iter_mut().enumerate() {
+            let w = blocks[g][i].as_chunks::<8>().0;
+            for q in 0..4 {
+                // SAFETY: the caller's.
+                let (w0, w1) = unsafe { (T::widen(&w[2 * q]), T::widen(&w[2 * q + 1])) };
+                s[2 * q] = _mm256_fmadd_ps(w0, x0, s[2 * q]);
+                s[2 * q + 1] = _mm256_fmadd_ps(w1, x1, s[2 * q + 1]);
+            }
         }
     }
-    std::array::from_fn(|q| lane_sum(_mm256_add_ps(s[2 * q], s[2 * q + 1])))
+    s.map(|s| std::array::from_fn(|q| lane_sum(_mm256_add_ps(s[2 * q], s[2 * q + 1]))))
 }
 
 /// One panel of 16 outputs ([`panels16`], `panel`: `inp × 16`) times `rows` rows of `x`
@@ -1196,25 +1255,25 @@ fn input_rows_int8_avx2(w: &[i8], out: usize, idx: &[u32], x: &[f32], acc: &mut 
 /// [`dot_packed4`] on AVX2 + FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn dot_packed4_avx2(p: &[f32], x: &[f32]) -> [f32; 4] {
+fn dot_packed4_avx2<const N: usize>(ps: [&[f32]; N], x: &[f32]) -> [[f32; 4]; N] {
     // SAFETY: this function's features are the kernel's.
-    unsafe { dot_packed4(p, x) }
+    unsafe { dot_packed4(ps, x) }
 }
 
 /// [`dot_packed4_avx2`] with half-precision weights.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,f16c")]
-fn dot_packed4_half_avx2(p: &[u16], x: &[f32]) -> [f32; 4] {
+fn dot_packed4_half_avx2<const N: usize>(ps: [&[u16]; N], x: &[f32]) -> [[f32; 4]; N] {
     // SAFETY: this function's features are the kernel's.
-    unsafe { dot_packed4(p, x) }
+    unsafe { dot_packed4(ps, x) }
 }
 
 /// [`dot_packed4_avx2`] with 8-bit integer weights (the rows' scales not applied).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn dot_packed4_int8_avx2(p: &[i8], x: &[f32]) -> [f32; 4] {
+fn dot_packed4_int8_avx2<const N: usize>(ps: [&[i8]; N], x: &[f32]) -> [[f32; 4]; N] {
     // SAFETY: this function's features are the kernel's.
-    unsafe { dot_packed4(p, x) }
+    unsafe { dot_packed4(ps, x) }
 }
 
 /// [`dot_avx2`] with 8-bit integer weights (without their row's scale).
@@ -2834,6 +2893,36 @@ mod tests {
         // Back to f32: the copies dropped, the products the model's again.
         let back = int8.with_reduced(StepWeights::F32);
         assert_eq!(back.apply(&x[..inp], 1), lin.apply(&x[..inp], 1));
+    }
+
+    #[test]
+    fn groups_read_side_by_side_give_each_groups_products_alone() {
+        // A row's product reads its groups of four outputs in sets of two to four streams: each
+        // output is exactly its group's product alone plus its bias, whatever set it was in, the
+        // groups left over and the outputs past the last group included.
+        let mut rng = aftvo_core::rng::Rng::new(15);
+        for (inp, out) in [(64, 100), (40, 31), (48, 8), (16, 4), (32, 3)] {
+            let lin = transposed(
+                (0..inp * out).map(|_| rng.normal() as f32).collect(),
+                (0..out).map(|_| rng.normal() as f32).collect(),
+                inp,
+                out,
+            );
+            let x: Vec<f32> = (0..inp).map(|_| rng.normal() as f32).collect();
+            for kind in [StepWeights::F32, StepWeights::Half, StepWeights::Int8] {
+                let lin = lin.clone().with_reduced(kind);
+                let y = lin.apply(&x, 1);
+                assert_eq!(y.len(), out);
+                for (j, &got) in y.iter().enumerate() {
+                    let alone = if j < out / 4 * 4 {
+                        lin.dots4(j / 4 * 4, &x)[j % 4]
+                    } else {
+                        lin.dot1(j, &x)
+                    };
+                    assert_eq!(got, alone + lin.b[j], "{kind:?} {inp} × {out}, output {j}");
+                }
+            }
+        }
     }
 
     #[test]
