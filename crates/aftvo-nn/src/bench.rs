@@ -249,6 +249,249 @@ pub fn decoder_step_mb(cfg: &AftConfig) -> f64 {
     m.decoder_layers as f64 * (6.0 * d * d + 2.0 * d * ff) * 4.0 / 1e6
 }
 
+/// This machine's limits, measured in the same run as the figures they bound: the rate of
+/// multiply-adds on every thread of rayon's pool at once, and the rate at which those threads
+/// read memory beyond the caches.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Machine {
+    /// Multiply-adds (2 FLOP each) of independent chains of 8-lane AVX2 + FMA registers on
+    /// every thread (where the CPU has them, as the host's kernels; else the portable build's
+    /// vectors), best of five, GFLOP/s.
+    pub peak_gflop_per_s: f64,
+    /// [`read_gb_per_s`] of [`BANDWIDTH_MIB`] MiB: memory beyond the caches, GB/s.
+    pub memory_gb_per_s: f64,
+    /// The threads measured (rayon's pool).
+    pub threads: usize,
+}
+
+/// The buffer of [`Machine::memory_gb_per_s`], MiB: four times this project's 32 MB L3 cache.
+pub const BANDWIDTH_MIB: usize = 128;
+
+/// Measures [`Machine`] (~0.2 s).
+pub fn machine() -> Machine {
+    let threads = rayon::current_num_threads().max(1);
+    // ~20 ms per thread at 3 GHz and two multiply-adds per cycle.
+    const ITERS: usize = 5_000_000;
+    let fma = || {
+        let t0 = Instant::now();
+        let sums = rayon::broadcast(|_| fma_chains(std::hint::black_box(ITERS)));
+        std::hint::black_box(sums);
+        let flop = (threads * ITERS * FMA_CHAINS * 8 * 2) as f64;
+        flop / t0.elapsed().as_secs_f64() / 1e9
+    };
+    Machine {
+        peak_gflop_per_s: (0..5).map(|_| fma()).fold(0.0, f64::max),
+        memory_gb_per_s: read_gb_per_s(BANDWIDTH_MIB << 20),
+        threads,
+    }
+}
+
+/// The best rate (GB/s, of five) at which every thread of rayon's pool together reads a
+/// buffer of `bytes` (at least 64 KiB) of floats, again and again, as the autoregressive steps
+/// read their weights: each thread sums its part as four sequential streams (one stream read
+/// 23–27 GB/s of a 128 MB buffer on this project's two cores, four 35). A buffer the caches
+/// hold in part is read faster than memory: the steps' weights too.
+pub fn read_gb_per_s(bytes: usize) -> f64 {
+    let threads = rayon::current_num_threads().max(1);
+    let part = (bytes / 4)
+        .div_ceil(threads)
+        .max(16_384)
+        .next_multiple_of(64);
+    // Written once, so that every page is mapped before the timed reads.
+    let buf = vec![1.0f32; part * threads];
+    // At least 64 MiB a timing: a small buffer read many times by each thread.
+    let passes = ((64 << 20) / (buf.len() * 4)).clamp(1, 4096);
+    let read = || {
+        let t0 = Instant::now();
+        let sums = rayon::broadcast(|c| {
+            let mine = &buf[c.index() * part..(c.index() + 1) * part];
+            (0..passes)
+                .map(|_| sum_streams(std::hint::black_box(mine)))
+                .sum::<f32>()
+        });
+        std::hint::black_box(sums);
+        (passes * buf.len() * 4) as f64 / t0.elapsed().as_secs_f64() / 1e9
+    };
+    read();
+    (0..5).map(|_| read()).fold(0.0, f64::max)
+}
+
+/// Independent multiply-add chains of [`fma_chains`]: enough to cover the latency of two FMA
+/// units (4 cycles each) and few enough to stay in the 16 AVX2 registers.
+const FMA_CHAINS: usize = 12;
+
+/// `iters` multiply-adds on each of [`FMA_CHAINS`] chains of 8 lanes; their sum (so that none
+/// is optimised away).
+fn fma_chains(iters: usize) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX2 and FMA (checked above).
+        return unsafe { fma_chains_avx2(iters) };
+    }
+    let (x, y) = (
+        std::hint::black_box(0.9999f32),
+        std::hint::black_box(1e-4f32),
+    );
+    let mut a = [[0.1f32; 8]; FMA_CHAINS];
+    for _ in 0..iters {
+        for c in &mut a {
+            for v in c.iter_mut() {
+                *v = *v * x + y;
+            }
+        }
+    }
+    a.iter().flatten().sum()
+}
+
+/// [`fma_chains`] in AVX2 + FMA registers.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn fma_chains_avx2(iters: usize) -> f32 {
+    use crate::host::store8;
+    use std::arch::x86_64::{_mm256_add_ps, _mm256_fmadd_ps, _mm256_set1_ps};
+    let x = _mm256_set1_ps(std::hint::black_box(0.9999));
+    let y = _mm256_set1_ps(std::hint::black_box(1e-4));
+    let mut a = [_mm256_set1_ps(0.1); FMA_CHAINS];
+    for _ in 0..iters {
+        for v in &mut a {
+            *v = _mm256_fmadd_ps(*v, x, y);
+        }
+    }
+    let mut s = a[0];
+    for v in &a[1..] {
+        s = _mm256_add_ps(s, *v);
+    }
+    let mut lanes = [0.0f32; 8];
+    // SAFETY: `lanes` holds 8 floats.
+    unsafe { store8(lanes.as_mut_ptr(), s) };
+    lanes.iter().sum()
+}
+
+/// The sum of `v` read as four sequential streams (its quarters) side by side, 8 lanes each
+/// (AVX2 registers where the CPU has them); `v`'s length a multiple of 64.
+fn sum_streams(v: &[f32]) -> f32 {
+    assert!(v.len().is_multiple_of(64));
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked above); the length is asserted.
+        return unsafe { sum_streams_avx2(v) };
+    }
+    let q = v.len() / 4;
+    let mut acc = [[0.0f32; 8]; 4];
+    for i in (0..q).step_by(8) {
+        for (s, a) in acc.iter_mut().enumerate() {
+            for (k, a) in a.iter_mut().enumerate() {
+                *a += v[s * q + i + k];
+            }
+        }
+    }
+    acc.iter().flatten().sum()
+}
+
+/// [`sum_streams`] in AVX2 registers.
+///
+/// # Safety
+/// The CPU has AVX2; `v`'s length is a multiple of 64.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sum_streams_avx2(v: &[f32]) -> f32 {
+    use crate::host::{load8, store8};
+    use std::arch::x86_64::{_mm256_add_ps, _mm256_setzero_ps};
+    assert!(v.len().is_multiple_of(64));
+    let q = v.len() / 4;
+    let p = v.as_ptr();
+    // Two accumulators a stream, so that the additions' latency does not bound a buffer the
+    // caches hold.
+    let mut acc = [_mm256_setzero_ps(); 8];
+    for i in (0..q).step_by(16) {
+        for (s, a) in acc.chunks_exact_mut(2).enumerate() {
+            // SAFETY: `s · q + i + 16 ≤ 4q = v.len()` (`q` a multiple of 8, `i + 16 ≤ q`).
+            unsafe {
+                a[0] = _mm256_add_ps(a[0], load8(p.add(s * q + i)));
+                a[1] = _mm256_add_ps(a[1], load8(p.add(s * q + i + 8)));
+            }
+        }
+    }
+    let s = acc
+        .iter()
+        .fold(_mm256_setzero_ps(), |s, a| _mm256_add_ps(s, *a));
+    let mut lanes = [0.0f32; 8];
+    // SAFETY: `lanes` holds 8 floats.
+    unsafe { store8(lanes.as_mut_ptr(), s) };
+    lanes.iter().sum()
+}
+
+/// The least time fusing one window can take on this machine (ms), from the products'
+/// operations and the weights the steps read: every product at the multiply-add peak, and each
+/// autoregressive step no faster than reading its weights at the rate this machine reads a
+/// buffer of their size again and again ([`read_gb_per_s`]: from memory where they are larger
+/// than the caches, as the paper size's 58.7 MB of f32 weights; 14.7 MB of 8-bit integers stay
+/// in part in a 32 MB L3 cache, and so does such a buffer).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct WindowBounds {
+    /// The decoder in one pass: the window's products ([`window_gflop`]) at the peak.
+    pub one_pass_ms: f64,
+    /// The autoregressive decoder a step at a time in f32: the products before the steps (the
+    /// embeddings, the encoder, the memory's keys and values, the attention's scores) at the
+    /// peak, then per step the longer of its products at the peak and its weights read.
+    pub autoregressive_ms: f64,
+    /// The same with half-precision step weights (2 bytes a weight).
+    pub autoregressive_half_ms: f64,
+    /// The same with 8-bit integer step weights (1 byte a weight; the scales left out).
+    pub autoregressive_int8_ms: f64,
+    /// The share of the feed-forward's second weights the steps read (the ReLU's nonzero
+    /// outputs, [`crate::host::HostDecoder::feed_forward_density`]; 1 where every weight is).
+    pub feed_forward_density: f64,
+    /// The weights each step reads, MB, in f32, half precision and 8-bit integers.
+    pub step_mb: [f64; 3],
+    /// The rates at which this machine read buffers of those sizes, GB/s.
+    pub step_read_gb_per_s: [f64; 3],
+}
+
+/// [`WindowBounds`] of `cfg`'s windows of `tokens` tokens and `steps` steps at a multiply-add
+/// peak of `peak_gflop_per_s`, the steps reading `density` of the feed-forward's second weights
+/// at the rate `read_gb_per_s` gives for their size in bytes.
+pub fn window_bounds(
+    cfg: &AftConfig,
+    (tokens, steps): (usize, usize),
+    density: f64,
+    peak_gflop_per_s: f64,
+    read_gb_per_s: &dyn Fn(usize) -> f64,
+) -> WindowBounds {
+    let m = &cfg.model;
+    let density = if density.is_finite() {
+        density.clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
+    let gflop = window_gflop(cfg, tokens, steps);
+    // Per step, one row by every decoder weight (one multiply-add each) but the feed-forward's
+    // second weights of the ReLU's zero outputs.
+    let dense_weights = decoder_step_mb(cfg) * 1e6 / 4.0;
+    let skipped = (1.0 - density) * (m.decoder_layers * m.d_model * m.d_ff) as f64;
+    let weights = dense_weights - skipped;
+    let before = gflop - steps as f64 * 2.0 * dense_weights / 1e9;
+    let step_mb = [4.0, 2.0, 1.0].map(|bytes| weights * bytes / 1e6);
+    let rates = step_mb.map(|mb| read_gb_per_s((mb * 1e6) as usize));
+    let autoregressive = |k: usize| {
+        let compute = 2.0 * weights / 1e9 / peak_gflop_per_s;
+        let read = step_mb[k] / 1e3 / rates[k];
+        (before / peak_gflop_per_s + steps as f64 * compute.max(read)) * 1e3
+    };
+    WindowBounds {
+        one_pass_ms: gflop / peak_gflop_per_s * 1e3,
+        autoregressive_ms: autoregressive(0),
+        autoregressive_half_ms: autoregressive(1),
+        autoregressive_int8_ms: autoregressive(2),
+        feed_forward_density: density,
+        step_mb,
+        step_read_gb_per_s: rates,
+    }
+}
+
 /// How the host decoder decodes a stream's autoregressive steps ([`stream_latency`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Steps {
@@ -469,6 +712,12 @@ pub struct AftBench {
     pub matmul_gflop_per_s: f64,
     /// `window_gflop` at that rate: what one window costs in matrix products alone, ms.
     pub window_matmul_ms: f64,
+    /// This machine's multiply-add peak and memory bandwidth, measured before and after the
+    /// figures above (the better of each).
+    pub machine: Machine,
+    /// The least time each way of fusing one window can take on it ([`window_bounds`], the
+    /// steps reading the share of the feed-forward's weights they read here).
+    pub bounds: WindowBounds,
 }
 
 /// The floating-point operations (2 per multiply-add) of the matrix products of fusing one
@@ -517,6 +766,7 @@ pub fn bench_aft(
     device: &Device,
 ) -> Result<AftBench> {
     let m = &cfg.model;
+    let first = machine();
     let rate = matmul_gflop_per_s(TOKENS, m.d_model, m.d_ff, fuse_reps, device);
     let gflop = window_gflop(cfg, TOKENS, STEPS);
     let fuse_ms = fuse_window_ms(cfg, None, Decoding::Host, fuse_reps, device)?;
@@ -537,6 +787,32 @@ pub fn bench_aft(
     let autoregressive = |decoding| autoregressive_window(decoding).map(|w| w.0);
     let steps = autoregressive_window(Decoding::Host)?;
     let fixed_point = autoregressive_window(Decoding::HostFixedPoint)?;
+    // In the order these ran in before stop 42 (the figures depend a little on what ran
+    // before them).
+    let train = train_windows_per_s(cfg, train_steps, device)?;
+    let one_pass_host_decoder_ms = host_decoder_ms(cfg, Some(Feedback::None), fuse_reps, device)?;
+    let dense = autoregressive(Decoding::HostDense)?;
+    let half = autoregressive(Decoding::HostHalf)?;
+    let int8 = autoregressive(Decoding::HostInt8)?;
+    let cached = autoregressive(Decoding::Cached)?;
+    let rerun = autoregressive(Decoding::Rerun)?;
+    let encode_ms = encode_window_ms(cfg, false, fuse_reps, device)?;
+    let encode_burn_ms = encode_window_ms(cfg, true, fuse_reps, device)?;
+    // This machine's limits before and after the figures: the better of each (the machine's
+    // speed swings with the hour; the bounds are its best).
+    let last = machine();
+    let limits = Machine {
+        peak_gflop_per_s: first.peak_gflop_per_s.max(last.peak_gflop_per_s),
+        memory_gb_per_s: first.memory_gb_per_s.max(last.memory_gb_per_s),
+        threads: first.threads,
+    };
+    let bounds = window_bounds(
+        cfg,
+        (TOKENS, STEPS),
+        steps.2.unwrap_or(1.0),
+        limits.peak_gflop_per_s,
+        &|bytes| read_gb_per_s(bytes).max(read_gb_per_s(bytes)),
+    );
     Ok(AftBench {
         d_model: m.d_model,
         layers: [m.encoder_layers, m.decoder_layers],
@@ -546,27 +822,29 @@ pub fn bench_aft(
         tokens: TOKENS,
         steps: STEPS,
         train_steps,
-        train_windows_per_s: train_windows_per_s(cfg, train_steps, device)?,
+        train_windows_per_s: train,
         fuse_ms,
         fuse_one_pass_ms,
         fuse_one_pass_burn_ms,
-        one_pass_host_decoder_ms: host_decoder_ms(cfg, Some(Feedback::None), fuse_reps, device)?,
+        one_pass_host_decoder_ms,
         fuse_autoregressive_host_ms: steps.0,
         fuse_autoregressive_host_fixed_point_ms: fixed_point.0,
         fixed_point_passes: fixed_point.1,
-        fuse_autoregressive_host_dense_ms: autoregressive(Decoding::HostDense)?,
+        fuse_autoregressive_host_dense_ms: dense,
         feed_forward_density: steps.2,
-        fuse_autoregressive_host_half_ms: autoregressive(Decoding::HostHalf)?,
-        fuse_autoregressive_host_int8_ms: autoregressive(Decoding::HostInt8)?,
-        fuse_autoregressive_cached_ms: autoregressive(Decoding::Cached)?,
-        fuse_autoregressive_uncached_ms: autoregressive(Decoding::Rerun)?,
-        encode_ms: encode_window_ms(cfg, false, fuse_reps, device)?,
-        encode_burn_ms: encode_window_ms(cfg, true, fuse_reps, device)?,
+        fuse_autoregressive_host_half_ms: half,
+        fuse_autoregressive_host_int8_ms: int8,
+        fuse_autoregressive_cached_ms: cached,
+        fuse_autoregressive_uncached_ms: rerun,
+        encode_ms,
+        encode_burn_ms,
         decoder_step_mb: decoder_step_mb(cfg),
         fuse_reps,
         window_gflop: gflop,
         matmul_gflop_per_s: rate,
         window_matmul_ms: gflop / rate * 1e3,
+        machine: limits,
+        bounds,
     })
 }
 
@@ -618,6 +896,68 @@ mod tests {
         let by_hand = (4.0 * 907.3e6 + 4.0 * 298.0e6 + 5.6e6) / 1e9;
         let g = window_gflop(&cfg, 138, 20);
         assert!((g - by_hand).abs() < 0.01, "{g} against {by_hand}");
+    }
+
+    #[test]
+    fn a_windows_bounds_are_its_products_at_the_peak_and_its_steps_weights_read() {
+        // By hand, at paper size (the two tests below): 4.8268 GFLOP a window, 14 680 064
+        // weights a step, 2 · 14 680 064 FLOP a step; half of the 4 · 512 · 2048 feed-forward's
+        // second weights skipped: 12 582 912 weights read a step. Memory read at 10 GB/s, the
+        // smallest buffer at 20.
+        let cfg = AftConfig::paper();
+        let slow = |bytes: usize| if bytes < 20_000_000 { 20.0 } else { 10.0 };
+        let b = window_bounds(&cfg, (138, 20), 0.5, 100.0, &slow);
+        let window = (4.0 * 907.3e6 + 4.0 * 298.0e6 + 5.6e6) / 1e9;
+        let before_ms = (window - 20.0 * 2.0 * 14_680_064.0 / 1e9) / 100.0 * 1e3;
+        let read_ms = |bytes: f64, rate: f64| 12_582_912.0 * bytes / 1e9 / rate * 1e3;
+        assert!((b.one_pass_ms - window * 10.0).abs() < 0.1, "{b:?}");
+        for (got, bytes, rate) in [
+            (b.autoregressive_ms, 4.0, 10.0),
+            (b.autoregressive_half_ms, 2.0, 10.0),
+            (b.autoregressive_int8_ms, 1.0, 20.0),
+        ] {
+            let by_hand = before_ms + 20.0 * read_ms(bytes, rate);
+            assert!((got - by_hand).abs() < 0.1, "{got} against {by_hand}");
+        }
+        assert_eq!(b.feed_forward_density, 0.5);
+        assert!((b.step_mb[0] - 50.33).abs() < 0.01 && (b.step_mb[2] - 12.58).abs() < 0.01);
+        assert_eq!(b.step_read_gb_per_s, [10.0, 10.0, 20.0]);
+        // With memory fast enough the steps are bound by their products instead.
+        let b = window_bounds(&cfg, (138, 20), 0.5, 100.0, &|_| 1000.0);
+        let compute_ms = 2.0 * 12_582_912.0 / 1e9 / 100.0 * 1e3;
+        assert!((b.autoregressive_int8_ms - (before_ms + 20.0 * compute_ms)).abs() < 0.1);
+        assert!(
+            (b.autoregressive_ms - b.autoregressive_int8_ms).abs() < 1e-9,
+            "{b:?}"
+        );
+        // Every weight read where the density is not a number.
+        let dense = window_bounds(&cfg, (138, 20), f64::NAN, 100.0, &slow);
+        assert_eq!(dense.feed_forward_density, 1.0);
+        let by_hand = before_ms + 20.0 * 14_680_064.0 * 4.0 / 1e9 / 10.0 * 1e3;
+        assert!((dense.autoregressive_ms - by_hand).abs() < 0.1);
+    }
+
+    #[test]
+    fn this_machines_limits_are_measured() {
+        let m = machine();
+        assert!(
+            m.peak_gflop_per_s.is_finite() && m.peak_gflop_per_s > 0.1,
+            "{m:?}"
+        );
+        assert!(
+            m.memory_gb_per_s.is_finite() && m.memory_gb_per_s > 0.1,
+            "{m:?}"
+        );
+        assert_eq!(m.threads, rayon::current_num_threads());
+        let small = read_gb_per_s(1000);
+        assert!(small.is_finite() && small > 0.1, "{small}");
+        // The chains' sum: each of the 96 lanes converges to y / (1 − x) = 1 from 0.1 (to
+        // about 0.9995 in f32's rounding of the steps of 1e-4; a lane left out would miss by ~1).
+        let s = fma_chains(100_000);
+        assert!((s - (FMA_CHAINS * 8) as f32).abs() < 0.1, "{s}");
+        // Four streams, each read whole.
+        let v: Vec<f32> = (0..1024).map(|i| i as f32).collect();
+        assert_eq!(sum_streams(&v), 523_776.0);
     }
 
     #[test]

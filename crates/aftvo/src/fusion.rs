@@ -384,6 +384,29 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.matmul_gflop_per_s,
         f.window_matmul_ms
     );
+    let (m, b) = (&f.machine, &f.bounds);
+    println!(
+        "this machine in this run: {:.1} GFLOP/s of multiply-adds on {} threads, {:.1} GB/s read from memory ({} MiB), and buffers of a step's weights (reading {:.0} % of the feed-forward's second ones) read at {:.1} GB/s ({:.1} MB of f32), {:.1} ({:.1} MB of half precision) and {:.1} ({:.1} MB of 8-bit integers); so one window takes at least {:.1} ms in one pass, and with the paper's autoregressive decoder a step at a time {:.1} ms in f32, {:.1} ms with --half-weights, {:.1} ms with --int8-weights: the figures above are {:.2}×, {:.2}×, {:.2}× and {:.2}× these",
+        m.peak_gflop_per_s,
+        m.threads,
+        m.memory_gb_per_s,
+        aftvo_nn::bench::BANDWIDTH_MIB,
+        100.0 * b.feed_forward_density,
+        b.step_read_gb_per_s[0],
+        b.step_mb[0],
+        b.step_read_gb_per_s[1],
+        b.step_mb[1],
+        b.step_read_gb_per_s[2],
+        b.step_mb[2],
+        b.one_pass_ms,
+        b.autoregressive_ms,
+        b.autoregressive_half_ms,
+        b.autoregressive_int8_ms,
+        f.fuse_one_pass_ms / b.one_pass_ms,
+        f.fuse_autoregressive_host_ms / b.autoregressive_ms,
+        f.fuse_autoregressive_host_half_ms / b.autoregressive_half_ms,
+        f.fuse_autoregressive_host_int8_ms / b.autoregressive_int8_ms
+    );
     println!(
         "encoding one window alone (the encoder's part of each fusing figure): {:.2} ms as aftvo fuse runs it, {:.2} ms in burn; each cached autoregressive step multiplies one row by {:.1} MB of decoder weights ({} steps: {:.2} GB read per window)",
         f.encode_ms,

@@ -465,6 +465,21 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         1.0,
         "{out}"
     );
+    // This machine's limits, and the window's bounds from them: the steps read in fewer bits
+    // take no longer, and the bounds use the steps' density.
+    for key in ["peak_gflop_per_s", "memory_gb_per_s"] {
+        let x = v["machine"][key].as_f64().unwrap_or(f64::NAN);
+        assert!(x.is_finite() && x > 0.0, "{key} = {x}: {out}");
+    }
+    let bound = |k: &str| v["bounds"][k].as_f64().unwrap_or(f64::NAN);
+    assert!(bound("one_pass_ms") > 0.0, "{out}");
+    assert!(
+        bound("autoregressive_ms") >= bound("autoregressive_half_ms")
+            && bound("autoregressive_half_ms") >= bound("autoregressive_int8_ms")
+            && bound("autoregressive_int8_ms") > 0.0,
+        "{out}"
+    );
+    assert_eq!(bound("feed_forward_density"), density(&v), "{out}");
     for mode in [
         "stream_causal",
         "stream_causal_dense_feed_forward",
