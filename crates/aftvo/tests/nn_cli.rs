@@ -465,18 +465,26 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         1.0,
         "{out}"
     );
-    // This machine's limits, and the window's bounds from them: the steps read in fewer bits
-    // take no longer, and the bounds use the steps' density.
+    // This machine's limits, and the window's bounds from them: the steps' weights in 4, 2
+    // and 1 bytes each, and the bounds from the steps' density.
     for key in ["peak_gflop_per_s", "memory_gb_per_s"] {
         let x = v["machine"][key].as_f64().unwrap_or(f64::NAN);
         assert!(x.is_finite() && x > 0.0, "{key} = {x}: {out}");
     }
     let bound = |k: &str| v["bounds"][k].as_f64().unwrap_or(f64::NAN);
-    assert!(bound("one_pass_ms") > 0.0, "{out}");
+    for k in [
+        "one_pass_ms",
+        "autoregressive_ms",
+        "autoregressive_half_ms",
+        "autoregressive_int8_ms",
+    ] {
+        assert!(bound(k).is_finite() && bound(k) > 0.0, "{k}: {out}");
+    }
+    let mb: Vec<f64> = (0..3)
+        .map(|i| v["bounds"]["step_mb"][i].as_f64().unwrap_or(f64::NAN))
+        .collect();
     assert!(
-        bound("autoregressive_ms") >= bound("autoregressive_half_ms")
-            && bound("autoregressive_half_ms") >= bound("autoregressive_int8_ms")
-            && bound("autoregressive_int8_ms") > 0.0,
+        mb[2] > 0.0 && mb[0] == 4.0 * mb[2] && mb[1] == 2.0 * mb[2],
         "{out}"
     );
     assert_eq!(bound("feed_forward_density"), density(&v), "{out}");
