@@ -288,9 +288,10 @@ pub fn machine() -> Machine {
 
 /// The best rate (GB/s, of five) at which every thread of rayon's pool together reads a
 /// buffer of `bytes` (at least 64 KiB) of floats, again and again, as the autoregressive steps
-/// read their weights: each thread sums its part as four sequential streams (one stream read
-/// 23–27 GB/s of a 128 MB buffer on this project's two cores, four 35). A buffer the caches
-/// hold in part is read faster than memory: the steps' weights too.
+/// read their weights: each thread sums its part as four sequential streams (in a C probe on
+/// this project's two cores, one stream a thread read a 128 MB buffer at 27–29 GB/s, four at
+/// 35–39, stop 42). A buffer the caches hold in part is read faster than memory: the steps'
+/// weights too.
 pub fn read_gb_per_s(bytes: usize) -> f64 {
     let threads = rayon::current_num_threads().max(1);
     let part = (bytes / 4)
