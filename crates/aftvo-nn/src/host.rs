@@ -586,31 +586,21 @@ impl HostLinear {
             })
         };
         let xb = &x[..blocks * 16];
+        #[cfg(target_arch = "x86_64")]
         match &self.packed {
-            Packed::Half(p) => {
-                #[cfg(target_arch = "x86_64")]
-                if *AVX2_FMA_F16C {
-                    // SAFETY: the CPU has AVX2, FMA and F16C (checked above).
-                    let v = unsafe { dot_packed4_half_avx2(js.map(|j| &p[group(j)]), xb) };
-                    return finish(v);
-                }
+            Packed::Half(p) if *AVX2_FMA_F16C => {
+                // SAFETY: the CPU has AVX2, FMA and F16C (checked above).
+                return finish(unsafe { dot_packed4_half_avx2(js.map(|j| &p[group(j)]), xb) });
             }
-            Packed::Int8(p) => {
-                #[cfg(target_arch = "x86_64")]
-                if *AVX2_FMA {
-                    // SAFETY: the CPU has AVX2 and FMA (checked above).
-                    let v = unsafe { dot_packed4_int8_avx2(js.map(|j| &p[group(j)]), xb) };
-                    return finish(v);
-                }
+            Packed::Int8(p) if *AVX2_FMA => {
+                // SAFETY: the CPU has AVX2 and FMA (checked above).
+                return finish(unsafe { dot_packed4_int8_avx2(js.map(|j| &p[group(j)]), xb) });
             }
-            Packed::F32(p) => {
-                #[cfg(target_arch = "x86_64")]
-                if *AVX2_FMA {
-                    // SAFETY: the CPU has AVX2 and FMA (checked above).
-                    let v = unsafe { dot_packed4_avx2(js.map(|j| &p[group(j)]), xb) };
-                    return finish(v);
-                }
+            Packed::F32(p) if *AVX2_FMA => {
+                // SAFETY: the CPU has AVX2 and FMA (checked above).
+                return finish(unsafe { dot_packed4_avx2(js.map(|j| &p[group(j)]), xb) });
             }
+            _ => {}
         }
         js.map(|j| self.dots4_portable(j, x))
     }
