@@ -351,7 +351,7 @@ fn fma_chains(iters: usize) -> f32 {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn fma_chains_avx2(iters: usize) -> f32 {
-    use crate::host::store8;
+    use crate::host::lane_sum;
     use std::arch::x86_64::{_mm256_add_ps, _mm256_fmadd_ps, _mm256_set1_ps};
     let x = _mm256_set1_ps(std::hint::black_box(0.9999));
     let y = _mm256_set1_ps(std::hint::black_box(1e-4));
@@ -365,10 +365,7 @@ unsafe fn fma_chains_avx2(iters: usize) -> f32 {
     for v in &a[1..] {
         s = _mm256_add_ps(s, *v);
     }
-    let mut lanes = [0.0f32; 8];
-    // SAFETY: `lanes` holds 8 floats.
-    unsafe { store8(lanes.as_mut_ptr(), s) };
-    lanes.iter().sum()
+    lane_sum(s)
 }
 
 /// The sum of `v` read as four sequential streams (its quarters) side by side, 8 lanes each
@@ -399,7 +396,7 @@ fn sum_streams(v: &[f32]) -> f32 {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn sum_streams_avx2(v: &[f32]) -> f32 {
-    use crate::host::{load8, store8};
+    use crate::host::{lane_sum, load8};
     use std::arch::x86_64::{_mm256_add_ps, _mm256_setzero_ps};
     assert!(v.len().is_multiple_of(64));
     let q = v.len() / 4;
@@ -419,10 +416,7 @@ unsafe fn sum_streams_avx2(v: &[f32]) -> f32 {
     let s = acc
         .iter()
         .fold(_mm256_setzero_ps(), |s, a| _mm256_add_ps(s, *a));
-    let mut lanes = [0.0f32; 8];
-    // SAFETY: `lanes` holds 8 floats.
-    unsafe { store8(lanes.as_mut_ptr(), s) };
-    lanes.iter().sum()
+    lane_sum(s)
 }
 
 /// The least time fusing one window can take on this machine (ms), from the products'
@@ -812,7 +806,7 @@ pub fn bench_aft(
         (TOKENS, STEPS),
         steps.2.unwrap_or(1.0),
         limits.peak_gflop_per_s,
-        &|bytes| read_gb_per_s(bytes).max(read_gb_per_s(bytes)),
+        &read_gb_per_s,
     );
     Ok(AftBench {
         d_model: m.d_model,

@@ -508,16 +508,11 @@ impl HostLinear {
         // in 8-bit integers 18.0–22.1, 18.2–21.9, 18.1–22.0 and 20.0–24.4 (their widening needs
         // registers that four groups' accumulators take).
         let done = match self.packed {
-            Packed::F32(_) => self.fill_groups::<4>(j0, groups, x, rows, &mut put),
-            Packed::Half(_) => self.fill_groups::<3>(j0, groups, x, rows, &mut put),
-            Packed::Int8(_) => self.fill_groups::<2>(j0, groups, x, rows, &mut put),
+            Packed::F32(_) => self.fill_groups::<4>(j0, 0..groups, x, rows, &mut put),
+            Packed::Half(_) => self.fill_groups::<3>(j0, 0..groups, x, rows, &mut put),
+            Packed::Int8(_) => self.fill_groups::<2>(j0, 0..groups, x, rows, &mut put),
         };
-        for gi in done..groups {
-            let g = 4 * gi;
-            for r in 0..rows {
-                put(g, r, self.dots4(j0 + g, &x[r * inp..(r + 1) * inp]));
-            }
-        }
+        self.fill_groups::<1>(j0, done..groups, x, rows, &mut put);
         for g in 4 * groups..count {
             for r in 0..rows {
                 chunk[g * rows + r] = self.dot1(j0 + g, &x[r * inp..(r + 1) * inp]);
@@ -531,26 +526,28 @@ impl HostLinear {
     }
 
     /// The products of output rows `j..j + 4` (`j` a multiple of four) of the weights with `x`
-    /// (one input row), from [`HostLinear::packed`].
-    #[inline]
+    /// (one input row), from [`HostLinear::packed`]: one group alone (the products read them in
+    /// sets, [`HostLinear::fill_groups`]).
+    #[cfg(test)]
     fn dots4(&self, j: usize, x: &[f32]) -> [f32; 4] {
         self.dots4n([j], x)[0]
     }
 
-    /// Groups `0..S · (groups / S)` of the outputs from `j0` in sets of `S`, one from each
-    /// `S`-th of them ([`HostLinear::dots4n`]), into `put(g, row, values)`; the groups done.
+    /// The first `S · (len / S)` of `groups` (groups of four outputs from `j0`) in sets of `S`,
+    /// one from each `S`-th of them ([`HostLinear::dots4n`]), into `put(g, row, values)` (`g`
+    /// the group's first output from `j0`); the end of the groups done.
     fn fill_groups<const S: usize>(
         &self,
         j0: usize,
-        groups: usize,
+        groups: std::ops::Range<usize>,
         x: &[f32],
         rows: usize,
         put: &mut impl FnMut(usize, usize, [f32; 4]),
     ) -> usize {
         let inp = self.inp;
-        let sets = groups / S;
+        let sets = groups.len() / S;
         for i in 0..sets {
-            let gs: [usize; S] = std::array::from_fn(|k| 4 * (i + k * sets));
+            let gs: [usize; S] = std::array::from_fn(|k| 4 * (groups.start + i + k * sets));
             for r in 0..rows {
                 let v = self.dots4n(gs.map(|g| j0 + g), &x[r * inp..(r + 1) * inp]);
                 for (g, v) in gs.into_iter().zip(v) {
@@ -558,7 +555,7 @@ impl HostLinear {
                 }
             }
         }
-        S * sets
+        groups.start + S * sets
     }
 
     /// [`HostLinear::dots4`] of `N` groups of four rows at once (`js`, multiples of four): their
@@ -970,7 +967,7 @@ pub(crate) unsafe fn store16(p: *mut f32, v: std::arch::x86_64::__m512) {
 /// The sum of a vector register's eight lanes.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-fn lane_sum(v: std::arch::x86_64::__m256) -> f32 {
+pub(crate) fn lane_sum(v: std::arch::x86_64::__m256) -> f32 {
     // SAFETY: as in `lanes`, the other way.
     let l = unsafe { std::mem::transmute::<std::arch::x86_64::__m256, [f32; 8]>(v) };
     l.iter().sum()
