@@ -1153,11 +1153,15 @@ unsafe fn panel_block<const R: usize>(
 /// once for the four (it stays in the L1 cache), the rows read as four sequential streams,
 /// the next four prefetched.
 ///
+/// Always inlined, and without features of its own, so that each instance is compiled with its
+/// wrapper's ([`input_rows_half_avx2`] adds F16C): with `avx2,fma` here, the half-precision
+/// instance was left out of line and could not inline F16C's widening, a call per eight weights
+/// (the sparse feed-forward in half precision read 18 GB/s where the dense products read 36).
+///
 /// # Safety
 /// The CPU has AVX2 and FMA (and F16C for `u16`); the lengths are checked.
 #[cfg(target_arch = "x86_64")]
-#[inline]
-#[target_feature(enable = "avx2,fma")]
+#[inline(always)]
 unsafe fn input_rows<T: Lanes>(w: &[T], out: usize, idx: &[u32], x: &[f32], acc: &mut [f32]) {
     use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch, _mm256_fmadd_ps, _mm256_set1_ps};
     assert!(acc.len() == out);
@@ -1177,7 +1181,8 @@ unsafe fn input_rows<T: Lanes>(w: &[T], out: usize, idx: &[u32], x: &[f32], acc:
         let next: Option<[*const T; 4]> = quads
             .get(g + 1)
             .map(|q| std::array::from_fn(|k| w[q[k] as usize * out..].as_ptr()));
-        let v = quad.map(|i| _mm256_set1_ps(x[i as usize]));
+        // SAFETY (each intrinsic here): the CPU has AVX2 and FMA (the caller's).
+        let v = quad.map(|i| unsafe { _mm256_set1_ps(x[i as usize]) });
         for b in 0..blocks {
             // SAFETY: `8b + 8 ≤ out`: within `acc` and within each of the four rows (checked).
             unsafe {
@@ -1199,7 +1204,8 @@ unsafe fn input_rows<T: Lanes>(w: &[T], out: usize, idx: &[u32], x: &[f32], acc:
     }
     for &i in rest {
         let p = w[i as usize * out..].as_ptr();
-        let v = _mm256_set1_ps(x[i as usize]);
+        // SAFETY: the caller's.
+        let v = unsafe { _mm256_set1_ps(x[i as usize]) };
         for b in 0..blocks {
             // SAFETY: as above, for one row.
             unsafe {
