@@ -1181,8 +1181,16 @@ unsafe fn input_rows<T: Lanes>(w: &[T], out: usize, idx: &[u32], x: &[f32], acc:
         let next: Option<[*const T; 4]> = quads
             .get(g + 1)
             .map(|q| std::array::from_fn(|k| w[q[k] as usize * out..].as_ptr()));
-        // SAFETY (each intrinsic here): the CPU has AVX2 and FMA (the caller's).
-        let v = quad.map(|i| unsafe { _mm256_set1_ps(x[i as usize]) });
+        // SAFETY: the CPU has AVX2 and FMA (the caller's). Not through a closure (`map`),
+        // which would be compiled without the wrapper's features and call the intrinsic.
+        let v = unsafe {
+            [
+                _mm256_set1_ps(x[quad[0] as usize]),
+                _mm256_set1_ps(x[quad[1] as usize]),
+                _mm256_set1_ps(x[quad[2] as usize]),
+                _mm256_set1_ps(x[quad[3] as usize]),
+            ]
+        };
         for b in 0..blocks {
             // SAFETY: `8b + 8 ≤ out`: within `acc` and within each of the four rows (checked).
             unsafe {
