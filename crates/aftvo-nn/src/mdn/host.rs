@@ -343,14 +343,23 @@ impl HostConv {
     ) -> (Vec<f32>, Vec<usize>, Geometry) {
         let (cin, cout, k, s, p) = (self.cin, self.cout, self.k, self.stride, self.pad);
         let (hp, wp) = (h + 2 * p, w + 2 * p);
-        let mut xp = buffer(n * hp * wp * cin + slack);
+        // Only the border and the slack are zeroed; the copy writes the rest (the whole map
+        // had been zeroed first, the interior then overwritten).
+        let mut xp = scratch(n * hp * wp * cin + slack);
+        let (row, side) = (wp * cin, p * cin);
         for img in 0..n {
+            let map = img * hp * row;
+            xp[map..map + p * row].fill(0.0);
+            xp[map + (p + h) * row..map + hp * row].fill(0.0);
             for y in 0..h {
                 let src = ((img * h + y) * w) * cin;
-                let dst = ((img * hp + y + p) * wp + p) * cin;
-                xp[dst..dst + w * cin].copy_from_slice(&x[src..src + w * cin]);
+                let dst = map + (y + p) * row;
+                xp[dst..dst + side].fill(0.0);
+                xp[dst + side..dst + side + w * cin].copy_from_slice(&x[src..src + w * cin]);
+                xp[dst + side + w * cin..dst + row].fill(0.0);
             }
         }
+        xp[n * hp * row..].fill(0.0);
         let mut at = Vec::with_capacity(n * ho * wo);
         for img in 0..n {
             for oy in 0..ho {
@@ -642,8 +651,25 @@ pub(super) fn recycle(v: Vec<f32>) {
 /// maps to burn's flattened channel-major features and back. The result comes from the
 /// thread's pool.
 pub(super) fn transpose_images(x: &[f32], n: usize, a: usize, b: usize) -> Vec<f32> {
-    assert_eq!(x.len(), n * a * b, "{n} images of {a} × {b}");
     let mut y = scratch(x.len());
+    transpose_images_into(x, n, a, b, &mut y);
+    y
+}
+
+/// [`transpose_images`] into a buffer of its own (not the pool's), for a result that leaves the
+/// thread (the features): a pooled buffer, often with one of the largest maps' capacity
+/// (megabytes, where the features are kilobytes), would leave the pool with it, and the next
+/// chunk would allocate and zero a map's buffer again.
+pub(super) fn transpose_images_owned(x: &[f32], n: usize, a: usize, b: usize) -> Vec<f32> {
+    let mut y = vec![0.0f32; x.len()];
+    transpose_images_into(x, n, a, b, &mut y);
+    y
+}
+
+/// [`transpose_images`] into `y` (as long as `x`, every value written).
+fn transpose_images_into(x: &[f32], n: usize, a: usize, b: usize, y: &mut [f32]) {
+    assert_eq!(x.len(), n * a * b, "{n} images of {a} × {b}");
+    assert_eq!(y.len(), x.len(), "the transposed images' size");
     for (src, dst) in x.chunks_exact(a * b).zip(y.chunks_exact_mut(a * b)) {
         for (i, row) in src.chunks_exact(b).enumerate() {
             for (d, v) in dst[i..].iter_mut().step_by(a).zip(row) {
@@ -651,7 +677,6 @@ pub(super) fn transpose_images(x: &[f32], n: usize, a: usize, b: usize) -> Vec<f
             }
         }
     }
-    y
 }
 
 /// A map returned to the pool when dropped.
@@ -1202,8 +1227,9 @@ impl HostMdn {
                 let (r, h, w) = conv.forward(&x, n, h, w);
                 let c = conv.cout;
                 let r = Recycled(r);
-                // Flattened channel-major, as burn's `[N, C, H, W]` reshape.
-                transpose_images(&r, n, h * w, c)
+                // Flattened channel-major, as burn's `[N, C, H, W]` reshape, in a buffer of
+                // its own ([`transpose_images_owned`]: the features leave this thread).
+                transpose_images_owned(&r, n, h * w, c)
             }
             Reduce::Pool => {
                 let c = self.convs.last().map_or(0, |c| c.cout);
@@ -1551,6 +1577,9 @@ mod tests {
                 let mut by_gemm = vec![f32::NAN; n * ho * wo * cout];
                 let mut direct = vec![f32::NAN; n * ho * wo * cout];
                 c.forward_gemm(&x, n, h, w, ho, wo, &mut by_gemm);
+                // The padded copy comes from the pool: its border must be zeroed, whatever an
+                // earlier map left there.
+                dirty_pool();
                 c.forward_direct(simd, &x, n, h, w, ho, wo, &mut direct);
                 assert!(
                     direct.iter().all(|v| v.is_finite()),
@@ -1567,6 +1596,37 @@ mod tests {
                     "{simd:?} k {k} stride {s} cin {cin} cout {cout}: {worst} off (outputs up to {scale})"
                 );
             }
+        }
+    }
+
+    /// The thread's pool filled with buffers of NaN, as stale maps that a buffer which is not
+    /// fully written would show.
+    fn dirty_pool() {
+        for _ in 0..4 {
+            recycle(vec![f32::NAN; 1 << 16]);
+        }
+    }
+
+    /// Each image transposed, against the definition: channels-first to channels-last and
+    /// back, square and not, from a pool of stale buffers.
+    #[test]
+    fn transposed_images_are_each_images_transpose() {
+        for (n, a, b) in [(2, 6, 37), (3, 19, 5), (1, 16, 16), (2, 33, 47), (1, 1, 9)] {
+            let x: Vec<f32> = (0..n * a * b).map(|i| i as f32).collect();
+            dirty_pool();
+            let y = transpose_images(&x, n, a, b);
+            for img in 0..n {
+                for i in 0..a {
+                    for j in 0..b {
+                        assert_eq!(
+                            y[img * a * b + j * a + i],
+                            x[img * a * b + i * b + j],
+                            "{n} × {a} × {b}: image {img}, ({i}, {j})"
+                        );
+                    }
+                }
+            }
+            assert_eq!(transpose_images(&y, n, b, a), x, "{n} × {a} × {b} and back");
         }
     }
 
@@ -1615,6 +1675,7 @@ mod tests {
                     gemm::Parallelism::None,
                 );
                 let mut direct = vec![f32::NAN; kk * cout];
+                dirty_pool();
                 c.weight_grad_direct_on(simd, &x, n, (h, w), &dz, &mut direct);
                 let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
                 let worst = by_gemm

@@ -27,6 +27,7 @@
 
 use super::host::{
     HostConv, best_ms, buffer, burn_layout, product, recycle, scratch, transpose_images,
+    transpose_images_owned,
 };
 use super::model::MdnVo;
 use crate::error::Result;
@@ -595,7 +596,7 @@ impl TrainNet {
             }
         }
         // Flattened channel-major, as burn's `[N, C, H, W]` reshape.
-        let f = transpose_images(&x, n, h * w, self.reduce.conv.cout);
+        let f = transpose_images_owned(&x, n, h * w, self.reduce.conv.cout);
         recycle(x);
         (f, cache)
     }
