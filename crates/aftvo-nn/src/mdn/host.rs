@@ -319,7 +319,23 @@ impl HostConv {
         wo: usize,
         y: &mut [f32],
     ) {
-        let (xp, at, geometry) = self.padded(x, n, (h, w), (ho, wo), 0);
+        self.forward_direct_from(simd, x, false, n, (h, w), (ho, wo), y)
+    }
+
+    /// [`HostConv::forward_direct`] of `x` as channels-last maps or, where `planes`, as
+    /// channels-first images (`[n][cin][h][w]`, burn's input), padded in the same copy.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_direct_from(
+        &self,
+        simd: Simd,
+        x: &[f32],
+        planes: bool,
+        n: usize,
+        (h, w): (usize, usize),
+        (ho, wo): (usize, usize),
+        y: &mut [f32],
+    ) {
+        let (xp, at, geometry) = self.padded_from(x, planes, n, (h, w), (ho, wo), 0);
         match simd {
             Simd::Avx512 if self.cout.is_multiple_of(2 * LANES) => {
                 self.direct_tiles::<2, TILE>(simd, &xp, &geometry, &at, y)
@@ -341,12 +357,28 @@ impl HostConv {
         (ho, wo): (usize, usize),
         slack: usize,
     ) -> (Vec<f32>, Vec<usize>, Geometry) {
+        self.padded_from(x, false, n, (h, w), (ho, wo), slack)
+    }
+
+    /// [`HostConv::padded`] of channels-last maps or, where `planes`, of channels-first images
+    /// (`[n][cin][h][w]`), transposed as they are copied.
+    fn padded_from(
+        &self,
+        x: &[f32],
+        planes: bool,
+        n: usize,
+        (h, w): (usize, usize),
+        (ho, wo): (usize, usize),
+        slack: usize,
+    ) -> (Vec<f32>, Vec<usize>, Geometry) {
+        assert_eq!(x.len(), n * h * w * self.cin, "input map size");
         let (cin, cout, k, s, p) = (self.cin, self.cout, self.k, self.stride, self.pad);
         let (hp, wp) = (h + 2 * p, w + 2 * p);
         // Only the border and the slack are zeroed; the copy writes the rest (the whole map
         // had been zeroed first, the interior then overwritten).
         let mut xp = scratch(n * hp * wp * cin + slack);
         let (row, side) = (wp * cin, p * cin);
+        let mut rows: Vec<&[f32]> = Vec::with_capacity(cin);
         for img in 0..n {
             let map = img * hp * row;
             xp[map..map + p * row].fill(0.0);
@@ -355,7 +387,20 @@ impl HostConv {
                 let src = ((img * h + y) * w) * cin;
                 let dst = map + (y + p) * row;
                 xp[dst..dst + side].fill(0.0);
-                xp[dst + side..dst + side + w * cin].copy_from_slice(&x[src..src + w * cin]);
+                let out = &mut xp[dst + side..dst + side + w * cin];
+                if planes {
+                    // Image `img`'s row `y` of each channel, interleaved pixel by pixel (the
+                    // writes in order, the reads from `cin` sequential rows).
+                    rows.clear();
+                    rows.extend((0..cin).map(|c| &x[((img * cin + c) * h + y) * w..][..w]));
+                    for (xx, px) in out.chunks_exact_mut(cin).enumerate() {
+                        for (o, r) in px.iter_mut().zip(&rows) {
+                            *o = r[xx];
+                        }
+                    }
+                } else {
+                    out.copy_from_slice(&x[src..src + w * cin]);
+                }
                 xp[dst + side + w * cin..dst + row].fill(0.0);
             }
         }
@@ -1215,9 +1260,26 @@ impl HostMdn {
         let [w, h] = self.input;
         let c0 = self.convs.first().map_or(6, |c| c.cin);
         assert_eq!(pairs.len(), n * c0 * h * w, "stacked pairs [n, 6, H, W]");
-        let mut x = transpose_images(pairs, n, c0, h * w);
         let (mut h, mut w) = (h, w);
-        for conv in &self.convs {
+        let mut convs = self.convs.iter();
+        // A direct first convolution pads the channels-first pairs as it transposes them (one
+        // copy of the input, not two).
+        let mut x = match (
+            self.convs.first(),
+            self.convs.first().and_then(|c| c.direct()),
+        ) {
+            (Some(conv), Some(simd)) => {
+                convs.next();
+                let (ho, wo) = conv.out_size(h, w);
+                // Every value is written.
+                let mut y = scratch(n * ho * wo * conv.cout);
+                conv.forward_direct_from(simd, pairs, true, n, (h, w), (ho, wo), &mut y);
+                (h, w) = (ho, wo);
+                y
+            }
+            _ => transpose_images(pairs, n, c0, h * w),
+        };
+        for conv in convs {
             let y;
             (y, h, w) = conv.forward(&x, n, h, w);
             recycle(std::mem::replace(&mut x, y));
@@ -1584,6 +1646,16 @@ mod tests {
                 assert!(
                     direct.iter().all(|v| v.is_finite()),
                     "{simd:?} k {k} stride {s}: every output written"
+                );
+                // From the same images channels-first (as the pairs come), padded as they are
+                // transposed: the same padded map, so the same outputs to the bit.
+                let planes = transpose_images(&x, n, h * w, cin);
+                let mut from_planes = vec![f32::NAN; direct.len()];
+                dirty_pool();
+                c.forward_direct_from(simd, &planes, true, n, (h, w), (ho, wo), &mut from_planes);
+                assert_eq!(
+                    from_planes, direct,
+                    "{simd:?} k {k} stride {s}: from the planes"
                 );
                 let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
                 let worst = by_gemm
