@@ -491,6 +491,7 @@ impl HostConv {
         let (xp, at, geo) = self.padded(x, n, (h, w), (ho, wo), Q);
         dw.fill(0.0);
         for (pix, dzb) in at.chunks(DW_PIXELS).zip(dz.chunks(DW_PIXELS * cout)) {
+            let pix = &PixelBlock::new(pix);
             for ky in 0..self.k {
                 for q0 in (0..run).step_by(Q) {
                     let rows = Q.min(run - q0);
@@ -842,25 +843,41 @@ impl Geometry {
     }
 }
 
+/// A block of output pixels' receptive-field offsets (as [`HostConv::padded`] gives them) and
+/// the largest of them, found once per block: each of the block's tiles of the direct weight
+/// gradient (`k · ⌈k·cin / Q⌉` per vector of outputs) then checks its reach with one comparison.
+/// Checking every offset in every tile took 0.6–0.7 % of `aftvo bench mdn --config
+/// configs/mdn-camera.toml`'s samples, a fifth of the kernel's own; now 0.01–0.02 % (`perf`,
+/// stop 43).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+struct PixelBlock<'a> {
+    offs: &'a [usize],
+    max: usize,
+}
+
+impl<'a> PixelBlock<'a> {
+    fn new(offs: &'a [usize]) -> PixelBlock<'a> {
+        let max = offs.iter().copied().max().unwrap_or(0);
+        PixelBlock { offs, max }
+    }
+}
+
 /// The bounds the direct weight gradient's tile kernels rely on (asserted): `reach` floats from
-/// every pixel's offset in `pix` inside `xp`, `dz` holding `pix.len()` rows of
+/// every pixel's offset in `pix` inside `xp`, `dz` holding `pix.offs.len()` rows of
 /// `cout ≥ 16·vectors·(g + 1)` values.
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 fn check_weight_grad_tile(
     xp: &[f32],
-    pix: &[usize],
+    pix: &PixelBlock,
     reach: usize,
     dz: &[f32],
     cout: usize,
     g: usize,
     vectors: usize,
 ) {
+    assert!(pix.max + reach <= xp.len(), "tile inside the map");
     assert!(
-        pix.iter().all(|&o| o + reach <= xp.len()),
-        "tile inside the map"
-    );
-    assert!(
-        dz.len() >= pix.len() * cout && cout >= vectors * LANES * (g + 1),
+        dz.len() >= pix.offs.len() * cout && cout >= vectors * LANES * (g + 1),
         "output gradients"
     );
 }
@@ -934,7 +951,7 @@ const DW_PIXELS: usize = 256;
 #[target_feature(enable = "avx512f")]
 unsafe fn weight_grad_tile_avx512<const G: usize, const Q: usize>(
     xp: &[f32],
-    pix: &[usize],
+    pix: &PixelBlock,
     xo: usize,
     dz: &[f32],
     cout: usize,
@@ -945,7 +962,7 @@ unsafe fn weight_grad_tile_avx512<const G: usize, const Q: usize>(
     check_weight_grad_tile(xp, pix, xo + Q, dz, cout, g, G);
     let mut a = [[_mm512_setzero_ps(); G]; Q];
     let (xp, dz) = (xp.as_ptr(), unsafe { dz.as_ptr().add(g * G * LANES) });
-    for (j, &o) in pix.iter().enumerate() {
+    for (j, &o) in pix.offs.iter().enumerate() {
         // SAFETY: within `dz` and the tile's reach in `xp` (asserted above).
         let mut d = [_mm512_setzero_ps(); G];
         for (v, d) in d.iter_mut().enumerate() {
@@ -971,7 +988,7 @@ unsafe fn weight_grad_tile_avx512<const G: usize, const Q: usize>(
 #[cfg(not(target_arch = "x86_64"))]
 unsafe fn weight_grad_tile_avx512<const G: usize, const Q: usize>(
     _: &[f32],
-    _: &[usize],
+    _: &PixelBlock,
     _: usize,
     _: &[f32],
     _: usize,
@@ -1058,7 +1075,7 @@ unsafe fn direct_tile_avx2<const G: usize, const T: usize>(
 #[target_feature(enable = "avx2,fma")]
 unsafe fn weight_grad_tile_avx2<const G: usize, const Q: usize>(
     xp: &[f32],
-    pix: &[usize],
+    pix: &PixelBlock,
     xo: usize,
     dz: &[f32],
     cout: usize,
@@ -1069,7 +1086,7 @@ unsafe fn weight_grad_tile_avx2<const G: usize, const Q: usize>(
     check_weight_grad_tile(xp, pix, xo + Q, dz, cout, g, G);
     let mut a = [[[_mm256_setzero_ps(); 2]; G]; Q];
     let (xp, dz) = (xp.as_ptr(), unsafe { dz.as_ptr().add(g * G * LANES) });
-    for (j, &o) in pix.iter().enumerate() {
+    for (j, &o) in pix.offs.iter().enumerate() {
         // SAFETY: within `dz` and the tile's reach in `xp` (asserted above).
         let mut d = [[_mm256_setzero_ps(); 2]; G];
         for (v, d) in d.iter_mut().enumerate() {
@@ -1101,7 +1118,7 @@ unsafe fn weight_grad_tile_avx2<const G: usize, const Q: usize>(
 #[cfg(not(target_arch = "x86_64"))]
 unsafe fn weight_grad_tile_avx2<const G: usize, const Q: usize>(
     _: &[f32],
-    _: &[usize],
+    _: &PixelBlock,
     _: usize,
     _: &[f32],
     _: usize,
