@@ -384,7 +384,6 @@ impl HostConv {
             xp[map..map + p * row].fill(0.0);
             xp[map + (p + h) * row..map + hp * row].fill(0.0);
             for y in 0..h {
-                let src = ((img * h + y) * w) * cin;
                 let dst = map + (y + p) * row;
                 xp[dst..dst + side].fill(0.0);
                 let out = &mut xp[dst + side..dst + side + w * cin];
@@ -399,6 +398,7 @@ impl HostConv {
                         }
                     }
                 } else {
+                    let src = ((img * h + y) * w) * cin;
                     out.copy_from_slice(&x[src..src + w * cin]);
                 }
                 xp[dst + side + w * cin..dst + row].fill(0.0);
@@ -1281,11 +1281,9 @@ impl HostMdn {
         let mut convs = self.convs.iter();
         // A direct first convolution pads the channels-first pairs as it transposes them (one
         // copy of the input, not two).
-        let mut x = match (
-            self.convs.first(),
-            self.convs.first().and_then(|c| c.direct()),
-        ) {
-            (Some(conv), Some(simd)) => {
+        let first = self.convs.first();
+        let mut x = match first.and_then(|conv| Some((conv, conv.direct()?))) {
+            Some((conv, simd)) => {
                 convs.next();
                 let (ho, wo) = conv.out_size(h, w);
                 // Every value is written.
@@ -1294,7 +1292,7 @@ impl HostMdn {
                 (h, w) = (ho, wo);
                 y
             }
-            _ => transpose_images(pairs, n, c0, h * w),
+            None => transpose_images(pairs, n, c0, h * w),
         };
         for conv in convs {
             let y;
