@@ -806,7 +806,7 @@ fn gemm_product(y: &mut [f32], x: &[f32], w: &[f32], rows: usize, inp: usize, ou
 /// Whether this CPU has AVX2 and FMA (detected once: the portable build targets baseline
 /// x86-64, and the compiler left [`dot_portable`] scalar in the test build).
 #[cfg(target_arch = "x86_64")]
-static AVX2_FMA: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
+pub(crate) static AVX2_FMA: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
     std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
 });
 
@@ -976,25 +976,28 @@ pub(crate) fn lane_sum(v: std::arch::x86_64::__m256) -> f32 {
 /// A dot product in four 8-lane FMA accumulators, over blocks of 32 (fixed-size arrays, so that
 /// no load needs a check at run time); the weights `w` widened as they are read.
 ///
+/// Always inlined into its wrappers, without features of its own ([`input_rows`]).
+///
 /// # Safety
 /// The CPU has AVX2 and FMA (and F16C for `u16`).
 #[cfg(target_arch = "x86_64")]
-#[inline]
-#[target_feature(enable = "avx2,fma")]
+#[inline(always)]
 unsafe fn dot_lanes<T: Lanes>(w: &[T], x: &[f32]) -> f32 {
     use std::arch::x86_64::{_mm256_add_ps, _mm256_fmadd_ps, _mm256_setzero_ps};
     let (cw, rw) = w.as_chunks::<32>();
     let (cx, rx) = x.as_chunks::<32>();
-    let mut s = [_mm256_setzero_ps(); 4];
-    for (a, b) in cw.iter().zip(cx) {
-        let (a, b) = (a.as_chunks::<8>().0, b.as_chunks::<8>().0);
-        for k in 0..4 {
-            // SAFETY: the caller's.
-            s[k] = _mm256_fmadd_ps(unsafe { T::widen(&a[k]) }, lanes(&b[k]), s[k]);
+    // SAFETY (the intrinsics and the widening): the caller's.
+    unsafe {
+        let mut s = [_mm256_setzero_ps(); 4];
+        for (a, b) in cw.iter().zip(cx) {
+            let (a, b) = (a.as_chunks::<8>().0, b.as_chunks::<8>().0);
+            for k in 0..4 {
+                s[k] = _mm256_fmadd_ps(T::widen(&a[k]), lanes(&b[k]), s[k]);
+            }
         }
+        let sum = _mm256_add_ps(_mm256_add_ps(s[0], s[1]), _mm256_add_ps(s[2], s[3]));
+        lane_sum(sum) + rw.iter().zip(rx).map(|(a, b)| a.to_f32() * b).sum::<f32>()
     }
-    let sum = _mm256_add_ps(_mm256_add_ps(s[0], s[1]), _mm256_add_ps(s[2], s[3]));
-    lane_sum(sum) + rw.iter().zip(rx).map(|(a, b)| a.to_f32() * b).sum::<f32>()
 }
 
 /// A dot product on AVX2 + FMA ([`dot_lanes`]).
@@ -1021,31 +1024,42 @@ fn dot_half_avx2(w: &[u16], x: &[f32]) -> f32 {
 /// 50 MB buffer summed as one sequential stream per thread read at 27–37 GB/s, as two
 /// interleaved streams 36–41, as four 42–72 (`bench::read_gb_per_s` reads four).
 ///
+/// Always inlined into its wrappers, without features of its own ([`input_rows`]); its sums are
+/// written out in loops, not through closures, which would be compiled without the wrapper's
+/// features.
+///
 /// # Safety
 /// The CPU has AVX2 and FMA (and F16C for `u16`).
 #[cfg(target_arch = "x86_64")]
-#[inline]
-#[target_feature(enable = "avx2,fma")]
+#[inline(always)]
 unsafe fn dot_packed4<T: Lanes, const N: usize>(ps: [&[T]; N], x: &[f32]) -> [[f32; 4]; N] {
     use std::arch::x86_64::{_mm256_add_ps, _mm256_fmadd_ps, _mm256_setzero_ps};
     let blocks = ps.map(|p| p.as_chunks::<64>().0);
     let (xs, _) = x.as_chunks::<16>();
     let n = blocks.iter().fold(xs.len(), |n, b| n.min(b.len()));
-    let mut s = [[_mm256_setzero_ps(); 8]; N];
-    for (i, xb) in xs[..n].iter().enumerate() {
-        let xb = xb.as_chunks::<8>().0;
-        let (x0, x1) = (lanes(&xb[0]), lanes(&xb[1]));
-        for (g, s) in s.iter_mut().enumerate() {
-            let w = blocks[g][i].as_chunks::<8>().0;
-            for q in 0..4 {
-                // SAFETY: the caller's.
-                let (w0, w1) = unsafe { (T::widen(&w[2 * q]), T::widen(&w[2 * q + 1])) };
-                s[2 * q] = _mm256_fmadd_ps(w0, x0, s[2 * q]);
-                s[2 * q + 1] = _mm256_fmadd_ps(w1, x1, s[2 * q + 1]);
+    let mut out = [[0.0f32; 4]; N];
+    // SAFETY (the intrinsics and the widening): the caller's.
+    unsafe {
+        let mut s = [[_mm256_setzero_ps(); 8]; N];
+        for (i, xb) in xs[..n].iter().enumerate() {
+            let xb = xb.as_chunks::<8>().0;
+            let (x0, x1) = (lanes(&xb[0]), lanes(&xb[1]));
+            for (g, s) in s.iter_mut().enumerate() {
+                let w = blocks[g][i].as_chunks::<8>().0;
+                for q in 0..4 {
+                    let (w0, w1) = (T::widen(&w[2 * q]), T::widen(&w[2 * q + 1]));
+                    s[2 * q] = _mm256_fmadd_ps(w0, x0, s[2 * q]);
+                    s[2 * q + 1] = _mm256_fmadd_ps(w1, x1, s[2 * q + 1]);
+                }
+            }
+        }
+        for (o, s) in out.iter_mut().zip(&s) {
+            for (q, o) in o.iter_mut().enumerate() {
+                *o = lane_sum(_mm256_add_ps(s[2 * q], s[2 * q + 1]));
             }
         }
     }
-    s.map(|s| std::array::from_fn(|q| lane_sum(_mm256_add_ps(s[2 * q], s[2 * q + 1]))))
+    out
 }
 
 /// One panel of 16 outputs ([`panels16`], `panel`: `inp × 16`) times `rows` rows of `x`
@@ -1154,9 +1168,11 @@ unsafe fn panel_block<const R: usize>(
 /// the next four prefetched.
 ///
 /// Always inlined, and without features of its own, so that each instance is compiled with its
-/// wrapper's ([`input_rows_half_avx2`] adds F16C): with `avx2,fma` here, the half-precision
-/// instance was left out of line and could not inline F16C's widening, a call per eight weights
-/// (the sparse feed-forward in half precision read 18 GB/s where the dense products read 36).
+/// wrapper's ([`input_rows_half_avx2`] adds F16C), as are [`dot_packed4`] and [`dot_lanes`]:
+/// with `avx2,fma` here, the half-precision instance was left out of line and could not inline
+/// F16C's widening, a call per eight weights (the sparse feed-forward in half precision read
+/// 18 GB/s where the dense products read 36). The other two had been inlined into their wrappers
+/// by the compiler's choice, not by their attributes.
 ///
 /// # Safety
 /// The CPU has AVX2 and FMA (and F16C for `u16`); the lengths are checked.
