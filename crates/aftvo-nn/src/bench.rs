@@ -325,7 +325,7 @@ const FMA_CHAINS: usize = 12;
 /// is optimised away).
 fn fma_chains(iters: usize) -> f32 {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+    if *crate::host::AVX2_FMA {
         // SAFETY: the CPU has AVX2 and FMA (checked above).
         return unsafe { fma_chains_avx2(iters) };
     }
@@ -373,7 +373,7 @@ unsafe fn fma_chains_avx2(iters: usize) -> f32 {
 fn sum_streams(v: &[f32]) -> f32 {
     assert!(v.len().is_multiple_of(64));
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    if *crate::host::AVX2_FMA {
         // SAFETY: the CPU has AVX2 (checked above); the length is asserted.
         return unsafe { sum_streams_avx2(v) };
     }

@@ -191,6 +191,25 @@ impl HostConv {
         (y, ho, wo)
     }
 
+    /// [`HostConv::forward`] of channels-first images (`[n][cin][h][w]`, burn's input) where
+    /// the direct kernels compute this convolution: padded as they are transposed, one copy of
+    /// the input, not a transpose and then a padded copy. None elsewhere (the caller transposes
+    /// them for [`HostConv::forward`]).
+    pub(super) fn forward_planes(
+        &self,
+        x: &[f32],
+        n: usize,
+        h: usize,
+        w: usize,
+    ) -> Option<(Vec<f32>, usize, usize)> {
+        let simd = self.direct()?;
+        let (ho, wo) = self.out_size(h, w);
+        // Every value is written.
+        let mut y = scratch(n * ho * wo * self.cout);
+        self.forward_direct_from(simd, x, true, n, (h, w), (ho, wo), &mut y);
+        Some((y, ho, wo))
+    }
+
     /// [`HostConv::forward`] into `y` (`[n][ho][wo][cout]`, every value written).
     pub(super) fn forward_into(&self, x: &[f32], n: usize, h: usize, w: usize, y: &mut [f32]) {
         assert_eq!(x.len(), n * h * w * self.cin, "input map size");
@@ -1277,22 +1296,18 @@ impl HostMdn {
         let [w, h] = self.input;
         let c0 = self.convs.first().map_or(6, |c| c.cin);
         assert_eq!(pairs.len(), n * c0 * h * w, "stacked pairs [n, 6, H, W]");
-        let (mut h, mut w) = (h, w);
         let mut convs = self.convs.iter();
-        // A direct first convolution pads the channels-first pairs as it transposes them (one
-        // copy of the input, not two).
-        let first = self.convs.first();
-        let mut x = match first.and_then(|conv| Some((conv, conv.direct()?))) {
-            Some((conv, simd)) => {
+        // The first convolution reads the channels-first pairs where it can.
+        let first = self
+            .convs
+            .first()
+            .and_then(|c| c.forward_planes(pairs, n, h, w));
+        let (mut x, mut h, mut w) = match first {
+            Some(y) => {
                 convs.next();
-                let (ho, wo) = conv.out_size(h, w);
-                // Every value is written.
-                let mut y = scratch(n * ho * wo * conv.cout);
-                conv.forward_direct_from(simd, pairs, true, n, (h, w), (ho, wo), &mut y);
-                (h, w) = (ho, wo);
                 y
             }
-            None => transpose_images(pairs, n, c0, h * w),
+            None => (transpose_images(pairs, n, c0, h * w), h, w),
         };
         for conv in convs {
             let y;
