@@ -202,15 +202,19 @@ pub fn bench(a: &BenchMdnArgs) -> Result<()> {
             }
             println!("  the host's convolutions, 32 pairs on one thread (best of 5):");
             for l in &t.host_layers {
-                let direct = l
-                    .direct_ms
-                    .map_or("—".to_string(), |d| format!("{d:.3} ms"));
+                let mark = |what: &str| if l.used == what { " (used)" } else { "" };
+                let direct = l.direct_ms.map_or("—".to_string(), |d| {
+                    format!("{d:.3} ms{}", mark("direct"))
+                });
+                let taps = l.taps_ms.map_or(String::new(), |d| {
+                    format!(", per tap {d:.3} ms{}", mark("taps"))
+                });
                 println!(
-                    "    {:<8} {:>7} weights: im2col + gemm {:.3} ms, direct {direct}{}",
+                    "    {:<8} {:>7} weights: im2col + gemm {:.3} ms{}, direct {direct}{taps}",
                     l.layer,
                     l.weights,
                     l.gemm_ms,
-                    if l.direct { " (used)" } else { "" }
+                    mark("gemm"),
                 );
             }
         }
@@ -230,8 +234,8 @@ pub fn bench(a: &BenchMdnArgs) -> Result<()> {
                     .weight_grad_direct_ms
                     .map_or(String::new(), |d| format!(", direct {d:.3} ms ({used})"));
                 println!(
-                    "    {:<8} forward {:7.3} ms, backward {:7.3} ms; dW alone: im2col + gemm {:.3} ms{direct}",
-                    l.layer, l.forward_ms, l.backward_ms, l.weight_grad_ms
+                    "    {:<8} forward {:7.3} ms, backward {:7.3} ms; dW alone: {} {:.3} ms{direct}",
+                    l.layer, l.forward_ms, l.backward_ms, l.weight_grad_by, l.weight_grad_ms
                 );
             }
         }

@@ -98,6 +98,24 @@ pub(super) fn burn_layout(w: &[f32], cout: usize, cin: usize, area: usize) -> Ve
     out
 }
 
+/// Output positions at most for the per-tap products ([`HostConv::taps`]).
+const TAP_MAX_POSITIONS: usize = 8;
+
+/// The per-tap products where at most this share of the output positions' kernel taps fall
+/// inside the map ([`HostConv::taps`]).
+const TAP_MAX_SHARE: f64 = 0.6;
+
+/// One kernel tap inside the input map at one output position.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct Tap {
+    /// The output position `oy·wo + ox`.
+    pub(super) pos: usize,
+    /// The tap `ky·k + kx` (its weights: rows `tap·cin..` of the host's layout).
+    pub(super) tap: usize,
+    /// The input pixel `iy·w + ix` it reads.
+    pub(super) pixel: usize,
+}
+
 /// A convolution with batch norm folded in, weights `[k·k·C_in][C_out]` (row `(ky·k + kx)·C_in
 /// + c`), then LeakyReLU if `leaky`.
 #[derive(Debug, Clone)]
@@ -215,10 +233,92 @@ impl HostConv {
         assert_eq!(x.len(), n * h * w * self.cin, "input map size");
         let (ho, wo) = self.out_size(h, w);
         assert_eq!(y.len(), n * ho * wo * self.cout, "output map size");
-        if let Some(simd) = self.direct() {
+        if let Some(taps) = self.taps(h, w) {
+            self.forward_taps(&taps, x, n, (h, w), (ho, wo), y)
+        } else if let Some(simd) = self.direct() {
             self.forward_direct(simd, x, n, h, w, ho, wo, y)
         } else {
             self.forward_gemm(x, n, h, w, ho, wo, y)
+        }
+    }
+
+    /// Every kernel tap inside an `h × w` input map, output position by position.
+    pub(super) fn tap_list(&self, h: usize, w: usize) -> Vec<Tap> {
+        let (ho, wo) = self.out_size(h, w);
+        let (k, s, p) = (self.k, self.stride, self.pad as isize);
+        // Input coordinate `i − pad` inside `0..n` (`i` the output's `o·s + k`).
+        let inside = |i: usize, n: usize| i as isize >= p && (i as isize - p) < n as isize;
+        let mut taps = Vec::new();
+        for oy in 0..ho {
+            for ox in 0..wo {
+                for ky in (0..k).filter(|&ky| inside(oy * s + ky, h)) {
+                    for kx in (0..k).filter(|&kx| inside(ox * s + kx, w)) {
+                        let (iy, ix) = (oy * s + ky - self.pad, ox * s + kx - self.pad);
+                        taps.push(Tap {
+                            pos: oy * wo + ox,
+                            tap: ky * k + kx,
+                            pixel: iy * w + ix,
+                        });
+                    }
+                }
+            }
+        }
+        taps
+    }
+
+    /// The taps for the per-tap products on an `h × w` input, where they pay: maps of at
+    /// most [`TAP_MAX_POSITIONS`] output positions whose taps are at most [`TAP_MAX_SHARE`]
+    /// inside the map (the deepest layers, whose 3 × 3 kernels mostly cover the padding: at
+    /// 80 × 45, conv6_1's two positions read 4 of their 18 taps). im2col's product multiplies
+    /// the padding's zeros too; per tap only the taps inside are multiplied.
+    pub(super) fn taps(&self, h: usize, w: usize) -> Option<Vec<Tap>> {
+        let (ho, wo) = self.out_size(h, w);
+        if self.k == 1 || ho * wo > TAP_MAX_POSITIONS {
+            return None;
+        }
+        let taps = self.tap_list(h, w);
+        (taps.len() as f64 <= TAP_MAX_SHARE * (ho * wo * self.k * self.k) as f64).then_some(taps)
+    }
+
+    /// The convolution as one product per tap inside the map ([`HostConv::taps`]): at each
+    /// output position, `y[img][pos] (+)= x[img][pixel] · W_tap` over the images (`n × cin` by
+    /// `cin × cout`, the input and output rows read in place, one image apart), then bias and
+    /// LeakyReLU; into `y` (every value written).
+    pub(super) fn forward_taps(
+        &self,
+        taps: &[Tap],
+        x: &[f32],
+        n: usize,
+        (h, w): (usize, usize),
+        (ho, wo): (usize, usize),
+        y: &mut [f32],
+    ) {
+        let (cin, cout) = (self.cin, self.cout);
+        let (inl, outl) = (h * w * cin, ho * wo * cout);
+        let mut written = vec![false; ho * wo];
+        for t in taps {
+            product(
+                n,
+                cout,
+                cin,
+                &mut y[t.pos * cout..],
+                (outl, 1),
+                written[t.pos],
+                &x[t.pixel * cin..],
+                (inl, 1),
+                &self.w[t.tap * cin * cout..(t.tap + 1) * cin * cout],
+                (cout, 1),
+                gemm::Parallelism::None,
+            );
+            written[t.pos] = true;
+        }
+        for out in y.chunks_exact_mut(outl) {
+            for (row, done) in out.chunks_exact_mut(cout).zip(&written) {
+                if !done {
+                    row.fill(0.0);
+                }
+                self.epilogue(row);
+            }
         }
     }
 
@@ -1180,8 +1280,11 @@ pub struct LayerTime {
     pub gemm_ms: f64,
     /// Milliseconds by the direct kernel (None: not computable, or neither AVX-512 nor AVX2).
     pub direct_ms: Option<f64>,
-    /// Whether [`HostMdn::features`] runs it directly.
-    pub direct: bool,
+    /// Milliseconds by the per-tap products (None where [`HostConv::taps`] does not use them:
+    /// larger maps, or most taps inside the map).
+    pub taps_ms: Option<f64>,
+    /// What [`HostMdn::features`] runs: `taps`, `direct` or `gemm`.
+    pub used: &'static str,
 }
 
 /// MDN-VO at inference on the host: the encoder (FlowNetS conv1 … conv6_1 and the reduction to
@@ -1278,12 +1381,26 @@ impl HostMdn {
                         recycle(std::hint::black_box(y));
                     })
                 });
+            let taps = conv.taps(h, w);
+            let taps_ms = taps.as_ref().map(|taps| {
+                best_ms(reps, &mut || {
+                    let mut y = scratch(len);
+                    conv.forward_taps(taps, &x, n, (h, w), (ho, wo), &mut y);
+                    recycle(std::hint::black_box(y));
+                })
+            });
+            let used = match (&taps, conv.direct()) {
+                (Some(_), _) => "taps",
+                (None, Some(_)) => "direct",
+                (None, None) => "gemm",
+            };
             out.push(LayerTime {
                 layer: layer.0,
                 weights: conv.w.len(),
                 gemm_ms,
                 direct_ms,
-                direct: conv.direct().is_some(),
+                taps_ms,
+                used,
             });
             (x, h, w) = conv.forward(&x, n, h, w);
         }
@@ -1698,6 +1815,95 @@ mod tests {
                     "{simd:?} k {k} stride {s} cin {cin} cout {cout}: {worst} off (outputs up to {scale})"
                 );
             }
+        }
+    }
+
+    /// The taps inside the map, against the definition (an input coordinate `o·s + k − pad`
+    /// inside the map), and where the per-tap products are used: conv6_1 and conv6 at 80 × 45
+    /// (2 × 1 outputs), conv5_1 there (3 × 2), not conv4_1 (5 × 3: 15 positions), not a 1 × 1.
+    #[test]
+    fn the_taps_inside_the_map_are_those_the_kernel_reads() {
+        let c = conv(3, 1, 1, 4, 8);
+        let taps = c.tap_list(2, 1);
+        // Output (0, 0) reads input rows 0 and 1 through kernel rows 1 and 2, column 0
+        // through kernel column 1; output (1, 0) rows 0 and 1 through kernel rows 0 and 1.
+        let want = [(0, 4, 0), (0, 7, 1), (1, 1, 0), (1, 4, 1)];
+        let got: Vec<_> = taps.iter().map(|t| (t.pos, t.tap, t.pixel)).collect();
+        assert_eq!(got, want);
+        for (k, s, p, h, w) in [
+            (3, 1, 1, 3, 2),
+            (3, 2, 1, 5, 3),
+            (5, 2, 2, 4, 3),
+            (7, 2, 3, 9, 6),
+        ] {
+            let c = conv(k, s, p, 2, 16);
+            let (ho, wo) = c.out_size(h, w);
+            let mut want = Vec::new();
+            for oy in 0..ho {
+                for ox in 0..wo {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let iy = (oy * s + ky) as isize - p as isize;
+                            let ix = (ox * s + kx) as isize - p as isize;
+                            if (0..h as isize).contains(&iy) && (0..w as isize).contains(&ix) {
+                                let pixel = iy as usize * w + ix as usize;
+                                want.push((oy * wo + ox, ky * k + kx, pixel));
+                            }
+                        }
+                    }
+                }
+            }
+            let got: Vec<_> = c
+                .tap_list(h, w)
+                .iter()
+                .map(|t| (t.pos, t.tap, t.pixel))
+                .collect();
+            assert_eq!(got, want, "k {k} stride {s} pad {p} on {h} × {w}");
+        }
+        let c3 = conv(3, 1, 1, 2, 16);
+        assert!(c3.taps(2, 1).is_some(), "conv6_1 at 80 × 45");
+        assert!(
+            conv(3, 2, 1, 2, 16).taps(3, 2).is_some(),
+            "conv6 at 80 × 45"
+        );
+        assert!(c3.taps(3, 2).is_some(), "conv5_1 at 80 × 45");
+        assert!(c3.taps(5, 3).is_none(), "conv4_1 at 80 × 45");
+        assert!(conv(1, 1, 0, 2, 16).taps(2, 1).is_none(), "a 1 × 1");
+    }
+
+    /// The per-tap products compute im2col and `gemm`'s convolution (bias and LeakyReLU
+    /// included), every output written: maps of one to eight output positions, kernels of 3
+    /// and 5, strides 1 and 2, a position whose taps are all inside and some with two.
+    #[test]
+    fn the_per_tap_products_are_the_im2col_product() {
+        for (k, s, p, cin, cout, h, w) in [
+            (3, 1, 1, 24, 16, 2, 1),
+            (3, 2, 1, 16, 32, 3, 2),
+            (3, 1, 1, 8, 12, 3, 2),
+            (5, 2, 2, 6, 16, 3, 3),
+            (3, 1, 1, 5, 7, 1, 1),
+            (3, 2, 1, 4, 16, 5, 3),
+        ] {
+            let c = conv(k, s, p, cin, cout);
+            let n = 3;
+            let x: Vec<f32> = (0..n * h * w * cin)
+                .map(|i| ((i as f32) * 0.013).cos())
+                .collect();
+            let (ho, wo) = c.out_size(h, w);
+            let mut by_gemm = vec![f32::NAN; n * ho * wo * cout];
+            let mut by_taps = vec![f32::NAN; by_gemm.len()];
+            c.forward_gemm(&x, n, h, w, ho, wo, &mut by_gemm);
+            c.forward_taps(&c.tap_list(h, w), &x, n, (h, w), (ho, wo), &mut by_taps);
+            let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let worst = by_gemm
+                .iter()
+                .zip(&by_taps)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(
+                scale > 0.1 && worst <= 1e-5 * scale,
+                "k {k} stride {s} on {h} × {w}: {worst} off (outputs up to {scale})"
+            );
         }
     }
 

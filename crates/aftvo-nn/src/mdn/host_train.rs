@@ -26,7 +26,7 @@
 //! instead of the 1 × 1 reduction) and other devices keep burn's own pass.
 
 use super::host::{
-    HostConv, best_ms, buffer, burn_layout, product, recycle, scratch, transpose_images,
+    HostConv, Tap, best_ms, buffer, burn_layout, product, recycle, scratch, transpose_images,
     transpose_images_owned,
 };
 use super::model::MdnVo;
@@ -93,11 +93,15 @@ pub struct TrainLayerTime {
     /// The backward pass as a training step runs it: activation, batch norm, `dW` and (past
     /// the first layer) the input's gradient.
     pub backward_ms: f64,
-    /// The weight gradient alone by im2col and `gemm`: `dW = im2col(a)ᵀ dz` (im2col included).
+    /// The weight gradient alone as the backward pass computes it past the first layer:
+    /// `dW = im2col(a)ᵀ dz` by `gemm` (im2col included), or per tap where
+    /// [`super::host::HostConv::taps`] uses the per-tap products ([`Self::weight_grad_by`]).
     pub weight_grad_ms: f64,
+    /// How [`Self::weight_grad_ms`] was computed: `im2col + gemm` or `per tap`.
+    pub weight_grad_by: &'static str,
     /// The same by the direct kernel (`HostConv::weight_grad_direct`), where it computes this
     /// layer (the forward pass is direct). The backward pass uses it for the first layer only
-    /// (`TrainLayer::backward`); the others keep im2col and `gemm`.
+    /// (`TrainLayer::backward`); the others keep im2col and `gemm`, or the per-tap products.
     pub weight_grad_direct_ms: Option<f64>,
 }
 
@@ -269,13 +273,19 @@ impl TrainLayer {
         // im2col, 14.9–15.4 against 19.3–19.5 ms at 160 × 90 (24 pairs on one thread, best of
         // three; 2026-12-22, stop 38, AVX2). conv2's took 1.2× im2col and `gemm`'s time, and the
         // later layers' input gradients read im2col's layout anyway.
-        let direct_dw = !input_grad && self.conv.weight_grad_is_direct();
-        let (dw, dx) = par_conv_backward(&self.conv, x, &d, n, h, w, input_grad, direct_dw);
-        recycle(d);
         let conv = &self.conv;
         let (k, cin) = (conv.k, conv.cin);
-        let wb = burn_layout(&dw, c, cin, k * k);
-        recycle(dw);
+        let direct_dw = !input_grad && conv.weight_grad_is_direct();
+        let (wb, dx) = match conv.taps(h, w) {
+            Some(taps) if !direct_dw => taps_backward(conv, &taps, x, &d, n, (h, w), input_grad),
+            _ => {
+                let (dw, dx) = par_conv_backward(conv, x, &d, n, h, w, input_grad, direct_dw);
+                let wb = burn_layout(&dw, c, cin, k * k);
+                recycle(dw);
+                (wb, dx)
+            }
+        };
+        recycle(d);
         grads.tensors.push((self.weight_id, wb, vec![c, cin, k, k]));
         dx
     }
@@ -498,6 +508,88 @@ fn conv_backward(
     dw
 }
 
+/// A convolution's backward products as the per-tap products of [`HostConv::forward_taps`]
+/// (`taps` its [`HostConv::taps`]) over all `n` images on the calling thread. For each tap
+/// inside the map somewhere, `dW_tap = Σ x[·][pixel]ᵀ · dz[·][pos]` over its positions as one
+/// product: the rows of its positions' inputs and output gradients gathered (`cin × n·P` by
+/// `n·P × cout`), written straight into burn's layout `[cout][cin][k·k]` by the product's
+/// destination strides, in a buffer of its own whose taps outside the map stay zero (no layout
+/// conversion: for conv6_1 at 80 × 45 the conversion took longer than the products). If
+/// `input_grad`, `dx[·][pixel] += dz[·][pos] · W_tapᵀ` for each tap at each position.
+#[allow(clippy::too_many_arguments)]
+fn taps_backward(
+    conv: &HostConv,
+    taps: &[Tap],
+    x: &[f32],
+    dz: &[f32],
+    n: usize,
+    (h, w): (usize, usize),
+    input_grad: bool,
+) -> (Vec<f32>, Option<Vec<f32>>) {
+    let (cin, cout, area) = (conv.cin, conv.cout, conv.k * conv.k);
+    let (ho, wo) = conv.out_size(h, w);
+    let (inl, outl) = (h * w * cin, ho * wo * cout);
+    let plane = cin * cout;
+    let mut dw = vec![0.0f32; area * plane];
+    let most = (0..area)
+        .map(|k| taps.iter().filter(|t| t.tap == k).count())
+        .max()
+        .unwrap_or(0);
+    // Every row a product reads is gathered first.
+    let mut xs = scratch(most * n * cin);
+    let mut dzs = scratch(most * n * cout);
+    for k in 0..area {
+        let mut rows = 0;
+        for t in taps.iter().filter(|t| t.tap == k) {
+            for img in 0..n {
+                let at = img * inl + t.pixel * cin;
+                xs[rows * cin..(rows + 1) * cin].copy_from_slice(&x[at..at + cin]);
+                let at = img * outl + t.pos * cout;
+                dzs[rows * cout..(rows + 1) * cout].copy_from_slice(&dz[at..at + cout]);
+                rows += 1;
+            }
+        }
+        if rows == 0 {
+            continue;
+        }
+        product(
+            cin,
+            cout,
+            rows,
+            &mut dw[k..],
+            (area, cin * area),
+            false,
+            &xs[..rows * cin],
+            (1, cin),
+            &dzs[..rows * cout],
+            (cout, 1),
+            gemm::Parallelism::None,
+        );
+    }
+    recycle(xs);
+    recycle(dzs);
+    // Zeros, added to.
+    let mut dx = input_grad.then(|| buffer(n * inl));
+    if let Some(dx) = dx.as_mut() {
+        for t in taps {
+            product(
+                n,
+                cin,
+                cout,
+                &mut dx[t.pixel * cin..],
+                (inl, 1),
+                true,
+                &dz[t.pos * cout..],
+                (outl, 1),
+                &conv.w[t.tap * plane..(t.tap + 1) * plane],
+                (1, cout),
+                gemm::Parallelism::None,
+            );
+        }
+    }
+    (dw, dx)
+}
+
 /// Adds the im2col rows `r0..` (`dcol`, `k·k·cin` each) back into the map `dx` (`[n][h][w][cin]`):
 /// the transpose of [`HostConv::im2col`].
 #[allow(clippy::too_many_arguments)]
@@ -644,9 +736,16 @@ impl TrainNet {
                     recycle(std::hint::black_box(dx));
                 }
             });
-            let weight_grad_ms = best(&mut || {
-                let (dw, _) = par_conv_backward(&layer.conv, &x, &dy, n, h, w, false, false);
-                recycle(std::hint::black_box(dw));
+            let taps = layer.conv.taps(h, w);
+            let weight_grad_ms = best(&mut || match &taps {
+                Some(taps) => {
+                    let dw = taps_backward(&layer.conv, taps, &x, &dy, n, (h, w), false).0;
+                    std::hint::black_box(dw);
+                }
+                None => {
+                    let (dw, _) = par_conv_backward(&layer.conv, &x, &dy, n, h, w, false, false);
+                    recycle(std::hint::black_box(dw));
+                }
             });
             let weight_grad_direct_ms = layer.conv.weight_grad_is_direct().then(|| {
                 let mut dw = scratch(layer.conv.w.len());
@@ -658,6 +757,11 @@ impl TrainNet {
                 layer: name,
                 forward_ms,
                 backward_ms,
+                weight_grad_by: if taps.is_some() {
+                    "per tap"
+                } else {
+                    "im2col + gemm"
+                },
                 weight_grad_ms,
                 weight_grad_direct_ms,
             });
@@ -702,5 +806,65 @@ impl TrainNet {
             recycle(v);
         }
         grads
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The per-tap backward products give im2col's weight gradient (in burn's layout) and input
+    /// gradient: one and several positions, taps shared by positions and taps inside nowhere
+    /// (zero), strides 1 and 2, more images than a product's tile of rows.
+    #[test]
+    fn the_per_tap_backward_is_the_im2col_backward() {
+        for (k, s, p, cin, cout, h, w) in [
+            (3, 1, 1, 24, 16, 2, 1),
+            (3, 2, 1, 16, 32, 3, 2),
+            (3, 1, 1, 8, 12, 3, 2),
+            (5, 2, 2, 6, 16, 3, 3),
+        ] {
+            let r = |i: usize, f: f32| (i as f32 * f).sin() * 0.3;
+            let conv = HostConv {
+                k,
+                stride: s,
+                pad: p,
+                cin,
+                cout,
+                w: (0..k * k * cin * cout).map(|i| r(i, 0.37)).collect(),
+                b: vec![0.0; cout],
+                leaky: false,
+            };
+            let n = 19;
+            let (ho, wo) = conv.out_size(h, w);
+            let x: Vec<f32> = (0..n * h * w * cin).map(|i| r(i, 0.013)).collect();
+            let dz: Vec<f32> = (0..n * ho * wo * cout).map(|i| r(i, 0.029)).collect();
+            let taps = conv.tap_list(h, w);
+            let (dw, dx) = taps_backward(&conv, &taps, &x, &dz, n, (h, w), true);
+            let (want_dw, want_dx) = par_conv_backward(&conv, &x, &dz, n, h, w, true, false);
+            let want_dw = burn_layout(&want_dw, cout, cin, k * k);
+            let close = |got: &[f32], want: &[f32], what: &str| {
+                assert_eq!(got.len(), want.len(), "{what}");
+                let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                let worst = got
+                    .iter()
+                    .zip(want)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max);
+                assert!(
+                    scale > 0.01 && worst <= 1e-5 * scale,
+                    "k {k} stride {s} on {h} × {w}: {what} {worst} off (up to {scale})"
+                );
+            };
+            close(&dw, &want_dw, "dW");
+            close(&dx.expect("asked for"), &want_dx.expect("asked for"), "dx");
+            // Taps outside the map everywhere have a zero gradient, exactly.
+            for t in (0..k * k).filter(|t| !taps.iter().any(|x| x.tap == *t)) {
+                assert!(
+                    dw.iter().skip(t).step_by(k * k).all(|v| *v == 0.0),
+                    "tap {t}"
+                );
+            }
+        }
     }
 }
