@@ -6,7 +6,11 @@ optional batch norm, the 1×1 reduction flattened or global pooling, a stacked L
 head and NLL), written as a PyTorch user would: `nn.Conv2d`/`nn.LSTM`, Adam, dropout on in
 training; same shapes (batch × clip pairs at the input size), same thread count. Each round
 runs `aftvo bench mdn --json` and then the PyTorch side; the ratios are aftvo's time over
-PyTorch's (below 1: aftvo is faster). Three workloads: a training step, the prediction of a
+PyTorch's (below 1: aftvo is faster). The side that runs first alternates from round to round
+(aftvo first in odd rounds), so that a machine slowing down or speeding up within a run favours
+neither. The summary gives each workload's ratio of the two sides' medians over the rounds, and
+the median and range of the rounds' own ratios (each round's two sides ran seconds apart: on a
+noisy machine the round's ratio is the steadier figure). Three workloads: a training step, the prediction of a
 stream's pairs (encoder in chunks of 32, then the LSTM), and one camera streamed frame by frame
 (each frame's pair encoded, one LSTM step from the carried state, the head: the median time
 per frame).
@@ -151,17 +155,26 @@ def main():
                           capture_output=True, text=True).stdout
     cfg = tomllib.loads(text)
     rows = []
-    for r in range(a.rounds):
+
+    def aftvo_side():
         out = subprocess.run([a.aftvo, "bench", "mdn", "--json", "--config", a.config, "--steps", str(a.steps),
                               "--pairs", str(a.pairs), "--device", a.device], check=True, capture_output=True,
                              text=True, env={**os.environ, "OMP_NUM_THREADS": str(a.threads)}).stdout
-        ours = json.loads(out)
-        tt, tp, ts = torch_side(cfg, a.steps, a.pairs)
+        return json.loads(out)
+
+    for r in range(a.rounds):
+        if r % 2 == 0:
+            ours = aftvo_side()
+            tt, tp, ts = torch_side(cfg, a.steps, a.pairs)
+        else:
+            tt, tp, ts = torch_side(cfg, a.steps, a.pairs)
+            ours = aftvo_side()
         rows.append((ours["train_pairs_per_s"], tt, ours["predict_pairs_per_s"], tp,
                      ours["stream_frame"]["p50_ms"], ts))
         print(f"round {r + 1}: training aftvo {rows[-1][0]:.1f} / torch {tt:.1f} pairs/s; "
               f"prediction aftvo {rows[-1][2]:.1f} / torch {tp:.1f} pairs/s; "
-              f"streaming p50 aftvo {rows[-1][4]:.2f} / torch {ts:.2f} ms per frame")
+              f"streaming p50 aftvo {rows[-1][4]:.2f} / torch {ts:.2f} ms per frame "
+              f"({'aftvo' if r % 2 == 0 else 'torch'} first)")
     med = lambda i: sorted(x[i] for x in rows)[len(rows) // 2]
     print(f"aftvo on --device {a.device}, {a.rounds} rounds")
     print(f"median: training aftvo {med(0):.1f}, PyTorch {torch.__version__} {med(1):.1f} pairs/s "
@@ -170,6 +183,16 @@ def main():
           f"→ aftvo time / PyTorch time = {med(3) / med(2):.2f}")
     print(f"median: streaming p50 aftvo {med(4):.2f}, PyTorch {med(5):.2f} ms per frame "
           f"→ aftvo time / PyTorch time = {med(4) / med(5):.2f}")
+    # Each round's own ratios (aftvo's time over PyTorch's): throughputs invert, latencies not.
+    per_round = {
+        "training": [x[1] / x[0] for x in rows],
+        "prediction": [x[3] / x[2] for x in rows],
+        "streaming p50": [x[4] / x[5] for x in rows],
+    }
+    for name, q in per_round.items():
+        q = sorted(q)
+        print(f"rounds: {name} aftvo time / PyTorch time median {q[len(q) // 2]:.2f}, "
+              f"range {q[0]:.2f}–{q[-1]:.2f}, {sum(v <= 1.0 for v in q)} of {len(q)} rounds ≤ 1.0")
 
 
 if __name__ == "__main__":
