@@ -26,6 +26,7 @@ import argparse
 import json
 import math
 import os
+import statistics
 import subprocess
 import time
 import tomllib
@@ -191,7 +192,7 @@ def main():
     }
     for name, q in per_round.items():
         q = sorted(q)
-        print(f"rounds: {name} aftvo time / PyTorch time median {q[len(q) // 2]:.2f}, "
+        print(f"rounds: {name} aftvo time / PyTorch time median {statistics.median(q):.2f}, "
               f"range {q[0]:.2f}–{q[-1]:.2f}, {sum(v <= 1.0 for v in q)} of {len(q)} rounds ≤ 1.0")
 
 
