@@ -209,8 +209,11 @@ pub fn bench(a: &BenchMdnArgs) -> Result<()> {
                 let taps = l.taps_ms.map_or(String::new(), |d| {
                     format!(", per tap {d:.3} ms{}", mark("taps"))
                 });
+                let wino = l.winograd_ms.map_or(String::new(), |d| {
+                    format!(", Winograd {d:.3} ms{}", mark("winograd"))
+                });
                 println!(
-                    "    {:<8} {:>7} weights: im2col + gemm {:.3} ms{}, direct {direct}{taps}",
+                    "    {:<8} {:>7} weights: im2col + gemm {:.3} ms{}, direct {direct}{taps}{wino}",
                     l.layer,
                     l.weights,
                     l.gemm_ms,

@@ -13,8 +13,14 @@
 //! soon as it is computed; the maps' buffers are kept per thread. conv1 (6 input channels, the
 //! largest im2col) and conv2 are computed directly, without im2col, by an AVX-512 or AVX2 kernel
 //! (`DIRECT_MAX_WEIGHTS`, `Simd`). A direct weight-gradient kernel
-//! (`HostConv::weight_grad_direct`) gives training the first layer's `dW`. `aftvo bench mdn`
-//! times both beside im2col and `gemm`, and the unit tests check them against those. The LSTM and the
+//! (`HostConv::weight_grad_direct`) gives training the first layer's `dW`. The deepest layers,
+//! whose 3 × 3 kernels mostly cover the padding of their 2 × 1 to 3 × 2 maps, are one product
+//! per kernel tap inside the map instead ([`HostConv::taps`]; training's backward products as
+//! well, `host_train::taps_backward`): im2col's product would multiply the padding's zeros
+//! too. At inference the other 3 × 3 convolutions of stride 1 (conv3_1, conv4_1, conv5_1) are
+//! Winograd's F(2 × 2, 3 × 3) ([`HostConv::with_winograd`]: 2.25× fewer multiplications).
+//! `aftvo bench mdn` times each beside im2col and `gemm`, and the unit tests check them against
+//! those. The LSTM and the
 //! mixture head run here too ([`HostRecurrent`]): every step's input projection in one
 //! product, then the steps.
 //!
@@ -23,7 +29,8 @@
 //! two within float rounding. Networks this does not compute (FlowNetC's correlation, the flow
 //! head fed to the LSTM, padding other than the symmetric `(k − 1) / 2`) get `None` from
 //! [`HostMdn::new`] and keep burn's forward pass; an LSTM burn computes otherwise (reversed,
-//! clipped, coupled gates) keeps burn's recurrent part. Training stays in burn.
+//! clipped, coupled gates) keeps burn's recurrent part. Training's encoder passes on the host
+//! are `host_train`'s.
 
 use super::config::{FLOWNETS_LAYERS, MdnConfig};
 use super::model::{ConvBlock, MdnVo};
@@ -116,6 +123,37 @@ pub(super) struct Tap {
     pub(super) pixel: usize,
 }
 
+/// Winograd F(2 × 2, 3 × 3)'s weight transform `G` (4 × 3).
+const WINO_G: [[f32; 3]; 4] = [
+    [1.0, 0.0, 0.0],
+    [0.5, 0.5, 0.5],
+    [0.5, -0.5, 0.5],
+    [0.0, 0.0, 1.0],
+];
+
+/// Its input transform `Bᵀ`, row by row as `(a, b, sign)`: row `k` of `Bᵀ d` is
+/// `d_a + sign · d_b` (`Bᵀ` = [1 0 −1 0; 0 1 1 0; 0 −1 1 0; 0 1 0 −1]).
+const WINO_B: [(usize, usize, f32); 4] = [(0, 2, -1.0), (1, 2, 1.0), (2, 1, -1.0), (1, 3, -1.0)];
+
+/// Output tiles per block of the Winograd products: the sixteen transformed blocks of inputs
+/// and of products stay within a core's L2 cache for the layers' widths.
+const WINO_TILES: usize = 64;
+
+/// `out = a + sign · b`, value by value.
+fn combine(out: &mut [f32], a: &[f32], b: &[f32], sign: f32) {
+    for ((o, x), y) in out.iter_mut().zip(a).zip(b) {
+        *o = x + sign * y;
+    }
+}
+
+/// `out = a + sign · (b + c)`, value by value: the output transform's `M₀ + M₁ + M₂` and
+/// `M₁ − M₂ − M₃` (`Aᵀ` = [1 1 1 0; 0 1 −1 −1]).
+fn combine3(out: &mut [f32], a: &[f32], b: &[f32], c: &[f32], sign: f32) {
+    for (((o, x), y), z) in out.iter_mut().zip(a).zip(b).zip(c) {
+        *o = x + sign * (y + z);
+    }
+}
+
 /// A convolution with batch norm folded in, weights `[k·k·C_in][C_out]` (row `(ky·k + kx)·C_in
 /// + c`), then LeakyReLU if `leaky`.
 #[derive(Debug, Clone)]
@@ -128,6 +166,9 @@ pub(super) struct HostConv {
     pub(super) w: Vec<f32>,
     pub(super) b: Vec<f32>,
     pub(super) leaky: bool,
+    /// The weights in Winograd's F(2 × 2, 3 × 3) form, `[16][C_in][C_out]`, where inference
+    /// computes this 3 × 3 convolution of stride 1 that way ([`HostConv::with_winograd`]).
+    pub(super) winograd: Option<Vec<f32>>,
 }
 
 impl HostConv {
@@ -179,6 +220,7 @@ impl HostConv {
             w,
             b: bias,
             leaky,
+            winograd: None,
         }))
     }
 
@@ -235,11 +277,184 @@ impl HostConv {
         assert_eq!(y.len(), n * ho * wo * self.cout, "output map size");
         if let Some(taps) = self.taps(h, w) {
             self.forward_taps(&taps, x, n, (h, w), (ho, wo), y)
+        } else if let Some(u) = &self.winograd {
+            self.forward_winograd(u, x, n, (h, w), y)
         } else if let Some(simd) = self.direct() {
             self.forward_direct(simd, x, n, h, w, ho, wo, y)
         } else {
             self.forward_gemm(x, n, h, w, ho, wo, y)
         }
+    }
+
+    /// This convolution with its weights also in Winograd's F(2 × 2, 3 × 3) form (Lavin & Gray,
+    /// 2016), `U = G g Gᵀ` per input and output channel, if it is a 3 × 3 convolution of
+    /// stride 1 and padding 1: [`HostConv::forward_into`] then computes it from 16 products of
+    /// 4 × 4 input tiles' transforms instead of 36 (2.25× fewer multiplications), where the
+    /// per-tap products do not. For inference (the weights transformed once per
+    /// [`HostMdn`]); training keeps im2col, whose backward products it shares.
+    pub(super) fn with_winograd(mut self) -> HostConv {
+        if self.k != 3 || self.stride != 1 || self.pad != 1 {
+            return self;
+        }
+        let plane = self.cin * self.cout;
+        let g = |t: usize| &self.w[t * plane..(t + 1) * plane];
+        // G g, then (G g) Gᵀ: each a sum of at most three weight planes.
+        let mut gg = vec![0.0f32; 12 * plane];
+        for ky in 0..3 {
+            for nu in 0..4 {
+                let out = &mut gg[(ky * 4 + nu) * plane..][..plane];
+                for (kx, &c) in WINO_G[nu].iter().enumerate().filter(|(_, c)| **c != 0.0) {
+                    for (o, v) in out.iter_mut().zip(g(ky * 3 + kx)) {
+                        *o += c * v;
+                    }
+                }
+            }
+        }
+        let mut u = vec![0.0f32; 16 * plane];
+        for xi in 0..4 {
+            for nu in 0..4 {
+                let out = &mut u[(xi * 4 + nu) * plane..][..plane];
+                for (ky, &c) in WINO_G[xi].iter().enumerate().filter(|(_, c)| **c != 0.0) {
+                    for (o, v) in out.iter_mut().zip(&gg[(ky * 4 + nu) * plane..][..plane]) {
+                        *o += c * v;
+                    }
+                }
+            }
+        }
+        self.winograd = Some(u);
+        self
+    }
+
+    /// The 3 × 3 convolution (stride 1, padding 1) by Winograd's F(2 × 2, 3 × 3) with the
+    /// transformed weights `u` ([`HostConv::with_winograd`]), then bias and LeakyReLU, into `y`
+    /// (every value written): blocks of [`WINO_TILES`] output tiles of 2 × 2, each tile's 4 × 4
+    /// input patch (zeros outside the map) transformed as `V = Bᵀ d B`, sixteen products
+    /// `M_ξν = V_ξν U_ξν` (tiles × cin by cin × cout), and the outputs `Aᵀ M A`.
+    fn forward_winograd(
+        &self,
+        u: &[f32],
+        x: &[f32],
+        n: usize,
+        (h, w): (usize, usize),
+        y: &mut [f32],
+    ) {
+        let (cin, cout) = (self.cin, self.cout);
+        let plane = cin * cout;
+        let (th, tw) = (h.div_ceil(2), w.div_ceil(2));
+        let tiles = n * th * tw;
+        if tiles == 0 {
+            return;
+        }
+        let tb = WINO_TILES.min(tiles);
+        // Every value a product reads is written first.
+        let mut v = scratch(16 * tb * cin);
+        let mut m = scratch(16 * tb * cout);
+        let (mut d, mut e) = (vec![0.0f32; 16 * cin], vec![0.0f32; 16 * cin]);
+        let mut sa = vec![0.0f32; 8 * cout];
+        let mut out = vec![0.0f32; cout];
+        let tile = |t: usize| (t / (th * tw), (t % (th * tw)) / tw, t % tw);
+        for t0 in (0..tiles).step_by(tb) {
+            let nb = tb.min(tiles - t0);
+            for bt in 0..nb {
+                let (img, ty, tx) = tile(t0 + bt);
+                for i in 0..4 {
+                    for j in 0..4 {
+                        let dst = &mut d[(i * 4 + j) * cin..][..cin];
+                        // Input row 2·ty + i − 1 and column 2·tx + j − 1 (wrapping below 0).
+                        let (iy, ix) = ((2 * ty + i).wrapping_sub(1), (2 * tx + j).wrapping_sub(1));
+                        if iy < h && ix < w {
+                            dst.copy_from_slice(&x[((img * h + iy) * w + ix) * cin..][..cin]);
+                        } else {
+                            dst.fill(0.0);
+                        }
+                    }
+                }
+                // e = Bᵀ d over the patch's rows, then V = e B over its columns.
+                for j in 0..4 {
+                    for (k, &(a, b, sign)) in WINO_B.iter().enumerate() {
+                        let (ra, rb) = ((a * 4 + j) * cin, (b * 4 + j) * cin);
+                        combine(
+                            &mut e[(k * 4 + j) * cin..][..cin],
+                            &d[ra..ra + cin],
+                            &d[rb..rb + cin],
+                            sign,
+                        );
+                    }
+                }
+                for i in 0..4 {
+                    for (k, &(a, b, sign)) in WINO_B.iter().enumerate() {
+                        let (ra, rb) = ((i * 4 + a) * cin, (i * 4 + b) * cin);
+                        let at = ((i * 4 + k) * tb + bt) * cin;
+                        combine(
+                            &mut v[at..at + cin],
+                            &e[ra..ra + cin],
+                            &e[rb..rb + cin],
+                            sign,
+                        );
+                    }
+                }
+            }
+            for q in 0..16 {
+                product(
+                    nb,
+                    cout,
+                    cin,
+                    &mut m[q * tb * cout..],
+                    (cout, 1),
+                    false,
+                    &v[q * tb * cin..],
+                    (cin, 1),
+                    &u[q * plane..(q + 1) * plane],
+                    (cout, 1),
+                    gemm::Parallelism::None,
+                );
+            }
+            for bt in 0..nb {
+                let (img, ty, tx) = tile(t0 + bt);
+                let mq = |xi: usize, nu: usize| {
+                    let at = ((xi * 4 + nu) * tb + bt) * cout;
+                    &m[at..at + cout]
+                };
+                // sa = Aᵀ M over the rows: row 0 = M₀ + M₁ + M₂, row 1 = M₁ − M₂ − M₃.
+                for nu in 0..4 {
+                    let (s0, s1) = sa.split_at_mut(4 * cout);
+                    combine3(
+                        &mut s0[nu * cout..][..cout],
+                        mq(0, nu),
+                        mq(1, nu),
+                        mq(2, nu),
+                        1.0,
+                    );
+                    combine3(
+                        &mut s1[nu * cout..][..cout],
+                        mq(1, nu),
+                        mq(2, nu),
+                        mq(3, nu),
+                        -1.0,
+                    );
+                }
+                for a in 0..2 {
+                    let oy = 2 * ty + a;
+                    let r = |nu: usize| &sa[(a * 4 + nu) * cout..][..cout];
+                    for b in 0..2 {
+                        let ox = 2 * tx + b;
+                        if oy >= h || ox >= w {
+                            continue;
+                        }
+                        // Columns likewise: 0 = S₀ + S₁ + S₂, 1 = S₁ − S₂ − S₃.
+                        match b {
+                            0 => combine3(&mut out, r(0), r(1), r(2), 1.0),
+                            _ => combine3(&mut out, r(1), r(2), r(3), -1.0),
+                        }
+                        let row = &mut y[((img * h + oy) * w + ox) * cout..][..cout];
+                        row.copy_from_slice(&out);
+                        self.epilogue(row);
+                    }
+                }
+            }
+        }
+        recycle(v);
+        recycle(m);
     }
 
     /// Every kernel tap inside an `h × w` input map, output position by position.
@@ -1283,7 +1498,10 @@ pub struct LayerTime {
     /// Milliseconds by the per-tap products (None where [`HostConv::taps`] does not use them:
     /// larger maps, or most taps inside the map).
     pub taps_ms: Option<f64>,
-    /// What [`HostMdn::features`] runs: `taps`, `direct` or `gemm`.
+    /// Milliseconds by Winograd's F(2 × 2, 3 × 3) (None: not a 3 × 3 convolution of stride 1
+    /// and padding 1).
+    pub winograd_ms: Option<f64>,
+    /// What [`HostMdn::features`] runs: `taps`, `winograd`, `direct` or `gemm`.
     pub used: &'static str,
 }
 
@@ -1314,7 +1532,7 @@ impl HostMdn {
             .encoder
             .blocks()
             .into_par_iter()
-            .map(HostConv::block)
+            .map(|b| Ok(HostConv::block(b)?.map(HostConv::with_winograd)))
             .collect::<Result<Option<Vec<HostConv>>>>()?
         else {
             return Ok(None);
@@ -1389,10 +1607,19 @@ impl HostMdn {
                     recycle(std::hint::black_box(y));
                 })
             });
-            let used = match (&taps, conv.direct()) {
-                (Some(_), _) => "taps",
-                (None, Some(_)) => "direct",
-                (None, None) => "gemm",
+            let wino = conv.clone().with_winograd();
+            let winograd_ms = wino.winograd.as_ref().map(|u| {
+                best_ms(reps, &mut || {
+                    let mut y = scratch(len);
+                    wino.forward_winograd(u, &x, n, (h, w), &mut y);
+                    recycle(std::hint::black_box(y));
+                })
+            });
+            let used = match (&taps, &conv.winograd, conv.direct()) {
+                (Some(_), _, _) => "taps",
+                (None, Some(_), _) => "winograd",
+                (None, None, Some(_)) => "direct",
+                (None, None, None) => "gemm",
             };
             out.push(LayerTime {
                 layer: layer.0,
@@ -1400,6 +1627,7 @@ impl HostMdn {
                 gemm_ms,
                 direct_ms,
                 taps_ms,
+                winograd_ms,
                 used,
             });
             (x, h, w) = conv.forward(&x, n, h, w);
@@ -1757,6 +1985,7 @@ mod tests {
             w: (0..k * k * cin * cout).map(|i| r(i, 0.37)).collect(),
             b: (0..cout).map(|i| r(i, 1.3)).collect(),
             leaky: true,
+            winograd: None,
         }
     }
 
@@ -1903,6 +2132,49 @@ mod tests {
             assert!(
                 scale > 0.1 && worst <= 1e-5 * scale,
                 "k {k} stride {s} on {h} × {w}: {worst} off (outputs up to {scale})"
+            );
+        }
+    }
+
+    /// Winograd's F(2 × 2, 3 × 3) computes im2col and `gemm`'s 3 × 3 convolution (bias and
+    /// LeakyReLU included), every output written: maps of odd and even sizes (partial tiles),
+    /// more tiles than a block and fewer, channels that no vector divides; and only 3 × 3
+    /// convolutions of stride 1 and padding 1 take it.
+    #[test]
+    fn winograd_is_the_im2col_product() {
+        for (cin, cout, h, w, n) in [
+            (64, 64, 12, 20, 3),
+            (5, 7, 5, 3, 2),
+            (16, 32, 1, 1, 1),
+            (24, 16, 6, 10, 1),
+            (8, 8, 2, 2, 70),
+        ] {
+            let plain = conv(3, 1, 1, cin, cout);
+            let c = plain.clone().with_winograd();
+            let u = c.winograd.as_ref().expect("3 × 3, stride 1, padding 1");
+            let x: Vec<f32> = (0..n * h * w * cin)
+                .map(|i| ((i as f32) * 0.013).cos())
+                .collect();
+            let mut by_gemm = vec![f32::NAN; n * h * w * cout];
+            let mut wino = vec![f32::NAN; by_gemm.len()];
+            plain.forward_gemm(&x, n, h, w, h, w, &mut by_gemm);
+            dirty_pool();
+            c.forward_winograd(u, &x, n, (h, w), &mut wino);
+            let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let worst = by_gemm
+                .iter()
+                .zip(&wino)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(
+                scale > 0.1 && worst <= 1e-5 * scale,
+                "{cin} → {cout} on {n} × {h} × {w}: {worst} off (outputs up to {scale})"
+            );
+        }
+        for (k, s, p) in [(3, 2, 1), (5, 1, 2), (3, 1, 0), (1, 1, 0)] {
+            assert!(
+                conv(k, s, p, 4, 8).with_winograd().winograd.is_none(),
+                "k {k} s {s} p {p}"
             );
         }
     }

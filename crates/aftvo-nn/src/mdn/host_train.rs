@@ -834,6 +834,7 @@ mod tests {
                 w: (0..k * k * cin * cout).map(|i| r(i, 0.37)).collect(),
                 b: vec![0.0; cout],
                 leaky: false,
+                winograd: None,
             };
             let n = 19;
             let (ho, wo) = conv.out_size(h, w);
