@@ -13,7 +13,7 @@ the median and range of the rounds' own ratios (each round's two sides ran secon
 noisy machine the round's ratio is the steadier figure). Three workloads: a training step, the prediction of a
 stream's pairs (encoder in chunks of 32, then the LSTM), and one camera streamed frame by frame
 (each frame's pair encoded, one LSTM step from the carried state, the head: the median time
-per frame).
+per frame). `--layers` first times each encoder layer on its own beside aftvo's.
 
     cargo build --release -p aftvo
     ~/.cache/aftvo/torch-venv/bin/python bench/mdn_torch_reference.py --aftvo target/release/aftvo --threads 2
@@ -141,6 +141,43 @@ def torch_side(cfg, steps, pairs):
     return train, predict, times[len(times) // 2]
 
 
+def layers_side_by_side(a, cfg):
+    """Each encoder layer (convolution, batch norm, LeakyReLU) in eval mode on 32 random pairs,
+    one thread, best of five, beside the time of the kernel aftvo's host uses for it (its
+    `host_layers`, measured the same way), a side each, once."""
+    out = subprocess.run([a.aftvo, "bench", "mdn", "--json", "--config", a.config, "--steps", "1",
+                          "--pairs", "32"], check=True, capture_output=True, text=True).stdout
+    ours = {l["layer"]: l for l in json.loads(out)["host_layers"]}
+    m = cfg["model"]
+    w, h = m["input"]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    net = MdnVo(m).eval()
+    mods = list(net.encoder)
+    per = 3 if m["batch_norm"] else 2
+    x = torch.rand(32, 6, h, w) - 0.45
+    total_t, total_a = 0.0, 0.0
+    with torch.no_grad():
+        for i, (name, *_rest) in enumerate(LAYERS):
+            block = nn.Sequential(*mods[i * per:(i + 1) * per])
+            for _ in range(2):
+                y = block(x)
+            best = float("inf")
+            for _ in range(5):
+                t0 = time.perf_counter()
+                y = block(x)
+                best = min(best, time.perf_counter() - t0)
+            l = ours[name]
+            key = {"taps": "taps_ms", "winograd": "winograd_ms", "direct": "direct_ms"}.get(l["used"], "gemm_ms")
+            total_t, total_a = total_t + best * 1e3, total_a + l[key]
+            print(f"layer {name:8s} {tuple(y.shape[2:])}: PyTorch {best * 1e3:7.3f} ms, aftvo {l[key]:7.3f} ms "
+                  f"({l['used']}) → {l[key] / (best * 1e3):.2f}")
+            x = y
+    print(f"layers: PyTorch {total_t:.1f} ms, aftvo {total_a:.1f} ms → {total_a / total_t:.2f} "
+          f"(32 pairs, one thread each)")
+    torch.set_num_threads(threads)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--aftvo", default="target/release/aftvo")
@@ -150,11 +187,16 @@ def main():
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--pairs", type=int, default=256)
     ap.add_argument("--device", default="cpu", help="aftvo's --device: cpu (burn's flex) or torch (LibTorch)")
+    ap.add_argument("--layers", action="store_true",
+                    help="also each encoder layer at inference, 32 pairs on one thread, best of five, beside "
+                         "`aftvo bench mdn`'s per-layer times (the kernel its host uses)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     text = subprocess.run([a.aftvo, "train", "mdn", "--print-config", "--config", a.config], check=True,
                           capture_output=True, text=True).stdout
     cfg = tomllib.loads(text)
+    if a.layers:
+        layers_side_by_side(a, cfg)
     rows = []
 
     def aftvo_side():
