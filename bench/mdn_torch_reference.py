@@ -141,41 +141,45 @@ def torch_side(cfg, steps, pairs):
     return train, predict, times[len(times) // 2]
 
 
-def layers_side_by_side(a, cfg):
+def layers_side_by_side(a, cfg, rounds=3):
     """Each encoder layer (convolution, batch norm, LeakyReLU) in eval mode on 32 random pairs,
     one thread, best of five, beside the time of the kernel aftvo's host uses for it (its
-    `host_layers`, measured the same way), a side each, once."""
-    out = subprocess.run([a.aftvo, "bench", "mdn", "--json", "--config", a.config, "--steps", "1",
-                          "--pairs", "32"], check=True, capture_output=True, text=True).stdout
-    ours = {l["layer"]: l for l in json.loads(out)["host_layers"]}
+    `host_layers`, measured the same way); the two sides alternate for `rounds` rounds and each
+    layer's least time on each side is kept."""
     m = cfg["model"]
     w, h = m["input"]
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)
     net = MdnVo(m).eval()
     mods = list(net.encoder)
     per = 3 if m["batch_norm"] else 2
-    x = torch.rand(32, 6, h, w) - 0.45
-    total_t, total_a = 0.0, 0.0
-    with torch.no_grad():
-        for i, (name, *_rest) in enumerate(LAYERS):
-            block = nn.Sequential(*mods[i * per:(i + 1) * per])
-            for _ in range(2):
-                y = block(x)
-            best = float("inf")
-            for _ in range(5):
-                t0 = time.perf_counter()
-                y = block(x)
-                best = min(best, time.perf_counter() - t0)
-            l = ours[name]
+    best_t, best_a, used, shapes = {}, {}, {}, {}
+    for _ in range(rounds):
+        out = subprocess.run([a.aftvo, "bench", "mdn", "--json", "--config", a.config, "--steps", "1",
+                              "--pairs", "32"], check=True, capture_output=True, text=True).stdout
+        for l in json.loads(out)["host_layers"]:
             key = {"taps": "taps_ms", "winograd": "winograd_ms", "direct": "direct_ms"}.get(l["used"], "gemm_ms")
-            total_t, total_a = total_t + best * 1e3, total_a + l[key]
-            print(f"layer {name:8s} {tuple(y.shape[2:])}: PyTorch {best * 1e3:7.3f} ms, aftvo {l[key]:7.3f} ms "
-                  f"({l['used']}) → {l[key] / (best * 1e3):.2f}")
-            x = y
-    print(f"layers: PyTorch {total_t:.1f} ms, aftvo {total_a:.1f} ms → {total_a / total_t:.2f} "
-          f"(32 pairs, one thread each)")
-    torch.set_num_threads(threads)
+            best_a[l["layer"]] = min(best_a.get(l["layer"], float("inf")), l[key])
+            used[l["layer"]] = l["used"]
+        torch.set_num_threads(1)
+        x = torch.rand(32, 6, h, w) - 0.45
+        with torch.no_grad():
+            for i, (name, *_rest) in enumerate(LAYERS):
+                block = nn.Sequential(*mods[i * per:(i + 1) * per])
+                for _ in range(2):
+                    y = block(x)
+                for _ in range(5):
+                    t0 = time.perf_counter()
+                    y = block(x)
+                    best_t[name] = min(best_t.get(name, float("inf")), (time.perf_counter() - t0) * 1e3)
+                shapes[name] = tuple(y.shape[2:])
+                x = y
+        torch.set_num_threads(threads)
+    for name, *_rest in LAYERS:
+        print(f"layer {name:8s} {shapes[name]}: PyTorch {best_t[name]:7.3f} ms, aftvo {best_a[name]:7.3f} ms "
+              f"({used[name]}) → {best_a[name] / best_t[name]:.2f}")
+    tt, ta = sum(best_t.values()), sum(best_a.values())
+    print(f"layers: PyTorch {tt:.1f} ms, aftvo {ta:.1f} ms → {ta / tt:.2f} (32 pairs, one thread each, "
+          f"least of {rounds} alternated rounds)")
 
 
 def main():
@@ -218,6 +222,8 @@ def main():
               f"prediction aftvo {rows[-1][2]:.1f} / torch {tp:.1f} pairs/s; "
               f"streaming p50 aftvo {rows[-1][4]:.2f} / torch {ts:.2f} ms per frame "
               f"({'aftvo' if r % 2 == 0 else 'torch'} first)")
+    if not rows:
+        return
     med = lambda i: sorted(x[i] for x in rows)[len(rows) // 2]
     print(f"aftvo on --device {a.device}, {a.rounds} rounds")
     print(f"median: training aftvo {med(0):.1f}, PyTorch {torch.__version__} {med(1):.1f} pairs/s "
