@@ -15,11 +15,14 @@
 //!   it `y = z + b`), `a' = LeakyReLU(y)`;
 //! - backward from `da'`: `dy = da' · (1 if y > 0 else 0.1)`; `dγ = Σ dy x̂`, `dβ = Σ dy`,
 //!   `dz = (1/σ̂)(dx̂ − mean(dx̂) − x̂ · mean(dx̂ x̂))` with `dx̂ = γ dy`; `dW = im2col(a)ᵀ dz`
-//!   and `da = col2im(dz Wᵀ)`, both `gemm` products a block of rows at a time.
+//!   and `da = col2im(dz Wᵀ)`, both `gemm` products a block of rows at a time; for the
+//!   layers the forward pass computes per kernel tap ([`super::host::HostConv::taps`]), one
+//!   product per tap inside the map instead (`taps_backward`).
 //!
 //! Each convolution's images are split across rayon's pool in parts of a fixed number of
-//! output rows (`PART_ROWS`), their weight gradients summed in order: the result does not
-//! depend on the thread count (`tests/mdn.rs` runs it on 1 and 3 threads).
+//! output rows (`PART_ROWS`), their weight gradients summed in order (the per-tap layers, on
+//! maps of at most 8 positions, on the calling thread in one part): the result does not depend
+//! on the thread count (`tests/mdn.rs` runs it on 1 and 3 threads).
 //!
 //! `tests/mdn.rs` holds its gradients and its step to burn's within float rounding. Networks
 //! this does not compute ([`TrainNet::new`]: FlowNetC's correlation, the flow head, pooling
