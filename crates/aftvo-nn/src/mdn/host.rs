@@ -123,6 +123,32 @@ pub(super) struct Tap {
     pub(super) pixel: usize,
 }
 
+/// How [`HostConv::forward_into`] computes a convolution on a given input size
+/// ([`HostConv::kernel`]), in order of preference.
+#[derive(Debug)]
+enum Kernel {
+    /// One product per kernel tap inside the map ([`HostConv::taps`]).
+    Taps(Vec<Tap>),
+    /// Winograd's F(2 × 2, 3 × 3) ([`HostConv::with_winograd`]).
+    Winograd,
+    /// The direct kernel on these instructions ([`HostConv::direct`]).
+    Direct(Simd),
+    /// im2col and `gemm`.
+    Gemm,
+}
+
+impl Kernel {
+    /// Its name in `aftvo bench mdn`'s per-layer times.
+    fn name(&self) -> &'static str {
+        match self {
+            Kernel::Taps(_) => "taps",
+            Kernel::Winograd => "winograd",
+            Kernel::Direct(_) => "direct",
+            Kernel::Gemm => "gemm",
+        }
+    }
+}
+
 /// Winograd F(2 × 2, 3 × 3)'s weight transform `G` (4 × 3).
 const WINO_G: [[f32; 3]; 4] = [
     [1.0, 0.0, 0.0],
@@ -138,6 +164,16 @@ const WINO_B: [(usize, usize, f32); 4] = [(0, 2, -1.0), (1, 2, 1.0), (2, 1, -1.0
 /// Output tiles per block of the Winograd products: the sixteen transformed blocks of inputs
 /// and of products stay within a core's L2 cache for the layers' widths.
 const WINO_TILES: usize = 64;
+
+/// `out += Σ_k G[row][k] · plane(k)` (`G` = [`WINO_G`]): a sum of at most three weight planes,
+/// [`HostConv::with_winograd`]'s step along one axis of the kernel.
+fn wino_g_sum<'a>(out: &mut [f32], row: usize, plane: impl Fn(usize) -> &'a [f32]) {
+    for (k, &c) in WINO_G[row].iter().enumerate().filter(|(_, c)| **c != 0.0) {
+        for (o, v) in out.iter_mut().zip(plane(k)) {
+            *o += c * v;
+        }
+    }
+}
 
 /// `out = a + sign · b`, value by value.
 fn combine(out: &mut [f32], a: &[f32], b: &[f32], sign: f32) {
@@ -262,7 +298,9 @@ impl HostConv {
         h: usize,
         w: usize,
     ) -> Option<(Vec<f32>, usize, usize)> {
-        let simd = self.direct()?;
+        let Kernel::Direct(simd) = self.kernel(h, w) else {
+            return None;
+        };
         let (ho, wo) = self.out_size(h, w);
         // Every value is written.
         let mut y = scratch(n * ho * wo * self.cout);
@@ -275,14 +313,26 @@ impl HostConv {
         assert_eq!(x.len(), n * h * w * self.cin, "input map size");
         let (ho, wo) = self.out_size(h, w);
         assert_eq!(y.len(), n * ho * wo * self.cout, "output map size");
+        match self.kernel(h, w) {
+            Kernel::Taps(taps) => self.forward_taps(&taps, x, n, (h, w), (ho, wo), y),
+            Kernel::Winograd => self.forward_winograd(x, n, (h, w), y),
+            Kernel::Direct(simd) => self.forward_direct(simd, x, n, h, w, ho, wo, y),
+            Kernel::Gemm => self.forward_gemm(x, n, h, w, ho, wo, y),
+        }
+    }
+
+    /// How [`HostConv::forward_into`] computes this convolution on an `h × w` input: per tap
+    /// where [`HostConv::taps`] pays, else by Winograd where the weights have that form, else
+    /// by the direct kernel where [`HostConv::direct`] takes it, else by im2col and `gemm`.
+    fn kernel(&self, h: usize, w: usize) -> Kernel {
         if let Some(taps) = self.taps(h, w) {
-            self.forward_taps(&taps, x, n, (h, w), (ho, wo), y)
-        } else if let Some(u) = &self.winograd {
-            self.forward_winograd(u, x, n, (h, w), y)
+            Kernel::Taps(taps)
+        } else if self.winograd.is_some() {
+            Kernel::Winograd
         } else if let Some(simd) = self.direct() {
-            self.forward_direct(simd, x, n, h, w, ho, wo, y)
+            Kernel::Direct(simd)
         } else {
-            self.forward_gemm(x, n, h, w, ho, wo, y)
+            Kernel::Gemm
         }
     }
 
@@ -297,29 +347,16 @@ impl HostConv {
             return self;
         }
         let plane = self.cin * self.cout;
-        let g = |t: usize| &self.w[t * plane..(t + 1) * plane];
-        // G g, then (G g) Gᵀ: each a sum of at most three weight planes.
+        // G g over the taps' columns (`[ky][ν]`), then G (G g)ᵀ over their rows (`[ξ][ν]`).
         let mut gg = vec![0.0f32; 12 * plane];
-        for ky in 0..3 {
-            for nu in 0..4 {
-                let out = &mut gg[(ky * 4 + nu) * plane..][..plane];
-                for (kx, &c) in WINO_G[nu].iter().enumerate().filter(|(_, c)| **c != 0.0) {
-                    for (o, v) in out.iter_mut().zip(g(ky * 3 + kx)) {
-                        *o += c * v;
-                    }
-                }
-            }
+        for (i, out) in gg.chunks_exact_mut(plane).enumerate() {
+            let (ky, nu) = (i / 4, i % 4);
+            wino_g_sum(out, nu, |kx| &self.w[(ky * 3 + kx) * plane..][..plane]);
         }
         let mut u = vec![0.0f32; 16 * plane];
-        for xi in 0..4 {
-            for nu in 0..4 {
-                let out = &mut u[(xi * 4 + nu) * plane..][..plane];
-                for (ky, &c) in WINO_G[xi].iter().enumerate().filter(|(_, c)| **c != 0.0) {
-                    for (o, v) in out.iter_mut().zip(&gg[(ky * 4 + nu) * plane..][..plane]) {
-                        *o += c * v;
-                    }
-                }
-            }
+        for (i, out) in u.chunks_exact_mut(plane).enumerate() {
+            let (xi, nu) = (i / 4, i % 4);
+            wino_g_sum(out, xi, |ky| &gg[(ky * 4 + nu) * plane..][..plane]);
         }
         self.winograd = Some(u);
         self
@@ -330,14 +367,11 @@ impl HostConv {
     /// (every value written): blocks of [`WINO_TILES`] output tiles of 2 × 2, each tile's 4 × 4
     /// input patch (zeros outside the map) transformed as `V = Bᵀ d B`, sixteen products
     /// `M_ξν = V_ξν U_ξν` (tiles × cin by cin × cout), and the outputs `Aᵀ M A`.
-    fn forward_winograd(
-        &self,
-        u: &[f32],
-        x: &[f32],
-        n: usize,
-        (h, w): (usize, usize),
-        y: &mut [f32],
-    ) {
+    fn forward_winograd(&self, x: &[f32], n: usize, (h, w): (usize, usize), y: &mut [f32]) {
+        let u = self
+            .winograd
+            .as_deref()
+            .expect("Winograd's weights (HostConv::with_winograd)");
         let (cin, cout) = (self.cin, self.cout);
         let plane = cin * cout;
         let (th, tw) = (h.div_ceil(2), w.div_ceil(2));
@@ -351,7 +385,6 @@ impl HostConv {
         let mut m = scratch(16 * tb * cout);
         let (mut d, mut e) = (vec![0.0f32; 16 * cin], vec![0.0f32; 16 * cin]);
         let mut sa = vec![0.0f32; 8 * cout];
-        let mut out = vec![0.0f32; cout];
         let tile = |t: usize| (t / (th * tw), (t % (th * tw)) / tw, t % tw);
         for t0 in (0..tiles).step_by(tb) {
             let nb = tb.min(tiles - t0);
@@ -442,12 +475,11 @@ impl HostConv {
                             continue;
                         }
                         // Columns likewise: 0 = S₀ + S₁ + S₂, 1 = S₁ − S₂ − S₃.
-                        match b {
-                            0 => combine3(&mut out, r(0), r(1), r(2), 1.0),
-                            _ => combine3(&mut out, r(1), r(2), r(3), -1.0),
-                        }
                         let row = &mut y[((img * h + oy) * w + ox) * cout..][..cout];
-                        row.copy_from_slice(&out);
+                        match b {
+                            0 => combine3(row, r(0), r(1), r(2), 1.0),
+                            _ => combine3(row, r(1), r(2), r(3), -1.0),
+                        }
                         self.epilogue(row);
                     }
                 }
@@ -1607,20 +1639,15 @@ impl HostMdn {
                     recycle(std::hint::black_box(y));
                 })
             });
-            let wino = conv.clone().with_winograd();
-            let winograd_ms = wino.winograd.as_ref().map(|u| {
+            // `HostMdn::new` gave every 3 × 3 convolution of stride 1 its Winograd weights.
+            let winograd_ms = conv.winograd.is_some().then(|| {
                 best_ms(reps, &mut || {
                     let mut y = scratch(len);
-                    wino.forward_winograd(u, &x, n, (h, w), &mut y);
+                    conv.forward_winograd(&x, n, (h, w), &mut y);
                     recycle(std::hint::black_box(y));
                 })
             });
-            let used = match (&taps, &conv.winograd, conv.direct()) {
-                (Some(_), _, _) => "taps",
-                (None, Some(_), _) => "winograd",
-                (None, None, Some(_)) => "direct",
-                (None, None, None) => "gemm",
-            };
+            let used = conv.kernel(h, w).name();
             out.push(LayerTime {
                 layer: layer.0,
                 weights: conv.w.len(),
@@ -2151,7 +2178,7 @@ mod tests {
         ] {
             let plain = conv(3, 1, 1, cin, cout);
             let c = plain.clone().with_winograd();
-            let u = c.winograd.as_ref().expect("3 × 3, stride 1, padding 1");
+            assert!(c.winograd.is_some(), "3 × 3, stride 1, padding 1");
             let x: Vec<f32> = (0..n * h * w * cin)
                 .map(|i| ((i as f32) * 0.013).cos())
                 .collect();
@@ -2159,7 +2186,7 @@ mod tests {
             let mut wino = vec![f32::NAN; by_gemm.len()];
             plain.forward_gemm(&x, n, h, w, h, w, &mut by_gemm);
             dirty_pool();
-            c.forward_winograd(u, &x, n, (h, w), &mut wino);
+            c.forward_winograd(&x, n, (h, w), &mut wino);
             let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
             let worst = by_gemm
                 .iter()
