@@ -464,8 +464,16 @@ pub fn window_bounds(
     };
     let gflop = window_gflop(cfg, tokens, steps);
     // Per step, one row by every decoder weight (one multiply-add each) but the feed-forward's
-    // second weights of the ReLU's zero outputs.
-    let dense_weights = decoder_step_mb(cfg) * 1e6 / 4.0;
+    // second weights of the ReLU's zero outputs and the first layer's self-attention
+    // projections: the host computes those of every step's parts known before the first in one
+    // product of the steps' rows, before them, and each step's fed pose's through their
+    // composition with its embedding (`HostDecoder::pose_qkv`, 18 multiply-adds an output).
+    let first_qkv = if m.decoder_layers > 0 {
+        3.0 * (m.d_model * m.d_model) as f64
+    } else {
+        0.0
+    };
+    let dense_weights = decoder_step_mb(cfg) * 1e6 / 4.0 - first_qkv;
     let skipped = (1.0 - density) * (m.decoder_layers * m.d_model * m.d_ff) as f64;
     let weights = dense_weights - skipped;
     let before = gflop - steps as f64 * 2.0 * dense_weights / 1e9;
@@ -896,15 +904,16 @@ mod tests {
     #[test]
     fn a_windows_bounds_are_its_products_at_the_peak_and_its_steps_weights_read() {
         // By hand, at paper size (the two tests below): 4.8268 GFLOP a window, 14 680 064
-        // weights a step, 2 · 14 680 064 FLOP a step; half of the 4 · 512 · 2048 feed-forward's
-        // second weights skipped: 12 582 912 weights read a step. Memory read at 10 GB/s, the
-        // smallest buffer at 20.
+        // weights a step less the first layer's 3 · 512² self-attention projections (computed
+        // before the steps): 13 893 632, 2 · 13 893 632 FLOP a step; half of the 4 · 512 · 2048
+        // feed-forward's second weights skipped: 11 796 480 weights read a step. Memory read at
+        // 10 GB/s, the smallest buffer at 20.
         let cfg = AftConfig::paper();
         let slow = |bytes: usize| if bytes < 20_000_000 { 20.0 } else { 10.0 };
         let b = window_bounds(&cfg, (138, 20), 0.5, 100.0, &slow);
         let window = (4.0 * 907.3e6 + 4.0 * 298.0e6 + 5.6e6) / 1e9;
-        let before_ms = (window - 20.0 * 2.0 * 14_680_064.0 / 1e9) / 100.0 * 1e3;
-        let read_ms = |bytes: f64, rate: f64| 12_582_912.0 * bytes / 1e9 / rate * 1e3;
+        let before_ms = (window - 20.0 * 2.0 * 13_893_632.0 / 1e9) / 100.0 * 1e3;
+        let read_ms = |bytes: f64, rate: f64| 11_796_480.0 * bytes / 1e9 / rate * 1e3;
         assert!((b.one_pass_ms - window * 10.0).abs() < 0.1, "{b:?}");
         for (got, bytes, rate) in [
             (b.autoregressive_ms, 4.0, 10.0),
@@ -915,11 +924,11 @@ mod tests {
             assert!((got - by_hand).abs() < 0.1, "{got} against {by_hand}");
         }
         assert_eq!(b.feed_forward_density, 0.5);
-        assert!((b.step_mb[0] - 50.33).abs() < 0.01 && (b.step_mb[2] - 12.58).abs() < 0.01);
+        assert!((b.step_mb[0] - 47.19).abs() < 0.01 && (b.step_mb[2] - 11.80).abs() < 0.01);
         assert_eq!(b.step_read_gb_per_s, [10.0, 10.0, 20.0]);
         // With memory fast enough the steps are bound by their products instead.
         let b = window_bounds(&cfg, (138, 20), 0.5, 100.0, &|_| 1000.0);
-        let compute_ms = 2.0 * 12_582_912.0 / 1e9 / 100.0 * 1e3;
+        let compute_ms = 2.0 * 11_796_480.0 / 1e9 / 100.0 * 1e3;
         assert!((b.autoregressive_int8_ms - (before_ms + 20.0 * compute_ms)).abs() < 0.1);
         assert!(
             (b.autoregressive_ms - b.autoregressive_int8_ms).abs() < 1e-9,
@@ -928,7 +937,7 @@ mod tests {
         // Every weight read where the density is not a number.
         let dense = window_bounds(&cfg, (138, 20), f64::NAN, 100.0, &slow);
         assert_eq!(dense.feed_forward_density, 1.0);
-        let by_hand = before_ms + 20.0 * 14_680_064.0 * 4.0 / 1e9 / 10.0 * 1e3;
+        let by_hand = before_ms + 20.0 * 13_893_632.0 * 4.0 / 1e9 / 10.0 * 1e3;
         assert!((dense.autoregressive_ms - by_hand).abs() < 0.1);
     }
 

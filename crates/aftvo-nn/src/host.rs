@@ -1526,6 +1526,45 @@ pub struct HostDecoder {
     feed_forward_reads: std::sync::Arc<[std::sync::atomic::AtomicUsize; 2]>,
     /// Whether those products read every weight row ([`HostDecoder::with_dense_feed_forward`]).
     dense_feed_forward: bool,
+    /// The first decoder layer's self-attention projections of the fed pose's embedding,
+    /// composed: `A = W_qkv W_t` (`[6][3d]`) and `a = W_qkv b_t` (`[3d]`), with `W_t` and `b_t`
+    /// the pose embedding's weights and bias. A step's input row is the fed pose's embedding
+    /// plus parts known before the first step (the prior's and the query time's embeddings), so
+    /// its projections are those parts' (one product of every step's rows, [`FirstQkv`]) plus
+    /// `A z + a` for the standardised pose `z`: 18 multiply-adds per output a step, where the
+    /// layer's product read its 3 d² weights (at paper size 3.1 MB a step, 5 % of the weights a
+    /// cached step reads). `None` without feedback.
+    pose_qkv: Option<(Vec<f32>, Vec<f32>)>,
+}
+
+/// The first decoder layer's self-attention projections of the parts of every step's input
+/// row that do not depend on the fed pose ([`HostDecoder::pose_qkv`]), `[B][steps][3d]`, for
+/// the steps from `start`.
+struct FirstQkv {
+    rows: Vec<f32>,
+    start: usize,
+    steps: usize,
+}
+
+/// `A = W_qkv W_t` and `a = W_qkv b_t` of [`HostDecoder::pose_qkv`], summed in f64: `qkv`'s
+/// weights `[3d][d]`, the embedding's `[d][6]` and its bias.
+fn compose_pose_qkv(qkv: &HostLinear, embed: &HostLinear) -> (Vec<f32>, Vec<f32>) {
+    let (d, out, k) = (qkv.inp, qkv.out, embed.inp);
+    debug_assert_eq!(embed.out, d);
+    let mut a = vec![0.0f32; k * out];
+    let mut bias = vec![0.0f32; out];
+    for j in 0..out {
+        let row = &qkv.w[j * d..(j + 1) * d];
+        for c in 0..k {
+            let v: f64 = (0..d)
+                .map(|m| row[m] as f64 * embed.w[m * k + c] as f64)
+                .sum();
+            a[c * out + j] = v as f32;
+        }
+        let v: f64 = (0..d).map(|m| row[m] as f64 * embed.b[m] as f64).sum();
+        bias[j] = v as f32;
+    }
+    (a, bias)
 }
 
 /// Whether this module computes an encoder layer as burn does.
@@ -1588,6 +1627,11 @@ impl HostDecoder {
         )?;
         let d = model.decoder.d_model;
         let feedback = model.feedback() == Feedback::Outputs;
+        let target_embed = HostLinear::new(&model.target_embed)?;
+        let pose_qkv = match layers.first() {
+            Some(l) if feedback => Some(compose_pose_qkv(&l.self_qkv, &target_embed)),
+            _ => None,
+        };
         // (Never reassociated with feedback: [`HostDecoder::reassociates`].)
         let reassociation = match feedback {
             true => Vec::new(),
@@ -1600,7 +1644,7 @@ impl HostDecoder {
             d: model.decoder.d_model,
             heads,
             layers,
-            target_embed: HostLinear::new(&model.target_embed)?,
+            target_embed,
             prior_embed: model
                 .prior_embed
                 .as_ref()
@@ -1633,6 +1677,7 @@ impl HostDecoder {
             passes: Default::default(),
             feed_forward_reads: Default::default(),
             dense_feed_forward: false,
+            pose_qkv,
         }))
     }
 
@@ -1895,7 +1940,7 @@ impl HostDecoder {
         if !self.feedback {
             // Every step at once: nothing is fed back. The rows are `[B][U]`, as the output.
             let x = self.embed(&inputs, 0..u, None, b)?;
-            return Ok(self.run(x, u, &mut state, &inputs, 0..u, None));
+            return Ok(self.run(x, u, &mut state, &inputs, 0..u, None, None));
         }
         if let Some(tol) = self.fixed_point() {
             let guess = guess.filter(|g| g.len() == b * u * 6);
@@ -1925,10 +1970,25 @@ impl HostDecoder {
                 .flat_map(|w| out[(w * u + start - 1) * 6..(w * u + start) * 6].to_vec())
                 .collect(),
         };
+        // The first layer's projections of the steps' parts known now, in one product.
+        let first = match (&self.pose_qkv, self.layers.first()) {
+            (Some(_), Some(layer)) if u - start > 1 => {
+                let x = self.embed(inputs, start..u, None, b)?;
+                Some(FirstQkv {
+                    rows: layer.self_qkv.apply(&x, b * (u - start)),
+                    start,
+                    steps: u - start,
+                })
+            }
+            _ => None,
+        };
         let mut steps = |team: Option<&Team>| -> Result<()> {
             for step in start..u {
                 let x = self.embed(inputs, step..step + 1, Some(&previous), b)?;
-                let y = self.run(x, 1, state, inputs, step..step + 1, team);
+                let qkv = first
+                    .as_ref()
+                    .map(|f| self.first_qkv(f, step, &previous, b));
+                let y = self.run(x, 1, state, inputs, step..step + 1, team, qkv);
                 for w in 0..b {
                     out[(w * u + step) * 6..(w * u + step + 1) * 6]
                         .copy_from_slice(&y[w * 6..(w + 1) * 6]);
@@ -1994,7 +2054,7 @@ impl HostDecoder {
                 rows_fed.extend_from_slice(&fed[(w * u + start) * 6..(w * u + u) * 6]);
             }
             let x = self.embed(inputs, start..u, Some(&rows_fed), b)?;
-            let y = self.run(x, r, state, inputs, start..u, None);
+            let y = self.run(x, r, state, inputs, start..u, None, None);
             passes += 1;
             // Per undecided step after the first, how far its fed pose was from the pose this
             // pass decoded for the step before it: the largest of every window's components,
@@ -2051,6 +2111,35 @@ impl HostDecoder {
         }
         self.passes[0].fetch_add(passes, std::sync::atomic::Ordering::Relaxed);
         Ok(out)
+    }
+
+    /// The first layer's self-attention projections of step `step`'s input rows (`[B][3d]`,
+    /// the windows' fed poses `previous`, `[B][6]`): the parts known before the first step
+    /// (`first`) plus `A z + a` ([`HostDecoder::pose_qkv`]), `z` the standardised pose.
+    fn first_qkv(&self, first: &FirstQkv, step: usize, previous: &[f32], b: usize) -> Vec<f32> {
+        let (a, bias) = self
+            .pose_qkv
+            .as_ref()
+            .expect("the first layer's pose projections (HostDecoder::pose_qkv)");
+        let out = bias.len();
+        let mut q = Vec::with_capacity(b * out);
+        for w in 0..b {
+            let at = (w * first.steps + step - first.start) * out;
+            q.extend(
+                first.rows[at..at + out]
+                    .iter()
+                    .zip(bias)
+                    .map(|(r, c)| r + c),
+            );
+            let row = &mut q[w * out..(w + 1) * out];
+            for k in 0..6 {
+                let z = (previous[w * 6 + k] - self.target_mean[k]) / self.target_std[k];
+                for (o, v) in row.iter_mut().zip(&a[k * out..(k + 1) * out]) {
+                    *o += z * v;
+                }
+            }
+        }
+        q
     }
 
     /// The decoder's input rows of `steps` of every window (`[B × steps][d]`): the previous
@@ -2116,6 +2205,10 @@ impl HostDecoder {
     /// Runs the decoder layers and the output head on `r` new rows per window (`x`, `[B × r][d]`,
     /// the steps `steps`), each attending to its window's earlier steps and itself: the poses
     /// `[B × r][6]`.
+    ///
+    /// `first_qkv`: the first layer's self-attention projections of `x`, where the caller has
+    /// them ([`HostDecoder::first_qkv`]).
+    #[allow(clippy::too_many_arguments)]
     fn run(
         &self,
         mut x: Vec<f32>,
@@ -2124,6 +2217,7 @@ impl HostDecoder {
         inputs: &Inputs,
         steps: std::ops::Range<usize>,
         team: Option<&Team>,
+        mut first_qkv: Option<Vec<f32>>,
     ) -> Vec<f32> {
         // The one-row products on `team`'s two threads where it is given.
         let apply = |lin: &HostLinear, x: &[f32], rows: usize| match team {
@@ -2136,7 +2230,10 @@ impl HostDecoder {
         let mut ctx = vec![0.0f32; rows * d];
         for (l, layer) in self.layers.iter().enumerate() {
             // Self-attention over the window's steps so far (causal by construction).
-            let qkv = apply(&layer.self_qkv, &x, rows);
+            let qkv = match first_qkv.take() {
+                Some(qkv) if l == 0 => qkv,
+                _ => apply(&layer.self_qkv, &x, rows),
+            };
             for w in 0..b {
                 let cache = &mut state.steps[l][w];
                 let before = cache.keys.len() / d;
