@@ -1539,10 +1539,9 @@ pub struct HostDecoder {
 
 /// The first decoder layer's self-attention projections of the parts of every step's input
 /// row that do not depend on the fed pose ([`HostDecoder::pose_qkv`]), `[B][steps][3d]`, for
-/// the steps from `start`.
+/// the steps left to decode.
 struct FirstQkv {
     rows: Vec<f32>,
-    start: usize,
     steps: usize,
 }
 
@@ -1976,7 +1975,6 @@ impl HostDecoder {
                 let x = self.embed(inputs, start..u, None, b)?;
                 Some(FirstQkv {
                     rows: layer.self_qkv.apply(&x, b * (u - start)),
-                    start,
                     steps: u - start,
                 })
             }
@@ -1987,7 +1985,7 @@ impl HostDecoder {
                 let x = self.embed(inputs, step..step + 1, Some(&previous), b)?;
                 let qkv = first
                     .as_ref()
-                    .map(|f| self.first_qkv(f, step, &previous, b));
+                    .map(|f| self.first_qkv(f, step - start, &previous, b));
                 let y = self.run(x, 1, state, inputs, step..step + 1, team, qkv);
                 for w in 0..b {
                     out[(w * u + step) * 6..(w * u + step + 1) * 6]
@@ -2113,10 +2111,16 @@ impl HostDecoder {
         Ok(out)
     }
 
-    /// The first layer's self-attention projections of step `step`'s input rows (`[B][3d]`,
-    /// the windows' fed poses `previous`, `[B][6]`): the parts known before the first step
-    /// (`first`) plus `A z + a` ([`HostDecoder::pose_qkv`]), `z` the standardised pose.
-    fn first_qkv(&self, first: &FirstQkv, step: usize, previous: &[f32], b: usize) -> Vec<f32> {
+    /// Pose component `k`'s value `x` in the targets' standard units, as the decoder is fed it.
+    fn standardise(&self, x: f32, k: usize) -> f32 {
+        (x - self.target_mean[k]) / self.target_std[k]
+    }
+
+    /// The first layer's self-attention projections of the input rows of `first`'s step `i`
+    /// (`[B][3d]`, the windows' fed poses `previous`, `[B][6]`): the parts known before the
+    /// first step (`first`) plus `A z + a` ([`HostDecoder::pose_qkv`]), `z` the standardised
+    /// pose.
+    fn first_qkv(&self, first: &FirstQkv, i: usize, previous: &[f32], b: usize) -> Vec<f32> {
         let (a, bias) = self
             .pose_qkv
             .as_ref()
@@ -2124,7 +2128,7 @@ impl HostDecoder {
         let out = bias.len();
         let mut q = Vec::with_capacity(b * out);
         for w in 0..b {
-            let at = (w * first.steps + step - first.start) * out;
+            let at = (w * first.steps + i) * out;
             q.extend(
                 first.rows[at..at + out]
                     .iter()
@@ -2133,7 +2137,7 @@ impl HostDecoder {
             );
             let row = &mut q[w * out..(w + 1) * out];
             for k in 0..6 {
-                let z = (previous[w * 6 + k] - self.target_mean[k]) / self.target_std[k];
+                let z = self.standardise(previous[w * 6 + k], k);
                 for (o, v) in row.iter_mut().zip(&a[k * out..(k + 1) * out]) {
                     *o += z * v;
                 }
@@ -2152,13 +2156,12 @@ impl HostDecoder {
         b: usize,
     ) -> Result<Vec<f32>> {
         let (d, r, u) = (self.d, steps.len(), inputs.u);
-        let standardise = |x: f32, k: usize| (x - self.target_mean[k]) / self.target_std[k];
         debug_assert!(fed.is_none_or(|f| f.len() == b * r * 6));
         let mut x = match fed {
             Some(previous) => {
                 let z: Vec<f32> = previous
                     .chunks_exact(6)
-                    .flat_map(|p| (0..6).map(|k| standardise(p[k], k)))
+                    .flat_map(|p| (0..6).map(|k| self.standardise(p[k], k)))
                     .collect();
                 self.target_embed.apply(&z, b * r)
             }
@@ -2172,7 +2175,7 @@ impl HostDecoder {
                     let src = &inputs.prior[(w * u + s) * 12..(w * u + s + 1) * 12];
                     let dst = &mut p[(w * r + i) * 12..(w * r + i + 1) * 12];
                     for k in 0..6 {
-                        dst[k] = standardise(src[k], k);
+                        dst[k] = self.standardise(src[k], k);
                         dst[6 + k] = src[6 + k];
                     }
                 }

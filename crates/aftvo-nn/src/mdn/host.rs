@@ -1996,6 +1996,24 @@ impl HostRecurrent {
     }
 }
 
+/// The largest difference of `got` from `want` (a NaN counts as infinitely far: an output
+/// left unwritten) and `want`'s largest magnitude: the tests' comparison of a kernel with the
+/// im2col product.
+#[cfg(test)]
+pub(super) fn largest_difference(want: &[f32], got: &[f32]) -> (f32, f32) {
+    assert_eq!(want.len(), got.len(), "as many outputs");
+    let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let worst = want
+        .iter()
+        .zip(got)
+        .map(|(a, b)| (a - b).abs())
+        .fold(
+            0.0f32,
+            |m, d| if d.is_nan() { f32::INFINITY } else { m.max(d) },
+        );
+    (worst, scale)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -2060,12 +2078,7 @@ mod tests {
                     from_planes, direct,
                     "{simd:?} k {k} stride {s}: from the planes"
                 );
-                let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-                let worst = by_gemm
-                    .iter()
-                    .zip(&direct)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0f32, f32::max);
+                let (worst, scale) = largest_difference(&by_gemm, &direct);
                 assert!(
                     scale > 0.1 && worst <= 1e-5 * scale,
                     "{simd:?} k {k} stride {s} cin {cin} cout {cout}: {worst} off (outputs up to {scale})"
@@ -2150,12 +2163,7 @@ mod tests {
             let mut by_taps = vec![f32::NAN; by_gemm.len()];
             c.forward_gemm(&x, n, h, w, ho, wo, &mut by_gemm);
             c.forward_taps(&c.tap_list(h, w), &x, n, (h, w), (ho, wo), &mut by_taps);
-            let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            let worst = by_gemm
-                .iter()
-                .zip(&by_taps)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max);
+            let (worst, scale) = largest_difference(&by_gemm, &by_taps);
             assert!(
                 scale > 0.1 && worst <= 1e-5 * scale,
                 "k {k} stride {s} on {h} × {w}: {worst} off (outputs up to {scale})"
@@ -2187,12 +2195,7 @@ mod tests {
             plain.forward_gemm(&x, n, h, w, h, w, &mut by_gemm);
             dirty_pool();
             c.forward_winograd(&x, n, (h, w), &mut wino);
-            let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            let worst = by_gemm
-                .iter()
-                .zip(&wino)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max);
+            let (worst, scale) = largest_difference(&by_gemm, &wino);
             assert!(
                 scale > 0.1 && worst <= 1e-5 * scale,
                 "{cin} → {cout} on {n} × {h} × {w}: {worst} off (outputs up to {scale})"
@@ -2284,15 +2287,7 @@ mod tests {
                 let mut direct = vec![f32::NAN; kk * cout];
                 dirty_pool();
                 c.weight_grad_direct_on(simd, &x, n, (h, w), &dz, &mut direct);
-                let scale = by_gemm.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-                let worst = by_gemm
-                    .iter()
-                    .zip(&direct)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(
-                        0.0f32,
-                        |m, d| if d.is_nan() { f32::INFINITY } else { m.max(d) },
-                    );
+                let (worst, scale) = largest_difference(&by_gemm, &direct);
                 assert!(
                     scale > 0.1 && worst <= 1e-5 * scale,
                     "{simd:?} k {k} stride {s} cin {cin} cout {cout} ({rows} pixels): {worst} off (dW up to {scale})"

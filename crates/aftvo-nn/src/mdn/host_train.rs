@@ -849,12 +849,7 @@ mod tests {
             let want_dw = burn_layout(&want_dw, cout, cin, k * k);
             let close = |got: &[f32], want: &[f32], what: &str| {
                 assert_eq!(got.len(), want.len(), "{what}");
-                let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-                let worst = got
-                    .iter()
-                    .zip(want)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0f32, f32::max);
+                let (worst, scale) = super::super::host::largest_difference(want, got);
                 assert!(
                     scale > 0.01 && worst <= 1e-5 * scale,
                     "k {k} stride {s} on {h} × {w}: {what} {worst} off (up to {scale})"
