@@ -453,7 +453,9 @@ impl HostLinear {
         // at groups of [`pack4`]), each chunk's results `[j][r]`; split across rayon's pool
         // above the threshold.
         let per = (16_384 / self.inp).max(8).next_multiple_of(4);
-        let fill = |(c, chunk): (usize, &mut [f32])| self.fill_chunk(c, chunk, x, rows, per);
+        let q16 = self.int16_rows(x, rows);
+        let q16 = q16.as_ref();
+        let fill = |(c, chunk): (usize, &mut [f32])| self.fill_chunk(c, chunk, x, q16, rows, per);
         let mut yt = vec![0.0f32; rows * self.out];
         if rows * self.inp * self.out < PARALLEL_MIN {
             yt.chunks_mut(per * rows).enumerate().for_each(fill);
@@ -477,18 +479,46 @@ impl HostLinear {
         let mut y = vec![0.0f32; self.out];
         let (first, second) = y.split_at_mut(half);
         let there = &Half(second.as_mut_ptr(), second.len());
-        team.both(|| self.fill_chunk(0, first, x, 1, half), &|| {
+        let q16 = self.int16_rows(x, 1);
+        let q16 = q16.as_ref();
+        team.both(|| self.fill_chunk(0, first, x, q16, 1, half), &|| {
             // SAFETY: `there` is `second`, borrowed mutably for this call only (`Half`).
             let second = unsafe { std::slice::from_raw_parts_mut(there.0, there.1) };
-            self.fill_chunk(1, second, x, 1, half);
+            self.fill_chunk(1, second, x, q16, 1, half);
         });
         y
     }
 
+    /// The rows of `x` (`[rows][in]`) in 16-bit integers for the 8-bit weights' products
+    /// ([`Int16Rows`]); `None` (the products widen the weights to f32 instead) where the weights
+    /// are not 8-bit, the CPU lacks AVX2, the layer has no whole block of 16 inputs or so many
+    /// that its sums could overflow 32 bits (more than [`INT16_ROWS_MAX_INPUTS`]), or a row is
+    /// not finite (so that a NaN reaches the outputs as it would in f32).
+    fn int16_rows(&self, x: &[f32], rows: usize) -> Option<Int16Rows> {
+        #[cfg(target_arch = "x86_64")]
+        if matches!(self.packed, Packed::Int8(_))
+            && *AVX2_FMA
+            && (16..=INT16_ROWS_MAX_INPUTS).contains(&self.inp)
+        {
+            // SAFETY: the CPU has AVX2 (checked above).
+            return unsafe { Int16Rows::new(x, rows, self.inp) };
+        }
+        let _ = (x, rows);
+        None
+    }
+
     /// Chunk `c` of a product's outputs (`per` outputs of `rows` rows, `[j][r]`): four weight
     /// rows at a time ([`HostLinear::dots4`]: one stream from memory, each load of `x` feeding
-    /// four products).
-    fn fill_chunk(&self, c: usize, chunk: &mut [f32], x: &[f32], rows: usize, per: usize) {
+    /// four products), with 8-bit weights from `q16` where it is given.
+    fn fill_chunk(
+        &self,
+        c: usize,
+        chunk: &mut [f32],
+        x: &[f32],
+        q16: Option<&Int16Rows>,
+        rows: usize,
+        per: usize,
+    ) {
         let inp = self.inp;
         let j0 = c * per;
         let count = chunk.len() / rows;
@@ -496,23 +526,25 @@ impl HostLinear {
         // `S` streams of weights far apart are read side by side ([`HostLinear::dots4n`]);
         // then the groups left over and the outputs past the last group.
         let groups = count / 4;
-        let mut put = |g: usize, r: usize, v: [f32; 4]| {
-            for (q, v) in v.into_iter().enumerate() {
-                chunk[(g + q) * rows + r] = v;
-            }
-        };
         // More streams where the weights are wider: the decoder's steps through a paper-size
         // model trained two epochs (the decoder alone, medians of 15, three runs, stop 42) in f32
         // 41.5–49.2 ms with one stream a thread, 37.5–44.5 with two, 37.5–44.8 with three,
         // 35.4–42.9 with four; in half precision 30.7–32.4, 28.7–31.4, 26.7–29.2 and 28.0–30.6;
         // in 8-bit integers 18.0–22.1, 18.2–21.9, 18.1–22.0 and 20.0–24.4 (their widening needs
         // registers that four groups' accumulators take).
-        let done = match self.packed {
-            Packed::F32(_) => self.fill_groups::<4>(j0, 0..groups, x, rows, &mut put),
-            Packed::Half(_) => self.fill_groups::<3>(j0, 0..groups, x, rows, &mut put),
-            Packed::Int8(_) => self.fill_groups::<2>(j0, 0..groups, x, rows, &mut put),
-        };
-        self.fill_groups::<1>(j0, done..groups, x, rows, &mut put);
+        if !self.fill_groups_int16(j0, groups, x, q16, rows, chunk) {
+            let mut put = |g: usize, r: usize, v: [f32; 4]| {
+                for (q, v) in v.into_iter().enumerate() {
+                    chunk[(g + q) * rows + r] = v;
+                }
+            };
+            let done = match self.packed {
+                Packed::F32(_) => self.fill_groups::<4>(j0, 0..groups, x, rows, &mut put),
+                Packed::Half(_) => self.fill_groups::<3>(j0, 0..groups, x, rows, &mut put),
+                Packed::Int8(_) => self.fill_groups::<2>(j0, 0..groups, x, rows, &mut put),
+            };
+            self.fill_groups::<1>(j0, done..groups, x, rows, &mut put);
+        }
         for g in 4 * groups..count {
             for r in 0..rows {
                 chunk[g * rows + r] = self.dot1(j0 + g, &x[r * inp..(r + 1) * inp]);
@@ -525,12 +557,49 @@ impl HostLinear {
         }
     }
 
+    /// The `groups` of four outputs from `j0` of the 8-bit weights times the 16-bit rows `q16`
+    /// into `chunk` (`[j][r]`, before the biases): every group in one kernel call per row
+    /// ([`groups_i16_avx2`]), each output then finished as alone ([`HostLinear::finish`]).
+    /// Whether it did (not without `q16`, which exists only for 8-bit weights on AVX2).
+    fn fill_groups_int16(
+        &self,
+        j0: usize,
+        groups: usize,
+        x: &[f32],
+        q16: Option<&Int16Rows>,
+        rows: usize,
+        chunk: &mut [f32],
+    ) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if let (Packed::Int8(p), Some(q16)) = (&self.packed, q16) {
+            let inp = self.inp;
+            let mut sums = vec![0i64; 4 * groups];
+            for r in 0..rows {
+                let (xq, xs) = q16.row(r);
+                let xr = &x[r * inp..(r + 1) * inp];
+                // SAFETY: `Int16Rows` exist only on a CPU with AVX2 ([`HostLinear::int16_rows`]).
+                unsafe { groups_i16_avx2(p, inp / 16, j0 / 4..j0 / 4 + groups, xq, &mut sums) };
+                for (k, &v) in sums.iter().enumerate() {
+                    chunk[k * rows + r] = self.finish(j0 + k, int16_sum(v, xs), xr);
+                }
+            }
+            return true;
+        }
+        let _ = (j0, groups, x, q16, rows, chunk);
+        false
+    }
+
     /// The products of output rows `j..j + 4` (`j` a multiple of four) of the weights with `x`
     /// (one input row), from [`HostLinear::packed`]: one group alone (the products read them in
     /// sets, [`HostLinear::fill_groups`]).
     #[cfg(test)]
     fn dots4(&self, j: usize, x: &[f32]) -> [f32; 4] {
-        self.dots4n([j], x)[0]
+        let q16 = self.int16_rows(x, 1);
+        let mut v = [0.0f32; 4];
+        if !self.fill_groups_int16(j, 1, x, q16.as_ref(), 1, &mut v) {
+            v = self.dots4n([j], x)[0];
+        }
+        v
     }
 
     /// The first `S · (len / S)` of `groups` (groups of four outputs from `j0`) in sets of `S`,
@@ -560,27 +629,16 @@ impl HostLinear {
 
     /// [`HostLinear::dots4`] of `N` groups of four rows at once (`js`, multiples of four): their
     /// packed weights read as `N` streams side by side ([`dot_packed4`]), each group's products
-    /// the same as alone.
+    /// the same as alone. 8-bit weights are widened to f32 here (where the rows are not in 16
+    /// bits, [`HostLinear::fill_groups_int16`]).
     #[inline]
     fn dots4n<const N: usize>(&self, js: [usize; N], x: &[f32]) -> [[f32; 4]; N] {
         debug_assert!(js.iter().all(|&j| j.is_multiple_of(4) && j + 4 <= self.out));
         let n = self.inp;
         let blocks = n / 16;
         let group = |j: usize| (j / 4) * blocks * 64..(j / 4 + 1) * blocks * 64;
-        // The rows' scales (1 but for 8-bit integers, exact: `v · 1.0 = v`).
-        let scale = |j: usize| self.reduced.as_ref().map_or(1.0, |r| r.scale(j));
-        // The inputs past the last full block, from the rows (without the rows' scales).
-        let tail = |j: usize| -> f32 {
-            let row = j * n;
-            match &self.reduced {
-                Some(r) => (blocks * 16..n).map(|k| r.unscaled(row + k) * x[k]).sum(),
-                None => (blocks * 16..n).map(|k| self.w[row + k] * x[k]).sum(),
-            }
-        };
         let finish = |v: [[f32; 4]; N]| -> [[f32; 4]; N] {
-            std::array::from_fn(|g| {
-                std::array::from_fn(|q| (v[g][q] + tail(js[g] + q)) * scale(js[g] + q))
-            })
+            std::array::from_fn(|g| std::array::from_fn(|q| self.finish(js[g] + q, v[g][q], x)))
         };
         let xb = &x[..blocks * 16];
         #[cfg(target_arch = "x86_64")]
@@ -600,6 +658,20 @@ impl HostLinear {
             _ => {}
         }
         js.map(|j| self.dots4_portable(j, x))
+    }
+
+    /// Output `j`'s product from `v`, its sum over the inputs of whole blocks of 16 (without its
+    /// row's scale): the inputs past them added from the rows, then the row's scale (1 but for
+    /// 8-bit integers, exact: `v · 1.0 = v`).
+    #[inline]
+    fn finish(&self, j: usize, v: f32, x: &[f32]) -> f32 {
+        let n = self.inp;
+        let (row, rest) = (j * n, n / 16 * 16..n);
+        let tail: f32 = match &self.reduced {
+            Some(r) => rest.map(|k| r.unscaled(row + k) * x[k]).sum(),
+            None => rest.map(|k| self.w[row + k] * x[k]).sum(),
+        };
+        (v + tail) * self.reduced.as_ref().map_or(1.0, |r| r.scale(j))
     }
 
     /// [`HostLinear::dots4`] on a CPU without the vector instructions: row by row.
@@ -1291,6 +1363,184 @@ fn dot_packed4_half_avx2<const N: usize>(ps: [&[u16]; N], x: &[f32]) -> [[f32; 4
 fn dot_packed4_int8_avx2<const N: usize>(ps: [&[i8]; N], x: &[f32]) -> [[f32; 4]; N] {
     // SAFETY: this function's features are the kernel's.
     unsafe { dot_packed4(ps, x) }
+}
+
+/// The most inputs of a layer whose 8-bit weights multiply 16-bit rows ([`Int16Rows`]): each of
+/// [`dot_packed4_i16`]'s 32-bit lanes adds one pair of products, at most
+/// 2 · 127 · 32767 = 8 322 818, per block of 16 inputs, so 256 blocks stay below 2³¹.
+const INT16_ROWS_MAX_INPUTS: usize = 4096;
+
+/// Rows of a product's input in 16-bit integers with one scale per row, `x[r][k] ≈ scale[r] ·
+/// q[r][k]` (`scale[r]` the row's largest magnitude over 32767, `q` rounded to the nearest),
+/// the inputs of whole blocks of 16 only (the rest stays in f32, [`HostLinear::finish`]).
+///
+/// With them the 8-bit step weights multiply in integers: AVX2's `vpmaddwd` multiplies 16 pairs
+/// and adds adjacent products into eight 32-bit lanes, so 16 weights take a load with sign
+/// extension, the multiply-add and an add, where widening them to f32 took a load with sign
+/// extension, a conversion and an FMA per eight. The 8-bit products ran at the speed of their
+/// instructions, not of the memory: one thread's products of a 512 × 2048 layer read its
+/// weights at 12–15 GB/s widened whether 1 or 48 MB of them were read in turn, and at 23–31 GB/s
+/// in integers (stop 46, the test build). The rows' rounding is 2⁻¹⁶ of their largest
+/// magnitude, small beside the weights' 2⁻⁸ of theirs.
+#[derive(Debug)]
+struct Int16Rows {
+    q: Vec<i16>,
+    scale: Vec<f32>,
+    /// Values per row (the inputs of whole blocks of 16).
+    len: usize,
+}
+
+impl Int16Rows {
+    /// The first `16 · ⌊inp / 16⌋` inputs (at least 16) of each of the `rows` rows of `x`
+    /// (`[rows][inp]`); `None` where a value is not finite.
+    ///
+    /// # Safety
+    /// The CPU has AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn new(x: &[f32], rows: usize, inp: usize) -> Option<Int16Rows> {
+        use std::arch::x86_64::{
+            __m256i, _CMP_EQ_OQ, _mm256_and_ps, _mm256_cmp_ps, _mm256_cvtps_epi32, _mm256_max_ps,
+            _mm256_movemask_ps, _mm256_mul_ps, _mm256_packs_epi32, _mm256_permute4x64_epi64,
+            _mm256_set1_ps, _mm256_setzero_ps,
+        };
+        let len = inp / 16 * 16;
+        let mut q = vec![0i16; rows * len];
+        let mut scale = Vec::with_capacity(rows);
+        let magnitude = _mm256_set1_ps(f32::from_bits(0x7fff_ffff));
+        for (row, q) in x
+            .chunks_exact(inp.max(1))
+            .zip(q.chunks_exact_mut(len.max(1)))
+        {
+            let (row, _) = row[..len].as_chunks::<8>();
+            // The largest magnitude, and whether every value is finite (`v · 0 = 0`: not for a
+            // NaN or an infinity, which `max` would pass over).
+            let (mut top, mut finite) = (_mm256_setzero_ps(), 0xff);
+            for v in row {
+                let v = lanes(v);
+                top = _mm256_max_ps(top, _mm256_and_ps(v, magnitude));
+                let zero = _mm256_mul_ps(v, _mm256_setzero_ps());
+                finite &=
+                    _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(zero, _mm256_setzero_ps()));
+            }
+            // SAFETY: `__m256` and `[f32; 8]` are both 32 bytes.
+            let top = unsafe { std::mem::transmute::<std::arch::x86_64::__m256, [f32; 8]>(top) }
+                .into_iter()
+                .fold(0.0f32, f32::max);
+            if finite != 0xff {
+                return None;
+            }
+            scale.push(top / 32767.0);
+            if top > 0.0 {
+                // Rounded to the nearest (even on ties), at most 32767 in magnitude; packed with
+                // saturation, then the two 128-bit halves' pairs put back in order.
+                let inv = _mm256_set1_ps(32767.0 / top);
+                for (v, q) in row.as_chunks::<2>().0.iter().zip(q.as_chunks_mut::<16>().0) {
+                    let a = _mm256_cvtps_epi32(_mm256_mul_ps(lanes(&v[0]), inv));
+                    let b = _mm256_cvtps_epi32(_mm256_mul_ps(lanes(&v[1]), inv));
+                    let p = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packs_epi32(a, b));
+                    // SAFETY: `__m256i` and `[i16; 16]` are both 32 bytes.
+                    *q = unsafe { std::mem::transmute::<__m256i, [i16; 16]>(p) };
+                }
+            }
+        }
+        Some(Int16Rows { q, scale, len })
+    }
+
+    /// Row `r`'s integers and scale.
+    fn row(&self, r: usize) -> (&[i16], f32) {
+        (&self.q[r * self.len..(r + 1) * self.len], self.scale[r])
+    }
+}
+
+/// The integer products of `N` groups of four 8-bit weight rows packed by [`pack4`] (each of
+/// `ps`, `x.len() / 16` blocks of 64) with the 16-bit row `x` (a multiple of 16 long,
+/// [`Int16Rows`]): per block, each row's 16 weights sign-extended to 16 bits and multiplied with
+/// the block's 16 inputs by `vpmaddwd` into eight 32-bit lanes, four accumulators per group.
+/// Exact below [`INT16_ROWS_MAX_INPUTS`] inputs; the lanes are summed in 64 bits.
+///
+/// Always inlined into its wrappers, without features of its own ([`input_rows`]).
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn dot_packed4_i16<const N: usize>(ps: [&[i8]; N], x: &[i16]) -> [[i64; 4]; N] {
+    use std::arch::x86_64::{
+        __m128i, __m256i, _mm256_add_epi32, _mm256_cvtepi8_epi16, _mm256_madd_epi16,
+        _mm256_setzero_si256,
+    };
+    let blocks = ps.map(|p| p.as_chunks::<64>().0);
+    let (xs, _) = x.as_chunks::<16>();
+    let n = blocks.iter().fold(xs.len(), |n, b| n.min(b.len()));
+    let mut out = [[0i64; 4]; N];
+    // SAFETY (the intrinsics): the caller's. The loads are by value (copies: no alignment
+    // needed, and no debug-build check, [`load8`]); `[i16; 16]` and `__m256i` are both 32 bytes,
+    // `[i8; 16]` and `__m128i` 16, `__m256i` and `[i32; 8]` 32.
+    unsafe {
+        let mut s = [[_mm256_setzero_si256(); 4]; N];
+        for (i, xb) in xs[..n].iter().enumerate() {
+            let xv = std::mem::transmute::<[i16; 16], __m256i>(*xb);
+            for (g, s) in s.iter_mut().enumerate() {
+                let w = blocks[g][i].as_chunks::<16>().0;
+                for q in 0..4 {
+                    let wq = std::mem::transmute::<[i8; 16], __m128i>(w[q]);
+                    let p = _mm256_madd_epi16(_mm256_cvtepi8_epi16(wq), xv);
+                    s[q] = _mm256_add_epi32(s[q], p);
+                }
+            }
+        }
+        for (o, s) in out.iter_mut().zip(&s) {
+            for (o, s) in o.iter_mut().zip(s) {
+                let lanes = std::mem::transmute::<__m256i, [i32; 8]>(*s);
+                *o = lanes.iter().map(|&v| v as i64).sum();
+            }
+        }
+    }
+    out
+}
+
+/// [`dot_packed4_i16`] of the `groups` of four outputs of the 8-bit weights `p` ([`pack4`],
+/// `blocks` blocks of 16 inputs a group) with the 16-bit row `x`, into `sums` (`4 ·
+/// groups.len()`, from the first group's first output): in sets of three groups, one from
+/// each third of them, read as three streams side by side, then the groups left over. One
+/// call for a whole chunk of a product: through [`HostLinear::dots4n`] the calls' own work (a
+/// set's slices, its scales and tails) had taken a third of the time of the 8-bit products in
+/// integers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn groups_i16_avx2(
+    p: &[i8],
+    blocks: usize,
+    groups: std::ops::Range<usize>,
+    x: &[i16],
+    sums: &mut [i64],
+) {
+    const S: usize = 3;
+    let size = blocks * 64;
+    let group = |g: usize| &p[g * size..(g + 1) * size];
+    let first = groups.start;
+    let sets = groups.len() / S;
+    for i in 0..sets {
+        let gs: [usize; S] = std::array::from_fn(|k| first + i + k * sets);
+        // SAFETY: this function's features are the kernel's.
+        let v = unsafe { dot_packed4_i16(gs.map(group), x) };
+        for (g, v) in gs.into_iter().zip(v) {
+            sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v);
+        }
+    }
+    for g in first + S * sets..groups.end {
+        // SAFETY: as above.
+        let [v] = unsafe { dot_packed4_i16([group(g)], x) };
+        sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v);
+    }
+}
+
+/// An integer sum of 8-bit weights and a 16-bit row ([`dot_packed4_i16`]) times the row's scale:
+/// the sum is exact; one rounding to f64 and one to f32.
+#[inline]
+fn int16_sum(v: i64, scale: f32) -> f32 {
+    (v as f64 * scale as f64) as f32
 }
 
 /// [`dot_avx2`] with 8-bit integer weights (without their row's scale).
@@ -2806,6 +3056,22 @@ unsafe impl Sync for Half {}
 mod tests {
     use super::*;
 
+    /// `x` (`[rows][inp]`) as `lin`'s 8-bit products read it on this CPU: its inputs of whole
+    /// blocks of 16 rounded to 16 bits where they multiply in integers ([`Int16Rows`]), else as
+    /// it is.
+    fn as_int8_products_read(lin: &HostLinear, x: &[f32], rows: usize) -> Vec<f32> {
+        let mut read = x.to_vec();
+        if let Some(q16) = lin.int16_rows(x, rows) {
+            for (r, row) in read.chunks_exact_mut(lin.inp).enumerate() {
+                let (q, s) = q16.row(r);
+                for (v, &q) in row.iter_mut().zip(q) {
+                    *v = q as f32 * s;
+                }
+            }
+        }
+        read
+    }
+
     /// A layer from its transposed weights `[out][in]`.
     fn transposed(w: Vec<f32>, b: Vec<f32>, inp: usize, out: usize) -> HostLinear {
         let w_in_out = transpose(&w, out, inp);
@@ -3013,6 +3279,84 @@ mod tests {
     }
 
     #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn rows_in_16_bits_round_to_the_nearest_level_of_their_largest_magnitude() {
+        if !*AVX2_FMA {
+            return;
+        }
+        let mut rng = aftvo_core::rng::Rng::new(21);
+        // Three rows of 37 inputs: 32 rounded (two blocks), the last 5 left to f32.
+        let (rows, inp) = (3, 37);
+        let mut x: Vec<f32> = (0..rows * inp).map(|_| rng.normal() as f32).collect();
+        x[inp + 7] = -9.5; // the second row's largest magnitude, negative
+        x[2 * inp..3 * inp].fill(0.0); // a row of zeros
+        // SAFETY: the CPU has AVX2 (checked above).
+        let q = unsafe { Int16Rows::new(&x, rows, inp) }.expect("finite rows");
+        for r in 0..rows {
+            let (qr, s) = q.row(r);
+            assert_eq!(qr.len(), 32);
+            let row = &x[r * inp..r * inp + 32];
+            let top = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            assert_eq!(s, top / 32767.0, "row {r}");
+            for (k, (&v, &q)) in row.iter().zip(qr).enumerate() {
+                if s == 0.0 {
+                    assert_eq!(q, 0);
+                    continue;
+                }
+                let level = v as f64 / s as f64;
+                assert!(
+                    (q as f64 - level).abs() <= 0.5 + 1e-3,
+                    "row {r}, {k}: {q} for {level}"
+                );
+            }
+        }
+        assert_eq!(q.row(1).0[7], -32767);
+        // A value that is not finite, in any row or lane: no rows (the products stay in f32).
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            for at in [0, 13, inp + 31] {
+                let mut x = x.clone();
+                x[at] = bad;
+                // SAFETY: as above.
+                assert!(
+                    unsafe { Int16Rows::new(&x, rows, inp) }.is_none(),
+                    "{bad} at {at}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn int8_weights_multiply_16_bit_rows_without_overflow_and_keep_a_nan() {
+        // The integer sums' worst case: every weight and input at its largest magnitude, in the
+        // largest layer that multiplies in integers (one more input widens to f32 instead).
+        for inp in [INT16_ROWS_MAX_INPUTS, INT16_ROWS_MAX_INPUTS + 16] {
+            let out = 8;
+            let w: Vec<f32> = (0..inp * out)
+                .map(|k| if (k / inp) % 2 == 0 { 1.0 } else { -1.0 })
+                .collect();
+            let lin = transposed(w, vec![0.0; out], inp, out).with_reduced(StepWeights::Int8);
+            let x = vec![-3.0f32; inp];
+            assert_eq!(
+                lin.int16_rows(&x, 1).is_some(),
+                *AVX2_FMA && inp <= INT16_ROWS_MAX_INPUTS
+            );
+            let y = lin.apply(&x, 1);
+            for (j, v) in y.iter().enumerate() {
+                let e = if j % 2 == 0 { -3.0 } else { 3.0 } * inp as f32;
+                assert!(
+                    (v - e).abs() < 1e-5 * e.abs(),
+                    "{inp} inputs, out {j}: {v} vs {e}"
+                );
+            }
+            // A NaN in the row reaches every output, as in f32.
+            let mut x = x;
+            x[5] = f32::NAN;
+            assert!(lin.int16_rows(&x, 1).is_none());
+            assert!(lin.apply(&x, 1).iter().all(|v| v.is_nan()));
+        }
+    }
+
+    #[test]
     fn groups_read_side_by_side_give_each_groups_products_alone() {
         // A row's product reads its groups of four outputs in sets of two to four streams: each
         // output is exactly its group's product alone plus its bias, whatever set it was in, the
@@ -3066,17 +3410,32 @@ mod tests {
                 })
                 .collect();
             // The dispatched product (the vector kernels on this CPU) and the fallback of CPUs
-            // without them.
-            for (name, v, w) in [
-                ("f32", f32_lin.dots4(0, &x), lin.w.clone()),
-                ("f32 portable", f32_lin.dots4_portable(0, &x), lin.w.clone()),
-                ("half", lin.dots4(0, &x), rounded.clone()),
-                ("half portable", lin.dots4_portable(0, &x), rounded.clone()),
-                ("int8", int8_lin.dots4(0, &x), levels.clone()),
+            // without them; the 8-bit weights' dispatched product of `x` in 16 bits.
+            let x16 = as_int8_products_read(&int8_lin, &x, 1);
+            if n >= 16 && *AVX2_FMA {
+                assert_ne!(x16, x, "n {n}: the row was not rounded to 16 bits");
+            }
+            for (name, v, w, x) in [
+                ("f32", f32_lin.dots4(0, &x), lin.w.clone(), &x),
+                (
+                    "f32 portable",
+                    f32_lin.dots4_portable(0, &x),
+                    lin.w.clone(),
+                    &x,
+                ),
+                ("half", lin.dots4(0, &x), rounded.clone(), &x),
+                (
+                    "half portable",
+                    lin.dots4_portable(0, &x),
+                    rounded.clone(),
+                    &x,
+                ),
+                ("int8", int8_lin.dots4(0, &x), levels.clone(), &x16),
                 (
                     "int8 portable",
                     int8_lin.dots4_portable(0, &x),
                     levels.clone(),
+                    &x,
                 ),
             ] {
                 for (q, v) in v.iter().enumerate() {
@@ -3235,8 +3594,10 @@ mod tests {
             let dense: Vec<f32> = (0..inp).map(|_| 1.0 + rng.uniform() as f32).collect();
             assert!(lin.apply_sparse(&dense, None).is_none());
             // In fewer bits, the same weights as the dense products of one row read.
+            // (The 8-bit dense product reads the row in 16 bits: both read it so.)
             for kind in [StepWeights::Half, StepWeights::Int8, StepWeights::F32] {
                 let reduced = lin.clone().with_reduced(kind);
+                let x = as_int8_products_read(&reduced, &x, 1);
                 let (sparse, dense) = (
                     reduced.apply_sparse(&x, None).expect("a sparse row").0,
                     reduced.apply(&x, 1),
