@@ -531,7 +531,8 @@ impl HostLinear {
         // 41.5–49.2 ms with one stream a thread, 37.5–44.5 with two, 37.5–44.8 with three,
         // 35.4–42.9 with four; in half precision 30.7–32.4, 28.7–31.4, 26.7–29.2 and 28.0–30.6;
         // in 8-bit integers 18.0–22.1, 18.2–21.9, 18.1–22.0 and 20.0–24.4 (their widening needs
-        // registers that four groups' accumulators take).
+        // registers that four groups' accumulators take). The 8-bit weights times rows in 16
+        // bits, where there are such rows, run apart ([`HostLinear::fill_groups_int16`]).
         if !self.fill_groups_int16(j0, groups, x, q16, rows, chunk) {
             let mut put = |g: usize, r: usize, v: [f32; 4]| {
                 for (q, v) in v.into_iter().enumerate() {
@@ -1506,7 +1507,9 @@ unsafe fn dot_packed4_i16<const N: usize>(ps: [&[i8]; N], x: &[i16]) -> [[i64; 4
 /// each third of them, read as three streams side by side, then the groups left over. One
 /// call for a whole chunk of a product: through [`HostLinear::dots4n`] the calls' own work (a
 /// set's slices, its scales and tails) had taken a third of the time of the 8-bit products in
-/// integers.
+/// integers. One thread's products of a 512 × 2048 layer read its weights at 28.4 (two
+/// streams), 29.0 (three) and 23.0 GB/s (four, whose 16 accumulators and the row do not fit in
+/// the 16 vector registers) from the cache, 17–20 GB/s each from 24–48 MB (stop 46).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn groups_i16_avx2(
