@@ -253,6 +253,10 @@ def main():
         ia = med(0, "fuse_autoregressive_host_int8_ms")
         print(f"  with aftvo fuse --int8-weights (the steps' weights in 8-bit integers, PyTorch's in f32): "
               f"{ia:.2f} ms → {ia / rt:.2f} of the re-run, {ia / ct:.2f} of the cached")
+    if all("fuse_autoregressive_host_int16_ms" in row[0] for row in rows):
+        wa = med(0, "fuse_autoregressive_host_int16_ms")
+        print(f"  with aftvo fuse --int16-weights (the steps' weights in 16-bit integers, PyTorch's in f32): "
+              f"{wa:.2f} ms → {wa / rt:.2f} of the re-run, {wa / ct:.2f} of the cached")
     ga, gt = med(0, "matmul_gflop_per_s"), med(1, "matmul_gflop_per_s")
     g = rows[0][0]["window_gflop"]
     print(f"matrix products: one window (one-pass decoder) is {g:.2f} GFLOP; a [138 × {m['d_model']}] · "

@@ -113,6 +113,9 @@ pub enum Decoding {
     /// [`Decoding::Host`] with 8-bit integer step weights
     /// ([`crate::host::StepWeights::Int8`], `aftvo fuse --int8-weights`).
     HostInt8,
+    /// [`Decoding::Host`] with 16-bit integer step weights
+    /// ([`crate::host::StepWeights::Int16`], `aftvo fuse --int16-weights`).
+    HostInt16,
 }
 
 /// Median time (ms) to fuse one window at batch 1 — batching, encoder, decoding of every step,
@@ -145,10 +148,11 @@ fn fuse_window(
     let weights = match decoding {
         Decoding::HostHalf => crate::host::StepWeights::Half,
         Decoding::HostInt8 => crate::host::StepWeights::Int8,
+        Decoding::HostInt16 => crate::host::StepWeights::Int16,
         _ => crate::host::StepWeights::F32,
     };
     let host = match decoding {
-        Decoding::Host | Decoding::HostHalf | Decoding::HostInt8 => {
+        Decoding::Host | Decoding::HostHalf | Decoding::HostInt8 | Decoding::HostInt16 => {
             crate::host::HostDecoder::for_device(&model, device)?
                 .map(|h| h.with_step_weights(weights))
         }
@@ -542,7 +546,8 @@ pub struct Latency {
 /// untrained model of `cfg` (identity normalisations: the cost does not depend on the weights),
 /// queries at 10 Hz, windows of `window_s`, and times every push. `lag_s`: `Some(0)` is causal
 /// fusion (a window per query as soon as it is covered), `None` windows every half window.
-/// `weights`: what the host decoder's steps read (`aftvo fuse --half-weights`, `--int8-weights`);
+/// `weights`: what the host decoder's steps read (`aftvo fuse --half-weights`, `--int16-weights`,
+/// `--int8-weights`);
 /// `steps`: how the autoregressive steps are decoded (as a fixed point, `aftvo fuse
 /// --fixed-point`, its passes depending on the weights: untrained here).
 pub fn stream_latency(
@@ -694,6 +699,9 @@ pub struct AftBench {
     /// The same with 8-bit integer step weights on the host (`aftvo fuse --int8-weights`;
     /// burn's cache on other devices), ms.
     pub fuse_autoregressive_host_int8_ms: f64,
+    /// The same with 16-bit integer step weights on the host (`aftvo fuse --int16-weights`;
+    /// burn's cache on other devices), ms. Its bound is half precision's (the same bytes).
+    pub fuse_autoregressive_host_int16_ms: f64,
     /// The same with burn's key/value cache, ms.
     pub fuse_autoregressive_cached_ms: f64,
     /// The same without the cache (the decoder re-run over the prefix at every step), ms.
@@ -801,6 +809,8 @@ pub fn bench_aft(
     let rerun = autoregressive(Decoding::Rerun)?;
     let encode_ms = encode_window_ms(cfg, false, fuse_reps, device)?;
     let encode_burn_ms = encode_window_ms(cfg, true, fuse_reps, device)?;
+    // After the others (added in stop 46: what ran before them stays as it was).
+    let int16 = autoregressive(Decoding::HostInt16)?;
     // This machine's limits before and after the figures: the better of each (the machine's
     // speed swings with the hour; the bounds are its best).
     let last = machine();
@@ -837,6 +847,7 @@ pub fn bench_aft(
         feed_forward_density: steps.2,
         fuse_autoregressive_host_half_ms: half,
         fuse_autoregressive_host_int8_ms: int8,
+        fuse_autoregressive_host_int16_ms: int16,
         fuse_autoregressive_cached_ms: cached,
         fuse_autoregressive_uncached_ms: rerun,
         encode_ms,

@@ -134,6 +134,7 @@ impl Fusion {
         let host = self.host.take().ok_or_else(|| {
             let what = match weights {
                 crate::host::StepWeights::Half => "half-precision",
+                crate::host::StepWeights::Int16 => "16-bit integer",
                 _ => "8-bit integer",
             };
             crate::NnError::Device(format!(

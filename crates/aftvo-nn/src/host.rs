@@ -29,9 +29,9 @@
 //! once per step; the decided poses are the sequential decoding's within float rounding, and a
 //! fixed point that converges too slowly hands its remaining steps to the decoding a step at a
 //! time.
-//! [`HostDecoder::with_step_weights`] keeps the steps' weights in half precision or in 8-bit
-//! integers as well (`aftvo fuse --half-weights`, `--int8-weights`): a half or a quarter of the
-//! bytes per step, poses within the weights' rounding of burn's.
+//! [`HostDecoder::with_step_weights`] keeps the steps' weights in half precision, in 16-bit or
+//! in 8-bit integers as well (`aftvo fuse --half-weights`, `--int16-weights`, `--int8-weights`):
+//! a half or a quarter of the bytes per step, poses within the weights' rounding of burn's.
 //!
 //! The same arithmetic as [`crate::Aft::encode`] and [`crate::Aft::decode`] (post-norm layers,
 //! ReLU, softmax attention with the memory's padding masked), in another summation order: the
@@ -138,6 +138,8 @@ enum InputRows {
     Half(Vec<u16>),
     /// `w_in_out` as the 8-bit integers of [`Reduced::Int8`] (whose scales are the outputs').
     Int8(Vec<i8>),
+    /// `w_in_out` as the 16-bit integers of [`Reduced::Int16`] (whose scales are the outputs').
+    Int16(Vec<i16>),
 }
 
 /// [`HostLinear::apply_sparse`] reads the rows of the nonzero inputs only up to this share of
@@ -165,6 +167,8 @@ enum Packed {
     Half(Vec<u16>),
     /// [`Reduced::Int8`]'s integers (its scales are the rows').
     Int8(Vec<i8>),
+    /// [`Reduced::Int16`]'s integers (its scales are the rows').
+    Int16(Vec<i16>),
 }
 
 /// A layer's weights `[out][in]` in fewer bits ([`HostLinear::reduced`]).
@@ -175,6 +179,8 @@ enum Reduced {
     /// Symmetric 8-bit integers per output: `w[j][k] ≈ scale[j] · q[j][k]`, `scale[j]` the
     /// row's largest magnitude over 127, `q` rounded to the nearest integer.
     Int8 { q: Vec<i8>, scale: Vec<f32> },
+    /// Symmetric 16-bit integers per output, as [`Reduced::Int8`] with 32767 for 127.
+    Int16 { q: Vec<i16>, scale: Vec<f32> },
 }
 
 impl Reduced {
@@ -184,6 +190,7 @@ impl Reduced {
         match self {
             Reduced::Half(h) => half::f16::from_bits(h[k]).to_f32(),
             Reduced::Int8 { q, .. } => q[k] as f32,
+            Reduced::Int16 { q, .. } => q[k] as f32,
         }
     }
 
@@ -192,7 +199,7 @@ impl Reduced {
     fn scale(&self, j: usize) -> f32 {
         match self {
             Reduced::Half(_) => 1.0,
-            Reduced::Int8 { scale, .. } => scale[j],
+            Reduced::Int8 { scale, .. } | Reduced::Int16 { scale, .. } => scale[j],
         }
     }
 }
@@ -208,21 +215,43 @@ pub enum StepWeights {
     /// 8-bit integers with a scale per output: a quarter of the bytes per step
     /// (`aftvo fuse --int8-weights`).
     Int8,
+    /// 16-bit integers with a scale per output: half the bytes per step, as half precision,
+    /// multiplied in integers with each row rounded to 16 bits ([`Int16Rows`]), a rounding of
+    /// 2⁻¹⁶ of each row's and each output's largest magnitude (`aftvo fuse --int16-weights`).
+    Int16,
 }
 
 /// Rows `[out][inp]` as symmetric 8-bit integers with one scale per row ([`Reduced::Int8`]).
 fn quantise_rows(w: &[f32], inp: usize, out: usize) -> (Vec<i8>, Vec<f32>) {
+    quantise_rows_to(w, inp, out, 127.0, |v| v as i8)
+}
+
+/// Rows `[out][inp]` as symmetric 16-bit integers with one scale per row ([`Reduced::Int16`]).
+fn quantise_rows16(w: &[f32], inp: usize, out: usize) -> (Vec<i16>, Vec<f32>) {
+    quantise_rows_to(w, inp, out, 32767.0, |v| v as i16)
+}
+
+/// Rows `[out][inp]` as symmetric integers of `top` levels a side with one scale per row, the
+/// row's largest magnitude over `top`: each weight rounded to the nearest level (`to` casts a
+/// rounded level, within ±`top`).
+fn quantise_rows_to<T>(
+    w: &[f32],
+    inp: usize,
+    out: usize,
+    top: f32,
+    to: impl Fn(f32) -> T,
+) -> (Vec<T>, Vec<f32>) {
     let mut q = Vec::with_capacity(inp * out);
     let mut scale = Vec::with_capacity(out);
     for row in w.chunks_exact(inp.max(1)).take(out) {
-        let top = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-        let s = top / 127.0;
+        let largest = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let s = largest / top;
         scale.push(s);
         q.extend(row.iter().map(|v| {
             if s > 0.0 {
-                (v / s).round().clamp(-127.0, 127.0) as i8
+                to((v / s).round().clamp(-top, top))
             } else {
-                0
+                to(0.0)
             }
         }));
     }
@@ -370,6 +399,11 @@ impl HostLinear {
                 self.packed = Packed::Int8(pack4(&q, inp, out));
                 self.reduced = Some(Reduced::Int8 { q, scale });
             }
+            StepWeights::Int16 => {
+                let (q, scale) = quantise_rows16(&self.w, inp, out);
+                self.packed = Packed::Int16(pack4(&q, inp, out));
+                self.reduced = Some(Reduced::Int16 { q, scale });
+            }
         }
         if self.input_rows.is_some() {
             // `[in][out]` from the rows `[out][in]` the dense products read.
@@ -377,6 +411,7 @@ impl HostLinear {
                 None => InputRows::F32,
                 Some(Reduced::Half(h)) => InputRows::Half(transpose(h, out, inp)),
                 Some(Reduced::Int8 { q, .. }) => InputRows::Int8(transpose(q, out, inp)),
+                Some(Reduced::Int16 { q, .. }) => InputRows::Int16(transpose(q, out, inp)),
             });
         }
     }
@@ -489,16 +524,21 @@ impl HostLinear {
         y
     }
 
-    /// The rows of `x` (`[rows][in]`) in 16-bit integers for the 8-bit weights' products
+    /// The rows of `x` (`[rows][in]`) in 16-bit integers for the 8- or 16-bit weights' products
     /// ([`Int16Rows`]); `None` (the products widen the weights to f32 instead) where the weights
-    /// are not 8-bit, the CPU lacks AVX2, the layer has no whole block of 16 inputs or so many
-    /// that its sums could overflow 32 bits (more than [`INT16_ROWS_MAX_INPUTS`]), or a row is
-    /// not finite (so that a NaN reaches the outputs as it would in f32).
+    /// are not integers, the CPU lacks AVX2, the layer has no whole block of 16 inputs or, with
+    /// 8-bit weights, so many that their sums could overflow 32 bits (more than
+    /// [`INT16_ROWS_MAX_INPUTS`]), or a row is not finite (so that a NaN reaches the outputs as
+    /// it would in f32).
     fn int16_rows(&self, x: &[f32], rows: usize) -> Option<Int16Rows> {
         #[cfg(target_arch = "x86_64")]
-        if matches!(self.packed, Packed::Int8(_))
-            && *AVX2_FMA
-            && (16..=INT16_ROWS_MAX_INPUTS).contains(&self.inp)
+        if *AVX2_FMA
+            && self.inp >= 16
+            && match self.packed {
+                Packed::Int8(_) => self.inp <= INT16_ROWS_MAX_INPUTS,
+                Packed::Int16(_) => true,
+                _ => false,
+            }
         {
             // SAFETY: the CPU has AVX2 (checked above).
             return unsafe { Int16Rows::new(x, rows, self.inp) };
@@ -542,7 +582,9 @@ impl HostLinear {
             let done = match self.packed {
                 Packed::F32(_) => self.fill_groups::<4>(j0, 0..groups, x, rows, &mut put),
                 Packed::Half(_) => self.fill_groups::<3>(j0, 0..groups, x, rows, &mut put),
-                Packed::Int8(_) => self.fill_groups::<2>(j0, 0..groups, x, rows, &mut put),
+                Packed::Int8(_) | Packed::Int16(_) => {
+                    self.fill_groups::<2>(j0, 0..groups, x, rows, &mut put)
+                }
             };
             self.fill_groups::<1>(j0, done..groups, x, rows, &mut put);
         }
@@ -558,10 +600,11 @@ impl HostLinear {
         }
     }
 
-    /// The `groups` of four outputs from `j0` of the 8-bit weights times the 16-bit rows `q16`
-    /// into `chunk` (`[j][r]`, before the biases): every group in one kernel call per row
-    /// ([`groups_i16_avx2`]), each output then finished as alone ([`HostLinear::finish`]).
-    /// Whether it did (not without `q16`, which exists only for 8-bit weights on AVX2).
+    /// The `groups` of four outputs from `j0` of the 8- or 16-bit weights times the 16-bit rows
+    /// `q16` into `chunk` (`[j][r]`, before the biases): every group in one kernel call per row
+    /// ([`groups_i16_avx2`], [`groups_w16_avx2`]), each output then finished as alone
+    /// ([`HostLinear::finish`]). Whether it did (not without `q16`, which exists only for
+    /// integer weights on AVX2).
     fn fill_groups_int16(
         &self,
         j0: usize,
@@ -572,14 +615,24 @@ impl HostLinear {
         chunk: &mut [f32],
     ) -> bool {
         #[cfg(target_arch = "x86_64")]
-        if let (Packed::Int8(p), Some(q16)) = (&self.packed, q16) {
+        if let Some(q16) = q16 {
             let inp = self.inp;
-            let mut sums = vec![0i64; 4 * groups];
+            let range = j0 / 4..j0 / 4 + groups;
+            let mut sums = vec![0.0f64; 4 * groups];
             for r in 0..rows {
                 let (xq, xs) = q16.row(r);
                 let xr = &x[r * inp..(r + 1) * inp];
-                // SAFETY: `Int16Rows` exist only on a CPU with AVX2 ([`HostLinear::int16_rows`]).
-                unsafe { groups_i16_avx2(p, inp / 16, j0 / 4..j0 / 4 + groups, xq, &mut sums) };
+                // SAFETY (both): `Int16Rows` exist only on a CPU with AVX2 and FMA
+                // ([`HostLinear::int16_rows`]).
+                match &self.packed {
+                    Packed::Int8(p) => unsafe {
+                        groups_i16_avx2(p, inp / 16, range.clone(), xq, &mut sums)
+                    },
+                    Packed::Int16(p) => unsafe {
+                        groups_w16_avx2(p, inp / 16, range.clone(), xq, &mut sums)
+                    },
+                    _ => return false,
+                }
                 for (k, &v) in sums.iter().enumerate() {
                     chunk[k * rows + r] = self.finish(j0 + k, int16_sum(v, xs), xr);
                 }
@@ -652,6 +705,10 @@ impl HostLinear {
                 // SAFETY: the CPU has AVX2 and FMA (checked above).
                 return finish(unsafe { dot_packed4_int8_avx2(js.map(|j| &p[group(j)]), xb) });
             }
+            Packed::Int16(p) if *AVX2_FMA => {
+                // SAFETY: the CPU has AVX2 and FMA (checked above).
+                return finish(unsafe { dot_packed4_int16_avx2(js.map(|j| &p[group(j)]), xb) });
+            }
             Packed::F32(p) if *AVX2_FMA => {
                 // SAFETY: the CPU has AVX2 and FMA (checked above).
                 return finish(unsafe { dot_packed4_avx2(js.map(|j| &p[group(j)]), xb) });
@@ -683,6 +740,9 @@ impl HostLinear {
             match &self.reduced {
                 Some(Reduced::Half(h)) => dot_half_portable(&h[row], x),
                 Some(Reduced::Int8 { q: w, scale }) => dot_int8_portable(&w[row], x) * scale[j + q],
+                Some(Reduced::Int16 { q: w, scale }) => {
+                    dot_widened(&w[row], x, |v| v as f32) * scale[j + q]
+                }
                 None => dot_portable(&self.w[row], x),
             }
         })
@@ -695,6 +755,7 @@ impl HostLinear {
         match &self.reduced {
             Some(Reduced::Half(h)) => dot_half(&h[row], x),
             Some(Reduced::Int8 { q, scale }) => dot_int8(&q[row], x) * scale[j],
+            Some(Reduced::Int16 { q, scale }) => dot_int16(&q[row], x) * scale[j],
             None => dot(&self.w[row], x),
         }
     }
@@ -810,12 +871,16 @@ impl HostLinear {
             InputRows::Int8(q) if *AVX2_FMA => {
                 return unsafe { input_rows_int8_avx2(q, out, idx, x, acc) };
             }
+            InputRows::Int16(q) if *AVX2_FMA => {
+                return unsafe { input_rows_int16_avx2(q, out, idx, x, acc) };
+            }
             _ => {}
         }
         let weight = |k: usize| match rows {
             InputRows::F32 => self.w_in_out[k],
             InputRows::Half(h) => half::f16::from_bits(h[k]).to_f32(),
             InputRows::Int8(q) => q[k] as f32,
+            InputRows::Int16(q) => q[k] as f32,
         };
         for &i in idx {
             let (i, v) = (i as usize, x[i as usize]);
@@ -969,6 +1034,23 @@ impl Lanes for i8 {
         // SAFETY: `[i8; 8]` and `i64` are both eight bytes.
         let v = unsafe { std::mem::transmute::<[i8; 8], i64>(*w) };
         _mm256_cvtepi32_ps(_mm256_cvtepi8_epi32(_mm_cvtsi64_si128(v)))
+    }
+    #[inline]
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Lanes for i16 {
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn widen(w: &[i16; 8]) -> std::arch::x86_64::__m256 {
+        use std::arch::x86_64::{__m128i, _mm256_cvtepi16_epi32, _mm256_cvtepi32_ps};
+        // Sign-extended to eight 32-bit integers and converted to f32: exact (|q| ≤ 32767).
+        // SAFETY: `[i16; 8]` and `__m128i` are both 16 bytes (a copy by value).
+        let v = unsafe { std::mem::transmute::<[i16; 8], __m128i>(*w) };
+        _mm256_cvtepi32_ps(_mm256_cvtepi16_epi32(v))
     }
     #[inline]
     fn to_f32(self) -> f32 {
@@ -1342,6 +1424,14 @@ fn input_rows_int8_avx2(w: &[i8], out: usize, idx: &[u32], x: &[f32], acc: &mut 
     unsafe { input_rows(w, out, idx, x, acc) }
 }
 
+/// [`input_rows_avx2`] with 16-bit integer weights (their scales not applied).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn input_rows_int16_avx2(w: &[i16], out: usize, idx: &[u32], x: &[f32], acc: &mut [f32]) {
+    // SAFETY: this function's features are the kernel's.
+    unsafe { input_rows(w, out, idx, x, acc) }
+}
+
 /// [`dot_packed4`] on AVX2 + FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
@@ -1517,7 +1607,7 @@ fn groups_i16_avx2(
     blocks: usize,
     groups: std::ops::Range<usize>,
     x: &[i16],
-    sums: &mut [i64],
+    sums: &mut [f64],
 ) {
     const S: usize = 3;
     let size = blocks * 64;
@@ -1529,21 +1619,120 @@ fn groups_i16_avx2(
         // SAFETY: this function's features are the kernel's.
         let v = unsafe { dot_packed4_i16(gs.map(group), x) };
         for (g, v) in gs.into_iter().zip(v) {
-            sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v);
+            // Exact: the sums are below 2⁵³.
+            sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v.map(|v| v as f64));
         }
     }
     for g in first + S * sets..groups.end {
         // SAFETY: as above.
         let [v] = unsafe { dot_packed4_i16([group(g)], x) };
-        sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v);
+        sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v.map(|v| v as f64));
     }
 }
 
-/// An integer sum of 8-bit weights and a 16-bit row ([`dot_packed4_i16`]) times the row's scale:
-/// the sum is exact; one rounding to f64 and one to f32.
+/// The products of 16-bit weights packed by [`pack4`] with the 16-bit row `x`, as
+/// [`dot_packed4_i16`] for 8-bit ones: per block, each row's 16 weights multiplied with the
+/// block's 16 inputs by `vpmaddwd` (each pair's sum below 2³¹: |q|, |x| ≤ 32767), converted to
+/// f32 and added to four f32 accumulators per group, so that no sum can overflow.
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn dot_packed4_w16<const N: usize>(ps: [&[i16]; N], x: &[i16]) -> [[f32; 4]; N] {
+    use std::arch::x86_64::{
+        __m256i, _mm256_add_ps, _mm256_cvtepi32_ps, _mm256_madd_epi16, _mm256_setzero_ps,
+    };
+    let blocks = ps.map(|p| p.as_chunks::<64>().0);
+    let (xs, _) = x.as_chunks::<16>();
+    let n = blocks.iter().fold(xs.len(), |n, b| n.min(b.len()));
+    let mut out = [[0.0f32; 4]; N];
+    // SAFETY (the intrinsics): the caller's. The loads are by value ([`load8`]): `[i16; 16]`
+    // and `__m256i` are both 32 bytes.
+    unsafe {
+        let mut s = [[_mm256_setzero_ps(); 4]; N];
+        for (i, xb) in xs[..n].iter().enumerate() {
+            let xv = std::mem::transmute::<[i16; 16], __m256i>(*xb);
+            for (g, s) in s.iter_mut().enumerate() {
+                let w = blocks[g][i].as_chunks::<16>().0;
+                for q in 0..4 {
+                    let wq = std::mem::transmute::<[i16; 16], __m256i>(w[q]);
+                    s[q] = _mm256_add_ps(s[q], _mm256_cvtepi32_ps(_mm256_madd_epi16(wq, xv)));
+                }
+            }
+        }
+        for (o, s) in out.iter_mut().zip(&s) {
+            for (o, s) in o.iter_mut().zip(s) {
+                *o = lane_sum(*s);
+            }
+        }
+    }
+    out
+}
+
+/// [`groups_i16_avx2`] with 16-bit weights ([`dot_packed4_w16`]), in sets of two groups: one
+/// thread's products of a 512 × 2048 layer took 37 µs from the cache where half precision's
+/// took 113 µs, 70 and 122 µs from 24 MB (a probe of this kernel, stop 46).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn groups_w16_avx2(
+    p: &[i16],
+    blocks: usize,
+    groups: std::ops::Range<usize>,
+    x: &[i16],
+    sums: &mut [f64],
+) {
+    const S: usize = 2;
+    let size = blocks * 64;
+    let group = |g: usize| &p[g * size..(g + 1) * size];
+    let first = groups.start;
+    let sets = groups.len() / S;
+    for i in 0..sets {
+        let gs: [usize; S] = std::array::from_fn(|k| first + i + k * sets);
+        // SAFETY: this function's features are the kernel's.
+        let v = unsafe { dot_packed4_w16(gs.map(group), x) };
+        for (g, v) in gs.into_iter().zip(v) {
+            sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v.map(|v| v as f64));
+        }
+    }
+    for g in first + S * sets..groups.end {
+        // SAFETY: as above.
+        let [v] = unsafe { dot_packed4_w16([group(g)], x) };
+        sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v.map(|v| v as f64));
+    }
+}
+
+/// A sum of integer weights and a 16-bit row ([`dot_packed4_i16`], exact; [`dot_packed4_w16`])
+/// times the row's scale: one rounding to f64 and one to f32.
 #[inline]
-fn int16_sum(v: i64, scale: f32) -> f32 {
-    (v as f64 * scale as f64) as f32
+fn int16_sum(v: f64, scale: f32) -> f32 {
+    (v * scale as f64) as f32
+}
+
+/// [`dot_packed4_avx2`] with 16-bit integer weights (the rows' scales not applied).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn dot_packed4_int16_avx2<const N: usize>(ps: [&[i16]; N], x: &[f32]) -> [[f32; 4]; N] {
+    // SAFETY: this function's features are the kernel's.
+    unsafe { dot_packed4(ps, x) }
+}
+
+/// `q · x` with `q` 16-bit integers (without their row's scale), the products in f32.
+fn dot_int16(q: &[i16], x: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if *AVX2_FMA {
+        // SAFETY: the CPU has AVX2 and FMA (checked above).
+        return unsafe { dot_int16_avx2(q, x) };
+    }
+    dot_widened(q, x, |v| v as f32)
+}
+
+/// [`dot_avx2`] with 16-bit integer weights (without their row's scale).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn dot_int16_avx2(w: &[i16], x: &[f32]) -> f32 {
+    // SAFETY: this function's features are the kernel's.
+    unsafe { dot_lanes(w, x) }
 }
 
 /// [`dot_avx2`] with 8-bit integer weights (without their row's scale).
@@ -1969,10 +2158,11 @@ impl HostDecoder {
     /// in 8-bit integers and their scales; still bound by memory bandwidth, ~15 GB/s on this
     /// project's two cores, not by widening the integers). [`StepWeights::Half`] rounds each weight to 11 significant bits (a
     /// relative rounding of at most 2⁻¹¹); [`StepWeights::Int8`] to one of 255 levels of its
-    /// output's largest magnitude (a rounding of at most 1/254 of it). Activations,
+    /// output's largest magnitude (a rounding of at most 1/254 of it), [`StepWeights::Int16`]
+    /// to one of 65535 (and the rows they multiply to 16 bits as well, [`Int16Rows`]). Activations,
     /// accumulations and the one pass stay in f32. The poses then differ from burn's by the
     /// weights' rounding (`tests/host.rs`), so it is a choice (`aftvo fuse --half-weights`,
-    /// `--int8-weights`), not the default; [`StepWeights::F32`] drops the copies. With reduced
+    /// `--int16-weights`, `--int8-weights`), not the default; [`StepWeights::F32`] drops the copies. With reduced
     /// weights the steps are decoded one at a time (not as a fixed point, whose passes of many
     /// rows read the f32 weights).
     pub fn with_step_weights(mut self, kind: StepWeights) -> HostDecoder {
@@ -2065,6 +2255,7 @@ impl HostDecoder {
             None => StepWeights::F32,
             Some(Reduced::Half(_)) => StepWeights::Half,
             Some(Reduced::Int8 { .. }) => StepWeights::Int8,
+            Some(Reduced::Int16 { .. }) => StepWeights::Int16,
         }
     }
 
@@ -3329,7 +3520,7 @@ mod tests {
     }
 
     #[test]
-    fn int8_weights_multiply_16_bit_rows_without_overflow_and_keep_a_nan() {
+    fn integer_weights_multiply_16_bit_rows_without_overflow_and_keep_a_nan() {
         // The integer sums' worst case: every weight and input at its largest magnitude, in the
         // largest layer that multiplies in integers (one more input widens to f32 instead).
         for inp in [INT16_ROWS_MAX_INPUTS, INT16_ROWS_MAX_INPUTS + 16] {
@@ -3357,6 +3548,22 @@ mod tests {
             assert!(lin.int16_rows(&x, 1).is_none());
             assert!(lin.apply(&x, 1).iter().all(|v| v.is_nan()));
         }
+        // 16-bit weights: each pair of products below 2³¹ (32767² · 2), their sums in f32, so
+        // any number of inputs.
+        let (inp, out) = (4 * INT16_ROWS_MAX_INPUTS, 8);
+        let w: Vec<f32> = (0..inp * out)
+            .map(|k| if (k / inp) % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        let lin = transposed(w, vec![0.0; out], inp, out).with_reduced(StepWeights::Int16);
+        let x = vec![-3.0f32; inp];
+        assert_eq!(lin.int16_rows(&x, 1).is_some(), *AVX2_FMA);
+        for (j, v) in lin.apply(&x, 1).iter().enumerate() {
+            let e = if j % 2 == 0 { -3.0 } else { 3.0 } * inp as f32;
+            assert!(
+                (v - e).abs() < 1e-5 * e.abs(),
+                "16-bit weights, out {j}: {v} vs {e}"
+            );
+        }
     }
 
     #[test]
@@ -3373,7 +3580,12 @@ mod tests {
                 out,
             );
             let x: Vec<f32> = (0..inp).map(|_| rng.normal() as f32).collect();
-            for kind in [StepWeights::F32, StepWeights::Half, StepWeights::Int8] {
+            for kind in [
+                StepWeights::F32,
+                StepWeights::Half,
+                StepWeights::Int8,
+                StepWeights::Int16,
+            ] {
                 let lin = lin.clone().with_reduced(kind);
                 let y = lin.apply(&x, 1);
                 assert_eq!(y.len(), out);
@@ -3412,6 +3624,14 @@ mod tests {
                     r.map_or(f32::NAN, |r| r.unscaled(k) * r.scale(k / n))
                 })
                 .collect();
+            let int16_lin = f32_lin.clone().with_reduced(StepWeights::Int16);
+            let levels16: Vec<f32> = (0..4 * n)
+                .map(|k| {
+                    let r = int16_lin.reduced.as_ref();
+                    r.map_or(f32::NAN, |r| r.unscaled(k) * r.scale(k / n))
+                })
+                .collect();
+            let x16_16 = as_int8_products_read(&int16_lin, &x, 1);
             // The dispatched product (the vector kernels on this CPU) and the fallback of CPUs
             // without them; the 8-bit weights' dispatched product of `x` in 16 bits.
             let x16 = as_int8_products_read(&int8_lin, &x, 1);
@@ -3438,6 +3658,13 @@ mod tests {
                     "int8 portable",
                     int8_lin.dots4_portable(0, &x),
                     levels.clone(),
+                    &x,
+                ),
+                ("int16", int16_lin.dots4(0, &x), levels16.clone(), &x16_16),
+                (
+                    "int16 portable",
+                    int16_lin.dots4_portable(0, &x),
+                    levels16.clone(),
                     &x,
                 ),
             ] {
@@ -3598,7 +3825,12 @@ mod tests {
             assert!(lin.apply_sparse(&dense, None).is_none());
             // In fewer bits, the same weights as the dense products of one row read.
             // (The 8-bit dense product reads the row in 16 bits: both read it so.)
-            for kind in [StepWeights::Half, StepWeights::Int8, StepWeights::F32] {
+            for kind in [
+                StepWeights::Half,
+                StepWeights::Int8,
+                StepWeights::Int16,
+                StepWeights::F32,
+            ] {
                 let reduced = lin.clone().with_reduced(kind);
                 let x = as_int8_products_read(&reduced, &x, 1);
                 let (sparse, dense) = (

@@ -414,6 +414,13 @@ fn int8_step_weights_move_the_poses_by_their_rounding() {
     reduced_step_weights_move_the_poses_by_their_rounding(StepWeights::Int8, 3e-2);
 }
 
+#[test]
+fn int16_step_weights_move_the_poses_by_their_rounding() {
+    // Each weight and each row within 1/65534 of its largest magnitude: far less than half
+    // precision's 2⁻¹¹ of each weight (the bound a twentieth of its).
+    reduced_step_weights_move_the_poses_by_their_rounding(StepWeights::Int16, 1e-4);
+}
+
 /// Autoregressive (the steps read the reduced weights) at two sizes, the poses within `bound`
 /// (relative to the outputs' size) of burn's and moved; the one pass (36 rows: products on
 /// the f32 weights) unchanged.

@@ -1010,6 +1010,14 @@ pub struct FuseArgs {
     /// it). Like --half-weights, nothing changes for a decoder without feedback.
     #[arg(long, conflicts_with = "half_weights")]
     pub int8_weights: bool,
+    /// Decode autoregressive steps with the decoder's weights as 16-bit integers, one scale per
+    /// output, multiplied in integers with each row rounded to 16 bits (--device cpu): the bytes
+    /// of --half-weights, and on AVX2 about three times its arithmetic's speed
+    /// (docs/performance.md); each weight and each row is rounded to 1/65534 of its largest
+    /// value, so the poses move far less than with --half-weights or --int8-weights. Like them,
+    /// nothing changes for a decoder without feedback.
+    #[arg(long, conflicts_with_all = ["half_weights", "int8_weights"])]
+    pub int16_weights: bool,
     /// Decode the paper's autoregressive steps as a fixed point (--device cpu): passes over all
     /// of a window's undecided steps at once, each fed the previous pass's poses and reading the
     /// decoder's weights once for all of them, until each fed pose is within 1e-4 standard
@@ -1023,7 +1031,7 @@ pub struct FuseArgs {
     /// shares all but its last: the paper-size model took 1.6 passes per causal window instead
     /// of 2.7). Measure yours: it prints its
     /// passes at the end (docs/performance.md). A decoder without feedback, or with
-    /// --half-weights or --int8-weights, is unchanged. A looser TOL can take fewer passes and
+    /// --half-weights, --int16-weights or --int8-weights, is unchanged. A looser TOL can take fewer passes and
     /// moves the poses more (1e-3 moved a small model's 20 s test trajectories by up to 4 cm,
     /// 1e-4 by 3 mm).
     #[arg(long, value_name = "TOL", num_args = 0..=1, default_missing_value = "1e-4",

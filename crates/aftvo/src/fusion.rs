@@ -88,6 +88,8 @@ pub fn fuse(a: &FuseArgs) -> Result<()> {
         fusion = fusion.with_step_weights(StepWeights::Half)?;
     } else if a.int8_weights {
         fusion = fusion.with_step_weights(StepWeights::Int8)?;
+    } else if a.int16_weights {
+        fusion = fusion.with_step_weights(StepWeights::Int16)?;
     }
     if let Some(tol) = a.fixed_point {
         fusion = fusion.with_fixed_point(tol);
@@ -305,7 +307,8 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             let half = latency(Some(0.0), StepWeights::Half, Steps::OneAtATime)?;
             let int8 = latency(Some(0.0), StepWeights::Int8, Steps::OneAtATime)?;
             let strided = latency(None, f32, Steps::OneAtATime)?;
-            Ok((causal, dense, fixed, half, int8, strided))
+            let int16 = latency(Some(0.0), StepWeights::Int16, Steps::OneAtATime)?;
+            Ok((causal, dense, fixed, half, int8, strided, int16))
         })();
         let _ = std::fs::remove_dir_all(&dir);
         Some(result?)
@@ -315,8 +318,9 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
     let peak = peak_rss_mib();
     if a.json {
         let mut v = serde_json::to_value(&figures)?;
-        if let Some((causal, dense, fixed, half, int8, strided)) = &stream {
+        if let Some((causal, dense, fixed, half, int8, strided, int16)) = &stream {
             v["stream_causal"] = serde_json::to_value(causal)?;
+            v["stream_causal_int16"] = serde_json::to_value(int16)?;
             v["stream_causal_dense_feed_forward"] = serde_json::to_value(dense)?;
             v["stream_causal_fixed_point"] = serde_json::to_value(fixed)?;
             v["stream_causal_half"] = serde_json::to_value(half)?;
@@ -345,7 +349,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         1e3 * f.batch_size as f64 / f.train_windows_per_s
     );
     println!(
-        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms as aftvo fuse runs it (on the host on cpu), {:.2} ms in burn; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it{} ({:.2} ms reading every feed-forward weight, {:.2} ms with --fixed-point{}, {:.2} ms with --half-weights, {:.2} ms with --int8-weights), {:.2} ms with burn's cache, {:.2} ms uncached",
+        "fusing one window (median of {}): {:.2} ms with the configuration's decoder ({}); the decoder in one pass {:.2} ms as aftvo fuse runs it (on the host on cpu), {:.2} ms in burn; the paper's autoregressive decoder {:.2} ms as aftvo fuse runs it{} ({:.2} ms reading every feed-forward weight, {:.2} ms with --fixed-point{}, {:.2} ms with --half-weights, {:.2} ms with --int16-weights, {:.2} ms with --int8-weights), {:.2} ms with burn's cache, {:.2} ms uncached",
         f.fuse_reps,
         f.fuse_ms,
         if cfg.model.feedback == aftvo_nn::config::Feedback::None {
@@ -365,6 +369,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             None => String::new(),
         },
         f.fuse_autoregressive_host_half_ms,
+        f.fuse_autoregressive_host_int16_ms,
         f.fuse_autoregressive_host_int8_ms,
         f.fuse_autoregressive_cached_ms,
         f.fuse_autoregressive_uncached_ms
@@ -386,7 +391,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
     );
     let (m, b) = (&f.machine, &f.bounds);
     println!(
-        "this machine in this run: {:.1} GFLOP/s of multiply-adds on {} threads, {:.1} GB/s read from memory ({} MiB), and buffers of a step's weights (reading {:.0} % of the feed-forward's second ones) read at {:.1} GB/s ({:.1} MB of f32), {:.1} ({:.1} MB of half precision) and {:.1} ({:.1} MB of 8-bit integers); so one window takes at least {:.1} ms in one pass, and with the paper's autoregressive decoder a step at a time {:.1} ms in f32, {:.1} ms with --half-weights, {:.1} ms with --int8-weights: the figures above are {:.2}×, {:.2}×, {:.2}× and {:.2}× these",
+        "this machine in this run: {:.1} GFLOP/s of multiply-adds on {} threads, {:.1} GB/s read from memory ({} MiB), and buffers of a step's weights (reading {:.0} % of the feed-forward's second ones) read at {:.1} GB/s ({:.1} MB of f32), {:.1} ({:.1} MB of half precision) and {:.1} ({:.1} MB of 8-bit integers); so one window takes at least {:.1} ms in one pass, and with the paper's autoregressive decoder a step at a time {:.1} ms in f32, {:.1} ms with --half-weights or --int16-weights (the same bytes), {:.1} ms with --int8-weights: the figures above are {:.2}×, {:.2}×, {:.2}×, {:.2}× and {:.2}× these",
         m.peak_gflop_per_s,
         m.threads,
         m.memory_gb_per_s,
@@ -405,6 +410,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.fuse_one_pass_ms / b.one_pass_ms,
         f.fuse_autoregressive_host_ms / b.autoregressive_ms,
         f.fuse_autoregressive_host_half_ms / b.autoregressive_half_ms,
+        f.fuse_autoregressive_host_int16_ms / b.autoregressive_half_ms,
         f.fuse_autoregressive_host_int8_ms / b.autoregressive_int8_ms
     );
     println!(
@@ -415,16 +421,17 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.steps,
         f.decoder_step_mb * f.steps as f64 / 1e3
     );
-    if let Some((causal, dense, fixed, half, int8, strided)) = &stream {
+    if let Some((causal, dense, fixed, half, int8, strided, int16)) = &stream {
         let feedback = trained
             .as_ref()
             .map_or(cfg.model.feedback, |f| f.cfg.model.feedback);
         let one_pass = feedback == aftvo_nn::config::Feedback::None;
-        let (fixed_name, half_name, int8_name) = if one_pass {
+        let (fixed_name, half_name, int8_name, int16_name) = if one_pass {
             (
                 "causal, --fixed-point (no feedback: the same decoder)",
                 "causal, --half-weights (no feedback: the same decoder)",
                 "causal, --int8-weights (no feedback: the same decoder)",
+                "causal, --int16-weights (no feedback: the same decoder)",
             )
         } else {
             (
@@ -435,6 +442,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
                 },
                 "causal, --half-weights",
                 "causal, --int8-weights",
+                "causal, --int16-weights",
             )
         };
         if let Some(run) = &a.run {
@@ -451,6 +459,7 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             ),
             (fixed_name, fixed),
             (half_name, half),
+            (int16_name, int16),
             (int8_name, int8),
             ("windows every half window", strided),
         ] {

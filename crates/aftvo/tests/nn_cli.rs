@@ -304,6 +304,20 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
     let moved = moved_within(&int8, &causal, 5e-2);
     eprintln!("--int8-weights moved the poses by up to {moved:e}");
     assert!(moved > 0.0, "--int8-weights changed nothing");
+    // --int16-weights: the same stamps, moved by less than the 8-bit weights move them.
+    let int16 = fuse_file(
+        run,
+        ms,
+        &dir.join("w.tum"),
+        &["--lag", "0", "--int16-weights"],
+    );
+    let moved16 = moved_within(&int16, &causal, 5e-3);
+    eprintln!("--int16-weights moved the poses by up to {moved16:e}");
+    assert!(moved16 > 0.0, "--int16-weights changed nothing");
+    assert!(
+        moved16 < moved,
+        "--int16-weights moved them as far as --int8-weights"
+    );
     let err = fails(&aftvo(&[
         "fuse",
         "--run",
@@ -317,6 +331,21 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
     ]));
     assert!(
         err.contains("--int8-weights") && err.contains("--half-weights"),
+        "{err}"
+    );
+    let err = fails(&aftvo(&[
+        "fuse",
+        "--run",
+        s(run),
+        "--measurements",
+        s(ms),
+        "--out",
+        s(&dir.join("both16.tum")),
+        "--int16-weights",
+        "--int8-weights",
+    ]));
+    assert!(
+        err.contains("--int16-weights") && err.contains("--int8-weights"),
         "{err}"
     );
     // --poses: the run's choice is one of the candidates; steps and latest differ causally and
@@ -436,6 +465,7 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         "fuse_autoregressive_host_dense_ms",
         "fuse_autoregressive_host_half_ms",
         "fuse_autoregressive_host_int8_ms",
+        "fuse_autoregressive_host_int16_ms",
         "fuse_autoregressive_cached_ms",
         "fuse_autoregressive_uncached_ms",
         "encode_ms",
@@ -494,6 +524,7 @@ fn bench_aft_prints_every_workload_and_refuses_a_stream_shorter_than_two_windows
         "stream_causal_fixed_point",
         "stream_causal_half",
         "stream_causal_int8",
+        "stream_causal_int16",
         "stream_strided",
     ] {
         let l = &v[mode];
