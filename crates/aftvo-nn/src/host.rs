@@ -602,7 +602,7 @@ impl HostLinear {
 
     /// The `groups` of four outputs from `j0` of the 8- or 16-bit weights times the 16-bit rows
     /// `q16` into `chunk` (`[j][r]`, before the biases): every group in one kernel call per row
-    /// ([`groups_i16_avx2`], [`groups_w16_avx2`]), each output then finished as alone
+    /// ([`groups_int_avx2`]), each output then finished as alone
     /// ([`HostLinear::finish`]). Whether it did (not without `q16`, which exists only for
     /// integer weights on AVX2).
     fn fill_groups_int16(
@@ -626,10 +626,10 @@ impl HostLinear {
                 // ([`HostLinear::int16_rows`]).
                 match &self.packed {
                     Packed::Int8(p) => unsafe {
-                        groups_i16_avx2(p, inp / 16, range.clone(), xq, &mut sums)
+                        groups_int_avx2::<i8, 3>(p, inp / 16, range.clone(), xq, &mut sums)
                     },
                     Packed::Int16(p) => unsafe {
-                        groups_w16_avx2(p, inp / 16, range.clone(), xq, &mut sums)
+                        groups_int_avx2::<i16, 2>(p, inp / 16, range.clone(), xq, &mut sums)
                     },
                     _ => return false,
                 }
@@ -1591,45 +1591,6 @@ unsafe fn dot_packed4_i16<const N: usize>(ps: [&[i8]; N], x: &[i16]) -> [[i64; 4
     out
 }
 
-/// [`dot_packed4_i16`] of the `groups` of four outputs of the 8-bit weights `p` ([`pack4`],
-/// `blocks` blocks of 16 inputs a group) with the 16-bit row `x`, into `sums` (`4 ·
-/// groups.len()`, from the first group's first output): in sets of three groups, one from
-/// each third of them, read as three streams side by side, then the groups left over. One
-/// call for a whole chunk of a product: through [`HostLinear::dots4n`] the calls' own work (a
-/// set's slices, its scales and tails) had taken a third of the time of the 8-bit products in
-/// integers. One thread's products of a 512 × 2048 layer read its weights at 28.4 (two
-/// streams), 29.0 (three) and 23.0 GB/s (four, whose 16 accumulators and the row do not fit in
-/// the 16 vector registers) from the cache, 17–20 GB/s each from 24–48 MB (stop 46).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn groups_i16_avx2(
-    p: &[i8],
-    blocks: usize,
-    groups: std::ops::Range<usize>,
-    x: &[i16],
-    sums: &mut [f64],
-) {
-    const S: usize = 3;
-    let size = blocks * 64;
-    let group = |g: usize| &p[g * size..(g + 1) * size];
-    let first = groups.start;
-    let sets = groups.len() / S;
-    for i in 0..sets {
-        let gs: [usize; S] = std::array::from_fn(|k| first + i + k * sets);
-        // SAFETY: this function's features are the kernel's.
-        let v = unsafe { dot_packed4_i16(gs.map(group), x) };
-        for (g, v) in gs.into_iter().zip(v) {
-            // Exact: the sums are below 2⁵³.
-            sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v.map(|v| v as f64));
-        }
-    }
-    for g in first + S * sets..groups.end {
-        // SAFETY: as above.
-        let [v] = unsafe { dot_packed4_i16([group(g)], x) };
-        sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v.map(|v| v as f64));
-    }
-}
-
 /// The products of 16-bit weights packed by [`pack4`] with the 16-bit row `x`, as
 /// [`dot_packed4_i16`] for 8-bit ones: per block, each row's 16 weights multiplied with the
 /// block's 16 inputs by `vpmaddwd` (each pair's sum below 2³¹: |q|, |x| ≤ 32767), converted to
@@ -1670,19 +1631,56 @@ unsafe fn dot_packed4_w16<const N: usize>(ps: [&[i16]; N], x: &[i16]) -> [[f32; 
     out
 }
 
-/// [`groups_i16_avx2`] with 16-bit weights ([`dot_packed4_w16`]), in sets of two groups: one
-/// thread's products of a 512 × 2048 layer took 37 µs from the cache where half precision's
-/// took 113 µs, 70 and 122 µs from 24 MB (a probe of this kernel, stop 46).
+/// The integer weights that multiply 16-bit rows ([`groups_int_avx2`]).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn groups_w16_avx2(
-    p: &[i16],
+trait IntegerWeights: Sized {
+    /// The products of `N` groups of four rows with the row `x`: [`dot_packed4_i16`] for 8-bit
+    /// weights (exact sums), [`dot_packed4_w16`] for 16-bit ones.
+    ///
+    /// # Safety
+    /// The CPU has AVX2.
+    unsafe fn dots4<const N: usize>(ps: [&[Self]; N], x: &[i16]) -> [[f64; 4]; N];
+}
+
+#[cfg(target_arch = "x86_64")]
+impl IntegerWeights for i8 {
+    #[inline(always)]
+    unsafe fn dots4<const N: usize>(ps: [&[i8]; N], x: &[i16]) -> [[f64; 4]; N] {
+        // SAFETY: the caller's. Exact: the sums are below 2⁵³.
+        unsafe { dot_packed4_i16(ps, x) }.map(|v| v.map(|v| v as f64))
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl IntegerWeights for i16 {
+    #[inline(always)]
+    unsafe fn dots4<const N: usize>(ps: [&[i16]; N], x: &[i16]) -> [[f64; 4]; N] {
+        // SAFETY: the caller's.
+        unsafe { dot_packed4_w16(ps, x) }.map(|v| v.map(|v| v as f64))
+    }
+}
+
+/// The products of the `groups` of four outputs of the integer weights `p` ([`pack4`], `blocks`
+/// blocks of 16 inputs a group) with the 16-bit row `x`, into `sums` (`4 · groups.len()`, from
+/// the first group's first output): in sets of `S` groups, one from each `S`-th of them, read
+/// as `S` streams side by side, then the groups left over. One call for a whole chunk of a
+/// product: through [`HostLinear::dots4n`] the calls' own work (a set's slices, its scales and
+/// tails) had taken a third of the time of the 8-bit products in integers.
+///
+/// One thread's products of a 512 × 2048 layer (stop 46): 8-bit weights read at 28.4 GB/s in
+/// sets of two, 29.0 in sets of three (the callers') and 23.0 in sets of four (whose 16
+/// accumulators and the row do not fit in the 16 vector registers) from the cache, 17–20 GB/s
+/// each from 24–48 MB; 16-bit weights (sets of two) took 37 µs from the cache where half
+/// precision's took 113 µs, 70 and 122 µs from 24 MB.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn groups_int_avx2<T: IntegerWeights, const S: usize>(
+    p: &[T],
     blocks: usize,
     groups: std::ops::Range<usize>,
     x: &[i16],
     sums: &mut [f64],
 ) {
-    const S: usize = 2;
     let size = blocks * 64;
     let group = |g: usize| &p[g * size..(g + 1) * size];
     let first = groups.start;
@@ -1690,15 +1688,15 @@ fn groups_w16_avx2(
     for i in 0..sets {
         let gs: [usize; S] = std::array::from_fn(|k| first + i + k * sets);
         // SAFETY: this function's features are the kernel's.
-        let v = unsafe { dot_packed4_w16(gs.map(group), x) };
+        let v = unsafe { T::dots4(gs.map(group), x) };
         for (g, v) in gs.into_iter().zip(v) {
-            sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v.map(|v| v as f64));
+            sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v);
         }
     }
     for g in first + S * sets..groups.end {
         // SAFETY: as above.
-        let [v] = unsafe { dot_packed4_w16([group(g)], x) };
-        sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v.map(|v| v as f64));
+        let [v] = unsafe { T::dots4([group(g)], x) };
+        sums[4 * (g - first)..4 * (g - first + 1)].copy_from_slice(&v);
     }
 }
 

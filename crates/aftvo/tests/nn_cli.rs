@@ -318,36 +318,25 @@ fn stream_matches_file(dir: &Path, run: &Path, ms: &Path) {
         moved16 < moved,
         "--int16-weights moved them as far as --int8-weights"
     );
-    let err = fails(&aftvo(&[
-        "fuse",
-        "--run",
-        s(run),
-        "--measurements",
-        s(ms),
-        "--out",
-        s(&dir.join("both.tum")),
-        "--half-weights",
-        "--int8-weights",
-    ]));
-    assert!(
-        err.contains("--int8-weights") && err.contains("--half-weights"),
-        "{err}"
-    );
-    let err = fails(&aftvo(&[
-        "fuse",
-        "--run",
-        s(run),
-        "--measurements",
-        s(ms),
-        "--out",
-        s(&dir.join("both16.tum")),
-        "--int16-weights",
-        "--int8-weights",
-    ]));
-    assert!(
-        err.contains("--int16-weights") && err.contains("--int8-weights"),
-        "{err}"
-    );
+    // Two kinds of step weights at once are refused, naming both.
+    for (one, other) in [
+        ("--half-weights", "--int8-weights"),
+        ("--int16-weights", "--int8-weights"),
+        ("--half-weights", "--int16-weights"),
+    ] {
+        let err = fails(&aftvo(&[
+            "fuse",
+            "--run",
+            s(run),
+            "--measurements",
+            s(ms),
+            "--out",
+            s(&dir.join("both.tum")),
+            one,
+            other,
+        ]));
+        assert!(err.contains(one) && err.contains(other), "{err}");
+    }
     // --poses: the run's choice is one of the candidates; steps and latest differ causally and
     // stream as they fuse offline; a time constant that is not positive is refused by name.
     let steps = fuse_file(
