@@ -1012,10 +1012,11 @@ pub struct FuseArgs {
     pub int8_weights: bool,
     /// Decode autoregressive steps with the decoder's weights as 16-bit integers, one scale per
     /// output, multiplied in integers with each row rounded to 16 bits (--device cpu): the bytes
-    /// of --half-weights, and on AVX2 a paper-size decoder in 0.7–1.0× its time
-    /// (docs/performance.md); each weight and each row is rounded to 1/65534 of its largest
-    /// value, so the poses move less than with --half-weights (5× less through a paper-size
-    /// run) or --int8-weights. Like them, nothing changes for a decoder without feedback.
+    /// of --half-weights and, on AVX2, its time (the paper-size decoder alone in 0.7–1.0× of
+    /// it, whole windows level with it; docs/performance.md); each weight and each row is
+    /// rounded to 1/65534 of its largest value, so the poses move less than with
+    /// --half-weights (5× less through a paper-size run) or --int8-weights. Like them, nothing
+    /// changes for a decoder without feedback.
     #[arg(long, conflicts_with_all = ["half_weights", "int8_weights"])]
     pub int16_weights: bool,
     /// Decode the paper's autoregressive steps as a fixed point (--device cpu): passes over all
