@@ -549,7 +549,7 @@ impl HostLinear {
 
     /// Chunk `c` of a product's outputs (`per` outputs of `rows` rows, `[j][r]`): four weight
     /// rows at a time ([`HostLinear::dots4`]: one stream from memory, each load of `x` feeding
-    /// four products), with 8-bit weights from `q16` where it is given.
+    /// four products); integer weights times the rows in 16 bits `q16` where it is given.
     fn fill_chunk(
         &self,
         c: usize,
@@ -571,8 +571,8 @@ impl HostLinear {
         // 41.5–49.2 ms with one stream a thread, 37.5–44.5 with two, 37.5–44.8 with three,
         // 35.4–42.9 with four; in half precision 30.7–32.4, 28.7–31.4, 26.7–29.2 and 28.0–30.6;
         // in 8-bit integers 18.0–22.1, 18.2–21.9, 18.1–22.0 and 20.0–24.4 (their widening needs
-        // registers that four groups' accumulators take). The 8-bit weights times rows in 16
-        // bits, where there are such rows, run apart ([`HostLinear::fill_groups_int16`]).
+        // registers that four groups' accumulators take). Integer weights times rows in 16 bits,
+        // where there are such rows, run apart ([`HostLinear::fill_groups_int16`]).
         if !self.fill_groups_int16(j0, groups, x, q16, rows, chunk) {
             let mut put = |g: usize, r: usize, v: [f32; 4]| {
                 for (q, v) in v.into_iter().enumerate() {
@@ -616,23 +616,24 @@ impl HostLinear {
     ) -> bool {
         #[cfg(target_arch = "x86_64")]
         if let Some(q16) = q16 {
-            let inp = self.inp;
-            let range = j0 / 4..j0 / 4 + groups;
+            let (inp, range) = (self.inp, j0 / 4..j0 / 4 + groups);
+            // SAFETY (both): `Int16Rows` exist only on a CPU with AVX2 and FMA
+            // ([`HostLinear::int16_rows`]).
+            let kernel = |xq: &[i16], sums: &mut [f64]| match &self.packed {
+                Packed::Int8(p) => unsafe {
+                    groups_int_avx2::<i8, 3>(p, inp / 16, range.clone(), xq, sums)
+                },
+                Packed::Int16(p) => unsafe {
+                    groups_int_avx2::<i16, 2>(p, inp / 16, range.clone(), xq, sums)
+                },
+                // Rows in 16 bits are made only for integer weights.
+                _ => unreachable!("16-bit rows for weights that are not integers"),
+            };
             let mut sums = vec![0.0f64; 4 * groups];
             for r in 0..rows {
                 let (xq, xs) = q16.row(r);
                 let xr = &x[r * inp..(r + 1) * inp];
-                // SAFETY (both): `Int16Rows` exist only on a CPU with AVX2 and FMA
-                // ([`HostLinear::int16_rows`]).
-                match &self.packed {
-                    Packed::Int8(p) => unsafe {
-                        groups_int_avx2::<i8, 3>(p, inp / 16, range.clone(), xq, &mut sums)
-                    },
-                    Packed::Int16(p) => unsafe {
-                        groups_int_avx2::<i16, 2>(p, inp / 16, range.clone(), xq, &mut sums)
-                    },
-                    _ => return false,
-                }
+                kernel(xq, &mut sums);
                 for (k, &v) in sums.iter().enumerate() {
                     chunk[k * rows + r] = self.finish(j0 + k, int16_sum(v, xs), xr);
                 }
@@ -741,7 +742,7 @@ impl HostLinear {
                 Some(Reduced::Half(h)) => dot_half_portable(&h[row], x),
                 Some(Reduced::Int8 { q: w, scale }) => dot_int8_portable(&w[row], x) * scale[j + q],
                 Some(Reduced::Int16 { q: w, scale }) => {
-                    dot_widened(&w[row], x, |v| v as f32) * scale[j + q]
+                    dot_int16_portable(&w[row], x) * scale[j + q]
                 }
                 None => dot_portable(&self.w[row], x),
             }
@@ -1722,6 +1723,11 @@ fn dot_int16(q: &[i16], x: &[f32]) -> f32 {
         // SAFETY: the CPU has AVX2 and FMA (checked above).
         return unsafe { dot_int16_avx2(q, x) };
     }
+    dot_int16_portable(q, x)
+}
+
+/// [`dot_int16`] without vector instructions.
+fn dot_int16_portable(q: &[i16], x: &[f32]) -> f32 {
     dot_widened(q, x, |v| v as f32)
 }
 

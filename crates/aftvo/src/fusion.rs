@@ -7,6 +7,7 @@ use aftvo_core::measurement::read_measurements;
 use aftvo_experiment::progress::bar;
 use aftvo_experiment::runs::{named_config, train_with_progress};
 use aftvo_nn::RunDir;
+use aftvo_nn::bench::Steps;
 use aftvo_nn::fuse::{Fusion, Queries, StreamFuser, StreamOptions, fuse_recorded, stream_jsonl};
 use aftvo_nn::host::StepWeights;
 use anyhow::{Context, Result, bail};
@@ -78,6 +79,92 @@ fn warn_cameras(
     }
     Ok(())
 }
+
+/// A stream `bench aft` times: its JSON key, its look-ahead, the step weights and the decoding
+/// of its steps, and what it is called.
+struct StreamMode {
+    key: &'static str,
+    lag: Option<f64>,
+    weights: StepWeights,
+    steps: Steps,
+    label: StreamLabel,
+}
+
+/// [`StreamMode`]'s name: its own, or the `aftvo fuse` option it times (named with the decoder
+/// it runs on).
+enum StreamLabel {
+    Named(&'static str),
+    Option(&'static str),
+}
+
+/// The streams `bench aft` times, in the order they run (the figures depend a little on what
+/// ran before them: the 16-bit weights, added last, run last).
+const STREAMS: [StreamMode; 7] = {
+    use StreamLabel::{Named, Option};
+    let (causal, f32, one) = (Some(0.0), StepWeights::F32, Steps::OneAtATime);
+    [
+        StreamMode {
+            key: "stream_causal",
+            lag: causal,
+            weights: f32,
+            steps: one,
+            label: Named("causal (a window per query)"),
+        },
+        StreamMode {
+            key: "stream_causal_dense_feed_forward",
+            lag: causal,
+            weights: f32,
+            steps: Steps::Dense,
+            label: Named("causal, every feed-forward weight read (the ReLU's zeros' rows too)"),
+        },
+        StreamMode {
+            key: "stream_causal_fixed_point",
+            lag: causal,
+            weights: f32,
+            steps: Steps::FixedPoint,
+            label: Option("--fixed-point"),
+        },
+        StreamMode {
+            key: "stream_causal_half",
+            lag: causal,
+            weights: StepWeights::Half,
+            steps: one,
+            label: Option("--half-weights"),
+        },
+        StreamMode {
+            key: "stream_causal_int8",
+            lag: causal,
+            weights: StepWeights::Int8,
+            steps: one,
+            label: Option("--int8-weights"),
+        },
+        StreamMode {
+            key: "stream_strided",
+            lag: None,
+            weights: f32,
+            steps: one,
+            label: Named("windows every half window"),
+        },
+        StreamMode {
+            key: "stream_causal_int16",
+            lag: causal,
+            weights: StepWeights::Int16,
+            steps: one,
+            label: Option("--int16-weights"),
+        },
+    ]
+};
+
+/// The order `bench aft` prints [`STREAMS`] in (by key).
+const STREAMS_PRINTED: [&str; 7] = [
+    "stream_causal",
+    "stream_causal_dense_feed_forward",
+    "stream_causal_fixed_point",
+    "stream_causal_half",
+    "stream_causal_int16",
+    "stream_causal_int8",
+    "stream_strided",
+];
 
 /// `aftvo fuse`.
 pub fn fuse(a: &FuseArgs) -> Result<()> {
@@ -249,7 +336,7 @@ fn density_note(density: Option<f64>) -> Option<String> {
 
 /// `aftvo bench aft`.
 pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
-    use aftvo_nn::bench::{Steps, bench_aft, stream_latency, stream_latency_of};
+    use aftvo_nn::bench::{bench_aft, stream_latency, stream_latency_of};
     let mut cfg = aftvo_experiment::runs::named_config(&a.config)?;
     if let Some(n) = a.micro_batches {
         cfg.train.micro_batches = n;
@@ -287,7 +374,6 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
             aftvo_sim::synth::generate(&opts, &dir, &|| {})?;
             let ds = Dataset::open(&dir)?;
             let w = cfg.train.window_s;
-            let f32 = StepWeights::F32;
             // Through the trained run where one is given, else --config's untrained model.
             let latency = |lag, weights, steps: Steps| -> Result<aftvo_nn::bench::Latency> {
                 let Some(trained) = &trained else {
@@ -301,14 +387,10 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
                 let w = fusion.cfg.train.window_s;
                 Ok(stream_latency_of(&fusion, &ds, w, lag)?)
             };
-            let causal = latency(Some(0.0), f32, Steps::OneAtATime)?;
-            let dense = latency(Some(0.0), f32, Steps::Dense)?;
-            let fixed = latency(Some(0.0), f32, Steps::FixedPoint)?;
-            let half = latency(Some(0.0), StepWeights::Half, Steps::OneAtATime)?;
-            let int8 = latency(Some(0.0), StepWeights::Int8, Steps::OneAtATime)?;
-            let strided = latency(None, f32, Steps::OneAtATime)?;
-            let int16 = latency(Some(0.0), StepWeights::Int16, Steps::OneAtATime)?;
-            Ok((causal, dense, fixed, half, int8, strided, int16))
+            STREAMS
+                .iter()
+                .map(|m| Ok((m, latency(m.lag, m.weights, m.steps)?)))
+                .collect::<Result<Vec<_>>>()
         })();
         let _ = std::fs::remove_dir_all(&dir);
         Some(result?)
@@ -318,14 +400,10 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
     let peak = peak_rss_mib();
     if a.json {
         let mut v = serde_json::to_value(&figures)?;
-        if let Some((causal, dense, fixed, half, int8, strided, int16)) = &stream {
-            v["stream_causal"] = serde_json::to_value(causal)?;
-            v["stream_causal_int16"] = serde_json::to_value(int16)?;
-            v["stream_causal_dense_feed_forward"] = serde_json::to_value(dense)?;
-            v["stream_causal_fixed_point"] = serde_json::to_value(fixed)?;
-            v["stream_causal_half"] = serde_json::to_value(half)?;
-            v["stream_causal_int8"] = serde_json::to_value(int8)?;
-            v["stream_strided"] = serde_json::to_value(strided)?;
+        if let Some(stream) = &stream {
+            for (m, l) in stream {
+                v[m.key] = serde_json::to_value(l)?;
+            }
             v["stream_seconds"] = seconds.into();
             if let Some(run) = &a.run {
                 v["stream_run"] = run.display().to_string().into();
@@ -421,29 +499,25 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
         f.steps,
         f.decoder_step_mb * f.steps as f64 / 1e3
     );
-    if let Some((causal, dense, fixed, half, int8, strided, int16)) = &stream {
+    if let Some(stream) = &stream {
         let feedback = trained
             .as_ref()
             .map_or(cfg.model.feedback, |f| f.cfg.model.feedback);
         let one_pass = feedback == aftvo_nn::config::Feedback::None;
-        let (fixed_name, half_name, int8_name, int16_name) = if one_pass {
-            (
-                "causal, --fixed-point (no feedback: the same decoder)",
-                "causal, --half-weights (no feedback: the same decoder)",
-                "causal, --int8-weights (no feedback: the same decoder)",
-                "causal, --int16-weights (no feedback: the same decoder)",
-            )
-        } else {
-            (
+        let name = |m: &StreamMode| match m.label {
+            StreamLabel::Named(name) => name.to_string(),
+            StreamLabel::Option(flag) if one_pass => {
+                format!("causal, {flag} (no feedback: the same decoder)")
+            }
+            StreamLabel::Option(flag) if m.steps == Steps::FixedPoint => format!(
+                "causal, {flag} ({})",
                 if a.run.is_some() {
-                    "causal, --fixed-point (the run's weights)"
+                    "the run's weights"
                 } else {
-                    "causal, --fixed-point (untrained weights)"
-                },
-                "causal, --half-weights",
-                "causal, --int8-weights",
-                "causal, --int16-weights",
-            )
+                    "untrained weights"
+                }
+            ),
+            StreamLabel::Option(flag) => format!("causal, {flag}"),
         };
         if let Some(run) = &a.run {
             println!(
@@ -451,18 +525,11 @@ pub fn bench(a: &crate::args::BenchAftArgs) -> Result<()> {
                 run.display()
             );
         }
-        for (name, l) in [
-            ("causal (a window per query)", causal),
-            (
-                "causal, every feed-forward weight read (the ReLU's zeros' rows too)",
-                dense,
-            ),
-            (fixed_name, fixed),
-            (half_name, half),
-            (int16_name, int16),
-            (int8_name, int8),
-            ("windows every half window", strided),
-        ] {
+        for key in STREAMS_PRINTED {
+            let Some((m, l)) = stream.iter().find(|(m, _)| m.key == key) else {
+                continue;
+            };
+            let name = name(m);
             println!(
                 "streaming {seconds} s, {name}: per measurement p50 {:.3} ms, p99 {:.2} ms, max {:.2} ms; {} of {} measurements decided poses (median {:.2} ms){}",
                 l.p50_ms,
