@@ -74,6 +74,23 @@ pub fn dropout<const D: usize>(x: Tensor<D>, p: f64, rng: &mut Rng) -> Tensor<D>
     x * m
 }
 
+/// `Linear::forward` of a `[B, L, d_in]` input as one `[B·L, d_in] · [d_in, d_out]` product.
+///
+/// burn 0.22 folds a linear layer's batches into rows only when that makes the product's
+/// output squarer (`MatmulTransformPolicy::BetterTiling`). For the AFT's 138-token windows
+/// and outputs of 512 or fewer columns it keeps the batched form, where burn-flex runs one
+/// `gemm` per window and packs the shared weights again for each. Folded, the product and
+/// its input's gradient are one `gemm` each (the weights' gradient is one product either
+/// way): measured forward and backward on `flex`, a `[16, 138, 512]` input through a
+/// 512 × 512 layer takes 0.85 of the batched time and a `[16, 138, 2048]` one through
+/// 2048 × 512 0.78 (docs/performance.md, stop 48). The same sums of the same products.
+pub fn linear_rows(linear: &burn::nn::Linear, x: Tensor<3>) -> Tensor<3> {
+    let [b, l, d] = x.dims();
+    let y = linear.forward(x.reshape([b * l, d]));
+    let d_out = y.dims()[1];
+    y.reshape([b, l, d_out])
+}
+
 /// `MultiHeadAttention::forward`'s context with the attention weights' dropout drawn here.
 #[allow(clippy::too_many_arguments)]
 fn mha(
@@ -89,8 +106,7 @@ fn mha(
     let [_, l2, _] = key.dims();
     let heads = |x: Tensor<3>, linear: &burn::nn::Linear| {
         let [b, l, _] = x.dims();
-        linear
-            .forward(x)
+        linear_rows(linear, x)
             .reshape([b, l, m.n_heads, m.d_k])
             .swap_dims(1, 2)
     };
@@ -111,13 +127,13 @@ fn mha(
     };
     let weights = dropout(weights, m.dropout.prob, rng);
     let context = weights.matmul(v).swap_dims(1, 2).reshape([b, l1, d]);
-    m.output.forward(context)
+    linear_rows(&m.output, context)
 }
 
 /// `PositionWiseFeedForward::forward` with its hidden layer's dropout drawn here.
 fn pwff(f: &PositionWiseFeedForward, x: Tensor<3>, rng: &mut Rng) -> Tensor<3> {
-    let h = f.activation.forward(f.linear_inner.forward(x));
-    f.linear_outer.forward(dropout(h, f.dropout.prob, rng))
+    let h = f.activation.forward(linear_rows(&f.linear_inner, x));
+    linear_rows(&f.linear_outer, dropout(h, f.dropout.prob, rng))
 }
 
 /// One residual sub-layer as burn writes it: post-norm `post(x + drop(f(x)))`, or pre-norm
@@ -233,6 +249,69 @@ pub fn decoder(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use burn::nn::LinearConfig;
+    use burn::tensor::{Device, Distribution};
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().expect("f32 tensor")
+    }
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn linear_rows_is_burns_linear_forward_and_backward() {
+        let device = Device::flex().autodiff();
+        device.seed(5);
+        // 37 rows a batch (not a multiple of burn's row tile of 32) and outputs narrower than
+        // the folded rows: the shapes burn keeps batched.
+        for (b, l, d_in, d_out) in [(3, 37, 24, 16), (2, 5, 8, 40), (1, 7, 6, 6)] {
+            let linear = LinearConfig::new(d_in, d_out).init(&device);
+            let x: Tensor<3> =
+                Tensor::random([b, l, d_in], Distribution::Uniform(-1.0, 1.0), &device)
+                    .require_grad();
+            let target: Tensor<3> =
+                Tensor::random([b, l, d_out], Distribution::Uniform(-1.0, 1.0), &device);
+            let run = |folded: bool| {
+                let y = if folded {
+                    linear_rows(&linear, x.clone())
+                } else {
+                    linear.forward(x.clone())
+                };
+                assert_eq!(y.dims(), [b, l, d_out]);
+                let loss = (y.clone() * target.clone()).sum();
+                let grads = loss.backward();
+                let weight = linear.weight.grad(&grads).expect("weight gradient");
+                let bias = linear.bias.as_ref().expect("bias").grad(&grads);
+                let input = x.grad(&grads).expect("input gradient");
+                (
+                    values(y.inner()),
+                    values(weight),
+                    values(bias.expect("bias gradient")),
+                    values(input),
+                )
+            };
+            let (ours, burns) = (run(true), run(false));
+            for (what, a, c) in [
+                ("outputs", &ours.0, &burns.0),
+                ("weight gradients", &ours.1, &burns.1),
+                ("bias gradients", &ours.2, &burns.2),
+                ("input gradients", &ours.3, &burns.3),
+            ] {
+                let scale = c.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+                assert!(
+                    max_diff(a, c) <= 1e-6 * scale,
+                    "[{b}, {l}, {d_in}] → {d_out}: {what} differ by {}",
+                    max_diff(a, c)
+                );
+            }
+        }
+    }
 
     #[test]
     fn masks_drop_the_asked_share_scale_the_rest_and_depend_only_on_the_seed() {
