@@ -11,8 +11,9 @@
 //! `TransformerDecoderLayer::forward` and `MultiHeadAttention::forward` of burn-nn 0.22 operation
 //! for operation on the same modules (the same parameters and checkpoints), with the dropouts
 //! drawn here: attention weights after the softmax, the feed-forward's hidden layer, and each
-//! sub-layer's output before its residual addition. Without dropout they compute what burn's do
-//! (tested); inference keeps burn's own passes and its key/value cache.
+//! sub-layer's output before its residual addition, and with each linear layer's batch of
+//! windows folded into the rows of one product ([`linear_rows`]). Without dropout they compute
+//! what burn's do (tested); inference keeps burn's own passes and its key/value cache.
 
 use aftvo_core::rng::Rng;
 use burn::nn::LayerNorm;
