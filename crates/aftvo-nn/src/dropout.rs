@@ -84,7 +84,8 @@ pub fn dropout<const D: usize>(x: Tensor<D>, p: f64, rng: &mut Rng) -> Tensor<D>
 /// its input's gradient are one `gemm` each (the weights' gradient is one product either
 /// way): measured forward and backward on `flex`, a `[16, 138, 512]` input through a
 /// 512 × 512 layer takes 0.85 of the batched time and a `[16, 138, 2048]` one through
-/// 2048 × 512 0.78 (docs/performance.md, stop 48). The same sums of the same products.
+/// 2048 × 512 0.78 (docs/performance.md, stop 48). The same products, summed in `gemm`'s order
+/// for the folded shape: within 1e-6 of burn's (tested), not always bit for bit.
 pub fn linear_rows(linear: &burn::nn::Linear, x: Tensor<3>) -> Tensor<3> {
     let [b, l, d] = x.dims();
     let y = linear.forward(x.reshape([b * l, d]));
