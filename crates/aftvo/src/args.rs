@@ -67,7 +67,7 @@ pub enum Command {
     ///
     /// Example: aftvo fuse --run runs/small --data data/nusc --split test --out fused/
     Fuse(FuseArgs),
-    /// Generate a benchmark, train the AFT, run the baselines, write a report (7–14 min on 2 cores).
+    /// Generate a benchmark, train the AFT, run the baselines, write a report (5–9 min on 2 cores).
     ///
     /// Writes demo-out/REPORT.md (the paper's Table III analogue: single camera, EKF, RTS
     /// smoother, interpolation and AFT-VO per condition, at equal look-ahead, with APE, RPE over
@@ -1112,7 +1112,7 @@ pub struct DemoArgs {
     pub seconds: Option<f64>,
     /// The paper's whole pipeline from pixels: render every camera's images, train one MDN-VO
     /// network per camera on them, predict every camera's Measurements, then fuse those
-    /// (20–25 min on 2 cores).
+    /// (4–8 min on 2 cores).
     #[arg(long)]
     pub images: bool,
     /// Rendered frame size with --images (the MDN-VO network's input).
@@ -1133,7 +1133,7 @@ pub struct DemoArgs {
     /// AFT configuration: `small`, `paper` or a TOML file.
     #[arg(long, default_value = "small")]
     pub config: String,
-    /// AFT training epochs; default 16 (× 1280 windows: 4 to 5 minutes on 2 cores), or 8 with
+    /// AFT training epochs; default 16 (× 1280 windows: about 3 minutes on 2 cores), or 8 with
     /// --images (whose measured figures in the README are at 8).
     #[arg(long)]
     pub epochs: Option<usize>,
