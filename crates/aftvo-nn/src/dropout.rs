@@ -254,16 +254,11 @@ mod tests {
     use burn::nn::LinearConfig;
     use burn::tensor::{Device, Distribution};
 
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().expect("f32 tensor")
-    }
+    use crate::mdn::host::largest_difference;
+    use crate::reference::floats;
 
-    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
-        assert_eq!(a.len(), b.len());
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max)
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        floats(t).expect("f32 tensor")
     }
 
     #[test]
@@ -305,11 +300,10 @@ mod tests {
                 ("bias gradients", &ours.2, &burns.2),
                 ("input gradients", &ours.3, &burns.3),
             ] {
-                let scale = c.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+                let (worst, scale) = largest_difference(c, a);
                 assert!(
-                    max_diff(a, c) <= 1e-6 * scale,
-                    "[{b}, {l}, {d_in}] → {d_out}: {what} differ by {}",
-                    max_diff(a, c)
+                    worst <= 1e-6 * scale.max(1.0),
+                    "[{b}, {l}, {d_in}] → {d_out}: {what} differ by {worst}"
                 );
             }
         }

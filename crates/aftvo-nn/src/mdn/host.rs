@@ -1998,9 +1998,9 @@ impl HostRecurrent {
 
 /// The largest difference of `got` from `want` (a NaN counts as infinitely far: an output
 /// left unwritten) and `want`'s largest magnitude: the tests' comparison of a kernel with the
-/// im2col product.
+/// im2col product, and of the training forward's folded linear layers with burn's.
 #[cfg(test)]
-pub(super) fn largest_difference(want: &[f32], got: &[f32]) -> (f32, f32) {
+pub(crate) fn largest_difference(want: &[f32], got: &[f32]) -> (f32, f32) {
     assert_eq!(want.len(), got.len(), "as many outputs");
     let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
     let worst = want
